@@ -1,0 +1,221 @@
+//! `EnvPool`: K games in K worker processes, stepped in parallel.
+//!
+//! A pool step sends every action first and then gathers every reply, so
+//! the engines run at the same time on different cores while the caller
+//! waits once. Finished episodes are reset in place (with the next seed of
+//! that slot) and their first observation is handed back beside the
+//! terminal step. A worker that crashes or hangs is killed, restarted, and
+//! given a new episode; the other slots are not disturbed.
+
+use crate::env::{Env, EnvConfig, Step};
+use crate::python::PythonEnv;
+use crate::{Error, Result};
+use slamdoom_core::Observation;
+
+/// What one slot of a pool step produced.
+#[derive(Clone, Debug)]
+pub struct PoolStep {
+    /// The step itself. When `crashed`, the old episode is lost: `obs` is
+    /// the first observation of the replacement episode, `done` is true and
+    /// `stats` is `None` (treat it as a truncation, not a death).
+    pub step: Step,
+    /// When the episode ended: the first observation of the next one.
+    pub next_obs: Option<Observation>,
+    /// The worker crashed and was restarted during this step.
+    pub crashed: bool,
+}
+
+/// Seed of episode `episode` in slot `slot` of a pool rooted at `root`
+/// (SplitMix64 of the three: distinct, reproducible, 63 bits).
+pub fn episode_seed(root: u64, slot: usize, episode: u64) -> u64 {
+    let mut z = root ^ ((slot as u64) << 40) ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    (z ^ (z >> 31)) >> 1
+}
+
+/// K games stepped together.
+pub struct EnvPool {
+    envs: Vec<Env>,
+    cfg: EnvConfig,
+    py: PythonEnv,
+    root_seed: u64,
+    episodes: Vec<u64>,
+    restarts: usize,
+}
+
+impl EnvPool {
+    /// Starts `workers` games (in parallel) with one root seed.
+    pub fn new(cfg: EnvConfig, workers: usize, root_seed: u64) -> Result<Self> {
+        if workers == 0 {
+            return Err(Error::Config("a pool needs at least one worker".into()));
+        }
+        let py = PythonEnv::locate()?;
+        let envs = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..workers).map(|_| s.spawn(|| Env::with_python(cfg.clone(), &py))).collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_else(|_| Err(Error::Config("worker start-up thread panicked".into()))))
+                .collect::<Result<Vec<_>>>()
+        })?;
+        Ok(Self { envs, cfg, py, root_seed, episodes: vec![0; workers], restarts: 0 })
+    }
+
+    /// Number of games.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// True when the pool has no games (never: `new` refuses zero).
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Number of worker restarts so far.
+    pub fn restarts(&self) -> usize {
+        self.restarts
+    }
+
+    /// Number of actions of the (shared) action set.
+    pub fn num_actions(&self) -> usize {
+        self.envs[0].num_actions()
+    }
+
+    /// The games, for inspection (action set, info, sectors).
+    pub fn envs(&self) -> &[Env] {
+        &self.envs
+    }
+
+    fn next_seed(&mut self, slot: usize) -> u64 {
+        let s = episode_seed(self.root_seed, slot, self.episodes[slot]);
+        self.episodes[slot] += 1;
+        s
+    }
+
+    /// Starts a new episode in every slot.
+    pub fn reset_all(&mut self) -> Result<Vec<Observation>> {
+        for i in 0..self.envs.len() {
+            let seed = self.next_seed(i);
+            if let Err(e) = self.envs[i].send_reset(seed) {
+                self.recover(i, e)?;
+            }
+        }
+        let mut out = Vec::with_capacity(self.envs.len());
+        for i in 0..self.envs.len() {
+            let obs = match self.envs[i].recv_reset() {
+                Ok(o) => o,
+                Err(e) => self.recover(i, e)?,
+            };
+            out.push(obs);
+        }
+        Ok(out)
+    }
+
+    /// Steps every slot with its action; finished episodes are reset.
+    pub fn step(&mut self, actions: &[usize]) -> Result<Vec<PoolStep>> {
+        if actions.len() != self.envs.len() {
+            return Err(Error::Config(format!("{} actions for {} games", actions.len(), self.envs.len())));
+        }
+        let n = self.envs.len();
+        let mut sent = vec![false; n];
+        let mut first_err = None;
+        for (i, &a) in actions.iter().enumerate() {
+            match self.envs[i].send_step(a) {
+                Ok(()) => sent[i] = true,
+                Err(e) if e.is_crash() => {}
+                Err(e) => {
+                    first_err.get_or_insert(e);
+                }
+            }
+        }
+        let mut out: Vec<Option<PoolStep>> = (0..n).map(|_| None).collect();
+        let mut to_reset = Vec::new();
+        for i in 0..n {
+            if !sent[i] {
+                continue;
+            }
+            match self.envs[i].recv_step() {
+                Ok(step) => {
+                    if step.done {
+                        to_reset.push(i);
+                    }
+                    out[i] = Some(PoolStep { step, next_obs: None, crashed: false });
+                }
+                Err(e) if e.is_crash() => {}
+                Err(e) => {
+                    first_err.get_or_insert(e);
+                }
+            }
+        }
+        if let Some(e) = first_err {
+            return Err(e);
+        }
+        for &i in &to_reset {
+            let seed = self.next_seed(i);
+            if let Err(e) = self.envs[i].send_reset(seed) {
+                let obs = self.recover(i, e)?;
+                if let Some(ps) = out[i].as_mut() {
+                    ps.next_obs = Some(obs);
+                }
+            }
+        }
+        for &i in &to_reset {
+            if out[i].as_ref().is_some_and(|ps| ps.next_obs.is_some()) {
+                continue;
+            }
+            let obs = match self.envs[i].recv_reset() {
+                Ok(o) => o,
+                Err(e) => self.recover(i, e)?,
+            };
+            if let Some(ps) = out[i].as_mut() {
+                ps.next_obs = Some(obs);
+            }
+        }
+        let mut steps = Vec::with_capacity(n);
+        for (i, slot) in out.into_iter().enumerate() {
+            match slot {
+                Some(ps) => steps.push(ps),
+                None => {
+                    // This worker crashed while stepping: replace it.
+                    let obs = self.restart(i)?;
+                    let step = Step { obs: obs.clone(), reward: 0.0, engine_reward: 0.0, done: true, stats: None };
+                    steps.push(PoolStep { step, next_obs: Some(obs), crashed: true });
+                }
+            }
+        }
+        Ok(steps)
+    }
+
+    /// Handles an error of slot `i`: a crash restarts it and returns the
+    /// first observation of a fresh episode; anything else is returned.
+    fn recover(&mut self, i: usize, e: Error) -> Result<Observation> {
+        if e.is_crash() { self.restart(i) } else { Err(e) }
+    }
+
+    fn restart(&mut self, i: usize) -> Result<Observation> {
+        tracing::warn!(slot = i, pid = self.envs[i].worker_pid(), "engine worker crashed; restarting it");
+        let env = Env::with_python(self.cfg.clone(), &self.py)?;
+        // The old Env (and its process group) is dropped here.
+        self.envs[i] = env;
+        self.restarts += 1;
+        let seed = self.next_seed(i);
+        self.envs[i].reset(seed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episode_seeds_are_distinct_and_reproducible() {
+        let mut seen = std::collections::HashSet::new();
+        for slot in 0..4 {
+            for ep in 0..100 {
+                assert!(seen.insert(episode_seed(7, slot, ep)));
+            }
+        }
+        assert_eq!(episode_seed(7, 1, 2), episode_seed(7, 1, 2));
+        assert_ne!(episode_seed(7, 1, 2), episode_seed(8, 1, 2));
+    }
+}

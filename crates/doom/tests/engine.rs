@@ -1,0 +1,212 @@
+//! Tests against the real engine (ViZDoom in worker processes).
+
+mod common;
+
+use slamdoom_core::ObjectClass;
+use slamdoom_doom::{ActionSetKind, Buffers, Env, EnvConfig, EnvPool, Error, RewardKind};
+
+fn deathmatch(buffers: Buffers) -> EnvConfig {
+    EnvConfig { buffers, ..EnvConfig::default() }
+}
+
+#[test]
+fn deathmatch_observation_has_every_buffer_and_sectors_once() {
+    let mut env = Env::new(deathmatch(Buffers::all())).expect("engine starts");
+    let obs = env.reset(3).expect("reset");
+    let (w, h) = (320, 240);
+    assert_eq!(obs.rgb.len(), w * h * 3);
+    assert_eq!(obs.depth.as_ref().map(Vec::len), Some(w * h));
+    assert_eq!(obs.labels_buffer.as_ref().map(Vec::len), Some(w * h));
+    assert_eq!(obs.vars.health, 100.0);
+    let sectors = obs.sectors.as_ref().expect("sectors on the first observation");
+    assert_eq!(sectors.len(), 14, "deathmatch has 14 sectors");
+    assert_eq!(sectors.iter().map(|s| s.lines.len()).sum::<usize>(), 341);
+    assert!(obs.objects.len() > 100, "deathmatch has ~195 objects at t=0, got {}", obs.objects.len());
+    assert!(obs.objects.iter().any(|o| o.class == Some(ObjectClass::HealthPack)));
+    // The pose matches the DoomPlayer object nearest to it.
+    let me = obs
+        .objects
+        .iter()
+        .filter(|o| &*o.name == "DoomPlayer")
+        .map(|o| (o.position[0] as f64 - obs.pose.x).hypot(o.position[1] as f64 - obs.pose.y))
+        .fold(f64::INFINITY, f64::min);
+    assert!(me < 1.0, "no DoomPlayer object at the player's position ({me})");
+    // The engine lists some fully occluded objects in its label list (their
+    // value never reaches the buffer): most, not all, labels are in their box.
+    let (mut labels, mut in_box) = (0, 0);
+    for _ in 0..60 {
+        let s = env.step(2).expect("step"); // turn left
+        assert!(s.obs.sectors.is_none(), "sectors are sent once per episode");
+        for l in &s.obs.labels {
+            labels += 1;
+            let buf = s.obs.labels_buffer.as_ref().expect("labels buffer");
+            let [x, y, bw, bh] = l.bbox.map(usize::from);
+            let inside = (y..y + bh).any(|r| (x..x + bw).any(|c| buf[r * w + c] == l.value));
+            in_box += usize::from(inside);
+        }
+    }
+    assert!(labels > 50, "turning a full circle shows objects ({labels} labels)");
+    assert!(in_box * 10 >= labels * 9, "only {in_box} of {labels} labels found in their own box");
+    assert!(env.sectors().is_some());
+}
+
+#[test]
+fn fpv_only_run_gets_no_extra_buffers() {
+    let mut env = Env::new(deathmatch(Buffers::default())).expect("engine starts");
+    let obs = env.reset(1).expect("reset");
+    assert!(obs.depth.is_none() && obs.labels_buffer.is_none() && obs.sectors.is_none());
+    assert!(obs.objects.is_empty() && obs.labels.is_empty());
+    assert_eq!(obs.rgb.len(), 320 * 240 * 3);
+}
+
+#[test]
+fn same_seed_and_actions_give_identical_observations() {
+    let run = |seed: u64| {
+        let mut env = Env::new(deathmatch(Buffers { depth: true, labels: true, ..Buffers::default() })).expect("start");
+        let mut frames = vec![env.reset(seed).expect("reset")];
+        for i in 0..40 {
+            frames.push(env.step([0, 2, 6, 7, 3][i % 5]).expect("step").obs);
+        }
+        frames
+    };
+    let (a, b, c) = (run(11), run(11), run(12));
+    for (x, y) in a.iter().zip(&b) {
+        assert!(x.rgb == y.rgb && x.depth == y.depth && x.labels_buffer == y.labels_buffer);
+        assert_eq!(x.pose, y.pose);
+    }
+    assert!(a.iter().zip(&c).any(|(x, y)| x.rgb != y.rgb), "another seed should differ");
+}
+
+/// A scripted aimer in `basic`: centre the monster's label box, then shoot.
+#[test]
+fn basic_kill_is_counted_by_the_paper_reward() {
+    let cfg = EnvConfig {
+        scenario: "basic".into(),
+        actions: ActionSetKind::AllButtons,
+        reward: RewardKind::Paper,
+        buffers: Buffers { labels: true, ..Buffers::default() },
+        ..EnvConfig::default()
+    };
+    let mut env = Env::new(cfg).expect("start");
+    let set = env.action_set().clone();
+    let (left, right, attack) = (
+        set.index_of("move_left").expect("move_left"),
+        set.index_of("move_right").expect("move_right"),
+        set.index_of("attack").expect("attack"),
+    );
+    let mut obs = env.reset(5).expect("reset");
+    let mut kill_rewards = 0;
+    for _ in 0..100 {
+        let monster = obs.labels.iter().find(|l| l.class == Some(ObjectClass::Monster));
+        let a = match monster {
+            Some(l) => {
+                let cx = l.bbox[0] as f64 + l.bbox[2] as f64 / 2.0;
+                if cx < 150.0 {
+                    left
+                } else if cx > 170.0 {
+                    right
+                } else {
+                    attack
+                }
+            }
+            None => attack,
+        };
+        let s = env.step(a).expect("step");
+        if s.reward >= 1.0 {
+            kill_rewards += 1;
+        }
+        if s.done {
+            let st = s.stats.expect("stats at the end");
+            assert_eq!(st.kills, 1.0, "the monster died");
+            assert!(st.engine_reward > 0.0, "basic pays for the kill: {}", st.engine_reward);
+            assert!(!st.died);
+            break;
+        }
+        obs = s.obs;
+    }
+    assert_eq!(kill_rewards, 1, "exactly one step carries Δk = 1");
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let err = Env::new(EnvConfig { scenario: "no_such_map".into(), ..EnvConfig::default() }).err().expect("fails");
+    match err {
+        Error::UnknownScenario { available, .. } => {
+            assert!(available.contains("deathmatch") && available.contains("basic"))
+        }
+        e => panic!("wrong error {e}"),
+    }
+    assert!(matches!(Env::new(EnvConfig { width: 100, ..EnvConfig::default() }), Err(Error::Config(_))));
+    let mut env = Env::new(EnvConfig::default()).expect("start");
+    assert!(matches!(env.step(0), Err(Error::NoEpisode)));
+    env.reset(1).expect("reset");
+    assert!(matches!(env.step(13), Err(Error::InvalidAction { index: 13, len: 13 })));
+    env.step(0).expect("still usable after a bad action");
+}
+
+#[test]
+fn killed_engine_is_a_typed_error_and_nothing_is_left_behind() {
+    let mut env = Env::new(EnvConfig::default()).expect("start");
+    env.reset(1).expect("reset");
+    env.step(0).expect("step");
+    let pgid = env.worker_pid();
+    let members = common::live_in_group(pgid);
+    assert!(members.len() >= 2, "worker and engine share a process group: {members:?}");
+    // kill -9 the engine (the member that is not the worker).
+    let engine = *members.iter().find(|&&p| p != pgid).expect("engine pid");
+    unsafe { libc::kill(engine as i32, libc::SIGKILL) };
+    let mut got = None;
+    for _ in 0..5 {
+        if let Err(e) = env.step(0) {
+            got = Some(e);
+            break;
+        }
+    }
+    let e = got.expect("a step fails once the engine is dead");
+    assert!(e.is_crash(), "typed crash error, got: {e}");
+    drop(env);
+    assert!(common::wait_group_gone(pgid).is_empty(), "processes left in group {pgid}");
+}
+
+#[test]
+fn dropping_an_env_mid_episode_leaves_no_process() {
+    let mut env = Env::new(EnvConfig::default()).expect("start");
+    env.reset(2).expect("reset");
+    let pgid = env.worker_pid();
+    drop(env);
+    assert!(common::wait_group_gone(pgid).is_empty());
+}
+
+#[test]
+fn pool_restarts_a_killed_worker_and_the_others_go_on() {
+    let mut pool = EnvPool::new(EnvConfig::default(), 2, 9).expect("pool");
+    let first = pool.reset_all().expect("reset");
+    assert_eq!(first.len(), 2);
+    pool.step(&[0, 0]).expect("step");
+    let victim = pool.envs()[1].worker_pid();
+    let survivor = pool.envs()[0].worker_pid();
+    unsafe { libc::kill(-(victim as i32), libc::SIGKILL) };
+    let mut crashed = false;
+    for _ in 0..5 {
+        let steps = pool.step(&[0, 0]).expect("the pool survives a crash");
+        assert!(!steps[0].crashed);
+        if steps[1].crashed {
+            crashed = true;
+            assert!(steps[1].step.done && steps[1].step.stats.is_none());
+            break;
+        }
+    }
+    assert!(crashed, "slot 1 was reported as crashed");
+    assert_eq!(pool.restarts(), 1);
+    assert_eq!(pool.envs()[0].worker_pid(), survivor, "the other worker was not touched");
+    assert_ne!(pool.envs()[1].worker_pid(), victim);
+    for _ in 0..3 {
+        pool.step(&[0, 1]).expect("steps after the restart");
+    }
+    assert!(common::wait_group_gone(victim).is_empty());
+    let pids: Vec<u32> = pool.envs().iter().map(|e| e.worker_pid()).collect();
+    drop(pool);
+    for p in pids {
+        assert!(common::wait_group_gone(p).is_empty());
+    }
+}
