@@ -19,6 +19,7 @@ pub mod image;
 pub mod objects;
 pub mod observation;
 pub mod pose;
+pub mod rng;
 
 pub use camera::Intrinsics;
 pub use objects::ObjectClass;

@@ -42,6 +42,7 @@ pub struct EnvPool {
     root_seed: u64,
     episodes: Vec<u64>,
     restarts: usize,
+    sent: Vec<bool>,
 }
 
 impl EnvPool {
@@ -58,7 +59,7 @@ impl EnvPool {
                 .map(|h| h.join().unwrap_or_else(|_| Err(Error::Config("worker start-up thread panicked".into()))))
                 .collect::<Result<Vec<_>>>()
         })?;
-        Ok(Self { envs, cfg, py, root_seed, episodes: vec![0; workers], restarts: 0 })
+        Ok(Self { envs, cfg, py, root_seed, episodes: vec![0; workers], restarts: 0, sent: Vec::new() })
     }
 
     /// Number of games.
@@ -113,21 +114,47 @@ impl EnvPool {
 
     /// Steps every slot with its action; finished episodes are reset.
     pub fn step(&mut self, actions: &[usize]) -> Result<Vec<PoolStep>> {
+        self.send_step(actions)?;
+        self.recv_step()
+    }
+
+    /// First half of [`EnvPool::step`]: sends every action and returns at
+    /// once, so the caller can work (e.g. a learner update) while the
+    /// engines run. Must be followed by [`EnvPool::recv_step`].
+    pub fn send_step(&mut self, actions: &[usize]) -> Result<()> {
         if actions.len() != self.envs.len() {
             return Err(Error::Config(format!("{} actions for {} games", actions.len(), self.envs.len())));
         }
         let n = self.envs.len();
-        let mut sent = vec![false; n];
-        let mut first_err = None;
+        self.sent = vec![false; n];
         for (i, &a) in actions.iter().enumerate() {
             match self.envs[i].send_step(a) {
-                Ok(()) => sent[i] = true,
+                Ok(()) => self.sent[i] = true,
                 Err(e) if e.is_crash() => {}
                 Err(e) => {
-                    first_err.get_or_insert(e);
+                    // Drain what was already sent so the protocol stays in step.
+                    for j in 0..i {
+                        if self.sent[j] {
+                            let _ = self.envs[j].recv_step();
+                        }
+                    }
+                    self.sent.clear();
+                    return Err(e);
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Second half of [`EnvPool::step`]: gathers the replies, resets
+    /// finished episodes and restarts crashed workers.
+    pub fn recv_step(&mut self) -> Result<Vec<PoolStep>> {
+        let n = self.envs.len();
+        if self.sent.len() != n {
+            return Err(Error::Config("recv_step without send_step".into()));
+        }
+        let sent = std::mem::take(&mut self.sent);
+        let mut first_err = None;
         let mut out: Vec<Option<PoolStep>> = (0..n).map(|_| None).collect();
         let mut to_reset = Vec::new();
         for i in 0..n {

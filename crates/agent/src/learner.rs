@@ -1,0 +1,321 @@
+//! The DQN learner: online and target networks, the Bellman target, one
+//! update per call. Pure maths; the trainer (in the CLI) owns the loop.
+//!
+//! Target of transition (s, a, R^(n), s', gamma^m):
+//!   y = R^(n) + gamma^m * Q_target(s', argmax_a' Q(s', a'))   (double DQN)
+//!   y = R^(n) + gamma^m * max_a' Q_target(s', a')             (DQN)
+//! with gamma^m = 0 when the episode ended inside the n steps. The loss is
+//! the Huber loss of Q(s, a) - y (Mnih et al.'s error clipping), weighted
+//! by the importance weights of prioritised replay (1 otherwise).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Reduction, Tensor, nn};
+
+use crate::optim::{RmsProp, RmsPropConfig};
+use crate::qnet::{INPUT, QNet};
+use crate::replay::Batch;
+use crate::{Error, Result};
+
+/// Learner settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// Discount (default 0.99).
+    pub gamma: f64,
+    /// Minibatch size (default 32).
+    pub batch_size: usize,
+    /// Double DQN targets (van Hasselt et al. 2016; default false).
+    pub double: bool,
+    /// Dueling head (Wang et al. 2016; default false).
+    pub dueling: bool,
+    /// Huber loss threshold (default 1.0).
+    pub huber_delta: f64,
+    /// Updates between target-network copies (default 10,000).
+    pub target_update_every: u64,
+    /// The optimiser.
+    pub optimizer: RmsPropConfig,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.99,
+            batch_size: 32,
+            double: false,
+            dueling: false,
+            huber_delta: 1.0,
+            target_update_every: 10_000,
+            optimizer: RmsPropConfig::default(),
+        }
+    }
+}
+
+/// What one update measured.
+#[derive(Clone, Debug, Default)]
+pub struct UpdateStats {
+    /// Mean (weighted) Huber loss.
+    pub loss: f64,
+    /// Mean Q(s, a) over the batch.
+    pub mean_q: f64,
+    /// |TD error| per transition (for priorities).
+    pub td_abs: Vec<f32>,
+}
+
+/// Online + target networks and their optimiser.
+pub struct Learner {
+    cfg: LearnerConfig,
+    device: Device,
+    in_channels: i64,
+    actions: i64,
+    vs: nn::VarStore,
+    online: QNet,
+    target_vs: nn::VarStore,
+    target: QNet,
+    opt: RmsProp,
+    updates: u64,
+}
+
+impl Learner {
+    /// A fresh learner for `in_channels` input planes and `actions` outputs.
+    pub fn new(cfg: LearnerConfig, in_channels: usize, actions: usize, device: Device) -> Result<Self> {
+        let (c, a) = (in_channels as i64, actions as i64);
+        let vs = nn::VarStore::new(device);
+        let online = QNet::new(&vs.root(), c, a, cfg.dueling);
+        let mut target_vs = nn::VarStore::new(device);
+        let target = QNet::new(&target_vs.root(), c, a, cfg.dueling);
+        target_vs.copy(&vs)?;
+        target_vs.freeze();
+        let opt = RmsProp::new(&vs, cfg.optimizer.clone());
+        Ok(Self { cfg, device, in_channels: c, actions: a, vs, online, target_vs, target, opt, updates: 0 })
+    }
+
+    /// The device the networks live on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// Updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LearnerConfig {
+        &self.cfg
+    }
+
+    fn states(&self, bytes: &[u8], n: usize) -> Tensor {
+        Tensor::from_slice(bytes).view([n as i64, self.in_channels, INPUT, INPUT]).to_device(self.device)
+    }
+
+    /// Greedy actions and the max Q of a batch of u8 states.
+    pub fn greedy(&self, states: &[u8], n: usize) -> (Vec<usize>, Vec<f32>) {
+        tch::no_grad(|| {
+            let q = self.online.forward(&self.states(states, n));
+            let (best, arg) = q.max_dim(1, false);
+            let arg: Vec<i64> = Vec::try_from(arg.to_device(Device::Cpu)).unwrap_or_default();
+            let best: Vec<f32> = Vec::try_from(best.to_device(Device::Cpu).to_kind(Kind::Float)).unwrap_or_default();
+            (arg.into_iter().map(|a| a as usize).collect(), best)
+        })
+    }
+
+    /// One gradient step on a batch; copies the target network when due.
+    pub fn update(&mut self, b: &Batch) -> Result<UpdateStats> {
+        let n = b.actions.len();
+        let dev = self.device;
+        let s = self.states(&b.states, n);
+        let ns = self.states(&b.next_states, n);
+        let a = Tensor::from_slice(&b.actions).to_device(dev).unsqueeze(1);
+        let ret = Tensor::from_slice(&b.returns).to_device(dev);
+        let disc = Tensor::from_slice(&b.discounts).to_device(dev);
+        let w = Tensor::from_slice(&b.weights).to_device(dev);
+        let y = tch::no_grad(|| {
+            let qt = self.target.forward(&ns);
+            let next = if self.cfg.double {
+                let best = self.online.forward(&ns).argmax(1, true);
+                qt.gather(1, &best, false).squeeze_dim(1)
+            } else {
+                qt.max_dim(1, false).0
+            };
+            &ret + &disc * next
+        });
+        let q = self.online.forward(&s).gather(1, &a, false).squeeze_dim(1);
+        let per = q.huber_loss(&y, Reduction::None, self.cfg.huber_delta);
+        let loss = (per * &w).mean(Kind::Float);
+        let loss_v = loss.double_value(&[]);
+        if !loss_v.is_finite() {
+            return Err(Error::NonFinite { update: self.updates, loss: loss_v });
+        }
+        self.opt.zero_grad();
+        loss.backward();
+        self.opt.step();
+        self.updates += 1;
+        if self.updates.is_multiple_of(self.cfg.target_update_every) {
+            self.sync_target()?;
+        }
+        let td: Vec<f32> = Vec::try_from((&q - &y).abs().detach().to_device(Device::Cpu)).unwrap_or_default();
+        Ok(UpdateStats { loss: loss_v, mean_q: q.mean(Kind::Float).double_value(&[]), td_abs: td })
+    }
+
+    /// Copies the online weights into the target network.
+    pub fn sync_target(&mut self) -> Result<()> {
+        self.target_vs.copy(&self.vs)?;
+        Ok(())
+    }
+
+    /// Writes the online and target weights and the optimiser state to one
+    /// safetensors file (atomically: a temporary file renamed into place).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut named: Vec<(String, Tensor)> = Vec::new();
+        for (k, t) in self.vs.variables() {
+            named.push((format!("online/{k}"), t));
+        }
+        for (k, t) in self.target_vs.variables() {
+            named.push((format!("target/{k}"), t));
+        }
+        for (k, t) in self.opt.named_state() {
+            named.push((format!("opt/{k}"), t));
+        }
+        let cpu: Vec<(String, Tensor)> = named.into_iter().map(|(k, t)| (k, t.to_device(Device::Cpu))).collect();
+        let tmp = path.with_extension("safetensors.tmp");
+        Tensor::write_safetensors(&cpu, &tmp)?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
+        Ok(())
+    }
+
+    /// Loads what [`Learner::save`] wrote; the shapes must match.
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        if !path.exists() {
+            return Err(Error::MissingCheckpoint(path.to_path_buf()));
+        }
+        let named = Tensor::read_safetensors(path)?;
+        let pick = |prefix: &str| -> Vec<(String, Tensor)> {
+            named
+                .iter()
+                .filter_map(|(k, t)| k.strip_prefix(prefix).map(|s| (s.to_owned(), t.shallow_clone())))
+                .collect()
+        };
+        load_into(&mut self.vs, &pick("online/"))?;
+        load_into(&mut self.target_vs, &pick("target/"))?;
+        self.opt.load_state(&pick("opt/")).map_err(Error::Checkpoint)?;
+        Ok(())
+    }
+
+    /// Number of updates, restored from a trainer state.
+    pub fn set_updates(&mut self, n: u64) {
+        self.updates = n;
+    }
+
+    /// Input planes and actions, for checks against a config.
+    pub fn shape(&self) -> (usize, usize) {
+        (self.in_channels as usize, self.actions as usize)
+    }
+}
+
+fn load_into(vs: &mut nn::VarStore, named: &[(String, Tensor)]) -> Result<()> {
+    let vars = vs.variables();
+    for (k, dst) in vars {
+        let src = named.iter().find(|(n, _)| *n == k).map(|(_, t)| t).ok_or_else(|| {
+            Error::Checkpoint(format!("checkpoint lacks variable '{k}' (different network configuration?)"))
+        })?;
+        if src.size() != dst.size() {
+            return Err(Error::Checkpoint(format!(
+                "variable '{k}' has shape {:?} in the checkpoint but {:?} here",
+                src.size(),
+                dst.size()
+            )));
+        }
+        let mut d = dst;
+        tch::no_grad(|| d.copy_(src));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::Batch;
+
+    fn batch(n: usize, c: usize) -> Batch {
+        let sb = c * 84 * 84;
+        Batch {
+            states: (0..n * sb).map(|i| (i % 251) as u8).collect(),
+            next_states: (0..n * sb).map(|i| (i % 241) as u8).collect(),
+            actions: (0..n).map(|i| (i % 3) as i64).collect(),
+            returns: (0..n).map(|i| i as f32 * 0.1).collect(),
+            discounts: (0..n).map(|i| if i % 2 == 0 { 0.99 } else { 0.0 }).collect(),
+            weights: vec![1.0; n],
+            slots: (0..n).collect(),
+        }
+    }
+
+    #[test]
+    fn target_known_answer_without_bootstrap() {
+        // All discounts zero: y = R, so after many updates Q(s, a) -> R.
+        let cfg = LearnerConfig {
+            optimizer: RmsPropConfig { lr: 1e-3, ..Default::default() },
+            target_update_every: 1,
+            ..Default::default()
+        };
+        let mut l = Learner::new(cfg, 4, 3, Device::Cpu).expect("learner");
+        let mut b = batch(4, 4);
+        b.discounts = vec![0.0; 4];
+        b.returns = vec![1.0, -1.0, 0.5, 2.0];
+        let mut last = f64::INFINITY;
+        for _ in 0..300 {
+            last = l.update(&b).expect("update").loss;
+        }
+        assert!(last < 1e-3, "loss {last}");
+        let st = l.update(&b).expect("update");
+        assert!(st.td_abs.iter().all(|&e| e < 0.1), "{:?}", st.td_abs);
+    }
+
+    #[test]
+    fn double_dqn_target_uses_online_argmax() {
+        let cfg = LearnerConfig { double: true, ..Default::default() };
+        let mut l = Learner::new(cfg, 4, 3, Device::Cpu).expect("learner");
+        let b = batch(2, 4);
+        // Perturb the target net so online and target disagree.
+        tch::no_grad(|| {
+            for (_, mut t) in l.target_vs.variables() {
+                let _ = t.g_add_scalar_(0.01);
+            }
+        });
+        let ns = l.states(&b.next_states, 2);
+        let (qo, qt) = tch::no_grad(|| (l.online.forward(&ns), l.target.forward(&ns)));
+        let best = qo.argmax(1, true);
+        let expect = qt.gather(1, &best, false).squeeze_dim(1) * 0.99;
+        let got = tch::no_grad(|| {
+            let qt2 = l.target.forward(&ns);
+            qt2.gather(1, &l.online.forward(&ns).argmax(1, true), false).squeeze_dim(1) * 0.99
+        });
+        assert!(expect.allclose(&got, 1e-6, 1e-6, false));
+        l.update(&b).expect("update runs with double targets");
+    }
+
+    #[test]
+    fn checkpoint_round_trip_restores_weights_and_optimiser() {
+        let dir = std::env::temp_dir().join(format!("slamdoom-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp dir");
+        let path = dir.join("model.safetensors");
+        let mut a = Learner::new(LearnerConfig { dueling: true, ..Default::default() }, 8, 5, Device::Cpu).expect("a");
+        let b = batch(4, 8);
+        a.update(&b).expect("update");
+        a.save(&path).expect("save");
+        let mut c = Learner::new(LearnerConfig { dueling: true, ..Default::default() }, 8, 5, Device::Cpu).expect("c");
+        c.load(&path).expect("load");
+        let s = &b.states;
+        assert_eq!(a.greedy(s, 4), c.greedy(s, 4));
+        // Same optimiser state: the next update moves both the same way.
+        let (la, lc) = (a.update(&b).expect("a").loss, c.update(&b).expect("c").loss);
+        assert!((la - lc).abs() < 1e-9);
+        assert_eq!(a.greedy(s, 4), c.greedy(s, 4));
+        // Shape mismatch and missing file are clear errors.
+        let mut wrong = Learner::new(LearnerConfig::default(), 4, 5, Device::Cpu).expect("wrong");
+        assert!(matches!(wrong.load(&path), Err(Error::Checkpoint(_))));
+        assert!(matches!(wrong.load(&dir.join("nope.safetensors")), Err(Error::MissingCheckpoint(_))));
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}

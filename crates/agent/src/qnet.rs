@@ -1,0 +1,83 @@
+//! The paper's Q-network (Mnih et al. 2015 "Nature" architecture), with an
+//! optional dueling head (Wang et al. 2016).
+//!
+//! conv 32 8x8/4 -> conv 64 4x4/2 -> conv 64 3x3/1 -> FC 512 -> |A|, ReLU
+//! after every hidden layer. Input: u8 `[B, C, 84, 84]`, scaled to [0, 1]
+//! inside the network; C = 4 (FPV stack), 8 (FPV + map stacks) or 4 (maps).
+
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+/// Side of the square input planes.
+pub const INPUT: i64 = 84;
+
+/// A Q-network whose variables live in a `VarStore` path.
+#[derive(Debug)]
+pub struct QNet {
+    c1: nn::Conv2D,
+    c2: nn::Conv2D,
+    c3: nn::Conv2D,
+    fc: nn::Linear,
+    out: nn::Linear,
+    value: Option<(nn::Linear, nn::Linear)>,
+}
+
+impl QNet {
+    /// Builds the network under `p` (stable names c1, c2, c3, fc, out and,
+    /// for dueling, v_fc, v_out: checkpoints refer to them).
+    pub fn new(p: &nn::Path, in_channels: i64, actions: i64, dueling: bool) -> Self {
+        let conv = |name: &str, i, o, k, s| nn::conv2d(p / name, i, o, k, nn::ConvConfig { stride: s, ..Default::default() });
+        let flat = 64 * 7 * 7;
+        Self {
+            c1: conv("c1", in_channels, 32, 8, 4),
+            c2: conv("c2", 32, 64, 4, 2),
+            c3: conv("c3", 64, 64, 3, 1),
+            fc: nn::linear(p / "fc", flat, 512, Default::default()),
+            out: nn::linear(p / "out", 512, actions, Default::default()),
+            value: dueling.then(|| {
+                (nn::linear(p / "v_fc", flat, 512, Default::default()), nn::linear(p / "v_out", 512, 1, Default::default()))
+            }),
+        }
+    }
+
+    /// Q-values `[B, |A|]` of a u8 (or float in [0, 255]) batch.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let x = x.to_kind(Kind::Float) / 255.0;
+        let h = self.c1.forward(&x).relu();
+        let h = self.c2.forward(&h).relu();
+        let h = self.c3.forward(&h).relu().flatten(1, -1);
+        let adv = self.out.forward(&self.fc.forward(&h).relu());
+        match &self.value {
+            None => adv,
+            Some((vfc, vout)) => {
+                let v = vout.forward(&vfc.forward(&h).relu());
+                // Q = V + A - mean(A): identifiable, as in Wang et al.
+                v + &adv - adv.mean_dim(-1, true, Kind::Float)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn shapes_and_parameter_counts() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let q = QNet::new(&vs.root(), 4, 13, false);
+        let x = Tensor::zeros([2, 4, INPUT, INPUT], (Kind::Uint8, Device::Cpu));
+        assert_eq!(q.forward(&x).size(), vec![2, 13]);
+        // The paper: first layer 4 -> 8 channels adds 8*8*4*32 = 8192 weights
+        // (77,824 -> 86,016 counted over the convolutions' weights and FC).
+        let conv1 = |c: i64| 8 * 8 * c * 32;
+        assert_eq!(conv1(8) - conv1(4), 86_016 - 77_824);
+        let vs8 = nn::VarStore::new(Device::Cpu);
+        let q8 = QNet::new(&vs8.root(), 8, 13, true);
+        let x8 = Tensor::zeros([3, 8, INPUT, INPUT], (Kind::Uint8, Device::Cpu));
+        assert_eq!(q8.forward(&x8).size(), vec![3, 13]);
+        let n = |vs: &nn::VarStore| vs.trainable_variables().iter().map(|t| t.numel()).sum::<usize>();
+        assert_eq!(n(&vs8) - n(&vs), 8 * 8 * 4 * 32 + 64 * 7 * 7 * 512 + 512 + 512 + 1);
+    }
+}
