@@ -26,7 +26,8 @@ impl QNet {
     /// Builds the network under `p` (stable names c1, c2, c3, fc, out and,
     /// for dueling, v_fc, v_out: checkpoints refer to them).
     pub fn new(p: &nn::Path, in_channels: i64, actions: i64, dueling: bool) -> Self {
-        let conv = |name: &str, i, o, k, s| nn::conv2d(p / name, i, o, k, nn::ConvConfig { stride: s, ..Default::default() });
+        let conv =
+            |name: &str, i, o, k, s| nn::conv2d(p / name, i, o, k, nn::ConvConfig { stride: s, ..Default::default() });
         let flat = 64 * 7 * 7;
         Self {
             c1: conv("c1", in_channels, 32, 8, 4),
@@ -35,7 +36,10 @@ impl QNet {
             fc: nn::linear(p / "fc", flat, 512, Default::default()),
             out: nn::linear(p / "out", 512, actions, Default::default()),
             value: dueling.then(|| {
-                (nn::linear(p / "v_fc", flat, 512, Default::default()), nn::linear(p / "v_out", 512, 1, Default::default()))
+                (
+                    nn::linear(p / "v_fc", flat, 512, Default::default()),
+                    nn::linear(p / "v_out", 512, 1, Default::default()),
+                )
             }),
         }
     }

@@ -85,6 +85,7 @@ pub struct Replay {
 impl Replay {
     /// A memory of `capacity` slots split over `streams` rings; each frame is
     /// `channels` planes of `frame_bytes / channels` bytes.
+    #[allow(clippy::too_many_arguments)] // each is one documented dimension
     pub fn new(
         capacity: usize,
         streams: usize,
@@ -95,7 +96,7 @@ impl Replay {
         gamma: f32,
         per: Option<PerConfig>,
     ) -> Self {
-        assert!(streams > 0 && channels > 0 && stack > 0 && n_step > 0 && frame_bytes % channels == 0);
+        assert!(streams > 0 && channels > 0 && stack > 0 && n_step > 0 && frame_bytes.is_multiple_of(channels));
         let per_stream = (capacity / streams).max(stack + n_step + 1);
         let cap = per_stream * streams;
         Self {
@@ -139,11 +140,6 @@ impl Replay {
 
     fn slot(&self, stream: usize, pos: usize) -> usize {
         stream * self.per_stream + pos
-    }
-
-    /// Physical position of the slot `back` steps before the newest one.
-    fn pos_back(&self, stream: usize, back: usize) -> usize {
-        (self.head[stream] + self.per_stream - 1 - back) % self.per_stream
     }
 
     /// Records one step of stream `stream`: the frame the action was taken
@@ -299,7 +295,7 @@ impl Replay {
 
     #[cfg(test)]
     fn newest(&self, stream: usize, back: usize) -> usize {
-        self.pos_back(stream, back)
+        (self.head[stream] + self.per_stream - 1 - back) % self.per_stream
     }
 }
 

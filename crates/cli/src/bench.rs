@@ -11,6 +11,38 @@ use slamdoom_doom::{Buffers, Env, EnvConfig, EnvPool, PythonEnv};
 /// What to benchmark.
 #[derive(Subcommand, Debug)]
 pub enum BenchCmd {
+    /// Environment steps/s of real training (acting, replay, one update per
+    /// 4 steps) after a short warm-up, on a config.
+    Train {
+        /// Experiment config.
+        #[arg(long)]
+        config: std::path::PathBuf,
+        /// Environment steps in all (warm-up included).
+        #[arg(long, default_value_t = 2500)]
+        steps: u64,
+        /// Steps of random play before learning starts.
+        #[arg(long, default_value_t = 1000)]
+        warmup: u64,
+        /// Print JSON (the only format).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Median ms of one DQN update (batch 32; Nature and dueling heads) and of
+    /// batch-1 inference, on synthetic u8 states.
+    Learner {
+        /// Timed iterations of each (after 5 warm-up ones).
+        #[arg(long, default_value_t = 50)]
+        iters: usize,
+        /// Torch intra-op threads (default: all cores).
+        #[arg(long)]
+        threads: Option<i32>,
+        /// Input planes (4 = FPV stack, as the reference measurement).
+        #[arg(long, default_value_t = 4)]
+        in_channels: usize,
+        /// Print JSON (the only format).
+        #[arg(long)]
+        json: bool,
+    },
     /// Engine steps/s: pure-Python ViZDoom loop vs Rust `Env` vs `EnvPool`.
     Env {
         /// Steps per measurement.
@@ -33,6 +65,8 @@ pub enum BenchCmd {
 
 pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
+        BenchCmd::Learner { iters, threads, in_channels, json: _ } => bench_learner(iters, threads, in_channels),
+        BenchCmd::Train { config, steps, warmup, json: _ } => bench_train(&config, steps, warmup),
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
     }
 }
@@ -145,4 +179,96 @@ fn round2(x: f64) -> f64 {
 }
 fn round3(x: f64) -> f64 {
     (x * 1000.0).round() / 1000.0
+}
+
+fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
+    use slamdoom_agent::learner::{Learner, LearnerConfig};
+    use slamdoom_agent::replay::Batch;
+    let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
+    let threads = threads.unwrap_or(cores);
+    tch::set_num_threads(threads);
+    let n = 32;
+    let sb = c * 84 * 84;
+    let mut rng = Rng::new(5);
+    let mut bytes = |len: usize| (0..len).map(|_| rng.below(256) as u8).collect::<Vec<u8>>();
+    let batch = Batch {
+        states: bytes(n * sb),
+        next_states: bytes(n * sb),
+        actions: (0..n).map(|i| (i % 13) as i64).collect(),
+        returns: vec![0.5; n],
+        discounts: vec![0.99; n],
+        weights: vec![1.0; n],
+        slots: (0..n).collect(),
+    };
+    let time_update = |dueling: bool| -> Result<f64> {
+        let mut l = Learner::new(LearnerConfig { dueling, ..Default::default() }, c, 13, tch::Device::Cpu)?;
+        let mut v = Vec::new();
+        for i in 0..iters + 5 {
+            let t0 = Instant::now();
+            l.update(&batch)?;
+            if i >= 5 {
+                v.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok(median(&mut v))
+    };
+    let nature = time_update(false)?;
+    let dueling = time_update(true)?;
+    let l = Learner::new(LearnerConfig::default(), c, 13, tch::Device::Cpu)?;
+    let one = &batch.states[..sb];
+    let mut v = Vec::new();
+    for i in 0..iters * 4 + 5 {
+        let t0 = Instant::now();
+        let _ = l.greedy(one, 1);
+        if i >= 5 {
+            v.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let j = serde_json::json!({
+        "device": "cpu",
+        "threads": threads,
+        "in_channels": c,
+        "batch": n,
+        "train_ms_nature": round3(nature),
+        "train_ms_dueling": round3(dueling),
+        "infer_ms": round3(median(&mut v)),
+        "reference_pytorch_ms": {"train_nature": 30.0, "train_dueling": 38.0, "infer": 0.9},
+        "ratio_nature_vs_pytorch": round3(nature / 30.0),
+    });
+    println!("{}", serde_json::to_string_pretty(&j)?);
+    Ok(())
+}
+
+/// Steps/s of a CleanRL-style PyTorch DQN loop doing the same work on
+/// deathmatch, measured on this machine (see the issue): the reference.
+const CLEANRL_SPS: f64 = 117.0;
+
+fn bench_train(config: &std::path::Path, steps: u64, warmup: u64) -> Result<()> {
+    let mut cfg = crate::config::Config::load(config)?;
+    cfg.train.total_steps = steps;
+    cfg.train.learning_starts = warmup;
+    cfg.train.eval_every = 0;
+    cfg.train.checkpoint_every = u64::MAX / 2;
+    cfg.replay.capacity = cfg.replay.capacity.min(50_000);
+    let dir = std::env::temp_dir().join(format!("slamdoom-bench-train-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    tch::set_num_threads(crate::train::torch_threads(&cfg));
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let sum = crate::train::train(&cfg, &dir, false, tch::Device::Cpu, &stop);
+    let _ = std::fs::remove_dir_all(&dir);
+    let sum = sum?;
+    let j = serde_json::json!({
+        "config": config,
+        "steps": steps,
+        "warmup": warmup,
+        "workers": cfg.train.workers,
+        "torch_threads": tch::get_num_threads(),
+        "in_channels": cfg.in_channels(),
+        "updates": sum.updates,
+        "train_sps": round2(sum.train_sps),
+        "reference_cleanrl_sps": CLEANRL_SPS,
+        "ratio_vs_cleanrl": round3(sum.train_sps / CLEANRL_SPS),
+    });
+    println!("{}", serde_json::to_string_pretty(&j)?);
+    Ok(())
 }

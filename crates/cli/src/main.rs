@@ -4,8 +4,17 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod config;
+mod encode;
+mod eval;
 mod gif_out;
 mod play;
+mod plot;
+mod train;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Deep-Q agents for ViZDoom with semantic maps (Bhatti et al. 2016, rebuilt).
 #[derive(Parser)]
@@ -19,6 +28,31 @@ struct Cli {
 enum Cmd {
     /// Play episodes with a scripted policy; print their stats, optionally record a GIF.
     Play(play::PlayArgs),
+    /// Train a DQN agent on an experiment config; checkpoints, logs, plots.
+    Train(train::TrainArgs),
+    /// Evaluate a trained run (or random play) over test games.
+    Eval(eval::EvalArgs),
+    /// Record one greedy episode of a trained run as a GIF (FPV | map).
+    Record {
+        /// Run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// Output GIF.
+        #[arg(long)]
+        out: PathBuf,
+        /// Episode seed.
+        #[arg(long, default_value_t = 1_000_000)]
+        seed: u64,
+    },
+    /// Overlay the learning curves of runs in one PNG.
+    Plot {
+        /// Run directories.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Output PNG.
+        #[arg(long, default_value = "learning_curves.png")]
+        out: PathBuf,
+    },
     /// Benchmarks that print JSON.
     Bench {
         #[command(subcommand)]
@@ -41,5 +75,28 @@ fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Play(a) => play::run(a),
         Cmd::Bench { what } => bench::run(what),
+        Cmd::Train(a) => {
+            // Ctrl-C: finish the step, checkpoint, exit (a second Ctrl-C kills).
+            let stop = Arc::new(AtomicBool::new(false));
+            let s = Arc::clone(&stop);
+            ctrlc::set_handler(move || {
+                if s.swap(true, Ordering::SeqCst) {
+                    std::process::exit(130);
+                }
+            })?;
+            train::run(a, stop)
+        }
+        Cmd::Eval(a) => eval::run(a),
+        Cmd::Record { run, out, seed } => {
+            let (cfg, l) = train::load_run(&run, tch::Device::cuda_if_available())?;
+            let rep = eval::evaluate(&cfg, Some(&l), 1, 0.05, seed, Some(&out))?;
+            eprintln!("recorded {} (reward {:.2}, {} steps)", out.display(), rep.reward.mean, rep.steps.mean);
+            Ok(())
+        }
+        Cmd::Plot { runs, out } => {
+            plot::plot_runs(&runs, &out)?;
+            eprintln!("wrote {}", out.display());
+            Ok(())
+        }
     }
 }

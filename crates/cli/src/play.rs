@@ -7,6 +7,7 @@ use clap::{Args, ValueEnum};
 use slamdoom_core::Observation;
 use slamdoom_doom::policy::{ExplorePolicy, Policy, RandomPolicy};
 use slamdoom_doom::{ActionSetKind, Buffers, Env, EnvConfig};
+use slamdoom_semmap::{EpisodeInfo, MapSource, MapSourceKind, NoiseTarget, RenderConfig, Renderer, new_source};
 
 use crate::gif_out::{Canvas, GifWriter, depth_colour, label_colour};
 
@@ -17,6 +18,34 @@ pub enum PolicyKind {
     Random,
     /// Walks and turns like a player, avoiding walls by depth.
     Explore,
+}
+
+/// Which semantic map to build while playing (see `slamdoom_semmap`).
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum MapArg {
+    /// Walls, agent and visible objects from ground truth.
+    Oracle,
+    /// Walls and agent only.
+    OracleLocalisation,
+    /// The oracle with one Gaussian offset per step on the agent and objects.
+    NoisyPlayerObjects,
+    /// The oracle with one Gaussian offset per step on the objects.
+    NoisyObjects,
+    /// The oracle with the wall vertices jittered once per episode.
+    NoisyWalls,
+}
+
+impl MapArg {
+    fn kind(self, sigma: f64) -> MapSourceKind {
+        let noisy = |target| MapSourceKind::Noisy { target, sigma };
+        match self {
+            MapArg::Oracle => MapSourceKind::Oracle,
+            MapArg::OracleLocalisation => MapSourceKind::OracleLocalisation,
+            MapArg::NoisyPlayerObjects => noisy(NoiseTarget::PlayerObjects),
+            MapArg::NoisyObjects => noisy(NoiseTarget::Objects),
+            MapArg::NoisyWalls => noisy(NoiseTarget::Walls),
+        }
+    }
 }
 
 /// Arguments of `slamdoom play`.
@@ -34,9 +63,19 @@ pub struct PlayArgs {
     /// Seed of the first episode (episode i uses seed + i).
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Write a GIF of the episodes: FPV | depth | labels.
+    /// Write a GIF of the episodes: FPV | depth | labels, or with --map
+    /// FPV | the agent's 84x84 map (scaled up) | the colour map.
     #[arg(long)]
     record: Option<PathBuf>,
+    /// Build a semantic map each step (and record it with --record).
+    #[arg(long, value_enum)]
+    map: Option<MapArg>,
+    /// Standard deviation of the noisy maps' noise, map units.
+    #[arg(long, default_value_t = 64.0)]
+    noise_sigma: f64,
+    /// Draw the maps egocentric (centred on the agent, facing up).
+    #[arg(long)]
+    egocentric: bool,
     /// Record every n-th step.
     #[arg(long, default_value_t = 2)]
     record_every: u32,
@@ -70,11 +109,58 @@ fn compose(obs: &Observation) -> Canvas {
     c
 }
 
+/// Panel side of the maps in a --map recording (the FPV panel is 320x240).
+const MAP_PANEL: usize = 240;
+
+/// A semantic map source and its two renderers, for play and recording.
+struct MapView {
+    source: Box<dyn MapSource>,
+    agent: Renderer,
+    people: Renderer,
+    gray: Vec<u8>,
+    rgb: Vec<u8>,
+}
+
+impl MapView {
+    fn new(kind: &MapSourceKind, egocentric: bool, seed: u64) -> Result<Self> {
+        let agent = Renderer::new(RenderConfig { egocentric, ..RenderConfig::agent() })?;
+        let people = Renderer::new(RenderConfig { size: MAP_PANEL, egocentric, ..RenderConfig::people() })?;
+        let (gray, rgb) = (vec![0; agent.size() * agent.size()], vec![0; MAP_PANEL * MAP_PANEL * 3]);
+        Ok(Self { source: new_source(kind, seed)?, agent, people, gray, rgb })
+    }
+
+    /// Starts an episode from its first observation (which carries the sectors).
+    fn reset(&mut self, obs: &Observation) -> Result<()> {
+        let info = EpisodeInfo::from_observation(obs).context("the map needs the sectors of the episode")?;
+        self.source.reset(&info).context("building the map of the level")?;
+        Ok(())
+    }
+
+    /// FPV | agent map (scaled up) | colour map, for the map just updated.
+    fn compose(&mut self, obs: &Observation) -> Canvas {
+        let map = self.source.map();
+        self.agent.render_gray_into(map, &mut self.gray);
+        self.people.render_rgb_into(map, &mut self.rgb);
+        let n = self.agent.size();
+        let mut c = Canvas::new(320 + 2 * MAP_PANEL, MAP_PANEL);
+        c.paste_rgb(&obs.rgb, obs.width, obs.height, 0, 0, 320, 240);
+        c.paste_map(&self.gray, n, n, 320, 0, MAP_PANEL, MAP_PANEL, |v| [v, v, v]);
+        c.paste_rgb(&self.rgb, MAP_PANEL, MAP_PANEL, 320 + MAP_PANEL, 0, MAP_PANEL, MAP_PANEL);
+        c
+    }
+}
+
 pub fn run(a: PlayArgs) -> Result<()> {
-    let need_depth = matches!(a.policy, PolicyKind::Explore) || a.record.is_some();
+    let with_map = a.map.is_some();
+    let need_depth = matches!(a.policy, PolicyKind::Explore) || (a.record.is_some() && !with_map);
     let cfg = EnvConfig {
         scenario: a.scenario.clone(),
-        buffers: Buffers { depth: need_depth, labels: a.record.is_some(), ..Buffers::default() },
+        buffers: Buffers {
+            depth: need_depth,
+            labels: a.record.is_some() || with_map,
+            sectors: with_map,
+            ..Buffers::default()
+        },
         god_mode: a.god,
         actions: if a.all_buttons { ActionSetKind::AllButtons } else { ActionSetKind::Paper },
         ..EnvConfig::default()
@@ -88,18 +174,32 @@ pub fn run(a: PlayArgs) -> Result<()> {
                 .context("the explore policy needs forward/turn actions (the paper's action set)")?,
         ),
     };
+    let mut view = match a.map {
+        Some(m) => Some(MapView::new(&m.kind(a.noise_sigma), a.egocentric, a.seed)?),
+        None => None,
+    };
+    let (gw, gh) = if with_map { (320 + 2 * MAP_PANEL, MAP_PANEL) } else { (PW * 3, PH) };
     let mut gif = match &a.record {
-        Some(p) => Some(GifWriter::create(p, PW * 3, PH, 4 * a.record_every as u16)?),
+        Some(p) => Some(GifWriter::create(p, gw, gh, 4 * a.record_every as u16)?),
         None => None,
     };
     let mut all = Vec::new();
     for ep in 0..a.episodes {
         let mut obs = env.reset(a.seed + ep as u64)?;
         policy.reset();
+        if let Some(v) = view.as_mut() {
+            v.reset(&obs)?;
+        }
         let mut t = 0u32;
         let stats = loop {
+            if let Some(v) = view.as_mut() {
+                v.source.update(&obs);
+            }
             if let Some(g) = gif.as_mut().filter(|_| t.is_multiple_of(a.record_every)) {
-                g.push(&compose(&obs))?;
+                match view.as_mut() {
+                    Some(v) => g.push(&v.compose(&obs))?,
+                    None => g.push(&compose(&obs))?,
+                }
             }
             let s = env.step(policy.act(&obs))?;
             t += 1;

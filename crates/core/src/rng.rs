@@ -29,7 +29,6 @@ impl Rng {
     }
 }
 
-
 impl Rng {
     /// The generator's whole state (for checkpoints).
     pub fn state(&self) -> u64 {

@@ -1,0 +1,189 @@
+//! Experiment configuration: one TOML file per row of the paper's table.
+//!
+//! Every field has a default; unknown keys are errors (a typo must not
+//! silently train the wrong experiment). The resolved config is saved in
+//! each run directory.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use slamdoom_agent::learner::LearnerConfig;
+use slamdoom_agent::replay::PerConfig;
+use slamdoom_doom::{Buffers, EnvConfig};
+use slamdoom_semmap::{MapSourceKind, RenderConfig};
+
+/// A whole experiment.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Experiment name (default "experiment"); runs go to runs/<name>-s<seed>.
+    pub name: String,
+    /// Root seed: environments, exploration, replay and weights derive from it.
+    pub seed: u64,
+    /// The game (scenario, resolution, frame skip, actions, reward).
+    pub env: EnvConfig,
+    /// What the network sees.
+    pub input: InputConfig,
+    /// The learner (network head, targets, optimiser).
+    pub learner: LearnerConfig,
+    /// Replay memory.
+    pub replay: ReplayConfig,
+    /// The training loop.
+    pub train: TrainConfig,
+}
+
+/// The network's input.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InputConfig {
+    /// Stack the 84x84 grey first-person view (default true; false is the
+    /// paper's "OSM (no FPV)").
+    pub fpv: bool,
+    /// Semantic map source (default none: the DQN baseline). E.g.
+    /// `[input.map] kind = "oracle"`.
+    pub map: Option<MapSourceKind>,
+    /// How the map is drawn for the network (84x84, fixed or egocentric).
+    pub render: RenderConfig,
+    /// Frames per stack (default 4).
+    pub stack: usize,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        Self { fpv: true, map: None, render: RenderConfig::agent(), stack: 4 }
+    }
+}
+
+impl InputConfig {
+    /// Planes stored per step (FPV and/or map).
+    pub fn channels(&self) -> usize {
+        usize::from(self.fpv) + usize::from(self.map.is_some())
+    }
+}
+
+/// Replay memory settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// Transitions kept (default 500,000: 7.1 GB with FPV + map planes,
+    /// 3.5 GB FPV only, at 84x84; fits this 24 GiB machine with room for
+    /// the engines).
+    pub capacity: usize,
+    /// n of n-step returns (default 1: plain DQN).
+    pub n_step: usize,
+    /// Proportional prioritised replay (default off).
+    pub prioritized: Option<PerConfig>,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self { capacity: 500_000, n_step: 1, prioritized: None }
+    }
+}
+
+/// The training loop.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Environment steps in all (default 10,000,000).
+    pub total_steps: u64,
+    /// Steps of random play before learning (default 50,000).
+    pub learning_starts: u64,
+    /// Environment steps per update (default 4).
+    pub train_every: u64,
+    /// Exploration at the start (default 1.0).
+    pub eps_start: f64,
+    /// Exploration after the decay (default 0.1).
+    pub eps_end: f64,
+    /// Steps over which exploration decays linearly (default 1,000,000).
+    pub eps_decay_steps: u64,
+    /// Parallel games (default 2, the best on 2 cores).
+    pub workers: usize,
+    /// Steps between evaluations (default 100,000; 0 = never during training).
+    pub eval_every: u64,
+    /// Episodes per periodic evaluation (default 10).
+    pub eval_episodes: u32,
+    /// Exploration during evaluation (default 0.05).
+    pub eval_eps: f64,
+    /// Steps between checkpoints (default 50,000).
+    pub checkpoint_every: u64,
+    /// Torch intra-op threads (default 0: one per core left by the engines).
+    pub threads: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 10_000_000,
+            learning_starts: 50_000,
+            train_every: 4,
+            eps_start: 1.0,
+            eps_end: 0.1,
+            eps_decay_steps: 1_000_000,
+            workers: 2,
+            eval_every: 100_000,
+            eval_episodes: 10,
+            eval_eps: 0.05,
+            checkpoint_every: 50_000,
+            threads: 0,
+        }
+    }
+}
+
+impl Config {
+    /// Reads and validates a TOML file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        let cfg: Config = toml::from_str(&text).with_context(|| format!("in config {}", path.display()))?;
+        cfg.validate().with_context(|| format!("in config {}", path.display()))?;
+        Ok(cfg)
+    }
+
+    /// Checks what serde cannot.
+    pub fn validate(&self) -> Result<()> {
+        if self.input.channels() == 0 {
+            bail!("input needs the FPV, a map, or both");
+        }
+        if self.input.stack == 0 {
+            bail!("input.stack must be at least 1");
+        }
+        if self.train.workers == 0 || self.train.train_every == 0 {
+            bail!("train.workers and train.train_every must be at least 1");
+        }
+        if self.replay.n_step == 0 || self.replay.capacity < 1000 {
+            bail!("replay.n_step must be >= 1 and replay.capacity >= 1000");
+        }
+        self.env.validate()?;
+        self.input.render.validate()?;
+        Ok(())
+    }
+
+    /// The environment configuration with exactly the buffers the input needs.
+    pub fn env_config(&self) -> EnvConfig {
+        let map = self.input.map.is_some();
+        EnvConfig { buffers: Buffers { labels: map, sectors: map, ..Buffers::default() }, ..self.env.clone() }
+    }
+
+    /// Input planes of the network.
+    pub fn in_channels(&self) -> usize {
+        self.input.channels() * self.input.stack
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_are_rejected_and_defaults_fill_the_rest() {
+        let err = toml::from_str::<Config>("name = 'x'\n[train]\ntotal_stepz = 5\n").expect_err("typo");
+        assert!(err.to_string().contains("total_stepz"), "{err}");
+        let c: Config = toml::from_str("name = 'osm'\n[input.map]\nkind = 'oracle'\n").expect("parses");
+        assert_eq!(c.in_channels(), 8);
+        assert!(c.env_config().buffers.labels && c.env_config().buffers.sectors);
+        assert!(!Config::default().env_config().buffers.labels);
+        let no_input: Config = toml::from_str("[input]\nfpv = false\n").expect("parses");
+        assert!(no_input.validate().is_err());
+    }
+}

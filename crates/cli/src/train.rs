@@ -1,0 +1,409 @@
+//! `slamdoom train`: the DQN training loop, top to bottom (CleanRL style).
+//!
+//! act (epsilon-greedy over K games) -> step the pool (the learner update
+//! runs while the engines step) -> store -> log -> evaluate -> checkpoint.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use slamdoom_agent::learner::Learner;
+use slamdoom_agent::replay::Replay;
+use slamdoom_agent::schedule::linear;
+use slamdoom_core::rng::Rng;
+use slamdoom_doom::EnvPool;
+
+use crate::config::Config;
+use crate::encode::{Encoder, FrameStack};
+use crate::eval::evaluate;
+
+/// Arguments of `slamdoom train`.
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Experiment config (TOML).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Run directory (default runs/<name>-s<seed>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Override the config's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override train.total_steps.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Continue the run in --out from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// auto (CUDA when present), cpu or cuda.
+    #[arg(long, default_value = "auto")]
+    pub device: String,
+}
+
+/// What a checkpoint records besides the weights.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct TrainerState {
+    /// Environment steps done.
+    pub step: u64,
+    /// Learner updates done.
+    pub updates: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Exploration at the checkpoint.
+    pub epsilon: f64,
+    /// The trainer's RNG.
+    pub rng: u64,
+    /// Evaluations so far (step, mean reward).
+    pub evals: Vec<(u64, f64)>,
+}
+
+/// Parses `--device`.
+pub fn device(s: &str) -> Result<tch::Device> {
+    Ok(match s {
+        "auto" => tch::Device::cuda_if_available(),
+        "cpu" => tch::Device::Cpu,
+        "cuda" => {
+            if !tch::Cuda::is_available() {
+                bail!("--device cuda: no CUDA device is available");
+            }
+            tch::Device::Cuda(0)
+        }
+        other => bail!("unknown device '{other}' (auto, cpu or cuda)"),
+    })
+}
+
+/// Default intra-op threads: every core (the engines mostly wait while the
+/// learner computes, and the update is what limits steps/s).
+pub fn torch_threads(cfg: &Config) -> i32 {
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    if cfg.train.threads > 0 { cfg.train.threads as i32 } else { cores as i32 }
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn save_checkpoint(dir: &Path, learner: &Learner, st: &TrainerState) -> Result<()> {
+    learner.save(&dir.join("model.safetensors"))?;
+    write_atomic(&dir.join("state.json"), serde_json::to_string_pretty(st)?.as_bytes())
+}
+
+/// Runs `slamdoom train`.
+pub fn run(a: TrainArgs, stop: Arc<AtomicBool>) -> Result<()> {
+    let mut cfg = Config::load(&a.config)?;
+    if let Some(s) = a.seed {
+        cfg.seed = s;
+    }
+    if let Some(n) = a.steps {
+        cfg.train.total_steps = n;
+    }
+    let run_dir = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-s{}", cfg.name, cfg.seed)));
+    if a.resume {
+        let saved = Config::load(&run_dir.join("config.toml")).context("--resume needs the run's config.toml")?;
+        let total = cfg.train.total_steps;
+        cfg = saved;
+        cfg.train.total_steps = total;
+    } else if run_dir.join("state.json").exists() {
+        bail!("{} already holds a run: pass --resume to continue it, or choose another --out", run_dir.display());
+    }
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&cfg)?.as_bytes())?;
+    let dev = device(&a.device)?;
+    tch::set_num_threads(torch_threads(&cfg));
+    tch::manual_seed(cfg.seed as i64);
+    let sum = train(&cfg, &run_dir, a.resume, dev, &stop)?;
+    if sum.steps >= cfg.train.total_steps {
+        let (_, trained) = load_run(&run_dir, dev)?;
+        let (n, eps) = (cfg.train.eval_episodes, cfg.train.eval_eps);
+        let rep = evaluate(&cfg, Some(&trained), n, eps, 1_000_000, Some(&run_dir.join("episode.gif")))?;
+        std::fs::write(run_dir.join("eval.json"), serde_json::to_string_pretty(&rep)?)?;
+        eprintln!(
+            "final eval ({} episodes): reward {:.3} ± {:.3}, kills {:.2}, steps lived {:.1}; wrote eval.json, episode.gif",
+            rep.episodes, rep.reward.mean, rep.reward.std, rep.kills.mean, rep.steps.mean
+        );
+    }
+    Ok(())
+}
+
+/// The loop itself.
+pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &AtomicBool) -> Result<TrainSummary> {
+    let t = &cfg.train;
+    let k = t.workers;
+    let mut pool = EnvPool::new(cfg.env_config(), k, cfg.seed).context("starting the engines")?;
+    let n_actions = pool.num_actions();
+    let channels = cfg.input.channels();
+    let mut learner = Learner::new(cfg.learner.clone(), cfg.in_channels(), n_actions, dev)?;
+    let mut st = TrainerState { rng: Rng::new(cfg.seed ^ 0x7261_6e64).state(), ..TrainerState::default() };
+    if resume {
+        let s = std::fs::read_to_string(dir.join("state.json")).context("reading state.json")?;
+        st = serde_json::from_str(&s).context("parsing state.json")?;
+        learner.load(&dir.join("model.safetensors"))?;
+        learner.set_updates(st.updates);
+        tracing::info!(step = st.step, updates = st.updates, "resumed");
+    }
+    let mut rng = Rng::from_state(st.rng);
+    let mut replay = Replay::new(
+        cfg.replay.capacity,
+        k,
+        channels * crate::encode::PLANE,
+        channels,
+        cfg.input.stack,
+        cfg.replay.n_step,
+        cfg.learner.gamma as f32,
+        cfg.replay.prioritized.clone(),
+    );
+    // After a resume the replay is empty: refill before updating again.
+    let learn_from = if resume { st.step + t.learning_starts.min(20_000) } else { t.learning_starts };
+
+    let mut encoders: Vec<Encoder> =
+        (0..k).map(|i| Encoder::new(&cfg.input, cfg.seed.wrapping_add(i as u64 * 7919))).collect::<Result<_>>()?;
+    let fb = encoders[0].frame_bytes();
+    let mut frames = vec![vec![0u8; fb]; k];
+    let mut stacks: Vec<FrameStack> = (0..k).map(|_| FrameStack::new(cfg.input.stack, channels)).collect();
+    let mut first = vec![true; k];
+    for (i, obs) in pool.reset_all()?.iter().enumerate() {
+        encoders[i].reset(obs)?;
+        encoders[i].encode(obs, &mut frames[i]);
+        stacks[i].reset(&frames[i]);
+    }
+
+    let mut ep_csv =
+        open_csv(&dir.join("episodes.csv"), "step,episode,slot,reward,kills,steps,final_health,died", resume)?;
+    let mut tr_csv =
+        open_csv(&dir.join("train.csv"), "step,updates,sps,loss,mean_q,epsilon,recent_reward,env_s,learn_s", resume)?;
+    let pb = ProgressBar::new(t.total_steps).with_position(st.step);
+    pb.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let sb = cfg.in_channels() * crate::encode::PLANE;
+    let mut states = vec![0u8; k * sb];
+    let mut actions = vec![0usize; k];
+    let mut recent: std::collections::VecDeque<f64> = Default::default();
+    let mut acc = Acc::default();
+    let mut owed_updates = 0u64;
+    let mut learn_t0: Option<(Instant, u64)> = None;
+    // Overlap the update with the engines' step only when torch runs one
+    // thread: with several, its OpenMP threads and the engine processes
+    // oversubscribe the cores and every parallel region waits a time slice
+    // (measured: ~200 ms per update instead of 30 on 2 cores).
+    let overlap = tch::get_num_threads() == 1;
+    let mut last_log = (Instant::now(), st.step);
+    let mut next_eval = st.step.checked_div(t.eval_every).map_or(u64::MAX, |k| (k + 1) * t.eval_every);
+    let mut next_ckpt = (st.step / t.checkpoint_every.max(1) + 1) * t.checkpoint_every.max(1);
+
+    while st.step < t.total_steps {
+        if stop.load(Ordering::Relaxed) {
+            pb.suspend(|| eprintln!("interrupted: checkpointing at step {}", st.step));
+            break;
+        }
+        // ---- act: epsilon-greedy, one batched forward for all games ----
+        st.epsilon = linear(t.eps_start, t.eps_end, t.eps_decay_steps, st.step);
+        for (i, s) in stacks.iter().enumerate() {
+            s.write(&mut states[i * sb..(i + 1) * sb]);
+        }
+        let (greedy, _) = learner.greedy(&states, k);
+        for i in 0..k {
+            actions[i] = if rng.unit() < st.epsilon { rng.below(n_actions) } else { greedy[i] };
+        }
+        // ---- step the engines; learn while they run ----
+        let t_env = Instant::now();
+        pool.send_step(&actions)?;
+        if overlap {
+            learn(&mut owed_updates, &mut learner, &mut replay, &mut rng, &mut acc, st.step, t.train_every, dir)?;
+        }
+        let results = pool.recv_step()?;
+        acc.env_s += t_env.elapsed().as_secs_f64();
+        let t_learn = Instant::now();
+        if !overlap {
+            learn(&mut owed_updates, &mut learner, &mut replay, &mut rng, &mut acc, st.step, t.train_every, dir)?;
+        }
+        acc.learn_s += t_learn.elapsed().as_secs_f64();
+        // ---- store: the transition of each game (crucial: the frame the
+        // action was taken at, not the next one) ----
+        for (i, r) in results.into_iter().enumerate() {
+            if r.crashed {
+                tracing::warn!(slot = i, "engine crashed: its episode is cut short");
+                replay.push(i, &frames[i], actions[i], 0.0, true, first[i]);
+            } else {
+                replay.push(i, &frames[i], actions[i], r.step.reward as f32, r.step.done, first[i]);
+            }
+            if let Some(s) = &r.step.stats {
+                st.episodes += 1;
+                writeln!(
+                    ep_csv,
+                    "{},{},{},{:.4},{},{},{},{}",
+                    st.step,
+                    st.episodes,
+                    i,
+                    s.reward,
+                    s.kills,
+                    s.steps,
+                    s.final_health,
+                    u8::from(s.died)
+                )?;
+                recent.push_back(s.reward);
+                if recent.len() > 20 {
+                    recent.pop_front();
+                }
+            }
+            match r.next_obs {
+                Some(obs) => {
+                    encoders[i].reset(&obs)?;
+                    encoders[i].encode(&obs, &mut frames[i]);
+                    stacks[i].reset(&frames[i]);
+                    first[i] = true;
+                }
+                None => {
+                    encoders[i].encode(&r.step.obs, &mut frames[i]);
+                    stacks[i].push(&frames[i]);
+                    first[i] = false;
+                }
+            }
+        }
+        st.step += k as u64;
+        if st.step >= learn_from && replay.can_sample() {
+            owed_updates += k as u64;
+            if learn_t0.is_none() {
+                learn_t0 = Some((Instant::now(), st.step));
+            }
+        }
+        pb.set_position(st.step);
+        // ---- log ----
+        if st.step - last_log.1 >= 1000 || st.step >= t.total_steps {
+            let sps = (st.step - last_log.1) as f64 / last_log.0.elapsed().as_secs_f64();
+            let rr = if recent.is_empty() { f64::NAN } else { recent.iter().sum::<f64>() / recent.len() as f64 };
+            let (l, q) = if acc.n > 0 { (acc.loss / acc.n as f64, acc.q / acc.n as f64) } else { (f64::NAN, f64::NAN) };
+            writeln!(
+                tr_csv,
+                "{},{},{:.1},{:.5},{:.4},{:.4},{:.3},{:.2},{:.2}",
+                st.step,
+                learner.updates(),
+                sps,
+                l,
+                q,
+                st.epsilon,
+                rr,
+                acc.env_s,
+                acc.learn_s
+            )?;
+            tr_csv.flush()?;
+            ep_csv.flush()?;
+            pb.set_message(format!("eps {:.2} loss {l:.4} Q {q:.3} R20 {rr:.2} upd {}", st.epsilon, learner.updates()));
+            acc = Acc::default();
+            last_log = (Instant::now(), st.step);
+        }
+        // ---- evaluate, checkpoint ----
+        if st.step >= next_eval {
+            next_eval += t.eval_every;
+            let rep =
+                pb.suspend(|| evaluate(cfg, Some(&learner), t.eval_episodes, t.eval_eps, cfg.seed + st.step, None))?;
+            pb.println(format!(
+                "eval @ {}: reward {:.2} ± {:.2}, kills {:.2}, steps {:.0}",
+                st.step, rep.reward.mean, rep.reward.std, rep.kills.mean, rep.steps.mean
+            ));
+            st.evals.push((st.step, rep.reward.mean));
+        }
+        if st.step >= next_ckpt {
+            next_ckpt += t.checkpoint_every;
+            st.updates = learner.updates();
+            st.rng = rng.state();
+            save_checkpoint(dir, &learner, &st)?;
+        }
+    }
+    st.updates = learner.updates();
+    st.rng = rng.state();
+    save_checkpoint(dir, &learner, &st)?;
+    pb.finish_and_clear();
+    drop(pool);
+    crate::plot::learning_curve(dir).context("plotting the learning curve")?;
+    eprintln!("run {} at step {} ({} updates, {} episodes)", dir.display(), st.step, st.updates, st.episodes);
+    let train_sps = learn_t0.map(|(t0, s0)| (st.step - s0) as f64 / t0.elapsed().as_secs_f64()).unwrap_or(f64::NAN);
+    Ok(TrainSummary { steps: st.step, updates: st.updates, episodes: st.episodes, train_sps })
+}
+
+/// What a finished (or interrupted) training run reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainSummary {
+    /// Environment steps done.
+    pub steps: u64,
+    /// Updates done.
+    pub updates: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Environment steps per second from the first update to the end.
+    pub train_sps: f64,
+}
+
+#[derive(Default)]
+struct Acc {
+    loss: f64,
+    q: f64,
+    n: u32,
+    /// Seconds in pool steps (and overlapped updates), in sequential updates.
+    env_s: f64,
+    learn_s: f64,
+}
+
+/// Does the updates owed (one per `train_every` environment steps).
+#[allow(clippy::too_many_arguments)] // the loop's state, passed explicitly
+fn learn(
+    owed: &mut u64,
+    learner: &mut Learner,
+    replay: &mut Replay,
+    rng: &mut Rng,
+    acc: &mut Acc,
+    step: u64,
+    every: u64,
+    dir: &Path,
+) -> Result<()> {
+    while *owed >= every && replay.can_sample() {
+        *owed -= every;
+        let batch = replay.sample(learner.config().batch_size, rng, step);
+        let u = learner
+            .update(&batch)
+            .map_err(|e| anyhow::anyhow!("{e}; the last good checkpoint is in {}", dir.display()))?;
+        replay.update_priorities(&batch.slots, &u.td_abs);
+        acc.loss += u.loss;
+        acc.q += u.mean_q;
+        acc.n += 1;
+    }
+    Ok(())
+}
+
+fn open_csv(path: &Path, header: &str, append: bool) -> Result<std::io::BufWriter<std::fs::File>> {
+    let exists = path.exists();
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(append)
+        .write(true)
+        .truncate(!append)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    if !(append && exists) {
+        writeln!(w, "{header}")?;
+    }
+    Ok(w)
+}
+
+/// Loads a trained learner from a run directory.
+pub fn load_run(dir: &Path, dev: tch::Device) -> Result<(Config, Learner)> {
+    let cfg = Config::load(&dir.join("config.toml"))
+        .with_context(|| format!("{} is not a run directory (no config.toml)", dir.display()))?;
+    let env = slamdoom_doom::Env::new(cfg.env_config())?;
+    let n = env.num_actions();
+    drop(env);
+    let mut l = Learner::new(cfg.learner.clone(), cfg.in_channels(), n, dev)?;
+    l.load(&dir.join("model.safetensors"))?;
+    Ok((cfg, l))
+}

@@ -1,0 +1,144 @@
+//! The `slamdoom` binary against the real engine.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_slamdoom"))
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("slamdoom-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("tmp dir");
+    d
+}
+
+/// (pid, ppid, pgrp) of every live process.
+fn procs() -> Vec<(u32, u32, u32)> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else { continue };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
+        let Some((_, rest)) = stat.rsplit_once(')') else { continue };
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        if f.len() > 2 && f[0] != "Z" {
+            if let (Ok(pp), Ok(pg)) = (f[1].parse(), f[2].parse()) {
+                v.push((pid, pp, pg));
+            }
+        }
+    }
+    v
+}
+
+#[test]
+fn play_records_a_gif_and_prints_stats() {
+    let d = tmp("play");
+    let gif = d.join("ep.gif");
+    let out = bin()
+        .args(["play", "--policy", "random", "--episodes", "1", "--max-steps", "30", "--record"])
+        .arg(&gif)
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("episode 0: reward"));
+    let bytes = std::fs::read(&gif).expect("gif written");
+    assert!(bytes.starts_with(b"GIF89a") && bytes.len() > 10_000, "{} bytes", bytes.len());
+    let _ = std::fs::remove_dir_all(d);
+}
+
+#[test]
+fn a_wrong_config_key_is_a_clear_error() {
+    let d = tmp("cfg");
+    let cfg = d.join("bad.toml");
+    std::fs::write(&cfg, "name = 'x'\n[train]\ntotal_stepz = 10\n").expect("write");
+    let out = bin().args(["train", "--config"]).arg(&cfg).arg("--out").arg(d.join("run")).output().expect("runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("total_stepz"), "{err}");
+    assert!(!d.join("run").join("state.json").exists(), "nothing written for a bad config");
+    let out = bin().args(["eval", "--run"]).arg(d.join("missing")).output().expect("runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a run directory"));
+    let _ = std::fs::remove_dir_all(d);
+}
+
+#[test]
+fn killing_the_parent_with_sigkill_leaves_no_engine_behind() {
+    let mut child = bin()
+        .args(["play", "--policy", "random", "--episodes", "1000", "--god"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let parent = child.id();
+    // Wait for its worker (a direct child) and the engine (the worker's child).
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let group = loop {
+        let ps = procs();
+        if let Some(&(w, _, pg)) = ps.iter().find(|p| p.1 == parent) {
+            if ps.iter().any(|p| p.1 == w) {
+                break pg;
+            }
+        }
+        assert!(Instant::now() < deadline, "no worker and engine appeared");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    unsafe { libc::kill(parent as i32, libc::SIGKILL) };
+    let _ = child.wait();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let left: Vec<_> = procs().into_iter().filter(|p| p.2 == group).collect();
+        if left.is_empty() {
+            break;
+        }
+        assert!(Instant::now() < deadline, "engine processes survived their owner: {left:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn train_checkpoints_resumes_and_evaluates() {
+    let d = tmp("train");
+    let cfg = d.join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "name = 'tiny'\n[env]\nscenario = 'basic'\nactions = 'all-buttons'\nreward = 'engine'\n\
+         [replay]\ncapacity = 2000\n[train]\ntotal_steps = 400\nlearning_starts = 200\neval_every = 0\n\
+         eval_episodes = 2\ncheckpoint_every = 200\nworkers = 2\n[learner]\ntarget_update_every = 50\n",
+    )
+    .expect("write");
+    let run = d.join("run");
+    let out = bin().args(["train", "--config"]).arg(&cfg).arg("--out").arg(&run).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["model.safetensors", "state.json", "config.toml", "train.csv", "episodes.csv", "eval.json", "episode.gif"]
+    {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).expect("state")).expect("json");
+    assert_eq!(state["step"], 400);
+    assert!(state["updates"].as_u64().expect("updates") > 0);
+    // A second run into the same directory without --resume is refused.
+    let out = bin().args(["train", "--config"]).arg(&cfg).arg("--out").arg(&run).output().expect("runs");
+    assert!(!out.status.success());
+    // --resume continues to a larger budget from the checkpoint.
+    let out = bin()
+        .args(["train", "--resume", "--steps", "600", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).expect("state")).expect("json");
+    assert_eq!(state["step"], 600);
+    let out = bin().args(["eval", "--episodes", "2", "--json", "--run"]).arg(&run).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("eval json");
+    assert_eq!(rep["episodes"], 2);
+    assert_eq!(rep["per_episode"].as_array().map(Vec::len), Some(2));
+    let _ = std::fs::remove_dir_all(d);
+}
