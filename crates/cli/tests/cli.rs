@@ -22,10 +22,11 @@ fn procs() -> Vec<(u32, u32, u32)> {
         let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { continue };
         let Some((_, rest)) = stat.rsplit_once(')') else { continue };
         let f: Vec<&str> = rest.split_whitespace().collect();
-        if f.len() > 2 && f[0] != "Z" {
-            if let (Ok(pp), Ok(pg)) = (f[1].parse(), f[2].parse()) {
-                v.push((pid, pp, pg));
-            }
+        if f.len() > 2
+            && f[0] != "Z"
+            && let (Ok(pp), Ok(pg)) = (f[1].parse(), f[2].parse())
+        {
+            v.push((pid, pp, pg));
         }
     }
     v
@@ -76,10 +77,10 @@ fn killing_the_parent_with_sigkill_leaves_no_engine_behind() {
     let deadline = Instant::now() + Duration::from_secs(30);
     let group = loop {
         let ps = procs();
-        if let Some(&(w, _, pg)) = ps.iter().find(|p| p.1 == parent) {
-            if ps.iter().any(|p| p.1 == w) {
-                break pg;
-            }
+        if let Some(&(w, _, pg)) = ps.iter().find(|p| p.1 == parent)
+            && ps.iter().any(|p| p.1 == w)
+        {
+            break pg;
         }
         assert!(Instant::now() < deadline, "no worker and engine appeared");
         std::thread::sleep(Duration::from_millis(100));
