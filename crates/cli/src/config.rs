@@ -108,8 +108,12 @@ pub struct TrainConfig {
     pub eval_eps: f64,
     /// Steps between checkpoints (default 50,000).
     pub checkpoint_every: u64,
-    /// Torch intra-op threads (default 0: one per core left by the engines).
+    /// Torch intra-op threads (default 0: every core).
     pub threads: usize,
+    /// Rewards are multiplied by this before they are stored (default 1.0;
+    /// e.g. 0.01 for `basic`, whose rewards are in the hundreds). Logged and
+    /// evaluated rewards are never scaled.
+    pub reward_scale: f64,
 }
 
 impl Default for TrainConfig {
@@ -127,6 +131,7 @@ impl Default for TrainConfig {
             eval_eps: 0.05,
             checkpoint_every: 50_000,
             threads: 0,
+            reward_scale: 1.0,
         }
     }
 }
@@ -185,5 +190,25 @@ mod tests {
         assert!(!Config::default().env_config().buffers.labels);
         let no_input: Config = toml::from_str("[input]\nfpv = false\n").expect("parses");
         assert!(no_input.validate().is_err());
+    }
+}
+
+#[cfg(test)]
+mod shipped_configs {
+    use super::*;
+
+    /// Every TOML in configs/ parses and validates.
+    #[test]
+    fn all_configs_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut n = 0;
+        for e in std::fs::read_dir(&dir).expect("configs/") {
+            let p = e.expect("entry").path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                Config::load(&p).unwrap_or_else(|err| panic!("{}: {err:#}", p.display()));
+                n += 1;
+            }
+        }
+        assert!(n >= 11, "only {n} configs");
     }
 }

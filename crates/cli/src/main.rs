@@ -10,6 +10,7 @@ mod eval;
 mod gif_out;
 mod play;
 mod plot;
+mod tboard;
 mod train;
 
 use std::path::PathBuf;

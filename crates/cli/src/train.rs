@@ -180,6 +180,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         open_csv(&dir.join("episodes.csv"), "step,episode,slot,reward,kills,steps,final_health,died", resume)?;
     let mut tr_csv =
         open_csv(&dir.join("train.csv"), "step,updates,sps,loss,mean_q,epsilon,recent_reward,env_s,learn_s", resume)?;
+    let mut tb = crate::tboard::EventWriter::create(dir)?;
     let pb = ProgressBar::new(t.total_steps).with_position(st.step);
     pb.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} {msg}")
@@ -235,7 +236,8 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
                 tracing::warn!(slot = i, "engine crashed: its episode is cut short");
                 replay.push(i, &frames[i], actions[i], 0.0, true, first[i]);
             } else {
-                replay.push(i, &frames[i], actions[i], r.step.reward as f32, r.step.done, first[i]);
+                let r_scaled = (r.step.reward * t.reward_scale) as f32;
+                replay.push(i, &frames[i], actions[i], r_scaled, r.step.done, first[i]);
             }
             if let Some(s) = &r.step.stats {
                 st.episodes += 1;
@@ -251,6 +253,9 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
                     s.final_health,
                     u8::from(s.died)
                 )?;
+                tb.scalar("charts/episode_reward", st.step, s.reward)?;
+                tb.scalar("charts/episode_kills", st.step, s.kills)?;
+                tb.scalar("charts/episode_length", st.step, s.steps as f64)?;
                 recent.push_back(s.reward);
                 if recent.len() > 20 {
                     recent.pop_front();
@@ -297,6 +302,13 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
                 acc.learn_s
             )?;
             tr_csv.flush()?;
+            tb.scalar("charts/sps", st.step, sps)?;
+            tb.scalar("charts/epsilon", st.step, st.epsilon)?;
+            if acc.n > 0 {
+                tb.scalar("losses/td_loss", st.step, l)?;
+                tb.scalar("losses/mean_q", st.step, q)?;
+            }
+            tb.flush()?;
             ep_csv.flush()?;
             pb.set_message(format!("eps {:.2} loss {l:.4} Q {q:.3} R20 {rr:.2} upd {}", st.epsilon, learner.updates()));
             acc = Acc::default();
@@ -312,6 +324,9 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
                 st.step, rep.reward.mean, rep.reward.std, rep.kills.mean, rep.steps.mean
             ));
             st.evals.push((st.step, rep.reward.mean));
+            tb.scalar("eval/reward", st.step, rep.reward.mean)?;
+            tb.scalar("eval/kills", st.step, rep.kills.mean)?;
+            tb.scalar("eval/steps_lived", st.step, rep.steps.mean)?;
         }
         if st.step >= next_ckpt {
             next_ckpt += t.checkpoint_every;

@@ -1,0 +1,432 @@
+//! From depth pixels to world points: the engine's surface-dependent depth
+//! conversion, a per-pixel surface rule, masks, and back-projection through
+//! the camera K and a pose.
+
+use serde::{Deserialize, Serialize};
+use slamdoom_core::{Intrinsics, Observation, Pose};
+
+use crate::{Error, Result};
+
+/// The byte at which wall depth saturates (about 920 map units at 240 rows):
+/// a wall pixel with this value may be anywhere beyond.
+pub const WALL_SATURATION: u8 = 127;
+
+/// ViZDoom's depth bytes in map units of z-depth (along the view axis), per
+/// surface kind, as measured at 240 rows (`shared/vizdoom-facts.md`). The
+/// engine scales depth by the frame's rows, so other heights scale every
+/// formula by `240 / rows` (this scaling is from the facts file, not
+/// re-measured here).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthModel {
+    scale: f32,
+}
+
+impl DepthModel {
+    /// The model for frames with `rows` rows.
+    pub fn for_rows(rows: usize) -> Self {
+        Self { scale: 240.0 / rows.max(1) as f32 }
+    }
+
+    /// Walls: z = 7.20 d + 5.0 (saturating at d = 127).
+    #[inline]
+    pub fn wall(&self, d: u8) -> f32 {
+        (7.20 * d as f32 + 5.0) * self.scale
+    }
+
+    /// Floors and ceilings: z = (d * 469223 + 716000) / 65536.
+    #[inline]
+    pub fn flat(&self, d: u8) -> f32 {
+        ((d as f32 * 469_223.0 + 716_000.0) / 65_536.0) * self.scale
+    }
+
+    /// Sprites (objects, monsters): z = 7.35 d + 4.4. Not used for the walls
+    /// (objects are masked out); kept here, with the others, for consumers
+    /// that place detected objects.
+    #[inline]
+    pub fn sprite(&self, d: u8) -> f32 {
+        (7.35 * d as f32 + 4.4) * self.scale
+    }
+}
+
+/// What a pixel shows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Surface {
+    /// A vertical surface.
+    Wall,
+    /// A horizontal surface below the eye.
+    Floor,
+    /// A horizontal surface above the eye (the sky included: sky pixels
+    /// carry the depth of the ceiling plane).
+    Ceiling,
+}
+
+/// The per-pixel surface rule, without knowing the level.
+///
+/// The z-depth of a vertical surface is the same all along an image
+/// column, while that of a horizontal plane changes with the row
+/// (z = height * fy / (v - cy)). So a pixel is a wall when the pixel `gap`
+/// rows above or below it has exactly its depth byte, and a floor (below
+/// the horizon) or ceiling (above) otherwise. Bytes above
+/// [`WALL_SATURATION`] can only be flats. `None`: no usable depth (0: the
+/// player's weapon or nothing; 127: a saturated wall, or rarely a flat
+/// exactly there).
+///
+/// Measured on 40 deathmatch frames against the labels buffer (0 = wall,
+/// 1 = floor/ceiling): 97.8% of wall pixels are called walls; only 52% of
+/// flat pixels are called flats, because near the camera a floor's byte
+/// stays the same over several rows. Those misses cost nothing that
+/// matters: the wall and flat formulas differ by under 6 units of z, which
+/// moves a near floor point by under 4 units in height, and the projection
+/// decides walls by height anyway. Wall points back-projected with this
+/// rule lie a median 1.99 units (p90 5.16) from the nearest sector line,
+/// the same as with the labels' own classification (1.98, 5.16).
+#[inline]
+pub fn classify(depth: &[u8], width: usize, height: usize, u: usize, v: usize, gap: usize, cy: f64) -> Option<Surface> {
+    let d = depth[v * width + u];
+    if d == 0 || d == WALL_SATURATION {
+        return None;
+    }
+    let flat = if (v as f64) > cy { Surface::Floor } else { Surface::Ceiling };
+    if d > WALL_SATURATION {
+        return Some(flat);
+    }
+    let above = v >= gap && depth[(v - gap) * width + u] == d;
+    let below = v + gap < height && depth[(v + gap) * width + u] == d;
+    Some(if above || below { Surface::Wall } else { flat })
+}
+
+/// Which pixels to leave out of the map besides those without usable depth.
+#[derive(Clone, Copy, Debug)]
+pub enum Mask<'a> {
+    /// Keep every pixel.
+    None,
+    /// Oracle masking from the engine's labels buffer: drop every pixel
+    /// that shows an object. In ViZDoom 1.3 the buffer holds 0 for walls and
+    /// 1 for floors and ceilings (measured: 1 covers about 40% of a
+    /// deathmatch frame and is in no label list), 255 for the player's own
+    /// weapon and the listed values for objects: everything but 0 and 1 is
+    /// masked.
+    Labels(&'a [u8]),
+    /// Detection boxes, `[left, top, width, height]` in pixels (the future
+    /// detector's output): every pixel inside a box is dropped.
+    Boxes(&'a [[u16; 4]]),
+}
+
+/// One frame of depth with the pose it was taken from.
+#[derive(Clone, Copy, Debug)]
+pub struct DepthFrame<'a> {
+    /// Depth bytes, row-major, `width * height`.
+    pub depth: &'a [u8],
+    /// Frame width, pixels.
+    pub width: usize,
+    /// Frame height, pixels.
+    pub height: usize,
+    /// The camera's pose (feet position and yaw; the eye is
+    /// [`BackProjectConfig::eye_height`] above `pose.z`).
+    pub pose: Pose,
+}
+
+impl<'a> DepthFrame<'a> {
+    /// The depth frame of an observation, at its ground-truth pose.
+    pub fn from_observation(obs: &'a Observation) -> Result<Self> {
+        let depth = obs.depth.as_deref().ok_or(Error::MissingBuffer("depth buffer"))?;
+        let f = Self { depth, width: obs.width, height: obs.height, pose: obs.pose };
+        f.check()?;
+        Ok(f)
+    }
+
+    /// Checks the buffer against the frame size.
+    pub fn check(&self) -> Result<()> {
+        let expected = self.width * self.height;
+        if self.depth.len() != expected || expected == 0 {
+            return Err(Error::BufferSize { what: "depth buffer", got: self.depth.len(), expected });
+        }
+        Ok(())
+    }
+}
+
+/// How pixels become points.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BackProjectConfig {
+    /// Eye above the feet (`pose.z`), map units. Default 41, Doom's view
+    /// height. Measured: with 41, deathmatch floors come out a median 1.1
+    /// units high and ceilings 1.6 low (floor and ceiling agree on a z
+    /// scale about 1% larger and an eye at 40.3); the top-down projection
+    /// works relative to the observed floor, so this offset cancels there.
+    pub eye_height: f64,
+    /// Points farther than this z-depth are dropped, map units. Default
+    /// 920: the range where wall depth saturates, so floors are integrated
+    /// exactly as far as walls can be seen (this also bounds the explored
+    /// area of the evaluation).
+    pub max_range: f64,
+    /// Rows between a pixel and the neighbours that [`classify`] compares
+    /// it with (default 2).
+    pub classify_gap: usize,
+    /// Integrate ceiling (and sky) points too. Default false: the top-down
+    /// projection never uses them (walls are found relative to the floor),
+    /// and dropping them halves the points per frame.
+    pub ceilings: bool,
+    /// Use every `stride`-th pixel in both directions (default 1: all).
+    pub stride: usize,
+    /// A pixel below the horizon that [`classify`] calls a wall but whose
+    /// point lies within this many units of the player's own floor height
+    /// (`pose.z`) is a floor (default 8): near the camera a floor's depth
+    /// byte is constant over several rows, and the projection needs floor
+    /// points to know where the floor is. 0 turns the rule off.
+    pub floor_snap: f64,
+}
+
+impl Default for BackProjectConfig {
+    fn default() -> Self {
+        Self { eye_height: 41.0, max_range: 920.0, classify_gap: 2, ceilings: false, stride: 1, floor_snap: 8.0 }
+    }
+}
+
+impl BackProjectConfig {
+    /// Checks the values.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.eye_height.is_finite()) {
+            return Err(Error::Config(format!("eye_height must be finite, got {}", self.eye_height)));
+        }
+        if !(self.max_range.is_finite() && self.max_range > 0.0) {
+            return Err(Error::Config(format!("max_range must be positive, got {}", self.max_range)));
+        }
+        if self.classify_gap == 0 || self.classify_gap > 16 {
+            return Err(Error::Config(format!("classify_gap must be 1..=16, got {}", self.classify_gap)));
+        }
+        if !(self.floor_snap.is_finite() && self.floor_snap >= 0.0) {
+            return Err(Error::Config(format!("floor_snap must be >= 0, got {}", self.floor_snap)));
+        }
+        if self.stride == 0 || self.stride > 16 {
+            return Err(Error::Config(format!("stride must be 1..=16, got {}", self.stride)));
+        }
+        Ok(())
+    }
+}
+
+/// A back-projected pixel in the world frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfacePoint {
+    /// World position: x east, y north, z height (map units).
+    pub p: [f32; 3],
+    /// What the pixel was classified as.
+    pub surface: Surface,
+    /// Pixel column.
+    pub u: u16,
+    /// Pixel row.
+    pub v: u16,
+}
+
+/// Counts of what happened to a frame's pixels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PixelCounts {
+    /// Wall points kept.
+    pub walls: usize,
+    /// Floor points kept.
+    pub floors: usize,
+    /// Ceiling points kept.
+    pub ceilings: usize,
+    /// Pixels dropped by the mask (objects, boxes, the weapon's labels).
+    pub masked: usize,
+    /// Pixels without usable depth (0, saturated) or beyond range, and
+    /// ceilings when they are not integrated.
+    pub rejected: usize,
+}
+
+impl PixelCounts {
+    /// Points kept.
+    pub fn points(&self) -> usize {
+        self.walls + self.floors + self.ceilings
+    }
+
+    pub(crate) fn add(&mut self, o: &PixelCounts) {
+        self.walls += o.walls;
+        self.floors += o.floors;
+        self.ceilings += o.ceilings;
+        self.masked += o.masked;
+        self.rejected += o.rejected;
+    }
+}
+
+/// Per-frame tables that make back-projection a few multiply-adds a pixel.
+pub(crate) struct Projector<'a> {
+    frame: &'a DepthFrame<'a>,
+    cfg: &'a BackProjectConfig,
+    model: DepthModel,
+    cy: f64,
+    /// Per column: world x and y per unit of z (forward + left offset).
+    col_x: Vec<f32>,
+    col_y: Vec<f32>,
+    /// Per row: height drop per unit of z, (v - cy) / fy.
+    row_h: Vec<f32>,
+    origin: [f32; 3],
+    /// The player's own floor height, and the snap distance to it.
+    feet: f32,
+    snap: f32,
+    /// Per-pixel mask (true = drop), when the mask needs one.
+    boxes: Option<Vec<bool>>,
+    labels: Option<&'a [u8]>,
+}
+
+impl<'a> Projector<'a> {
+    pub(crate) fn new(frame: &'a DepthFrame<'a>, mask: Mask<'a>, cfg: &'a BackProjectConfig) -> Result<Self> {
+        frame.check()?;
+        let (w, h) = (frame.width, frame.height);
+        let k = Intrinsics::vizdoom(w, h);
+        let (c, s) = frame.pose.heading();
+        let (mut col_x, mut col_y) = (Vec::with_capacity(w), Vec::with_capacity(w));
+        for u in 0..w {
+            let left = (k.cx - u as f64) / k.fx;
+            col_x.push((c - left * s) as f32);
+            col_y.push((s + left * c) as f32);
+        }
+        let row_h = (0..h).map(|v| ((v as f64 - k.cy) / k.fy) as f32).collect();
+        let (mut boxes, mut labels) = (None, None);
+        match mask {
+            Mask::None => {}
+            Mask::Labels(l) => {
+                if l.len() != w * h {
+                    return Err(Error::BufferSize { what: "labels buffer", got: l.len(), expected: w * h });
+                }
+                labels = Some(l);
+            }
+            Mask::Boxes(list) => {
+                let mut m = vec![false; w * h];
+                for &[x, y, bw, bh] in list {
+                    let (x0, y0) = (x as usize, y as usize);
+                    let (x1, y1) = ((x0 + bw as usize).min(w), (y0 + bh as usize).min(h));
+                    for row in y0.min(h)..y1 {
+                        m[row * w + x0.min(x1)..row * w + x1].iter_mut().for_each(|b| *b = true);
+                    }
+                }
+                boxes = Some(m);
+            }
+        }
+        let p = frame.pose;
+        Ok(Self {
+            frame,
+            cfg,
+            model: DepthModel::for_rows(h),
+            cy: k.cy,
+            col_x,
+            col_y,
+            row_h,
+            origin: [p.x as f32, p.y as f32, (p.z + cfg.eye_height) as f32],
+            feet: p.z as f32,
+            snap: cfg.floor_snap as f32,
+            boxes,
+            labels,
+        })
+    }
+
+    /// The eye in the world frame.
+    #[allow(dead_code)]
+    pub(crate) fn origin(&self) -> [f32; 3] {
+        self.origin
+    }
+
+    /// Calls `f` for every kept pixel of rows `rows` (subsampled by the
+    /// stride), returning the counts.
+    #[inline]
+    pub(crate) fn rows(&self, rows: std::ops::Range<usize>, mut f: impl FnMut(SurfacePoint)) -> PixelCounts {
+        let (w, h) = (self.frame.width, self.frame.height);
+        let depth = self.frame.depth;
+        let st = self.cfg.stride;
+        let max = self.cfg.max_range as f32;
+        let mut n = PixelCounts::default();
+        for v in rows.filter(|v| v % st == 0) {
+            let rh = self.row_h[v];
+            for u in (0..w).step_by(st) {
+                let i = v * w + u;
+                let dropped = match (self.labels, &self.boxes) {
+                    (Some(l), _) => l[i] > 1,
+                    (None, Some(b)) => b[i],
+                    (None, None) => false,
+                };
+                if dropped {
+                    n.masked += 1;
+                    continue;
+                }
+                let Some(mut surface) = classify(depth, w, h, u, v, self.cfg.classify_gap, self.cy) else {
+                    n.rejected += 1;
+                    continue;
+                };
+                if surface == Surface::Ceiling && !self.cfg.ceilings {
+                    n.rejected += 1;
+                    continue;
+                }
+                let d = depth[i];
+                let mut z = if surface == Surface::Wall { self.model.wall(d) } else { self.model.flat(d) };
+                if surface == Surface::Wall && rh > 0.0 && (self.origin[2] - z * rh - self.feet).abs() < self.snap {
+                    surface = Surface::Floor;
+                    z = self.model.flat(d);
+                }
+                if z > max {
+                    n.rejected += 1;
+                    continue;
+                }
+                match surface {
+                    Surface::Wall => n.walls += 1,
+                    Surface::Floor => n.floors += 1,
+                    Surface::Ceiling => n.ceilings += 1,
+                }
+                let o = self.origin;
+                f(SurfacePoint {
+                    p: [o[0] + z * self.col_x[u], o[1] + z * self.col_y[u], o[2] - z * rh],
+                    surface,
+                    u: u as u16,
+                    v: v as u16,
+                });
+            }
+        }
+        n
+    }
+}
+
+/// Back-projects a whole frame (serially; the fusion does this in parallel
+/// bands without collecting the points).
+pub fn back_project(
+    frame: &DepthFrame,
+    mask: Mask,
+    cfg: &BackProjectConfig,
+) -> Result<(Vec<SurfacePoint>, PixelCounts)> {
+    cfg.validate()?;
+    let p = Projector::new(frame, mask, cfg)?;
+    let mut out = Vec::new();
+    let n = p.rows(0..frame.height, |pt| out.push(pt));
+    Ok((out, n))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn depth_formulas_known_values() {
+        let m = DepthModel::for_rows(240);
+        assert!((m.wall(100) - 725.0).abs() < 1e-3);
+        assert!((m.flat(0) - 716_000.0 / 65_536.0).abs() < 1e-3);
+        assert!((m.flat(100) - 726.91).abs() < 0.01);
+        assert!((m.sprite(10) - 77.9).abs() < 1e-3);
+        // Twice the rows, twice the depth resolution.
+        assert!((DepthModel::for_rows(480).wall(200) - 0.5 * (7.2 * 200.0 + 5.0)).abs() < 1e-3);
+    }
+
+    #[test]
+    fn classify_by_column_constancy() {
+        let (w, h) = (1, 9);
+        // Rows 0-3 a wall (byte 50), rows 4-8 a floor getting nearer.
+        let d = [50, 50, 50, 50, 40, 30, 20, 10, 5];
+        let cy = 4.0;
+        assert_eq!(classify(&d, w, h, 0, 1, 2, cy), Some(Surface::Wall));
+        assert_eq!(classify(&d, w, h, 0, 6, 2, cy), Some(Surface::Floor));
+        let sky = [60, 61, 62, 63, 64, 0, 0, 0, 0];
+        assert_eq!(classify(&sky, w, h, 0, 1, 2, cy), Some(Surface::Ceiling));
+        assert_eq!(classify(&sky, w, h, 0, 6, 2, cy), None, "depth 0 is the weapon");
+        let far = [127, 127, 130, 127, 127, 127, 127, 127, 127];
+        assert_eq!(classify(&far, w, h, 0, 0, 2, cy), None, "saturated wall");
+        assert_eq!(classify(&far, w, h, 0, 2, 2, cy), Some(Surface::Ceiling), "beyond saturation: a flat");
+    }
+}
