@@ -55,7 +55,7 @@ impl Default for LearnerConfig {
 /// What one update measured.
 #[derive(Clone, Debug, Default)]
 pub struct UpdateStats {
-    /// Mean (weighted) Huber loss.
+    /// Mean (weighted) Huber loss over the batch.
     pub loss: f64,
     /// Mean Q(s, a) over the batch.
     pub mean_q: f64,
@@ -142,9 +142,14 @@ impl Learner {
             &ret + &disc * next
         });
         let q = self.online.forward(&s).gather(1, &a, false).squeeze_dim(1);
-        let per = q.huber_loss(&y, Reduction::None, self.cfg.huber_delta);
-        let loss = (per * &w).mean(Kind::Float);
-        let loss_v = loss.double_value(&[]);
+        let per = q.huber_loss(&y, Reduction::None, self.cfg.huber_delta) * &w;
+        // The gradient is of the SUM over the batch, as in DeepMind's DQN
+        // (each sample's clipped TD error is backpropagated as is): their
+        // RMSProp epsilon of 0.01 inside the square root is sized for
+        // gradients of that scale; with a mean loss the steps would be ~32x
+        // smaller and learning stalls. The logged loss is the mean.
+        let loss = per.sum(Kind::Float);
+        let loss_v = loss.double_value(&[]) / n as f64;
         if !loss_v.is_finite() {
             return Err(Error::NonFinite { update: self.updates, loss: loss_v });
         }

@@ -7,9 +7,11 @@ mod bench;
 mod config;
 mod encode;
 mod eval;
+mod fusion_cmd;
 mod gif_out;
 mod play;
 mod plot;
+mod slam_cmd;
 mod tboard;
 mod train;
 
@@ -59,9 +61,21 @@ enum Cmd {
         #[command(subcommand)]
         what: bench::BenchCmd,
     },
+    /// Depth fusion into a voxel map and its top-down walls: evaluations.
+    Fusion {
+        #[command(subcommand)]
+        what: fusion_cmd::FusionCmd,
+    },
+    /// RGB-D SLAM: evaluation against the engine's ground truth.
+    Slam {
+        #[command(subcommand)]
+        what: slam_cmd::SlamCmd,
+    },
 }
 
 fn main() {
+    flush_denormals();
+    keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("SLAMDOOM_LOG").unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
@@ -76,6 +90,8 @@ fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
         Cmd::Play(a) => play::run(a),
         Cmd::Bench { what } => bench::run(what),
+        Cmd::Fusion { what } => fusion_cmd::run(what),
+        Cmd::Slam { what } => slam_cmd::run(what),
         Cmd::Train(a) => {
             // Ctrl-C: finish the step, checkpoint, exit (a second Ctrl-C kills).
             let stop = Arc::new(AtomicBool::new(false));
@@ -99,5 +115,33 @@ fn run(cli: Cli) -> Result<()> {
             eprintln!("wrote {}", out.display());
             Ok(())
         }
+    }
+}
+
+/// Sets flush-to-zero and denormals-are-zero on this thread before torch
+/// starts its thread pool (new threads inherit the setting), like
+/// `torch.set_flush_denormal(True)`: tiny gradients otherwise fall into
+/// denormal floats, which x86 computes many times slower.
+fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    #[allow(deprecated)]
+    // SAFETY: only changes this thread's floating-point control word.
+    unsafe {
+        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
+        _mm_setcsr(_mm_getcsr() | 0x8040);
+    }
+}
+
+/// Keeps large freed blocks in the heap instead of returning them to the
+/// OS: every update allocates and frees multi-megabyte tensors, and with
+/// glibc's defaults each one is a fresh mmap whose pages fault in again
+/// (PyTorch recommends jemalloc/tcmalloc for CPU training for the same
+/// reason).
+fn keep_freed_memory() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: mallopt only tunes the allocator; called before any threads.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
 }

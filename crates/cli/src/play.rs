@@ -88,6 +88,12 @@ pub struct PlayArgs {
     /// Use one action per scenario button instead of the paper's 13.
     #[arg(long)]
     all_buttons: bool,
+    /// Frame size, WIDTHxHEIGHT (any resolution the engine renders).
+    #[arg(long, default_value = "320x240", value_parser = parse_resolution)]
+    resolution: (usize, usize),
+    /// Game tics per step.
+    #[arg(long, default_value_t = 4)]
+    frame_skip: u32,
     /// Print the stats as JSON.
     #[arg(long)]
     json: bool,
@@ -162,6 +168,9 @@ pub fn run(a: PlayArgs) -> Result<()> {
             ..Buffers::default()
         },
         god_mode: a.god,
+        width: a.resolution.0,
+        height: a.resolution.1,
+        frame_skip: a.frame_skip,
         actions: if a.all_buttons { ActionSetKind::AllButtons } else { ActionSetKind::Paper },
         ..EnvConfig::default()
     };
@@ -191,6 +200,8 @@ pub fn run(a: PlayArgs) -> Result<()> {
             v.reset(&obs)?;
         }
         let mut t = 0u32;
+        let mut reward = 0.0;
+        let mut stopped = false;
         let stats = loop {
             if let Some(v) = view.as_mut() {
                 v.source.update(&obs);
@@ -203,14 +214,19 @@ pub fn run(a: PlayArgs) -> Result<()> {
             }
             let s = env.step(policy.act(&obs))?;
             t += 1;
+            reward += s.reward;
             if let Some(st) = s.stats {
                 break st;
             }
             if a.max_steps.is_some_and(|m| t >= m) {
-                let mut st = slamdoom_doom::EpisodeStats { steps: t, ..Default::default() };
-                st.final_health = s.obs.vars.health;
-                st.kills = s.obs.vars.kills;
-                break st;
+                stopped = true;
+                break slamdoom_doom::EpisodeStats {
+                    steps: t,
+                    reward,
+                    final_health: s.obs.vars.health,
+                    kills: s.obs.vars.kills,
+                    ..Default::default()
+                };
             }
             obs = s.obs;
         };
@@ -225,8 +241,10 @@ pub fn run(a: PlayArgs) -> Result<()> {
                     "died"
                 } else if stats.timed_out {
                     "timed out"
+                } else if stopped {
+                    "stopped (--max-steps)"
                 } else {
-                    "stopped"
+                    "ended (scenario goal)"
                 }
             );
         }
@@ -240,4 +258,11 @@ pub fn run(a: PlayArgs) -> Result<()> {
         eprintln!("recorded {}", p.display());
     }
     Ok(())
+}
+
+/// Parses `320x240`.
+fn parse_resolution(s: &str) -> std::result::Result<(usize, usize), String> {
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
+    let n = |v: &str| v.trim().parse::<usize>().map_err(|e| format!("'{s}': {e}"));
+    Ok((n(w)?, n(h)?))
 }

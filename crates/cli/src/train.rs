@@ -204,7 +204,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
 
     while st.step < t.total_steps {
         if stop.load(Ordering::Relaxed) {
-            pb.suspend(|| eprintln!("interrupted: checkpointing at step {}", st.step));
+            say(&pb, format!("interrupted: checkpointing at step {}", st.step));
             break;
         }
         // ---- act: epsilon-greedy, one batched forward for all games ----
@@ -310,7 +310,12 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
             }
             tb.flush()?;
             ep_csv.flush()?;
-            pb.set_message(format!("eps {:.2} loss {l:.4} Q {q:.3} R20 {rr:.2} upd {}", st.epsilon, learner.updates()));
+            let msg = format!("eps {:.2} loss {l:.4} Q {q:.3} R20 {rr:.2} upd {}", st.epsilon, learner.updates());
+            if pb.is_hidden() && st.step % 10_000 < k as u64 * 500 {
+                // No terminal (CI, a log file): a plain line every ~10k steps.
+                eprintln!("[train] step {}/{} {sps:.0} steps/s {msg}", st.step, t.total_steps);
+            }
+            pb.set_message(msg);
             acc = Acc::default();
             last_log = (Instant::now(), st.step);
         }
@@ -319,10 +324,13 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
             next_eval += t.eval_every;
             let rep =
                 pb.suspend(|| evaluate(cfg, Some(&learner), t.eval_episodes, t.eval_eps, cfg.seed + st.step, None))?;
-            pb.println(format!(
-                "eval @ {}: reward {:.2} ± {:.2}, kills {:.2}, steps {:.0}",
-                st.step, rep.reward.mean, rep.reward.std, rep.kills.mean, rep.steps.mean
-            ));
+            say(
+                &pb,
+                format!(
+                    "eval @ {}: reward {:.2} ± {:.2}, kills {:.2}, steps {:.0}",
+                    st.step, rep.reward.mean, rep.reward.std, rep.kills.mean, rep.steps.mean
+                ),
+            );
             st.evals.push((st.step, rep.reward.mean));
             tb.scalar("eval/reward", st.step, rep.reward.mean)?;
             tb.scalar("eval/kills", st.step, rep.kills.mean)?;
@@ -393,6 +401,11 @@ fn learn(
         acc.n += 1;
     }
     Ok(())
+}
+
+/// Prints a line above the progress bar, or plainly when there is no bar.
+fn say(pb: &ProgressBar, line: String) {
+    if pb.is_hidden() { eprintln!("{line}") } else { pb.println(line) }
 }
 
 fn open_csv(path: &Path, header: &str, append: bool) -> Result<std::io::BufWriter<std::fs::File>> {

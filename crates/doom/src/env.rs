@@ -175,7 +175,8 @@ pub struct EpisodeStats {
     pub final_health: f64,
     /// The player died.
     pub died: bool,
-    /// The episode hit its time limit.
+    /// The episode hit its time limit (false when the scenario's own goal
+    /// ended it, e.g. `basic`'s monster killed).
     pub timed_out: bool,
 }
 
@@ -387,7 +388,9 @@ impl Env {
         let done = obs.terminal;
         let stats = done.then(|| {
             s.died = obs.vars.dead || obs.vars.health <= 0.0;
-            s.timed_out = !s.died;
+            // Neither death nor time-out: the scenario's goal ended it (e.g.
+            // `basic` ends when its monster dies).
+            s.timed_out = !s.died && self.info.episode_timeout > 0 && obs.tic + 1 >= self.info.episode_timeout;
             s.clone()
         });
         self.running = !done;

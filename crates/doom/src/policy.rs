@@ -49,6 +49,7 @@ pub struct ExplorePolicy {
     turning: (u32, usize),
     last_pos: Option<(f64, f64)>,
     still: u32,
+    last_action: Option<usize>,
 }
 
 /// Depth byte under which a wall is "close" (d 12 ~ 91 map units at 240 rows).
@@ -66,6 +67,7 @@ impl ExplorePolicy {
             turning: (0, 0),
             last_pos: None,
             still: 0,
+            last_action: None,
         })
     }
 
@@ -90,15 +92,26 @@ impl Policy for ExplorePolicy {
         self.turning = (0, 0);
         self.last_pos = None;
         self.still = 0;
+        self.last_action = None;
     }
 
     fn act(&mut self, obs: &Observation) -> usize {
         let pos = (obs.pose.x, obs.pose.y);
         if let Some(lp) = self.last_pos {
+            // Only walking can get stuck: turning in place never moves, and
+            // counting it made the policy turn forever.
             let moved = (pos.0 - lp.0).hypot(pos.1 - lp.1);
-            self.still = if moved < 1.0 { self.still + 1 } else { 0 };
+            self.still = if self.last_action != Some(self.forward) || moved >= 1.0 { 0 } else { self.still + 1 };
         }
         self.last_pos = Some(pos);
+        let a = self.choose(obs);
+        self.last_action = Some(a);
+        a
+    }
+}
+
+impl ExplorePolicy {
+    fn choose(&mut self, obs: &Observation) -> usize {
         if self.turning.0 > 0 {
             self.turning.0 -= 1;
             return self.turning.1;

@@ -210,3 +210,35 @@ fn pool_restarts_a_killed_worker_and_the_others_go_on() {
         assert!(common::wait_group_gone(p).is_empty());
     }
 }
+
+#[test]
+fn explore_policy_keeps_moving_around_the_level() {
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    let cfg =
+        EnvConfig { god_mode: true, buffers: Buffers { depth: true, ..Buffers::default() }, ..EnvConfig::default() };
+    let mut env = Env::new(cfg).expect("start");
+    let mut policy = ExplorePolicy::new(env.action_set(), 1).expect("paper actions");
+    let mut obs = env.reset(1).expect("reset");
+    let (mut path, mut last) = (0.0, (obs.pose.x, obs.pose.y));
+    let (mut min, mut max) = (last, last);
+    let mut late_path = 0.0;
+    for t in 0..600 {
+        let s = env.step(policy.act(&obs)).expect("step");
+        obs = s.obs;
+        let p = (obs.pose.x, obs.pose.y);
+        let d = (p.0 - last.0).hypot(p.1 - last.1);
+        path += d;
+        if t >= 300 {
+            late_path += d;
+        }
+        last = p;
+        min = (min.0.min(p.0), min.1.min(p.1));
+        max = (max.0.max(p.0), max.1.max(p.1));
+        assert!(!s.done, "god mode keeps the player alive");
+    }
+    let extent = (max.0 - min.0).max(max.1 - min.1);
+    println!("explore: path {path:.0}, second half {late_path:.0}, extent {extent:.0}");
+    assert!(path > 3000.0, "walked only {path:.0} units in 600 steps");
+    assert!(late_path > 1000.0, "stopped making progress: {late_path:.0} units in the last 300 steps");
+    assert!(extent > 400.0, "stayed in a {extent:.0}-unit box");
+}

@@ -11,6 +11,40 @@ use crate::{Error, Result};
 /// a wall pixel with this value may be anywhere beyond.
 pub const WALL_SATURATION: u8 = 127;
 
+/// The depth byte the engine writes for decals (blood splats, scorch marks
+/// on walls) whatever their distance: measured on deathmatch frames, where
+/// a blood splat on a wall 10 units away read 64 (465 units) inside a wall
+/// of bytes 1-5, sending its points far outside the level.
+pub const DECAL_DEPTH: u8 = 64;
+
+/// Marks the decal pixels of one row: maximal runs of [`DECAL_DEPTH`]
+/// (and 0) whose depth jumps by more than 2 bytes at either end (a real
+/// surface at that depth continues smoothly into its neighbours; a decal
+/// is a flat 64 inside whatever wall carries it). Bytes 0 (bullet holes
+/// read 0) and other 64s are looked past to find the ends.
+pub fn mark_decals(row: &[u8], out: &mut [bool]) {
+    out.iter_mut().for_each(|o| *o = false);
+    let n = row.len();
+    let mut u = 0;
+    while u < n {
+        if row[u] != DECAL_DEPTH {
+            u += 1;
+            continue;
+        }
+        let start = u;
+        while u < n && (row[u] == DECAL_DEPTH || row[u] == 0) {
+            u += 1;
+        }
+        let context = |d: &&u8| **d != 0 && **d != DECAL_DEPTH;
+        let left = row[..start].iter().rev().find(context);
+        let right = row[u..].iter().find(context);
+        let jump = |d: Option<&u8>| d.is_some_and(|&d| d.abs_diff(DECAL_DEPTH) > 2);
+        if jump(left) || jump(right) {
+            out[start..u].iter_mut().for_each(|o| *o = true);
+        }
+    }
+}
+
 /// ViZDoom's depth bytes in map units of z-depth (along the view axis), per
 /// surface kind, as measured at 240 rows (`shared/vizdoom-facts.md`). The
 /// engine scales depth by the frame's rows, so other heights scale every
@@ -176,11 +210,29 @@ pub struct BackProjectConfig {
     /// byte is constant over several rows, and the projection needs floor
     /// points to know where the floor is. 0 turns the rule off.
     pub floor_snap: f64,
+    /// Integrate a frame only after `pose.z` has stayed the same (within
+    /// half a unit) for this many frames before it (default 2). Doom's view
+    /// height lags a change of floor height: on a step up the view drops by
+    /// the step and recovers by 1/8 a tic, on a step down the player falls
+    /// over several tics, so for a few frames the eye is not at
+    /// `pose.z + eye_height` and every point is off in height by up to the
+    /// step. Measured: on deathmatch's stairs into the central pit, those
+    /// frames put the risers into the wall band (a false ring of walls).
+    /// 0 integrates every frame.
+    pub settle_frames: usize,
 }
 
 impl Default for BackProjectConfig {
     fn default() -> Self {
-        Self { eye_height: 41.0, max_range: 920.0, classify_gap: 2, ceilings: false, stride: 1, floor_snap: 8.0 }
+        Self {
+            eye_height: 41.0,
+            max_range: 920.0,
+            classify_gap: 2,
+            ceilings: false,
+            stride: 1,
+            floor_snap: 8.0,
+            settle_frames: 2,
+        }
     }
 }
 
@@ -230,6 +282,8 @@ pub struct PixelCounts {
     pub ceilings: usize,
     /// Pixels dropped by the mask (objects, boxes, the weapon's labels).
     pub masked: usize,
+    /// Decal pixels dropped (see [`mark_decals`]).
+    pub decals: usize,
     /// Pixels without usable depth (0, saturated) or beyond range, and
     /// ceilings when they are not integrated.
     pub rejected: usize,
@@ -246,6 +300,7 @@ impl PixelCounts {
         self.floors += o.floors;
         self.ceilings += o.ceilings;
         self.masked += o.masked;
+        self.decals += o.decals;
         self.rejected += o.rejected;
     }
 }
@@ -336,8 +391,10 @@ impl<'a> Projector<'a> {
         let st = self.cfg.stride;
         let max = self.cfg.max_range as f32;
         let mut n = PixelCounts::default();
+        let mut decal = vec![false; w];
         for v in rows.filter(|v| v % st == 0) {
             let rh = self.row_h[v];
+            mark_decals(&depth[v * w..(v + 1) * w], &mut decal);
             for u in (0..w).step_by(st) {
                 let i = v * w + u;
                 let dropped = match (self.labels, &self.boxes) {
@@ -347,6 +404,10 @@ impl<'a> Projector<'a> {
                 };
                 if dropped {
                     n.masked += 1;
+                    continue;
+                }
+                if decal[u] {
+                    n.decals += 1;
                     continue;
                 }
                 let Some(mut surface) = classify(depth, w, h, u, v, self.cfg.classify_gap, self.cy) else {
@@ -412,6 +473,23 @@ mod tests {
         assert!((m.sprite(10) - 77.9).abs() < 1e-3);
         // Twice the rows, twice the depth resolution.
         assert!((DepthModel::for_rows(480).wall(200) - 0.5 * (7.2 * 200.0 + 5.0)).abs() < 1e-3);
+    }
+
+    #[test]
+    fn decal_runs_inside_another_depth_are_marked() {
+        let row = [3, 3, 64, 64, 0, 64, 3, 63, 64, 64, 65, 66, 64, 64];
+        let mut out = [false; 14];
+        mark_decals(&row, &mut out);
+        // The first run (with the 0 inside it) sits in a wall of 3; the
+        // second continues 63 -> 65 smoothly (a real wall at that depth);
+        // the last one ends the row after a smooth 66.
+        let want = [false, false, true, true, true, true, false, false, false, false, false, false, false, false];
+        assert_eq!(out, want);
+        // Runs separated by holes, reaching the edge: still inside a wall of 5.
+        let row = [64, 64, 0, 0, 64, 5, 5];
+        let mut out = [false; 7];
+        mark_decals(&row, &mut out);
+        assert_eq!(out, [true, true, true, true, true, false, false]);
     }
 
     #[test]

@@ -450,10 +450,10 @@ pub fn write_png(grid: &WallGrid, oracle: &[Segment], path: &[Pose], out: &Path)
         };
     }
     for p in path {
-        if let Some((c, r)) = grid.cell_of(p.x, p.y) {
-            if cells[r * w + c] == [20, 30, 60] || cells[r * w + c] == [0, 0, 0] {
-                cells[r * w + c] = [46, 220, 90];
-            }
+        if let Some((c, r)) = grid.cell_of(p.x, p.y)
+            && (cells[r * w + c] == [20, 30, 60] || cells[r * w + c] == [0, 0, 0])
+        {
+            cells[r * w + c] = [46, 220, 90];
         }
     }
     let k = 2;

@@ -40,6 +40,9 @@ pub struct FrameStats {
     pub blocks_touched: usize,
     /// Blocks allocated after the frame.
     pub blocks: usize,
+    /// The frame was not integrated: the pose's height changed within the
+    /// last [`BackProjectConfig::settle_frames`] frames.
+    pub skipped: bool,
 }
 
 /// Rows per back-projection band (a rayon task).
@@ -50,6 +53,9 @@ const BAND_ROWS: usize = 16;
 pub struct Fusion {
     cfg: FusionConfig,
     map: VoxelMap,
+    /// The last pose height seen, and for how many frames it has held.
+    last_z: Option<f64>,
+    held: usize,
 }
 
 impl Fusion {
@@ -57,7 +63,7 @@ impl Fusion {
     pub fn new(cfg: FusionConfig) -> Result<Self> {
         cfg.validate()?;
         let map = VoxelMap::new(cfg.voxel.clone())?;
-        Ok(Self { cfg, map })
+        Ok(Self { cfg, map, last_z: None, held: 0 })
     }
 
     /// Its configuration.
@@ -73,13 +79,29 @@ impl Fusion {
     /// Forgets everything (a new level).
     pub fn clear(&mut self) {
         self.map.clear();
+        self.last_z = None;
     }
 
     /// Integrates one frame: back-projects its pixels in parallel bands of
     /// rows, each band grouping its voxel hits (and carving misses) by
     /// block, then updates the touched blocks in parallel.
+    /// A frame taken while the view height settles after a change of
+    /// `pose.z` is checked but skipped (see
+    /// [`BackProjectConfig::settle_frames`]).
     pub fn integrate(&mut self, frame: &DepthFrame, mask: Mask) -> Result<FrameStats> {
         let proj = Projector::new(frame, mask, &self.cfg.back_project)?;
+        let settle = self.cfg.back_project.settle_frames;
+        let z = frame.pose.z;
+        self.held = match self.last_z {
+            Some(l) if (z - l).abs() <= 0.5 => self.held + 1,
+            Some(_) => 0,
+            // The first frame of a map: the player starts standing.
+            None => settle,
+        };
+        self.last_z = Some(z);
+        if self.held < settle {
+            return Ok(FrameStats { skipped: true, blocks: self.map.len(), ..FrameStats::default() });
+        }
         let map = &self.map;
         let carve = self.cfg.voxel.carve_depth as f32;
         let step = map.voxel_size() as f32;
@@ -103,8 +125,11 @@ impl Fusion {
                         }
                         last = k;
                     }
-                    cur.push(i);
-                    if pt.surface == Surface::Floor {
+                    // Neighbouring pixels often land in one voxel: record it once.
+                    if cur.last() != Some(&i) {
+                        cur.push(i);
+                    }
+                    if pt.surface == Surface::Floor && cur_floor.last() != Some(&i) {
                         cur_floor.push(i);
                     }
                     if carve > 0.0 && pt.surface == Surface::Wall {
@@ -136,7 +161,7 @@ impl Fusion {
             })
             .collect();
         let blocks_touched = self.map.apply(groups);
-        Ok(FrameStats { pixels, blocks_touched, blocks: self.map.len() })
+        Ok(FrameStats { pixels, blocks_touched, blocks: self.map.len(), skipped: false })
     }
 
     /// The top-down wall grid of the map so far.

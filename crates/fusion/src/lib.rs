@@ -6,16 +6,16 @@
 //!    ceiling, from whether its depth byte is constant along its image
 //!    column), converted to z-depth with the engine's surface-dependent
 //!    formula ([`DepthModel`]), masked ([`Mask`]: oracle labels or
-//!    detection boxes; the weapon and saturated walls always), and
+//!    detection boxes; the weapon, saturated walls and decals always), and
 //!    back-projected through K ([`slamdoom_core::Intrinsics::vizdoom`],
 //!    non-square pixels) and the pose.
 //! 2. [`voxel`]: a [`VoxelMap`] of 8x8x8-voxel blocks in a hash table,
 //!    allocated only where points land, log-odds occupancy, optional
 //!    free-space carving; frames are integrated in parallel with rayon.
-//! 3. [`project`]: occupied voxels between 32 and 56 units above the
+//! 3. [`project`](mod@project): occupied voxels between 40 and 56 units above the
 //!    locally observed floor make the cells of a [`WallGrid`], which also
 //!    turns into `slamdoom_semmap::Segment`s for a `SemanticMap`.
-//! 4. [`eval`]: drives the engine with the explore policy, fuses with the
+//! 4. [`eval`](mod@eval): drives the engine with the explore policy, fuses with the
 //!    ground-truth pose and scores the walls against the oracle's.
 //!
 //! ```
@@ -34,8 +34,11 @@
 //! }
 //! let frame = DepthFrame { depth: &depth, width: w, height: h, pose: Pose::default() };
 //! let mut fusion = Fusion::new(FusionConfig::default())?;
-//! let stats = fusion.integrate(&frame, Mask::None)?;
-//! assert!(stats.pixels.walls > 0 && stats.pixels.floors > 0);
+//! for _ in 0..2 {
+//!     // A voxel is occupied once two frames have hit it.
+//!     let stats = fusion.integrate(&frame, Mask::None)?;
+//!     assert!(stats.pixels.walls > 0 && stats.pixels.floors > 0);
+//! }
 //! let grid = fusion.project()?;
 //! let (c, r) = grid.cell_of(199.4, 0.0).expect("on the grid");
 //! assert!(grid.wall(c, r));
@@ -63,7 +66,8 @@ pub mod project;
 pub mod voxel;
 
 pub use depth::{
-    BackProjectConfig, DepthFrame, DepthModel, Mask, PixelCounts, Surface, SurfacePoint, back_project, classify,
+    BackProjectConfig, DECAL_DEPTH, DepthFrame, DepthModel, Mask, PixelCounts, Surface, SurfacePoint, back_project,
+    classify, mark_decals,
 };
 pub use error::{Error, Result};
 pub use fusion::{FrameStats, Fusion, FusionConfig};

@@ -15,11 +15,16 @@ use crate::{Error, Result};
 /// reconstruction does not know): the floor of a column is the lowest
 /// occupied voxel hit by floor points (see [`crate::Surface::Floor`])
 /// within `floor_radius` cells, and a column is a wall when
-/// it has an occupied voxel whose centre is between `min_above_floor` and
-/// `max_above_floor` above that floor's centre. Defaults 32 and 56: above
-/// a climbable step (Doom's 24, plus a voxel of noise, so deathmatch's
-/// 24-unit stairs stay open) and below the player's height (56), so the
-/// band holds exactly what a player would bump into. Lintels and the
+/// it has an occupied voxel *that no floor point hit* whose centre is
+/// between `min_above_floor` and `max_above_floor` above that floor's
+/// centre. (Without the last condition, floors next to a drop count as
+/// walls: deathmatch's central pit descends in 16-24-unit rings, within
+/// the window of each other.) Defaults 40 and 56: above a climbable step
+/// (Doom's 24) plus the height smear measured on those stairs (floors and
+/// risers read up to 8 units off, so a 24-unit riser spanned 36 units of
+/// voxels and a 32-unit threshold made a false ring of walls: seed 3,
+/// chamfer 7.2 at 32, 3.8 at 40), and below the player's height (56), so
+/// the band holds what a player would bump into. Lintels and the
 /// faces above low openings stay out (the oracle does not call them
 /// walls); ceilings and the sky never enter, since the band is well under
 /// any ceiling a player fits below. A column with no floor point near it
@@ -35,16 +40,34 @@ pub struct ProjectConfig {
     /// Highest height above the local floor that counts, map units.
     pub max_above_floor: f64,
     /// Radius of the window (in cells, Chebyshev) over which the local
-    /// floor is the lowest occupied floor voxel (default 3: 12 units at 4-unit
-    /// voxels, enough to reach the floor in front of a wall).
+    /// floor is the lowest occupied floor voxel (default 1: the floor in
+    /// front of a wall is in the next column; a wider window reaches down
+    /// the 16-unit rings of deathmatch's central stairs and makes walls of
+    /// their risers).
     pub floor_radius: usize,
     /// Voxels in the band a column needs to be a wall (default 1).
     pub min_voxels: usize,
+    /// Thinning: a column is a wall only if its evidence (the summed
+    /// log-odds of its voxels in the band) is at least this share of the
+    /// largest evidence within `suppress_radius` cells (default 0.5). Depth
+    /// noise (quantised to 7.2 units a byte) scatters a wall's points over
+    /// 2-3 columns; the columns off the wall are hit less often.
+    /// 0 turns thinning off.
+    pub relative_evidence: f64,
+    /// Radius of that comparison, cells (default 2).
+    pub suppress_radius: usize,
 }
 
 impl Default for ProjectConfig {
     fn default() -> Self {
-        Self { min_above_floor: 32.0, max_above_floor: 56.0, floor_radius: 3, min_voxels: 1 }
+        Self {
+            min_above_floor: 40.0,
+            max_above_floor: 56.0,
+            floor_radius: 1,
+            min_voxels: 1,
+            relative_evidence: 0.5,
+            suppress_radius: 2,
+        }
     }
 }
 
@@ -60,8 +83,11 @@ impl ProjectConfig {
                 self.min_above_floor, self.max_above_floor
             )));
         }
-        if self.floor_radius > 64 || self.min_voxels == 0 {
-            return Err(Error::Config("floor_radius must be <= 64 and min_voxels >= 1".into()));
+        if self.floor_radius > 64 || self.suppress_radius > 64 || self.min_voxels == 0 {
+            return Err(Error::Config("floor_radius and suppress_radius must be <= 64, min_voxels >= 1".into()));
+        }
+        if !(0.0..=1.0).contains(&self.relative_evidence) {
+            return Err(Error::Config(format!("relative_evidence must be in [0, 1], got {}", self.relative_evidence)));
         }
         Ok(())
     }
@@ -201,7 +227,9 @@ pub fn project(map: &VoxelMap, cfg: &ProjectConfig) -> Result<WallGrid> {
         })
         .collect();
     let mut floor = vec![i32::MAX; w * h];
-    let mut grid = WallGrid::empty([bx0 as f64 * BLOCK as f64 * s, by0 as f64 * BLOCK as f64 * s], s, w, h);
+    // Voxel v is centred on v * s, so cell 0's corner is half a voxel lower.
+    let corner = |b: i32| (b as f64 * BLOCK as f64 - 0.5) * s;
+    let mut grid = WallGrid::empty([corner(bx0), corner(by0)], s, w, h);
     for (k, (low, any)) in keys.iter().zip(&lows) {
         for (col, &z) in low.iter().enumerate() {
             let c = cell_index(k.x, k.y, col);
@@ -214,31 +242,58 @@ pub fn project(map: &VoxelMap, cfg: &ProjectConfig) -> Result<WallGrid> {
     let lo = (cfg.min_above_floor / s).ceil() as i32;
     let hi = (cfg.max_above_floor / s).floor() as i32;
     // Pass 2 (parallel over blocks): columns with enough voxels in the band.
-    let hits: Vec<Vec<(u32, u16)>> = blocks
+    // Each column's voxel count and evidence (summed log-odds) in the band.
+    let hits: Vec<Vec<(u32, u16, f32)>> = blocks
         .par_iter()
         .zip(keys.par_iter())
         .map(|(blk, k)| {
-            let mut count = [0u16; 64];
+            let (mut count, mut sum) = ([0u16; 64], [0f32; 64]);
             for (i, &l) in blk.logodds.iter().enumerate().take(BLOCK_VOXELS) {
-                if l > occupied {
+                if l > occupied && !blk.is_floor(i) {
                     let f = floor[cell_index(k.x, k.y, i & 63)];
                     let dz = (k.z * BLOCK + (i >> 6) as i32).saturating_sub(f);
                     if f != i32::MAX && (lo..=hi).contains(&dz) {
                         count[i & 63] += 1;
+                        sum[i & 63] += l;
                     }
                 }
             }
-            (0..64).filter(|&c| count[c] > 0).map(|c| (cell_index(k.x, k.y, c) as u32, count[c])).collect()
+            (0..64).filter(|&c| count[c] > 0).map(|c| (cell_index(k.x, k.y, c) as u32, count[c], sum[c])).collect()
         })
         .collect();
-    let mut counts = vec![0u16; w * h];
-    for (c, n) in hits.into_iter().flatten() {
+    let (mut counts, mut score) = (vec![0u16; w * h], vec![0f32; w * h]);
+    for (c, n, e) in hits.into_iter().flatten() {
         counts[c as usize] += n;
+        score[c as usize] += e;
     }
-    for (wall, &n) in grid.walls.iter_mut().zip(&counts) {
-        *wall = n as usize >= cfg.min_voxels;
+    let best = max_filter(&score, w, h, cfg.suppress_radius);
+    let rel = cfg.relative_evidence as f32;
+    for i in 0..w * h {
+        grid.walls[i] = counts[i] as usize >= cfg.min_voxels && score[i] >= rel * best[i];
     }
     Ok(grid)
+}
+
+/// Max filter over a (2r+1)^2 window, separable.
+fn max_filter(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    if r == 0 {
+        return src.to_vec();
+    }
+    let mut tmp = vec![0f32; w * h];
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        for x in 0..w {
+            tmp[y * w + x] = row[x.saturating_sub(r)..(x + r + 1).min(w)].iter().copied().fold(0.0, f32::max);
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    for x in 0..w {
+        for y in 0..h {
+            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+            out[y * w + x] = (y0..y1).map(|yy| tmp[yy * w + x]).fold(0.0, f32::max);
+        }
+    }
+    out
 }
 
 /// Min filter over a (2r+1)^2 window, separable (i32::MAX = empty).
@@ -268,6 +323,12 @@ mod tests {
     use super::*;
     use crate::voxel::VoxelConfig;
 
+    /// The same points in two frames (a voxel is occupied from its second hit).
+    fn insert2(map: &mut VoxelMap, pts: &[[f32; 3]], floor: bool) {
+        map.insert_points(pts, floor);
+        map.insert_points(pts, floor);
+    }
+
     #[test]
     fn min_filter_spreads_the_lowest_value() {
         let m = i32::MAX;
@@ -287,36 +348,37 @@ mod tests {
                 floor.push([x as f32 + 0.5, y as f32 + 0.5, 1.0]);
             }
         }
-        map.insert_points(&floor, true);
-        // A wall on the plane x = 21 (voxel column 5), y in [-40, 40), height 0..128.
-        for y in -40..40 {
+        insert2(&mut map, &floor, true);
+        // A wall on the plane x = 21 (voxel column 5, centred on x = 20),
+        // y in [-38, 38) (voxels -9..=9), height 0..128.
+        for y in -38..38 {
             for z in 0..128 {
                 pts.push([21.0, y as f32 + 0.5, z as f32 + 0.5]);
             }
         }
-        map.insert_points(&pts, false);
+        insert2(&mut map, &pts, false);
         let g = project(&map, &ProjectConfig::default()).expect("valid");
         assert_eq!(g.cell, 4.0);
         let walls: Vec<(usize, usize)> =
             (0..g.height).flat_map(|r| (0..g.width).map(move |c| (c, r))).filter(|&(c, r)| g.wall(c, r)).collect();
-        // Exactly the column x in [20, 24), y in [-40, 40): 20 cells.
-        assert_eq!(walls.len(), 20, "{walls:?}");
+        // Exactly the column x in [18, 22), y in [-38, 38): 19 cells.
+        assert_eq!(walls.len(), 19, "{walls:?}");
         for &(c, r) in &walls {
             let [x, y] = g.centre(c, r);
-            assert_eq!(x, 22.0);
-            assert!((-40.0..40.0).contains(&y));
+            assert_eq!(x, 20.0);
+            assert!((-36.0..=36.0).contains(&y));
         }
-        assert_eq!(g.cell_of(22.0, 0.0).map(|(c, r)| g.wall(c, r)), Some(true));
-        assert_eq!(g.cell_of(30.0, 0.0).map(|(c, r)| g.wall(c, r)), Some(false));
+        assert_eq!(g.cell_of(21.9, 0.0).map(|(c, r)| g.wall(c, r)), Some(true));
+        assert_eq!(g.cell_of(22.1, 0.0).map(|(c, r)| g.wall(c, r)), Some(false));
         assert!(g.observed.iter().filter(|&&o| o).count() >= 32 * 32);
         // One vertical segment through the 20 cell centres.
-        assert_eq!(g.to_segments(), vec![Segment::new([22.0, -38.0], [22.0, 38.0])]);
+        assert_eq!(g.to_segments(), vec![Segment::new([20.0, -36.0], [20.0, 36.0])]);
         // A surface floating with no floor point near it (the sky's) is not a wall.
         let phantom: Vec<[f32; 3]> =
             (0..200).flat_map(|y| (100..180).map(move |z| [300.0, y as f32, z as f32])).collect();
-        map.insert_points(&phantom, false);
+        insert2(&mut map, &phantom, false);
         let g = project(&map, &ProjectConfig::default()).expect("valid");
-        assert_eq!(g.wall_count(), 20);
+        assert_eq!(g.wall_count(), 19);
         assert!(g.cell_of(300.0, 50.0).is_some_and(|(c, r)| g.observed[r * g.width + c]));
     }
 
@@ -341,8 +403,8 @@ mod tests {
                 pts.push([0.5, 8.0, z as f32]);
             }
         }
-        map.insert_points(&floor, true);
-        map.insert_points(&pts, false);
+        insert2(&mut map, &floor, true);
+        insert2(&mut map, &pts, false);
         let g = project(&map, &ProjectConfig::default()).expect("valid");
         assert_eq!(g.wall_count(), 0);
     }

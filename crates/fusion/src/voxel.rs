@@ -81,14 +81,22 @@ pub struct VoxelConfig {
     pub miss: f32,
     /// Lower clamp of the log-odds (default -2).
     pub min_logodds: f32,
-    /// Upper clamp of the log-odds (default 3.5).
+    /// Upper clamp of the log-odds (default 20: with carving off the map
+    /// only accumulates, and the projection ranks columns by evidence, so
+    /// the clamp is set high enough not to flatten that ranking; lower it
+    /// when carving should let the map forget).
     pub max_logodds: f32,
-    /// A voxel is occupied above this log-odds (default 0.5: one hit).
+    /// A voxel is occupied above this log-odds (default 1.0: hit in two
+    /// frames; one stray frame does not make a wall).
     pub occupied: f32,
     /// Free-space carving: each wall ray removes [`VoxelConfig::miss`] from
     /// the voxels it crosses in the last `carve_depth` map units before its
     /// surface, in blocks that exist (free space allocates nothing).
-    /// Default 0: off.
+    /// Default 0: off. Measured (deathmatch, seed 3, 1000 frames): carving
+    /// 16 units took integration from 1.9 to 6.8 ms a frame and lowered
+    /// the wall IoU from 0.866 to 0.836 (recall 0.887 -> 0.853: it also
+    /// thins real walls seen at grazing angles), so the evidence thinning
+    /// of the projection does that job instead.
     pub carve_depth: f64,
 }
 
@@ -99,8 +107,8 @@ impl Default for VoxelConfig {
             hit: 0.85,
             miss: 0.4,
             min_logodds: -2.0,
-            max_logodds: 3.5,
-            occupied: 0.5,
+            max_logodds: 20.0,
+            occupied: 1.0,
             carve_depth: 0.0,
         }
     }
@@ -161,10 +169,21 @@ pub(crate) struct BlockUpdate {
     pub floors: Vec<u16>,
 }
 
+/// `floor` as an integer without the libm call (`f32::floor` is one on
+/// x86-64 without SSE4.1, and it was a third of the integration time).
+/// Values beyond the i32 range saturate, as `as` does.
+#[inline]
+fn fast_floor(x: f32) -> i32 {
+    let t = x as i32;
+    t - i32::from(x < t as f32)
+}
+
 /// The sparse voxel map.
 #[derive(Clone, Debug)]
 pub struct VoxelMap {
     cfg: VoxelConfig,
+    /// 1 / voxel size.
+    inv: f32,
     index: FxHashMap<u64, u32>,
     keys: Vec<BlockKey>,
     blocks: Vec<Block>,
@@ -174,7 +193,8 @@ impl VoxelMap {
     /// An empty map.
     pub fn new(cfg: VoxelConfig) -> Result<Self> {
         cfg.validate()?;
-        Ok(Self { cfg, index: FxHashMap::default(), keys: Vec::new(), blocks: Vec::new() })
+        let inv = (1.0 / cfg.voxel_size) as f32;
+        Ok(Self { cfg, inv, index: FxHashMap::default(), keys: Vec::new(), blocks: Vec::new() })
     }
 
     /// Its parameters.
@@ -187,16 +207,20 @@ impl VoxelMap {
         self.cfg.voxel_size
     }
 
-    /// The voxel holding world point `p` (x, y, height).
+    /// The voxel holding world point `p` (x, y, height). Voxel `v` is
+    /// *centred* on `v * voxel_size` (it covers `[(v - 1/2) s, (v + 1/2) s)`
+    /// on each axis): Doom's lines sit on multiples of 8 or more units, so
+    /// with voxel sizes that divide 8 a wall's line runs through the middle
+    /// of its voxel column instead of along a column border, where depth
+    /// noise would split it over two columns.
     #[inline]
     pub fn voxel_of(&self, p: [f32; 3]) -> [i32; 3] {
-        let inv = (1.0 / self.cfg.voxel_size) as f32;
-        p.map(|c| (c * inv).floor() as i32)
+        p.map(|c| fast_floor(c * self.inv + 0.5))
     }
 
     /// The centre of voxel `v` in the world.
     pub fn centre(&self, v: [i32; 3]) -> [f64; 3] {
-        v.map(|c| (c as f64 + 0.5) * self.cfg.voxel_size)
+        v.map(|c| c as f64 * self.cfg.voxel_size)
     }
 
     /// Allocated blocks.
@@ -294,7 +318,8 @@ impl VoxelMap {
         work.sort_unstable();
         // Pair each touched block with its run of work items, without
         // unsafe: walk the blocks and the sorted work together.
-        let mut jobs: Vec<(&mut Block, &[(u32, u32, u64)])> = Vec::new();
+        type Job<'a> = (&'a mut Block, &'a [(u32, u32, u64)]);
+        let mut jobs: Vec<Job> = Vec::new();
         let mut rest = work.as_slice();
         for (i, block) in self.blocks.iter_mut().enumerate() {
             if rest.is_empty() {
@@ -344,11 +369,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn fast_floor_matches_floor() {
+        for x in [-2.5f32, -2.0, -1.0001, -0.5, -0.0, 0.0, 0.3, 1.0, 7.999, -1e6, 1e6] {
+            assert_eq!(fast_floor(x), x.floor() as i32, "{x}");
+        }
+    }
+
+    #[test]
     fn index_math_with_negative_coordinates() {
         let m = VoxelMap::new(VoxelConfig::default()).expect("valid");
-        // Voxel size 4: -0.1 is in voxel -1, which is the last voxel (7) of block -1.
-        assert_eq!(m.voxel_of([-0.1, 0.0, 3.99]), [-1, 0, 0]);
-        assert_eq!(m.voxel_of([-4.0, -4.01, 4.0]), [-1, -2, 1]);
+        // Voxel size 4, voxel v centred on 4v: -2.1 is in voxel -1, which is
+        // the last voxel (7) of block -1; -1.9 is in voxel 0.
+        assert_eq!(m.voxel_of([-2.1, -1.9, 1.99]), [-1, 0, 0]);
+        assert_eq!(m.voxel_of([-6.0, -6.01, 6.0]), [-1, -2, 2]);
         let (k, i) = BlockKey::split([-1, 0, 0]);
         assert_eq!((k, i), (BlockKey { x: -1, y: 0, z: 0 }, 7));
         let (k, i) = BlockKey::split([-9, -8, 17]);
@@ -360,19 +393,20 @@ mod tests {
             assert_eq!(k.voxel(i as usize), v);
             assert_eq!(BlockKey::unpack(k.pack()), k);
         }
-        assert_eq!(m.centre([-1, 0, 2]), [-2.0, 2.0, 10.0]);
+        assert_eq!(m.centre([-1, 0, 2]), [-4.0, 0.0, 8.0]);
     }
 
     #[test]
     fn points_allocate_exactly_their_blocks_and_hit_once_per_frame() {
         let mut m = VoxelMap::new(VoxelConfig::default()).expect("valid");
-        // Blocks are 32 units wide. Three points in block (0,0,0), two in (-1,0,0), one in (2,-3,1).
+        // Blocks are 32 units wide, block 0 covering [-2, 30). Three points in
+        // block (0,0,0), two in (-1,0,0), one in (2,-3,1).
         let pts = [
             [1.0, 1.0, 1.0],
             [1.5, 1.5, 1.5],
-            [31.0, 0.0, 0.0],
-            [-0.5, 5.0, 5.0],
-            [-31.0, 0.0, 0.0],
+            [29.0, 0.0, 0.0],
+            [-2.5, 5.0, 5.0],
+            [-33.0, 0.0, 0.0],
             [70.0, -90.0, 40.0],
         ];
         m.insert_points(&pts, false);
@@ -383,15 +417,18 @@ mod tests {
         // The first two points share a voxel: one hit, not two.
         let v = m.voxel_of([1.0, 1.0, 1.0]);
         assert_eq!(m.logodds(v), 0.85);
-        assert!(m.occupied(v) && !m.occupied([1, 1, 1]));
+        assert!(!m.occupied([1, 1, 1]));
         // Only the voxels hit changed.
         let nonzero: usize = m.blocks().map(|(_, b)| b.logodds.iter().filter(|&&l| l != 0.0).count()).sum();
         assert_eq!(nonzero, 5);
-        // A second frame adds up to the clamp.
-        for _ in 0..10 {
+        // Occupied from the second frame on; frames add up to the clamp.
+        assert!(!m.occupied(v));
+        m.insert_points(&pts[..1], false);
+        assert!(m.occupied(v) && !m.occupied(m.voxel_of([29.0, 0.0, 0.0])));
+        for _ in 0..30 {
             m.insert_points(&pts[..1], false);
         }
-        assert_eq!(m.logodds(v), 3.5);
+        assert_eq!(m.logodds(v), 20.0);
         assert_eq!(m.len(), 3);
     }
 }

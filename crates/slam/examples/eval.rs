@@ -1,0 +1,41 @@
+//! The SLAM evaluation without the CLI (no libtorch needed):
+//! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
+//! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]`
+//! prints the report as JSON.
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let steps = args.first().map(|s| s.parse()).transpose()?.unwrap_or(300);
+    let seed = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(1);
+    let png = args.get(2).filter(|a| !a.starts_with("--")).map(std::path::PathBuf::from);
+    let use_hint = !args.iter().any(|a| a == "--no-hint");
+    let flag = |name: &str| {
+        args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse::<f64>().ok())
+    };
+    let mut cfg = slamdoom_slam::eval::EvalConfig { steps, seed, png, use_hint, ..Default::default() };
+    if let Some(v) = flag("--kf-min") {
+        cfg.tracker.keyframe_min_inliers = v as usize;
+    }
+    if let Some(v) = flag("--kf-ratio") {
+        cfg.tracker.keyframe_ratio = v;
+    }
+    if let Some(v) = flag("--yaw-sigma") {
+        cfg.tracker.yaw_prior_sigma_deg = v;
+    }
+    if let Some(v) = flag("--min-th") {
+        cfg.tracker.orb.min_threshold = v as u8;
+    }
+    let verbose = args.iter().any(|a| a == "--verbose");
+    let rep = slamdoom_slam::eval::run_with(&cfg, |step, r, o| {
+        if verbose {
+            let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
+            let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
+            eprintln!(
+                "{step} err {err:.1} yaw {yaw:.2} {:?} feats {} depth {} matches {} inliers {} kf {} ms {:.1}",
+                o.state, o.features, o.with_depth, o.matches, o.inliers, o.keyframe, o.total_ms
+            );
+        }
+    })?;
+    println!("{}", serde_json::to_string_pretty(&rep)?);
+    Ok(())
+}

@@ -1,0 +1,34 @@
+//! The crate's error type.
+
+/// Errors of the SLAM crate.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A frame's buffers do not match its size (or the tracker's).
+    #[error("bad frame: buffers do not match {width}x{height} (or the tracker's size)")]
+    BadFrame {
+        /// Width the frame claims.
+        width: usize,
+        /// Height the frame claims.
+        height: usize,
+    },
+    /// An observation lacks a buffer the tracker needs.
+    #[error("observation has no {0} buffer")]
+    MissingBuffer(&'static str),
+    /// The engine failed during an evaluation.
+    #[error("engine: {0}")]
+    Engine(#[from] slamdoom_doom::Error),
+    /// The action set lacks the explore policy's moves.
+    #[error("the action set has no forward/turn_left/turn_right for the explore policy")]
+    NoExploreActions,
+    /// Writing the trajectory image failed.
+    #[error("writing {path}: {source}")]
+    Image {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        source: image::ImageError,
+    },
+}
+
+/// Result with the crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;

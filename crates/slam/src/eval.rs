@@ -1,0 +1,408 @@
+//! Evaluation against the engine's ground truth: drive the explore policy,
+//! track every frame, score the trajectory.
+//!
+//! One long episode: god mode and an episode timeout past the run's end,
+//! so the steps are consecutive. Should an episode end anyway, the next
+//! one starts with the tracker anchored to ground truth again (counted in
+//! `episodes`; this slice has no relocalisation).
+//!
+//! Metrics (map units, degrees):
+//! - `ate_rmse`: RMSE of the planar (x, y) position error over all frames,
+//!   the first pose of each episode anchored to ground truth, no alignment
+//!   afterwards. Height is scored apart (`z_rmse`): view bob moves the
+//!   camera while POSITION_Z stays put.
+//! - `rpe_trans`, `rpe_rot_deg`: RMSE over consecutive frames of the error
+//!   of the relative motion (translation in the earlier frame's heading
+//!   frame; yaw change).
+//! - `tracked_fraction`: frames whose state after tracking is `Ok`.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use slamdoom_core::Pose;
+use slamdoom_core::pose::wrap_angle;
+use slamdoom_doom::policy::{ExplorePolicy, Policy};
+use slamdoom_doom::{Buffers, Env, EnvConfig};
+use slamdoom_semmap::{Segment, walls_from_sectors};
+
+use crate::hint::TurnModel;
+use crate::track::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig};
+use crate::{Error, Result};
+
+/// What to evaluate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalConfig {
+    /// Scenario (default `deathmatch`).
+    pub scenario: String,
+    /// Steps after the first frame (default 2000).
+    pub steps: usize,
+    /// Episode seed (the policy gets the same seed).
+    pub seed: u64,
+    /// God mode (default on: one long episode).
+    pub god_mode: bool,
+    /// Hand the tracker the action's yaw prior (default on).
+    pub use_hint: bool,
+    /// Where to draw both trajectories over the level's walls.
+    pub png: Option<PathBuf>,
+    /// Tracker settings.
+    pub tracker: TrackerConfig,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            scenario: "deathmatch".into(),
+            steps: 2000,
+            seed: 1,
+            god_mode: true,
+            use_hint: true,
+            png: None,
+            tracker: TrackerConfig::default(),
+        }
+    }
+}
+
+/// The evaluation's numbers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Scenario.
+    pub scenario: String,
+    /// Seed.
+    pub seed: u64,
+    /// Steps taken.
+    pub steps: usize,
+    /// Whether god mode was on.
+    pub god_mode: bool,
+    /// Whether the action's yaw prior was used.
+    pub use_hint: bool,
+    /// Episodes the steps spanned (each start anchored to ground truth).
+    pub episodes: usize,
+    /// Ground-truth path length (planar), map units.
+    pub path_length: f64,
+    /// Planar absolute trajectory error, RMSE, map units.
+    pub ate_rmse: f64,
+    /// Largest planar position error, map units.
+    pub ate_max: f64,
+    /// Planar position error at the last frame, map units.
+    pub final_error: f64,
+    /// Height error, RMSE, map units.
+    pub z_rmse: f64,
+    /// Yaw error, RMSE over frames, degrees.
+    pub yaw_rmse_deg: f64,
+    /// Relative translation error per step, RMSE, map units.
+    pub rpe_trans: f64,
+    /// Relative rotation error per step, RMSE, degrees.
+    pub rpe_rot_deg: f64,
+    /// Fraction of frames tracked (state `Ok` after the frame).
+    pub tracked_fraction: f64,
+    /// Times the local map was rebuilt after losing track.
+    pub reinitialisations: usize,
+    /// Relocalisations (not implemented in this slice: always 0).
+    pub relocalisations: usize,
+    /// Loop closures (not implemented in this slice: always 0).
+    pub loop_closures: usize,
+    /// Keyframes inserted.
+    pub keyframes: usize,
+    /// Median ms of one `track` call (extraction included), one thread.
+    pub track_ms_median: f64,
+    /// 95th percentile ms of one `track` call.
+    pub track_ms_p95: f64,
+    /// Median ms of ORB extraction inside the loop.
+    pub extract_ms_median: f64,
+    /// Median ms of ORB extraction re-run back to back on every 10th frame
+    /// (3 passes), away from the engine's interleaving.
+    pub extract_bench_ms_median: f64,
+    /// Median keypoints per frame.
+    pub features_median: f64,
+    /// Median keypoints with a usable depth per frame.
+    pub with_depth_median: f64,
+    /// Median inliers per tracked frame.
+    pub inliers_median: f64,
+}
+
+/// Per-frame record of a run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameRecord {
+    /// Episode index.
+    pub episode: usize,
+    /// Ground truth.
+    pub truth: Pose,
+    /// Estimate.
+    pub estimate: Pose,
+    /// Tracked (state `Ok`).
+    pub tracked: bool,
+}
+
+/// Runs the evaluation (starts the engine).
+pub fn run(cfg: &EvalConfig) -> Result<EvalReport> {
+    run_with(cfg, |_, _, _| {})
+}
+
+/// [`run`], calling `on_frame(step, record, tracker output)` after every
+/// frame (for logs and plots).
+pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, &TrackOutput)) -> Result<EvalReport> {
+    let env_cfg = EnvConfig {
+        scenario: cfg.scenario.clone(),
+        buffers: Buffers { depth: true, labels: true, objects: false, sectors: true },
+        god_mode: cfg.god_mode,
+        // Past the run's end (4 tics a step, default skip), so one episode.
+        episode_timeout: cfg.god_mode.then_some((cfg.steps as u32 + 50) * 4 + 100),
+        ..EnvConfig::default()
+    };
+    let mut env = Env::new(env_cfg)?;
+    let set = env.action_set().clone();
+    let mut policy = ExplorePolicy::new(&set, cfg.seed).ok_or(Error::NoExploreActions)?;
+    let mut turns = TurnModel::new(env.config().frame_skip);
+    let mut obs = env.reset(cfg.seed)?;
+    let walls: Vec<Segment> = obs.sectors.as_deref().map(walls_from_sectors).unwrap_or_default();
+    let mut tracker = Tracker::new(cfg.tracker, obs.width, obs.height, obs.pose);
+    let mut records = Vec::with_capacity(cfg.steps + 1);
+    let (mut track_ms, mut extract_ms, mut feats, mut depths, mut inliers) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut reinit, mut keyframes, mut episode) = (0, 0, 0);
+    let mut kept_gray: Vec<Vec<u8>> = Vec::new();
+    let mut gray = Vec::new();
+    for step in 0..=cfg.steps {
+        let hint = if step == 0 {
+            None
+        } else {
+            let a = policy.act(&obs);
+            let h = turns.hint(&set.actions[a].name);
+            let s = env.step(a)?;
+            if s.done {
+                episode += 1;
+                obs = env.reset(cfg.seed + episode as u64)?;
+                policy.reset();
+                turns.reset();
+                tracker.reset(obs.pose);
+                None
+            } else {
+                obs = s.obs;
+                cfg.use_hint.then_some(h)
+            }
+        };
+        let frame = Frame::from_observation(&obs)?;
+        let out = tracker.track(&frame, hint)?;
+        track_ms.push(out.total_ms);
+        extract_ms.push(out.extract_ms);
+        feats.push(out.features as f64);
+        depths.push(out.with_depth as f64);
+        if out.state == TrackState::Ok {
+            inliers.push(out.inliers as f64);
+        }
+        reinit += usize::from(out.reinitialised);
+        keyframes += usize::from(out.keyframe);
+        if step % 10 == 0 {
+            slamdoom_core::image::rgb_to_gray(&obs.rgb, &mut gray);
+            kept_gray.push(gray.clone());
+        }
+        let rec = FrameRecord { episode, truth: obs.pose, estimate: out.pose, tracked: out.state == TrackState::Ok };
+        on_frame(step, &rec, &out);
+        records.push(rec);
+    }
+    let (w, h) = (obs.width, obs.height);
+    env.close();
+    let mut bench = Vec::new();
+    let mut orb = crate::orb::OrbExtractor::new(cfg.tracker.orb);
+    for _ in 0..3 {
+        for g in &kept_gray {
+            let t = std::time::Instant::now();
+            let f = orb.extract(g, w, h);
+            bench.push(t.elapsed().as_secs_f64() * 1e3);
+            std::hint::black_box(f);
+        }
+    }
+    if let Some(path) = &cfg.png {
+        draw_trajectories(&records, &walls, path)?;
+    }
+    let m = score(&records);
+    Ok(EvalReport {
+        scenario: cfg.scenario.clone(),
+        seed: cfg.seed,
+        steps: cfg.steps,
+        god_mode: cfg.god_mode,
+        use_hint: cfg.use_hint,
+        episodes: episode + 1,
+        path_length: m.path_length,
+        ate_rmse: m.ate_rmse,
+        ate_max: m.ate_max,
+        final_error: m.final_error,
+        z_rmse: m.z_rmse,
+        yaw_rmse_deg: m.yaw_rmse_deg,
+        rpe_trans: m.rpe_trans,
+        rpe_rot_deg: m.rpe_rot_deg,
+        tracked_fraction: records.iter().filter(|r| r.tracked).count() as f64 / records.len().max(1) as f64,
+        reinitialisations: reinit,
+        relocalisations: 0,
+        loop_closures: 0,
+        keyframes,
+        track_ms_median: percentile(&mut track_ms, 0.5),
+        track_ms_p95: percentile(&mut track_ms, 0.95),
+        extract_ms_median: percentile(&mut extract_ms, 0.5),
+        extract_bench_ms_median: percentile(&mut bench, 0.5),
+        features_median: percentile(&mut feats, 0.5),
+        with_depth_median: percentile(&mut depths, 0.5),
+        inliers_median: percentile(&mut inliers, 0.5),
+    })
+}
+
+/// Trajectory metrics of a run (see the module documentation).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Metrics {
+    /// Planar ground-truth path length.
+    pub path_length: f64,
+    /// Planar ATE RMSE.
+    pub ate_rmse: f64,
+    /// Largest planar error.
+    pub ate_max: f64,
+    /// Planar error at the last frame.
+    pub final_error: f64,
+    /// Height RMSE.
+    pub z_rmse: f64,
+    /// Yaw RMSE, degrees.
+    pub yaw_rmse_deg: f64,
+    /// Relative translation error RMSE per step.
+    pub rpe_trans: f64,
+    /// Relative yaw error RMSE per step, degrees.
+    pub rpe_rot_deg: f64,
+}
+
+/// Scores per-frame records.
+pub fn score(records: &[FrameRecord]) -> Metrics {
+    let n = records.len().max(1) as f64;
+    let planar = |r: &FrameRecord| (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
+    let mut m = Metrics {
+        ate_rmse: (records.iter().map(|r| planar(r).powi(2)).sum::<f64>() / n).sqrt(),
+        ate_max: records.iter().map(planar).fold(0.0, f64::max),
+        final_error: records.last().map_or(0.0, planar),
+        z_rmse: (records.iter().map(|r| (r.estimate.z - r.truth.z).powi(2)).sum::<f64>() / n).sqrt(),
+        yaw_rmse_deg: (records.iter().map(|r| wrap_angle(r.estimate.yaw - r.truth.yaw).powi(2)).sum::<f64>() / n)
+            .sqrt()
+            .to_degrees(),
+        ..Metrics::default()
+    };
+    let (mut et, mut er, mut k) = (0.0, 0.0, 0usize);
+    for p in records.windows(2) {
+        if p[0].episode != p[1].episode {
+            continue;
+        }
+        m.path_length += (p[1].truth.x - p[0].truth.x).hypot(p[1].truth.y - p[0].truth.y);
+        let rel = |a: &Pose, b: &Pose| {
+            let (f, l) = a.to_local(b.x, b.y);
+            (f, l, wrap_angle(b.yaw - a.yaw))
+        };
+        let g = rel(&p[0].truth, &p[1].truth);
+        let e = rel(&p[0].estimate, &p[1].estimate);
+        et += (g.0 - e.0).powi(2) + (g.1 - e.1).powi(2);
+        er += wrap_angle(g.2 - e.2).powi(2);
+        k += 1;
+    }
+    if k > 0 {
+        m.rpe_trans = (et / k as f64).sqrt();
+        m.rpe_rot_deg = (er / k as f64).sqrt().to_degrees();
+    }
+    m
+}
+
+/// The q-quantile (nearest rank) of the values; 0 for none. Sorts them.
+pub fn percentile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Draws the walls (grey), the ground truth (green) and the estimate (red;
+/// orange where the frame was not tracked) into a PNG.
+pub fn draw_trajectories(records: &[FrameRecord], walls: &[Segment], path: &Path) -> Result<()> {
+    let mut xs: Vec<f64> = records.iter().flat_map(|r| [r.truth.x, r.estimate.x]).collect();
+    let mut ys: Vec<f64> = records.iter().flat_map(|r| [r.truth.y, r.estimate.y]).collect();
+    for s in walls {
+        xs.extend([s.a[0], s.b[0]]);
+        ys.extend([s.a[1], s.b[1]]);
+    }
+    let (x0, x1) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, &v| (a.0.min(v), a.1.max(v)));
+    let (y0, y1) = ys.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, &v| (a.0.min(v), a.1.max(v)));
+    let span = (x1 - x0).max(y1 - y0).max(1.0);
+    let size = 800u32;
+    let margin = 20.0;
+    let s = (size as f64 - 2.0 * margin) / span;
+    let (wpx, hpx) = (((x1 - x0) * s + 2.0 * margin) as u32 + 1, ((y1 - y0) * s + 2.0 * margin) as u32 + 1);
+    let mut img = image::RgbImage::from_pixel(wpx, hpx, image::Rgb([255, 255, 255]));
+    let to_px = |x: f64, y: f64| ((x - x0) * s + margin, (y1 - y) * s + margin);
+    for w in walls {
+        let (a, b) = (to_px(w.a[0], w.a[1]), to_px(w.b[0], w.b[1]));
+        line(&mut img, a, b, [120, 120, 120], 2);
+    }
+    for p in records.windows(2).filter(|p| p[0].episode == p[1].episode) {
+        let (a, b) = (to_px(p[0].truth.x, p[0].truth.y), to_px(p[1].truth.x, p[1].truth.y));
+        line(&mut img, a, b, [0, 170, 0], 2);
+    }
+    for p in records.windows(2).filter(|p| p[0].episode == p[1].episode) {
+        let (a, b) = (to_px(p[0].estimate.x, p[0].estimate.y), to_px(p[1].estimate.x, p[1].estimate.y));
+        line(&mut img, a, b, if p[1].tracked { [220, 0, 0] } else { [255, 150, 0] }, 1);
+    }
+    if let Some(r) = records.first() {
+        let (cx, cy) = to_px(r.truth.x, r.truth.y);
+        for dy in -4..=4 {
+            for dx in -4..=4 {
+                put(&mut img, cx + dx as f64, cy + dy as f64, [0, 0, 255]);
+            }
+        }
+    }
+    img.save(path).map_err(|source| Error::Image { path: path.to_path_buf(), source })
+}
+
+fn put(img: &mut image::RgbImage, x: f64, y: f64, c: [u8; 3]) {
+    if x >= 0.0 && y >= 0.0 && (x as u32) < img.width() && (y as u32) < img.height() {
+        img.put_pixel(x as u32, y as u32, image::Rgb(c));
+    }
+}
+
+fn line(img: &mut image::RgbImage, a: (f64, f64), b: (f64, f64), c: [u8; 3], width: i32) {
+    let n = (b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil().max(1.0) as usize;
+    for i in 0..=n {
+        let t = i as f64 / n as f64;
+        let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+        for d in 0..width {
+            put(img, x + d as f64, y, c);
+            put(img, x, y + d as f64, c);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(episode: usize, t: (f64, f64, f64), e: (f64, f64, f64)) -> FrameRecord {
+        FrameRecord {
+            episode,
+            truth: Pose { x: t.0, y: t.1, z: 0.0, yaw: t.2 },
+            estimate: Pose { x: e.0, y: e.1, z: 0.0, yaw: e.2 },
+            tracked: true,
+        }
+    }
+
+    #[test]
+    fn metrics_known_answers() {
+        // Truth walks 10 per step along x; the estimate walks 11 (1 unit of
+        // relative error per step, 0, 1, 2 of absolute error).
+        let r = vec![
+            rec(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+            rec(0, (10.0, 0.0, 0.0), (11.0, 0.0, 0.0)),
+            rec(0, (20.0, 0.0, 0.0), (22.0, 0.0, 0.0)),
+        ];
+        let m = score(&r);
+        assert!((m.ate_rmse - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert!((m.rpe_trans - 1.0).abs() < 1e-12);
+        assert_eq!(m.rpe_rot_deg, 0.0);
+        assert_eq!(m.path_length, 20.0);
+        assert_eq!(m.final_error, 2.0);
+        // A new episode does not count as a step.
+        let r2 = vec![rec(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), rec(1, (500.0, 0.0, 1.0), (500.0, 0.0, 1.0))];
+        assert_eq!(score(&r2).path_length, 0.0);
+        assert_eq!(percentile(&mut [3.0, 1.0, 2.0], 0.5), 2.0);
+    }
+}

@@ -1,0 +1,51 @@
+//! RGB-D visual SLAM for ViZDoom frames, ORB-SLAM2 style, scored against
+//! the engine's ground truth: ORB features ([`orb`]), per-keypoint depth
+//! from the engine's depth buffer ([`depth`]), a 4-DoF pose solver
+//! ([`solve`]), frame tracking against a local map of keyframes and 3-D
+//! points ([`track`]), action priors ([`hint`]) and the evaluation
+//! ([`eval`]).
+//!
+//! ```
+//! use slamdoom_core::Pose;
+//! use slamdoom_slam::{Frame, MotionHint, TrackState, Tracker, TrackerConfig};
+//! let (w, h) = (320, 240);
+//! // A synthetic frame: a wall 200 units ahead (depth byte 27) tiled with
+//! // 16-pixel blocks of pseudo-random grey.
+//! let rgb: Vec<u8> = (0..w * h).flat_map(|i| {
+//!     let b = ((i % w) / 16 * 7919 + (i / w) / 16 * 104729) as u32;
+//!     let v = (b.wrapping_mul(2654435761) >> 24) as u8;
+//!     [v, v, v]
+//! }).collect();
+//! let depth = vec![27u8; w * h];
+//! let frame = Frame { width: w, height: h, rgb: &rgb, depth: &depth, labels: None };
+//! let mut t = Tracker::new(TrackerConfig::default(), w, h, Pose::default());
+//! assert_eq!(t.track(&frame, None)?.state, TrackState::Ok); // the first frame starts the map
+//! let out = t.track(&frame, Some(MotionHint::turn(0.0)))?;
+//! assert_eq!(out.state, TrackState::Ok);
+//! assert!(out.pose.x.abs() < 1.0 && out.pose.y.abs() < 1.0);
+//! # Ok::<(), slamdoom_slam::Error>(())
+//! ```
+//!
+//! Design decision: the pose has 4 degrees of freedom (x, y, z, yaw).
+//! Doom has no roll and the agents never pitch, so the solver is a closed
+//! form (2-D Kabsch on the plane plus a height offset) inside RANSAC on
+//! 3-D–3-D correspondences, and the commanded action gives a near-exact
+//! yaw prior: frame-to-frame 6-DoF PnP failed on about half of the turning
+//! steps (`vizdoom-facts.md`), and each failed turn loses its yaw for good.
+//!
+//! Not in this slice: relocalisation (BoW), loop closing, local bundle
+//! adjustment, and the threads of ORB-SLAM2 (tracking runs on the caller's
+//! thread; mapping is inline and small).
+#![deny(missing_docs)]
+
+pub mod depth;
+mod error;
+pub mod eval;
+pub mod hint;
+pub mod orb;
+pub mod solve;
+pub mod track;
+
+pub use error::{Error, Result};
+pub use hint::{MotionHint, TurnModel};
+pub use track::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig};

@@ -1,0 +1,550 @@
+//! Tracking: each frame's pose against a local map of 3-D points.
+//!
+//! Per frame (ORB-SLAM2's `Tracking::Track`, cut to what this slice needs):
+//! 1. ORB features; a depth for each (walls, floors; objects rejected).
+//! 2. Predict the pose: constant velocity in the world frame for the
+//!    position (slowed by Doom's friction when the action holds no move
+//!    key), the action's yaw change ([`MotionHint`]) for the heading
+//!    (constant velocities without a hint).
+//! 3. Project the local map into the prediction and search each point's
+//!    window for the closest descriptor (ratio test, depth gate, predicted
+//!    pyramid level); keep one point per keypoint (mutual consistency).
+//!    Too few matches: search again with a wide window.
+//! 4. 4-DoF RANSAC + Gauss-Newton ([`crate::solve`]), the yaw prior as a
+//!    soft term; then a second, tight projection search around the solved
+//!    pose and a final refinement on all its inliers.
+//! 5. Too few inliers: the frame is lost; the pose is the prediction and
+//!    the next frame tries again. After a few lost frames the local map is
+//!    rebuilt from the current frame at the dead-reckoned pose.
+//! 6. Keyframes: when the inliers fall under a fraction of the last
+//!    keyframe's, or under an absolute count, the frame becomes a keyframe
+//!    and its unmatched depth keypoints become map points. The local map
+//!    is the points of the last few keyframes; points found in under a
+//!    quarter of the frames that should have seen them are culled.
+
+use std::time::Instant;
+
+use slamdoom_core::pose::wrap_angle;
+use slamdoom_core::rng::Rng;
+use slamdoom_core::{Intrinsics, Observation, Pose};
+
+use crate::depth::DepthModel;
+use crate::hint::MotionHint;
+use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
+use crate::solve::{
+    Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, camera_to_body, chi2, ransac, refine,
+    world_to_body,
+};
+use crate::{Error, Result};
+
+/// One frame as the tracker reads it: borrowed engine buffers.
+#[derive(Clone, Copy, Debug)]
+pub struct Frame<'a> {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// RGB24, row-major.
+    pub rgb: &'a [u8],
+    /// Depth buffer (u8, see [`DepthModel`]).
+    pub depth: &'a [u8],
+    /// Labels buffer (0 = background); pixels on objects get no depth.
+    pub labels: Option<&'a [u8]>,
+}
+
+impl<'a> Frame<'a> {
+    /// The frame of an observation; the depth buffer is required, the
+    /// labels buffer is used when present.
+    pub fn from_observation(obs: &'a Observation) -> Result<Self> {
+        let depth = obs.depth.as_deref().ok_or(Error::MissingBuffer("depth"))?;
+        let f =
+            Self { width: obs.width, height: obs.height, rgb: &obs.rgb, depth, labels: obs.labels_buffer.as_deref() };
+        f.check()?;
+        Ok(f)
+    }
+
+    fn check(&self) -> Result<()> {
+        let n = self.width * self.height;
+        let ok = self.rgb.len() == 3 * n && self.depth.len() == n && self.labels.is_none_or(|l| l.len() == n);
+        if ok && n > 0 { Ok(()) } else { Err(Error::BadFrame { width: self.width, height: self.height }) }
+    }
+}
+
+/// Tracker settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackerConfig {
+    /// Feature extraction.
+    pub orb: OrbConfig,
+    /// Noise model of the inlier test.
+    pub noise: NoiseModel,
+    /// RANSAC.
+    pub ransac: RansacConfig,
+    /// Search window around the predicted projection, level-0 pixels
+    /// (scaled by the level's scale; ORB-SLAM2's motion-model search: 15).
+    pub radius: f64,
+    /// Window of the retry when the first search finds too few matches.
+    pub wide_radius: f64,
+    /// Window of the second search around the solved pose.
+    pub local_radius: f64,
+    /// Largest Hamming distance of a match (ORB-SLAM2's TH_HIGH: 100,
+    /// TH_LOW: 50).
+    pub max_hamming: u32,
+    /// Best-to-second-best ratio test.
+    pub ratio: f32,
+    /// Inliers needed to call a frame tracked.
+    pub min_inliers: usize,
+    /// Keyframes whose points form the local map.
+    pub keyframe_window: usize,
+    /// A keyframe is inserted when inliers fall under this fraction of the
+    /// last keyframe's.
+    pub keyframe_ratio: f64,
+    /// ... or under this count.
+    pub keyframe_min_inliers: usize,
+    /// New map points per keyframe (closest first).
+    pub new_points: usize,
+    /// Standard deviation of the action's yaw prior, degrees.
+    pub yaw_prior_sigma_deg: f64,
+    /// Consecutive lost frames after which the local map is rebuilt.
+    pub reinit_after: u32,
+    /// RANSAC seed.
+    pub seed: u64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            orb: OrbConfig::default(),
+            noise: NoiseModel::default(),
+            ransac: RansacConfig::default(),
+            radius: 15.0,
+            wide_radius: 45.0,
+            local_radius: 5.0,
+            max_hamming: 60,
+            ratio: 0.9,
+            min_inliers: 20,
+            keyframe_window: 8,
+            keyframe_ratio: 0.75,
+            keyframe_min_inliers: 120,
+            new_points: 500,
+            yaw_prior_sigma_deg: 1.0,
+            reinit_after: 3,
+            seed: 1,
+        }
+    }
+}
+
+/// The tracking state (ORB-SLAM2's `eTrackingState`, minus relocalisation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrackState {
+    /// No frame yet.
+    NotInitialised,
+    /// The last frame was tracked against the map.
+    Ok,
+    /// The last `frames` frames were not tracked; the pose is dead-reckoned.
+    Lost {
+        /// Consecutive lost frames.
+        frames: u32,
+    },
+}
+
+/// What [`Tracker::track`] says about one frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackOutput {
+    /// The estimated pose (feet position, yaw).
+    pub pose: Pose,
+    /// The state after this frame.
+    pub state: TrackState,
+    /// Keypoints extracted.
+    pub features: usize,
+    /// Keypoints with a usable depth.
+    pub with_depth: usize,
+    /// Map points matched by the final search.
+    pub matches: usize,
+    /// Inliers of the final pose.
+    pub inliers: usize,
+    /// Whether this frame became a keyframe.
+    pub keyframe: bool,
+    /// Whether the local map was rebuilt after losing track.
+    pub reinitialised: bool,
+    /// Milliseconds spent extracting features.
+    pub extract_ms: f64,
+    /// Milliseconds for the whole call.
+    pub total_ms: f64,
+}
+
+/// Typed id of a keyframe.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct KeyFrameId(pub u32);
+
+/// A keyframe: its pose and how many inliers it was tracked with.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KeyFrame {
+    /// Id, increasing.
+    pub id: KeyFrameId,
+    /// Pose at insertion.
+    pub pose: Pose,
+    /// Inliers when inserted (for a keyframe that started a map: the
+    /// inliers of the first frame tracked after it).
+    pub inliers: usize,
+}
+
+/// A point of the local map.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapPoint {
+    /// World position (x, y, z), map units.
+    pub pos: [f64; 3],
+    /// Descriptor at creation.
+    pub desc: Descriptor,
+    /// Descriptor of its last match.
+    pub desc_last: Descriptor,
+    /// Pyramid level at creation.
+    pub level: u8,
+    /// Distance (z-depth) at creation.
+    pub dist: f64,
+    /// The keyframe that created it.
+    pub keyframe: KeyFrameId,
+    /// Frames whose pose projected it into the image.
+    pub visible: u32,
+    /// Frames that matched it as an inlier.
+    pub found: u32,
+}
+
+/// A keypoint of the current frame with a 3-D point.
+#[derive(Clone, Copy, Debug)]
+struct Cur {
+    body: [f64; 3],
+    pixel: [f64; 2],
+    level: u8,
+    desc: Descriptor,
+}
+
+/// The RGB-D tracker. See the module documentation for the steps.
+pub struct Tracker {
+    cfg: TrackerConfig,
+    k: Intrinsics,
+    depth: DepthModel,
+    orb: OrbExtractor,
+    rng: Rng,
+    state: TrackState,
+    pose: Pose,
+    /// World-frame velocity (dx, dy, dz) and yaw rate per frame.
+    velocity: [f64; 4],
+    points: Vec<MapPoint>,
+    keyframes: Vec<KeyFrame>,
+    next_kf: u32,
+    gray: Vec<u8>,
+    grid: Vec<Vec<u32>>,
+}
+
+/// Side of the grid cells used to find keypoints near a projection.
+const GRID: usize = 8;
+
+impl Tracker {
+    /// A tracker for frames of the given size, whose first frame will be at
+    /// `start` (the evaluation anchors it to ground truth).
+    pub fn new(cfg: TrackerConfig, width: usize, height: usize, start: Pose) -> Self {
+        Self {
+            orb: OrbExtractor::new(cfg.orb),
+            rng: Rng::new(cfg.seed),
+            k: Intrinsics::vizdoom(width, height),
+            depth: DepthModel::for_rows(height),
+            cfg,
+            state: TrackState::NotInitialised,
+            pose: start,
+            velocity: [0.0; 4],
+            points: Vec::new(),
+            keyframes: Vec::new(),
+            next_kf: 0,
+            gray: Vec::new(),
+            grid: Vec::new(),
+        }
+    }
+
+    /// Starts over at `pose` (a new episode): the map is dropped.
+    pub fn reset(&mut self, pose: Pose) {
+        self.state = TrackState::NotInitialised;
+        self.pose = pose;
+        self.velocity = [0.0; 4];
+        self.points.clear();
+        self.keyframes.clear();
+    }
+
+    /// The current state.
+    pub fn state(&self) -> TrackState {
+        self.state
+    }
+
+    /// The current pose estimate.
+    pub fn pose(&self) -> Pose {
+        self.pose
+    }
+
+    /// The local map's points.
+    pub fn map_points(&self) -> &[MapPoint] {
+        &self.points
+    }
+
+    /// The keyframes of the local map (oldest first).
+    pub fn keyframes(&self) -> &[KeyFrame] {
+        &self.keyframes
+    }
+
+    /// Tracks one frame. `hint` is the motion prior of the action that led
+    /// to it (`None`: constant velocity only).
+    pub fn track(&mut self, frame: &Frame<'_>, hint: Option<MotionHint>) -> Result<TrackOutput> {
+        frame.check()?;
+        if (frame.width, frame.height) != (self.k.width, self.k.height) {
+            return Err(Error::BadFrame { width: frame.width, height: frame.height });
+        }
+        let t0 = Instant::now();
+        slamdoom_core::image::rgb_to_gray(frame.rgb, &mut self.gray);
+        let feats = self.orb.extract(&self.gray, frame.width, frame.height);
+        let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let mut cur = Vec::with_capacity(feats.keypoints.len());
+        for (kp, d) in feats.keypoints.iter().zip(&feats.descriptors) {
+            let (u, v) = (kp.x.round() as usize, kp.y.round() as usize);
+            if let Some((z, _)) = self.depth.at(frame.depth, frame.labels, frame.width, u, v) {
+                let body = camera_to_body(self.k.back_project(kp.x as f64, kp.y as f64, z));
+                cur.push(Cur { body, pixel: [kp.x as f64, kp.y as f64], level: kp.level, desc: *d });
+            }
+        }
+        let mut out = TrackOutput {
+            pose: self.pose,
+            state: self.state,
+            features: feats.keypoints.len(),
+            with_depth: cur.len(),
+            matches: 0,
+            inliers: 0,
+            keyframe: false,
+            reinitialised: false,
+            extract_ms,
+            total_ms: 0.0,
+        };
+        if self.state == TrackState::NotInitialised {
+            self.insert_keyframe(&cur, &[], 0);
+            self.state = TrackState::Ok;
+            out.state = self.state;
+            out.keyframe = true;
+            out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
+            return Ok(out);
+        }
+        self.build_grid(&cur);
+        let prev = self.pose;
+        let dyaw = hint.map_or(self.velocity[3], |h| h.dyaw);
+        let speed = hint.map_or(1.0, |h| h.speed);
+        let pred = Pose {
+            x: prev.x + speed * self.velocity[0],
+            y: prev.y + speed * self.velocity[1],
+            z: prev.z + self.velocity[2],
+            yaw: wrap_angle(prev.yaw + dyaw),
+        };
+        let prior = hint.map(|_| YawPrior { yaw: pred.yaw, sigma: self.cfg.yaw_prior_sigma_deg.to_radians() });
+        let mut solved = None;
+        for radius in [self.cfg.radius, self.cfg.wide_radius] {
+            let m = self.search(&cur, &pred, radius, false);
+            let cs = self.correspondences(&cur, &m);
+            if let Some(s) = ransac(&self.k, &self.cfg.noise, &cs, Some(pred), prior, &self.cfg.ransac, &mut self.rng)
+                && s.n_inliers >= self.cfg.min_inliers
+            {
+                solved = Some(s.pose);
+                break;
+            }
+        }
+        let mut matched = vec![false; cur.len()];
+        let tracked = match solved {
+            Some(p) => {
+                // Tight search around the solved pose, refine on its inliers.
+                let m = self.search(&cur, &p, self.cfg.local_radius, true);
+                let cs = self.correspondences(&cur, &m);
+                let th = self.cfg.ransac.chi2;
+                let mut pose = p;
+                let mut inl: Vec<bool> = cs.iter().map(|c| chi2(&self.k, &self.cfg.noise, &pose, c) < th).collect();
+                for _ in 0..2 {
+                    pose = refine(&self.k, &self.cfg.noise, &cs, &inl, pose, prior, 5);
+                    inl = cs.iter().map(|c| chi2(&self.k, &self.cfg.noise, &pose, c) < th).collect();
+                }
+                let n = inl.iter().filter(|&&b| b).count();
+                out.matches = m.len();
+                out.inliers = n;
+                if n >= self.cfg.min_inliers {
+                    for (&(ci, pi), &ok) in m.iter().zip(&inl) {
+                        if ok {
+                            matched[ci] = true;
+                            let mp = &mut self.points[pi];
+                            mp.found += 1;
+                            mp.desc_last = cur[ci].desc;
+                        }
+                    }
+                    Some(pose)
+                } else {
+                    None
+                }
+            }
+            None => None,
+        };
+        match tracked {
+            Some(pose) => {
+                self.velocity = [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
+                self.pose = pose;
+                self.state = TrackState::Ok;
+                let last = self.keyframes.last().map_or(0, |k| k.inliers);
+                if last == 0 {
+                    // A keyframe that started a map: its reference count is
+                    // what the first frame after it tracks.
+                    if let Some(k) = self.keyframes.last_mut() {
+                        k.inliers = out.inliers;
+                    }
+                } else if (out.inliers as f64) < self.cfg.keyframe_ratio * last as f64
+                    || out.inliers < self.cfg.keyframe_min_inliers
+                {
+                    self.insert_keyframe(&cur, &matched, out.inliers);
+                    out.keyframe = true;
+                }
+            }
+            None => {
+                // Keep the prediction; try again next frame.
+                // Without a hint, decay the velocity by a step of Doom's
+                // friction so that dead reckoning stops rather than flies off.
+                let decay = if hint.is_some() { speed } else { crate::hint::FRICTION.powi(4) };
+                self.pose = pred;
+                self.velocity = [decay * self.velocity[0], decay * self.velocity[1], 0.0, decay * dyaw];
+                let frames = match self.state {
+                    TrackState::Lost { frames } => frames + 1,
+                    _ => 1,
+                };
+                self.state = TrackState::Lost { frames };
+                if frames >= self.cfg.reinit_after {
+                    self.points.clear();
+                    self.keyframes.clear();
+                    self.insert_keyframe(&cur, &[], 0);
+                    out.keyframe = true;
+                    out.reinitialised = true;
+                    // Tracking restarts from this map on the next frame.
+                    self.state = TrackState::Lost { frames };
+                }
+            }
+        }
+        self.cull();
+        out.pose = self.pose;
+        out.state = self.state;
+        out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
+        Ok(out)
+    }
+
+    fn build_grid(&mut self, cur: &[Cur]) {
+        let (gw, gh) = (self.k.width.div_ceil(GRID), self.k.height.div_ceil(GRID));
+        self.grid.resize_with(gw * gh, Vec::new);
+        self.grid.iter_mut().for_each(Vec::clear);
+        for (i, c) in cur.iter().enumerate() {
+            let gx = (c.pixel[0].max(0.0) as usize / GRID).min(gw - 1);
+            let gy = (c.pixel[1].max(0.0) as usize / GRID).min(gh - 1);
+            self.grid[gy * gw + gx].push(i as u32);
+        }
+    }
+
+    /// Projection search: (current keypoint, map point) pairs, at most one
+    /// map point per keypoint. `count` updates the points' visibility.
+    fn search(&mut self, cur: &[Cur], pose: &Pose, radius: f64, count: bool) -> Vec<(usize, usize)> {
+        let (w, h) = (self.k.width as f64, self.k.height as f64);
+        let (gw, gh) = (self.k.width.div_ceil(GRID), self.k.height.div_ceil(GRID));
+        let ln_s = (self.cfg.orb.scale_factor as f64).ln();
+        let max_level = self.cfg.orb.n_levels as i32 - 1;
+        // best[keypoint] = (distance, point)
+        let mut best: Vec<(u32, usize)> = vec![(u32::MAX, usize::MAX); cur.len()];
+        for (pi, mp) in self.points.iter_mut().enumerate() {
+            let b = world_to_body(pose, mp.pos);
+            if b[0] < 8.0 {
+                continue;
+            }
+            let Some((u, v)) = self.k.project(b[0], b[1], b[2] - crate::solve::EYE_HEIGHT) else { continue };
+            if u < 0.0 || v < 0.0 || u >= w || v >= h {
+                continue;
+            }
+            if count {
+                mp.visible += 1;
+            }
+            let lvl = (mp.level as i32 + ((mp.dist / b[0]).ln() / ln_s).round() as i32).clamp(0, max_level);
+            let r = radius * (self.cfg.orb.scale_factor as f64).powi(lvl);
+            let gate = if count { 25.0 + 0.05 * b[0] } else { 40.0 + 0.25 * b[0] };
+            let (x0, x1) = (((u - r).max(0.0) as usize / GRID), (((u + r).min(w - 1.0)) as usize / GRID).min(gw - 1));
+            let (y0, y1) = (((v - r).max(0.0) as usize / GRID), (((v + r).min(h - 1.0)) as usize / GRID).min(gh - 1));
+            let (mut d1, mut d2, mut i1) = (u32::MAX, u32::MAX, usize::MAX);
+            for gy in y0..=y1 {
+                for gx in x0..=x1 {
+                    for &ci in &self.grid[gy * gw + gx] {
+                        let c = &cur[ci as usize];
+                        if (c.level as i32 - lvl).abs() > 1 {
+                            continue;
+                        }
+                        let (du, dv) = (c.pixel[0] - u, c.pixel[1] - v);
+                        if du * du + dv * dv > r * r || (c.body[0] - b[0]).abs() > gate {
+                            continue;
+                        }
+                        let d = hamming(&c.desc, &mp.desc).min(hamming(&c.desc, &mp.desc_last));
+                        if d < d1 {
+                            (d2, d1, i1) = (d1, d, ci as usize);
+                        } else if d < d2 {
+                            d2 = d;
+                        }
+                    }
+                }
+            }
+            if i1 == usize::MAX
+                || d1 > self.cfg.max_hamming
+                || (d2 != u32::MAX && d1 as f32 > self.cfg.ratio * d2 as f32)
+            {
+                continue;
+            }
+            if d1 < best[i1].0 {
+                best[i1] = (d1, pi);
+            }
+        }
+        best.iter().enumerate().filter(|(_, b)| b.1 != usize::MAX).map(|(ci, b)| (ci, b.1)).collect()
+    }
+
+    fn correspondences(&self, cur: &[Cur], m: &[(usize, usize)]) -> Vec<Correspondence> {
+        let s = self.cfg.orb.scale_factor as f64;
+        m.iter()
+            .map(|&(ci, pi)| {
+                let c = &cur[ci];
+                Correspondence {
+                    body: c.body,
+                    world: self.points[pi].pos,
+                    pixel: c.pixel,
+                    sigma_px: s.powi(c.level as i32),
+                }
+            })
+            .collect()
+    }
+
+    fn insert_keyframe(&mut self, cur: &[Cur], matched: &[bool], inliers: usize) {
+        let id = KeyFrameId(self.next_kf);
+        self.next_kf += 1;
+        self.keyframes.push(KeyFrame { id, pose: self.pose, inliers });
+        let mut fresh: Vec<usize> = (0..cur.len()).filter(|&i| !matched.get(i).copied().unwrap_or(false)).collect();
+        fresh.sort_by(|&a, &b| cur[a].body[0].total_cmp(&cur[b].body[0]));
+        fresh.truncate(self.cfg.new_points);
+        for i in fresh {
+            let c = &cur[i];
+            self.points.push(MapPoint {
+                pos: body_to_world(&self.pose, c.body),
+                desc: c.desc,
+                desc_last: c.desc,
+                level: c.level,
+                dist: c.body[0],
+                keyframe: id,
+                visible: 1,
+                found: 1,
+            });
+        }
+        if self.keyframes.len() > self.cfg.keyframe_window {
+            let drop = self.keyframes.len() - self.cfg.keyframe_window;
+            self.keyframes.drain(..drop);
+        }
+    }
+
+    fn cull(&mut self) {
+        let oldest = self.keyframes.first().map_or(KeyFrameId(0), |k| k.id);
+        self.points.retain(|p| p.keyframe >= oldest && !(p.visible >= 6 && (p.found as f64) < 0.25 * p.visible as f64));
+    }
+}

@@ -1,0 +1,137 @@
+//! Tests against the real engine (ViZDoom in a worker process).
+
+use slamdoom_core::pose::wrap_angle;
+use slamdoom_doom::{Buffers, Env, EnvConfig};
+use slamdoom_slam::{Frame, TrackState, Tracker, TrackerConfig, TurnModel};
+
+fn env() -> Env {
+    let cfg = EnvConfig {
+        buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
+        god_mode: true,
+        ..EnvConfig::default()
+    };
+    Env::new(cfg).expect("engine starts")
+}
+
+/// The engine's yaw change per held turn step follows the ramp of
+/// `TurnModel` (slow for the first 5 tics, then 14.0625° per step).
+#[test]
+fn turn_per_step_follows_the_model() {
+    let mut env = env();
+    let set = env.action_set().clone();
+    let (fwd, left, right) = (
+        set.index_of("forward").expect("forward"),
+        set.index_of("turn_left").expect("turn_left"),
+        set.index_of("turn_right").expect("turn_right"),
+    );
+    let mut obs = env.reset(4).expect("reset");
+    let mut model = TurnModel::new(env.config().frame_skip);
+    // Three steps first: right after new_episode the first turn step came
+    // out at 1.76 deg instead of 7.03 (input lands late at episode start).
+    let plan: Vec<usize> = [vec![fwd; 3], vec![left; 6], vec![fwd; 2], vec![right; 4], vec![left; 3]].concat();
+    let mut measured = Vec::new();
+    for (i, &a) in plan.iter().enumerate() {
+        let hint = model.hint(&set.actions[a].name);
+        let next = env.step(a).expect("step").obs;
+        let got = wrap_angle(next.pose.yaw - obs.pose.yaw).to_degrees();
+        measured.push((i, set.actions[a].name.clone(), got, hint.dyaw.to_degrees()));
+        obs = next;
+    }
+    eprintln!("per-step yaw (step, action, engine, model): {measured:?}");
+    for (i, _, got, want) in &measured {
+        assert!((got - want).abs() < 0.1, "step {i}: {measured:?}");
+    }
+}
+
+/// Turning in place through a full circle: the tracker's yaw follows.
+#[test]
+fn rotation_in_place_full_circle_keeps_yaw() {
+    let mut env = env();
+    let set = env.action_set().clone();
+    let left = set.index_of("turn_left").expect("turn_left");
+    let obs = env.reset(2).expect("reset");
+    let mut model = TurnModel::new(env.config().frame_skip);
+    let mut t = Tracker::new(TrackerConfig::default(), obs.width, obs.height, obs.pose);
+    t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+    let (mut turned, mut worst, mut tracked, mut steps) = (0.0f64, 0.0f64, 0, 0);
+    let mut last = obs.pose;
+    while turned < 360.0 {
+        let hint = model.hint("turn_left");
+        let o = env.step(left).expect("step").obs;
+        turned += wrap_angle(o.pose.yaw - last.yaw).to_degrees();
+        last = o.pose;
+        let out = t.track(&Frame::from_observation(&o).expect("frame"), Some(hint)).expect("track");
+        worst = worst.max(wrap_angle(out.pose.yaw - o.pose.yaw).abs().to_degrees());
+        // SLAM_DEBUG=1 prints every step.
+        if std::env::var_os("SLAM_DEBUG").is_some() {
+            eprintln!(
+                "step {steps}: err {:.3} deg, hint {:.2}, {:?}, matches {}, inliers {}, depth kps {}",
+                wrap_angle(out.pose.yaw - o.pose.yaw).to_degrees(),
+                hint.dyaw.to_degrees(),
+                out.state,
+                out.matches,
+                out.inliers,
+                out.with_depth
+            );
+        }
+        tracked += usize::from(out.state == TrackState::Ok);
+        steps += 1;
+    }
+    let err = wrap_angle(t.pose().yaw - last.yaw).to_degrees();
+    let drift = (t.pose().x - last.x).hypot(t.pose().y - last.y);
+    eprintln!(
+        "{steps} steps, {turned:.1} deg: final yaw error {err:.3} deg, worst {worst:.3}, position {drift:.2}, tracked {tracked}/{steps}"
+    );
+    // Measured: 3.1 deg after 369 deg (0.11 deg per step, one sign): a bias
+    // of the tracker that is not in the focal length (see results/README.md).
+    assert!(err.abs() < 5.0, "final yaw error {err} deg");
+    assert!(worst < 6.0, "worst yaw error {worst} deg");
+    assert!(drift < 10.0, "position drifted {drift} units while turning in place");
+    assert!(tracked * 10 >= steps * 9, "tracked {tracked} of {steps}");
+}
+
+/// Walking straight ahead: the tracked distance matches the engine's.
+#[test]
+fn straight_walk_distance() {
+    let mut env = env();
+    let set = env.action_set().clone();
+    let (fwd, left) = (set.index_of("forward").expect("forward"), set.index_of("turn_left").expect("turn_left"));
+    let mut obs = env.reset(1).expect("reset");
+    // Face the most open direction first (deepest centre band).
+    let centre_depth = |o: &slamdoom_core::Observation| {
+        let d = o.depth.as_ref().expect("depth");
+        (100..140).flat_map(|y| (140..180).map(move |x| (y, x))).map(|(y, x)| d[y * o.width + x] as u32).sum::<u32>()
+    };
+    let (mut best, mut best_k) = (centre_depth(&obs), 0);
+    for k in 1..=26 {
+        obs = env.step(left).expect("step").obs;
+        if centre_depth(&obs) > best {
+            (best, best_k) = (centre_depth(&obs), k);
+        }
+    }
+    // Turn back round to the best heading (26 steps is about a full turn).
+    for _ in 0..best_k {
+        obs = env.step(left).expect("step").obs;
+    }
+    let start = obs.pose;
+    let mut t = Tracker::new(TrackerConfig::default(), obs.width, obs.height, obs.pose);
+    t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+    let mut tracked = 0;
+    let n = 40;
+    for _ in 0..n {
+        obs = env.step(fwd).expect("step").obs;
+        let out = t
+            .track(&Frame::from_observation(&obs).expect("frame"), Some(slamdoom_slam::MotionHint::turn(0.0)))
+            .expect("track");
+        tracked += usize::from(out.state == TrackState::Ok);
+    }
+    let gt = (obs.pose.x - start.x).hypot(obs.pose.y - start.y);
+    let est = (t.pose().x - start.x).hypot(t.pose().y - start.y);
+    let end_err = (t.pose().x - obs.pose.x).hypot(t.pose().y - obs.pose.y);
+    eprintln!("walked {gt:.1} units (tracker {est:.1}), end error {end_err:.2}, tracked {tracked}/{n}");
+    assert!(gt > 150.0, "the walk was blocked ({gt:.1} units)");
+    assert!((est - gt).abs() < 0.03 * gt + 3.0, "distance {est:.1} vs {gt:.1}");
+    assert!(end_err < 0.05 * gt + 3.0, "end error {end_err:.2}");
+    // Measured 30/40: far walls saturate the depth buffer on long straights.
+    assert!(tracked * 10 >= n * 6, "tracked {tracked}/{n}");
+}
