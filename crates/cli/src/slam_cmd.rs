@@ -45,9 +45,9 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             } else {
                 println!(
                     "ate_rmse {:.1}  rpe_trans {:.2}  rpe_rot {:.2} deg  tracked {:.3}  track {:.2} ms (p95 {:.2})  extract {:.2} ms",
-                    rep.ate_rmse,
-                    rep.rpe_trans,
-                    rep.rpe_rot_deg,
+                    rep.trajectory.ate_rmse,
+                    rep.trajectory.rpe_trans,
+                    rep.trajectory.rpe_rot_deg,
                     rep.tracked_fraction,
                     rep.track_ms_median,
                     rep.track_ms_p95,

@@ -77,22 +77,11 @@ pub struct EvalReport {
     pub use_hint: bool,
     /// Episodes the steps spanned (each start anchored to ground truth).
     pub episodes: usize,
-    /// Ground-truth path length (planar), map units.
-    pub path_length: f64,
-    /// Planar absolute trajectory error, RMSE, map units.
-    pub ate_rmse: f64,
-    /// Largest planar position error, map units.
-    pub ate_max: f64,
-    /// Planar position error at the last frame, map units.
-    pub final_error: f64,
-    /// Height error, RMSE, map units.
-    pub z_rmse: f64,
-    /// Yaw error, RMSE over frames, degrees.
-    pub yaw_rmse_deg: f64,
-    /// Relative translation error per step, RMSE, map units.
-    pub rpe_trans: f64,
-    /// Relative rotation error per step, RMSE, degrees.
-    pub rpe_rot_deg: f64,
+    /// Trajectory errors against ground truth, flattened into the JSON
+    /// (`path_length`, `ate_rmse`, `ate_max`, `final_error`, `z_rmse`,
+    /// `yaw_rmse_deg`, `rpe_trans`, `rpe_rot_deg`).
+    #[serde(flatten)]
+    pub trajectory: Metrics,
     /// Fraction of frames tracked (state `Ok` after the frame).
     pub tracked_fraction: f64,
     /// Times the local map was rebuilt after losing track.
@@ -223,14 +212,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         god_mode: cfg.god_mode,
         use_hint: cfg.use_hint,
         episodes: episode + 1,
-        path_length: m.path_length,
-        ate_rmse: m.ate_rmse,
-        ate_max: m.ate_max,
-        final_error: m.final_error,
-        z_rmse: m.z_rmse,
-        yaw_rmse_deg: m.yaw_rmse_deg,
-        rpe_trans: m.rpe_trans,
-        rpe_rot_deg: m.rpe_rot_deg,
+        trajectory: m,
         tracked_fraction: records.iter().filter(|r| r.tracked).count() as f64 / records.len().max(1) as f64,
         reinitialisations: reinit,
         relocalisations: 0,
@@ -247,7 +229,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
 }
 
 /// Trajectory metrics of a run (see the module documentation).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Planar ground-truth path length.
     pub path_length: f64,
