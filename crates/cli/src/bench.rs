@@ -28,7 +28,8 @@ pub enum BenchCmd {
         json: bool,
     },
     /// Median ms of one DQN update (batch 32; Nature and dueling heads) and of
-    /// batch-1 inference, on synthetic u8 states.
+    /// batch-1 inference, on synthetic u8 states, next to the same work in
+    /// PyTorch measured in the same call.
     Learner {
         /// Timed iterations of each (after 5 warm-up ones).
         #[arg(long, default_value_t = 50)]
@@ -212,16 +213,32 @@ fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
         }
         Ok(median(&mut v))
     };
-    let nature = time_update(false)?;
-    let dueling = time_update(true)?;
-    let l = Learner::new(LearnerConfig::default(), c, 13, tch::Device::Cpu)?;
-    let one = &batch.states[..sb];
-    let mut v = Vec::new();
-    for i in 0..iters * 4 + 5 {
-        let t0 = Instant::now();
-        let _ = l.greedy(one, 1);
-        if i >= 5 {
-            v.push(t0.elapsed().as_secs_f64() * 1e3);
+    let time_infer = || -> Result<f64> {
+        let l = Learner::new(LearnerConfig::default(), c, 13, tch::Device::Cpu)?;
+        let one = &batch.states[..sb];
+        let mut v = Vec::new();
+        for i in 0..iters * 4 + 5 {
+            let t0 = Instant::now();
+            let _ = l.greedy(one, 1);
+            if i >= 5 {
+                v.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok(median(&mut v))
+    };
+    // Two alternating rounds of (PyTorch reference, Rust); the better of
+    // the two for each side, so slow moments of a shared machine hit both.
+    let py = PythonEnv::locate()?;
+    let (mut rs, mut pt) = ([f64::INFINITY; 3], [f64::INFINITY; 3]);
+    for round in 1..=2 {
+        eprintln!("[bench learner] round {round}/2: PyTorch reference, then Rust");
+        let r = pytorch_learner_reference(&py, threads, c, iters)?;
+        for (k, key) in ["train_ms_nature", "train_ms_dueling", "infer_ms"].iter().enumerate() {
+            pt[k] = pt[k].min(r[key].as_f64().context("reference output")?);
+        }
+        let now = [time_update(false)?, time_update(true)?, time_infer()?];
+        for k in 0..3 {
+            rs[k] = rs[k].min(now[k]);
         }
     }
     let j = serde_json::json!({
@@ -229,20 +246,40 @@ fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
         "threads": threads,
         "in_channels": c,
         "batch": n,
-        "train_ms_nature": round3(nature),
-        "train_ms_dueling": round3(dueling),
-        "infer_ms": round3(median(&mut v)),
-        "reference_pytorch_ms": {"train_nature": 30.0, "train_dueling": 38.0, "infer": 0.9},
-        "ratio_nature_vs_pytorch": round3(nature / 30.0),
+        "train_ms_nature": round3(rs[0]),
+        "train_ms_dueling": round3(rs[1]),
+        "infer_ms": round3(rs[2]),
+        "pytorch_ms": {"train_nature": round3(pt[0]), "train_dueling": round3(pt[1]), "infer": round3(pt[2])},
+        "ratio_vs_pytorch": {
+            "train_nature": round3(rs[0] / pt[0]),
+            "train_dueling": round3(rs[1] / pt[1]),
+            "infer": round3(rs[2] / pt[2]),
+        },
     });
     println!("{}", serde_json::to_string_pretty(&j)?);
     Ok(())
 }
 
-/// Steps/s of a CleanRL-style PyTorch DQN loop doing the same work on
-/// deathmatch, measured on this machine (see the issue): the reference.
-const CLEANRL_SPS: f64 = 117.0;
+/// The same update and inference in PyTorch (the venv's torch wheel, the
+/// libtorch tch links), run in this call: `reference/learner.py`.
+fn pytorch_learner_reference(py: &PythonEnv, threads: i32, c: usize, iters: usize) -> Result<serde_json::Value> {
+    let out = Command::new(&py.python)
+        .arg("-c")
+        .arg(include_str!("reference/learner.py"))
+        .args([threads.to_string(), c.to_string(), iters.to_string()])
+        .stdin(Stdio::null())
+        .output()
+        .context("running the PyTorch reference")?;
+    if !out.status.success() {
+        bail!("the PyTorch reference failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+    serde_json::from_slice(&out.stdout).context("parsing the PyTorch reference's output")
+}
 
+/// `slamdoom bench train`: the reference first (a CleanRL-style PyTorch DQN
+/// loop on the same scenario, resolution, frame skip and actions, one game,
+/// `reference/dqn_loop.py`), then the real trainer on the config; both
+/// report env steps/s from their first update to the end.
 fn bench_train(config: &std::path::Path, steps: u64, warmup: u64) -> Result<()> {
     let mut cfg = crate::config::Config::load(config)?;
     cfg.train.total_steps = steps;
@@ -253,6 +290,35 @@ fn bench_train(config: &std::path::Path, steps: u64, warmup: u64) -> Result<()> 
     let dir = std::env::temp_dir().join(format!("slamdoom-bench-train-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     tch::set_num_threads(crate::train::torch_threads(&cfg));
+    let py = PythonEnv::locate()?;
+    let env_cfg = cfg.env_config();
+    let actions = Env::with_python(env_cfg.clone(), &py)?.action_set().vectors();
+    let spec = serde_json::json!({
+        "config": py.scenario_path(&env_cfg.scenario)?,
+        "width": env_cfg.width,
+        "height": env_cfg.height,
+        "frame_skip": env_cfg.frame_skip,
+        "actions": actions,
+        "steps": steps,
+        "warmup": warmup,
+        "threads": tch::get_num_threads(),
+        "seed": cfg.seed,
+        "capacity": cfg.replay.capacity,
+    });
+    eprintln!("[bench train] the CleanRL-style PyTorch reference: {steps} steps ({warmup} warm-up)");
+    let out = Command::new(&py.python)
+        .arg("-c")
+        .arg(include_str!("reference/dqn_loop.py"))
+        .arg(spec.to_string())
+        .stdin(Stdio::null())
+        .output()
+        .context("running the CleanRL-style reference")?;
+    if !out.status.success() {
+        bail!("the CleanRL-style reference failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+    let reference: serde_json::Value = serde_json::from_slice(&out.stdout).context("reference output")?;
+    let ref_sps = reference["sps"].as_f64().context("reference sps")?;
+    eprintln!("[bench train] reference {ref_sps:.1} steps/s; now the trainer on {}", config.display());
     let stop = std::sync::atomic::AtomicBool::new(false);
     let sum = crate::train::train(&cfg, &dir, false, tch::Device::Cpu, &stop);
     let _ = std::fs::remove_dir_all(&dir);
@@ -266,8 +332,9 @@ fn bench_train(config: &std::path::Path, steps: u64, warmup: u64) -> Result<()> 
         "in_channels": cfg.in_channels(),
         "updates": sum.updates,
         "train_sps": round2(sum.train_sps),
-        "reference_cleanrl_sps": CLEANRL_SPS,
-        "ratio_vs_cleanrl": round3(sum.train_sps / CLEANRL_SPS),
+        "reference_cleanrl_sps": round2(ref_sps),
+        "reference_envs": 1,
+        "ratio_vs_cleanrl": round3(sum.train_sps / ref_sps),
     });
     println!("{}", serde_json::to_string_pretty(&j)?);
     Ok(())

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod config;
+mod detect_cmd;
 mod encode;
 mod eval;
 mod fusion_cmd;
@@ -71,6 +72,11 @@ enum Cmd {
         #[command(subcommand)]
         what: slam_cmd::SlamCmd,
     },
+    /// Object detector: auto-labelled dataset, training, AP evaluation.
+    Detect {
+        #[command(subcommand)]
+        what: detect_cmd::DetectCmd,
+    },
 }
 
 fn main() {
@@ -92,17 +98,8 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Bench { what } => bench::run(what),
         Cmd::Fusion { what } => fusion_cmd::run(what),
         Cmd::Slam { what } => slam_cmd::run(what),
-        Cmd::Train(a) => {
-            // Ctrl-C: finish the step, checkpoint, exit (a second Ctrl-C kills).
-            let stop = Arc::new(AtomicBool::new(false));
-            let s = Arc::clone(&stop);
-            ctrlc::set_handler(move || {
-                if s.swap(true, Ordering::SeqCst) {
-                    std::process::exit(130);
-                }
-            })?;
-            train::run(a, stop)
-        }
+        Cmd::Train(a) => train::run(a, ctrl_c()?),
+        Cmd::Detect { what } => detect_cmd::run(what, &*ctrl_c()?),
         Cmd::Eval(a) => eval::run(a),
         Cmd::Record { run, out, seed } => {
             let (cfg, l) = train::load_run(&run, tch::Device::cuda_if_available())?;
@@ -116,6 +113,19 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// Ctrl-C raises the returned flag (the work finishes its step,
+/// checkpoints and exits); a second Ctrl-C exits at once.
+fn ctrl_c() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = Arc::clone(&stop);
+    ctrlc::set_handler(move || {
+        if s.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })?;
+    Ok(stop)
 }
 
 /// Sets flush-to-zero and denormals-are-zero on this thread before torch

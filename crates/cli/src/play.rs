@@ -261,7 +261,7 @@ pub fn run(a: PlayArgs) -> Result<()> {
 }
 
 /// Parses `320x240`.
-fn parse_resolution(s: &str) -> std::result::Result<(usize, usize), String> {
+pub(crate) fn parse_resolution(s: &str) -> std::result::Result<(usize, usize), String> {
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
     let n = |v: &str| v.trim().parse::<usize>().map_err(|e| format!("'{s}': {e}"));
     Ok((n(w)?, n(h)?))

@@ -143,3 +143,37 @@ fn train_checkpoints_resumes_and_evaluates() {
     assert_eq!(rep["per_episode"].as_array().map(Vec::len), Some(2));
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// The detector commands end to end on a tiny dataset: dataset, train,
+/// eval --json --vis; and their clear errors on missing inputs.
+#[test]
+fn detect_dataset_train_eval() {
+    let d = tmp("detect");
+    let (data, model) = (d.join("data"), d.join("model"));
+    let run = |args: &[&str]| bin().args(args).output().expect("runs");
+    let s = |p: &std::path::Path| p.to_str().expect("utf-8 path").to_owned();
+    // Missing dataset and missing checkpoint: clear errors.
+    let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model)]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a dataset"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out =
+        run(&["detect", "dataset", "--episodes", "2", "--max-steps", "60", "--val-every", "2", "--out", &s(&data)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model)]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no detector"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run(&["detect", "train", "--data", &s(&data), "--out", &s(&model), "--iterations", "20", "--batch", "4"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let vis = d.join("vis.png");
+    let out =
+        run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--json", "--all", "--vis", &s(&vis)]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    for k in ["map50", "ap50", "infer_ms", "images", "positives"] {
+        assert!(rep.get(k).is_some(), "{k} missing from {rep}");
+    }
+    assert_eq!(rep["split"], "all");
+    let png = std::fs::read(&vis).expect("vis written");
+    assert!(png.starts_with(b"\x89PNG"), "not a PNG");
+    let _ = std::fs::remove_dir_all(d);
+}

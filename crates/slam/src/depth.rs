@@ -57,6 +57,12 @@ impl DepthModel {
         for dv in [v - 1, v, v + 1] {
             for du in [u - 1, u, u + 1] {
                 let i = dv * w + du;
+                // vizdoom 1.3 labels walls 0 and floors/ceilings 1: this
+                // rejects floors and ceilings too, on purpose. Accepting
+                // them (`> 1`) was measured on the straight-walk engine
+                // test: 1085 units tracked for 1003 walked (8% long, end
+                // error 82) against 990 (1.3% short, end error 14) without:
+                // the floor depth formula or its quantisation biases scale.
                 if labels.is_some_and(|l| l[i] != 0) {
                     return None;
                 }

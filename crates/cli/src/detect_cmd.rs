@@ -1,0 +1,266 @@
+//! `slamdoom detect ...`: dataset generation, training and evaluation of the
+//! object detector (crate `slamdoom-detect`).
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use indicatif::{ProgressBar, ProgressStyle};
+use slamdoom_detect::{Dataset, DetectorMeta, GenConfig, LabelRule, Split, TrainConfig};
+
+use crate::play::parse_resolution;
+
+/// The detector's subcommands.
+#[derive(Subcommand, Debug)]
+pub enum DetectCmd {
+    /// Play episodes and write frames with boxes and masks from the labels buffer.
+    Dataset {
+        /// Scenario name or .cfg path.
+        #[arg(long, default_value = "deathmatch")]
+        scenario: String,
+        /// Episodes to play (every --val-every-th is held out).
+        #[arg(long, default_value_t = 30)]
+        episodes: u32,
+        /// Output directory.
+        #[arg(long, default_value = "data/det")]
+        out: PathBuf,
+        /// Seed of the first episode.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Keep one frame every this many steps.
+        #[arg(long, default_value_t = 4)]
+        every: u32,
+        /// One episode in this many goes to validation (0: none).
+        #[arg(long, default_value_t = 5)]
+        val_every: u32,
+        /// Stop an episode after this many steps.
+        #[arg(long, default_value_t = 1050)]
+        max_steps: u32,
+        /// Frame size, WIDTHxHEIGHT.
+        #[arg(long, default_value = "320x240", value_parser = parse_resolution)]
+        resolution: (usize, usize),
+        /// Objects with fewer visible pixels are difficult.
+        #[arg(long, default_value_t = LabelRule::default().min_pixels)]
+        min_pixels: u32,
+    },
+    /// Train the detector on a dataset's training episodes.
+    Train {
+        /// Dataset directory.
+        #[arg(long, default_value = "data/det")]
+        data: PathBuf,
+        /// Checkpoint directory.
+        #[arg(long, default_value = slamdoom_detect::DEFAULT_DIR)]
+        out: PathBuf,
+        /// Iterations (batches of --batch images).
+        #[arg(long, default_value_t = TrainConfig::default().iterations)]
+        iterations: u64,
+        /// Images per batch.
+        #[arg(long, default_value_t = TrainConfig::default().batch)]
+        batch: usize,
+        /// Peak learning rate.
+        #[arg(long, default_value_t = TrainConfig::default().lr)]
+        lr: f64,
+        /// Frame pixels per input pixel (2: 320x240 -> 160x120).
+        #[arg(long, default_value_t = TrainConfig::default().factor)]
+        factor: usize,
+        /// Feed whole frames folded into channels (space-to-depth) instead of
+        /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
+        #[arg(long)]
+        space_to_depth: bool,
+        /// Random seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Continue the checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Torch threads (0: every core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// cpu, cuda or auto.
+        #[arg(long, default_value = "auto")]
+        device: String,
+    },
+    /// AP@0.5 per class, map50 and inference time on held-out frames.
+    Eval {
+        /// Dataset directory.
+        #[arg(long, default_value = "data/det")]
+        data: PathBuf,
+        /// Checkpoint directory.
+        #[arg(long, default_value = slamdoom_detect::DEFAULT_DIR)]
+        model: PathBuf,
+        /// Evaluate every frame of the dataset, not only its validation episodes
+        /// (for a dataset made from another scenario).
+        #[arg(long)]
+        all: bool,
+        /// Torch threads for the timed detections.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Write a PNG of 8 evaluated frames: ground truth white (difficult
+        /// grey), detections scoring >= 0.3 in their class colour.
+        #[arg(long)]
+        vis: Option<PathBuf>,
+    },
+}
+
+fn bar(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    let tpl = format!("{what} {{elapsed_precise}} [{{bar:30}}] {{pos}}/{{len}} {{per_sec}} {{msg}}");
+    pb.set_style(ProgressStyle::with_template(&tpl).unwrap_or_else(|_| ProgressStyle::default_bar()));
+    pb
+}
+
+/// Runs a detect subcommand; `stop` is raised by Ctrl-C.
+pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
+    match cmd {
+        DetectCmd::Dataset { scenario, episodes, out, seed, every, val_every, max_steps, resolution, min_pixels } => {
+            let cfg = GenConfig {
+                scenario,
+                episodes,
+                seed,
+                every,
+                val_every,
+                max_steps,
+                width: resolution.0,
+                height: resolution.1,
+                rule: LabelRule { min_pixels, ..LabelRule::default() },
+            };
+            eprintln!("playing {episodes} episodes of {} into {}", cfg.scenario, out.display());
+            let pb = bar(episodes as u64, "episodes");
+            let metas = slamdoom_detect::generate(&cfg, &out, |p| {
+                pb.set_position(p.episodes as u64);
+                pb.set_message(format!("{} frames, {} boxes", p.frames, p.boxes));
+            })?;
+            pb.finish_and_clear();
+            let ds = Dataset::open(&out)?;
+            let count = |s: Split| ds.records.iter().filter(|r| r.split == s).count();
+            let boxes: usize = ds.records.iter().map(|r| r.boxes.len()).sum();
+            let hard: usize = ds.records.iter().map(|r| r.boxes.iter().filter(|b| b.difficult).count()).sum();
+            eprintln!(
+                "wrote {}: {} episodes, {} train + {} val frames, {} boxes ({} difficult)",
+                out.display(),
+                metas.len(),
+                count(Split::Train),
+                count(Split::Val),
+                boxes,
+                hard
+            );
+            Ok(())
+        }
+        DetectCmd::Train {
+            data,
+            out,
+            iterations,
+            batch,
+            lr,
+            factor,
+            space_to_depth,
+            seed,
+            resume,
+            threads,
+            device,
+        } => {
+            if threads > 0 {
+                tch::set_num_threads(threads as i32);
+            }
+            let dev = crate::train::device(&device)?;
+            let ds = Dataset::open(&data)?;
+            let cfg = TrainConfig { iterations, batch, lr, factor, space_to_depth, seed, ..TrainConfig::default() };
+            eprintln!(
+                "training on {} ({} train frames) into {}, {} iterations of {} images, {} torch threads",
+                data.display(),
+                ds.split(Some(Split::Train)).len(),
+                out.display(),
+                iterations,
+                batch,
+                tch::get_num_threads()
+            );
+            let pb = bar(iterations, "iterations");
+            let det = slamdoom_detect::train(&ds, &cfg, &out, resume, dev, stop, |p| {
+                pb.set_position(p.iter);
+                let [t, h, s, o] = p.loss;
+                let line = format!(
+                    "loss {t:.3} (heat {h:.3} size {s:.3} off {o:.3}) {:.0} img/s lr {:.1e}",
+                    p.images_per_s, p.lr
+                );
+                if pb.is_hidden() && p.iter % 500 == 0 {
+                    eprintln!("[detect train] {}/{} {line}", p.iter, p.of);
+                }
+                pb.set_message(line);
+            })?;
+            pb.finish_and_clear();
+            let m: &DetectorMeta = &det.meta;
+            eprintln!(
+                "{} at iteration {}/{} after {:.0} s (loss {:.3}){}",
+                out.display(),
+                m.iterations,
+                m.planned_iterations,
+                m.train_seconds,
+                m.last_loss,
+                if m.iterations < m.planned_iterations { ": interrupted, continue with --resume" } else { "" }
+            );
+            Ok(())
+        }
+        DetectCmd::Eval { data, model, all, threads, json, vis } => {
+            tch::set_num_threads(threads.max(1) as i32);
+            let ds = Dataset::open(&data)?;
+            let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
+                .with_context(|| format!("loading the detector from {}", model.display()))?;
+            let split = if all { None } else { Some(Split::Val) };
+            let pb = bar(ds.split(split).len() as u64, "frames");
+            let (rep, dets) =
+                slamdoom_detect::evaluate_detections(&mut det, &ds, split, |i, _| pb.set_position(i as u64))?;
+            pb.finish_and_clear();
+            if let Some(path) = vis {
+                write_vis(&ds, split, &dets, &path)?;
+                eprintln!("wrote {}", path.display());
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!("map50 {:.4} on {} frames ({})", rep.map50, rep.images, rep.split);
+                for (k, v) in &rep.ap50 {
+                    let ap = v.map_or("-".to_string(), |a| format!("{a:.4}"));
+                    println!("  {k:<10} AP50 {ap}  ({} objects)", rep.positives[k]);
+                }
+                let o = &rep.at_03;
+                println!(
+                    "class-agnostic AP50 {:.4}; at score 0.3: recall small {:.3} medium {:.3} large {:.3}, precision {:.3}",
+                    rep.ap50_class_agnostic, o.recall_small, o.recall_medium, o.recall_large, o.precision
+                );
+                println!("infer {:.2} ms median, {:.2} p95, {} thread(s)", rep.infer_ms, rep.infer_ms_p95, rep.threads);
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Eight frames spread over the evaluated ones (those with objects to
+/// find, if any), annotated, tiled 4 x 2.
+fn write_vis(
+    ds: &Dataset,
+    split: Option<Split>,
+    dets: &[Vec<slamdoom_detect::Detection>],
+    path: &std::path::Path,
+) -> Result<()> {
+    let recs = ds.split(split);
+    let mut with: Vec<usize> = (0..recs.len()).filter(|&i| recs[i].boxes.iter().any(|b| !b.difficult)).collect();
+    if with.is_empty() {
+        with = (0..recs.len()).collect();
+    }
+    let n = with.len().min(8);
+    let (w, h) = (ds.meta.width, ds.meta.height);
+    let mut tiles = Vec::with_capacity(n);
+    for k in 0..n {
+        let i = with[k * with.len() / n.max(1)];
+        let rgb = ds.load_rgb(recs[i])?;
+        tiles.push(slamdoom_detect::vis::annotate(&rgb, w, h, &recs[i].boxes, &dets[i], 0.3));
+    }
+    let (img, gw, gh) = slamdoom_detect::vis::grid(&tiles, w, h, 4);
+    image::save_buffer(path, &img, gw as u32, gh as u32, image::ExtendedColorType::Rgb8)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}

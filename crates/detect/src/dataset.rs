@@ -1,0 +1,317 @@
+//! The on-disk detection dataset: what `slamdoom detect dataset` writes and
+//! training and evaluation read.
+//!
+//! ```text
+//! DIR/meta.json          how it was made (scenario, resolution, rule, episodes)
+//! DIR/index.jsonl        one line per frame: split, seed, step, files, boxes
+//! DIR/frames/SEED_STEP.png   the RGB frame (lossless, ~40-90 KB at 320x240)
+//! DIR/masks/SEED_STEP.png    class mask: 0 background, 1 + class index
+//! ```
+//! Frames are kept at the engine's resolution; a model reads them at its
+//! own input size (an integer factor smaller) through [`downsample_chw`].
+
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use slamdoom_core::Observation;
+
+use crate::boxes::{GtBox, LabelRule, boxes_from_labels, class_mask, class_names};
+use crate::error::{Error, Result};
+
+/// Which part of the data a frame belongs to (chosen per episode seed, so
+/// no episode is split across both).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// Training frames.
+    Train,
+    /// Held-out frames.
+    Val,
+}
+
+/// One episode of the dataset.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpisodeMeta {
+    /// Engine seed.
+    pub seed: u64,
+    /// Its split.
+    pub split: Split,
+    /// Policy that played it.
+    pub policy: String,
+    /// Played invulnerable.
+    pub god: bool,
+    /// Steps played.
+    pub steps: u32,
+    /// Frames kept.
+    pub frames: u32,
+}
+
+/// How a dataset was made.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Meta {
+    /// Format version.
+    pub version: u32,
+    /// Scenario played.
+    pub scenario: String,
+    /// Frame width.
+    pub width: usize,
+    /// Frame height.
+    pub height: usize,
+    /// Class names in index order.
+    pub classes: Vec<String>,
+    /// The difficult-box rule applied.
+    pub rule: LabelRule,
+    /// One frame kept every this many steps.
+    pub every: u32,
+    /// The episodes.
+    pub episodes: Vec<EpisodeMeta>,
+}
+
+/// One frame's index line.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Record {
+    /// Split.
+    pub split: Split,
+    /// Episode seed.
+    pub seed: u64,
+    /// Step within the episode.
+    pub step: u32,
+    /// RGB frame, relative to the dataset directory.
+    pub frame: String,
+    /// Class mask, relative to the dataset directory.
+    pub mask: String,
+    /// Ground-truth boxes in frame pixels.
+    pub boxes: Vec<GtBox>,
+}
+
+const VERSION: u32 = 1;
+
+/// Writes a dataset frame by frame.
+pub struct Writer {
+    dir: PathBuf,
+    index: std::io::BufWriter<std::fs::File>,
+    rule: LabelRule,
+    /// Frames written.
+    pub frames: usize,
+}
+
+impl Writer {
+    /// Creates `dir` (refusing one that already holds a dataset).
+    pub fn create(dir: &Path, rule: LabelRule) -> Result<Self> {
+        if dir.join("index.jsonl").exists() {
+            return Err(Error::Dataset(format!(
+                "{} already holds a dataset: remove it or choose another --out",
+                dir.display()
+            )));
+        }
+        for sub in ["frames", "masks"] {
+            let d = dir.join(sub);
+            std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+        }
+        let p = dir.join("index.jsonl.partial");
+        let f = std::fs::File::create(&p).map_err(|e| Error::io(&p, e))?;
+        Ok(Self { dir: dir.to_path_buf(), index: std::io::BufWriter::new(f), rule, frames: 0 })
+    }
+
+    /// Writes one observation (it needs its labels buffer); returns its boxes.
+    pub fn write(&mut self, obs: &Observation, split: Split, seed: u64, step: u32) -> Result<Vec<GtBox>> {
+        if obs.labels_buffer.is_none() {
+            return Err(Error::Dataset("the observation has no labels buffer".into()));
+        }
+        let boxes = boxes_from_labels(obs, &self.rule);
+        let name = format!("{seed:06}_{step:05}.png");
+        let (frame, mask) = (format!("frames/{name}"), format!("masks/{name}"));
+        let (w, h) = (obs.width as u32, obs.height as u32);
+        let fp = self.dir.join(&frame);
+        image::save_buffer(&fp, &obs.rgb, w, h, image::ExtendedColorType::Rgb8).map_err(|e| Error::image(&fp, e))?;
+        let mp = self.dir.join(&mask);
+        image::save_buffer(&mp, &class_mask(obs), w, h, image::ExtendedColorType::L8)
+            .map_err(|e| Error::image(&mp, e))?;
+        let rec = Record { split, seed, step, frame, mask, boxes: boxes.clone() };
+        let line = serde_json::to_string(&rec).map_err(|e| Error::Dataset(e.to_string()))?;
+        writeln!(self.index, "{line}").map_err(|e| Error::io(&self.dir, e))?;
+        self.frames += 1;
+        Ok(boxes)
+    }
+
+    /// Writes `meta.json` and publishes the index (until then the directory
+    /// holds only `index.jsonl.partial`, which readers refuse).
+    pub fn finish(mut self, meta: &Meta) -> Result<()> {
+        self.index.flush().map_err(|e| Error::io(&self.dir, e))?;
+        let m = self.dir.join("meta.json");
+        let text = serde_json::to_string_pretty(meta).map_err(|e| Error::Dataset(e.to_string()))?;
+        std::fs::write(&m, text).map_err(|e| Error::io(&m, e))?;
+        let (from, to) = (self.dir.join("index.jsonl.partial"), self.dir.join("index.jsonl"));
+        std::fs::rename(&from, &to).map_err(|e| Error::io(&to, e))
+    }
+
+    /// A `Meta` for this writer's rule (the caller fills the rest).
+    pub fn meta(&self, scenario: &str, width: usize, height: usize, every: u32, episodes: Vec<EpisodeMeta>) -> Meta {
+        Meta {
+            version: VERSION,
+            scenario: scenario.to_owned(),
+            width,
+            height,
+            classes: class_names().into_iter().map(String::from).collect(),
+            rule: self.rule,
+            every,
+            episodes,
+        }
+    }
+}
+
+/// A dataset directory opened for reading.
+#[derive(Debug)]
+pub struct Dataset {
+    /// Its directory.
+    pub dir: PathBuf,
+    /// How it was made.
+    pub meta: Meta,
+    /// Every frame.
+    pub records: Vec<Record>,
+}
+
+impl Dataset {
+    /// Reads `meta.json` and `index.jsonl`.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let mp = dir.join("meta.json");
+        let ip = dir.join("index.jsonl");
+        if !ip.exists() {
+            let why = if dir.join("index.jsonl.partial").exists() {
+                "its generation did not finish (index.jsonl.partial only)"
+            } else {
+                "no index.jsonl: make one with `slamdoom detect dataset`"
+            };
+            return Err(Error::Dataset(format!("{} is not a dataset: {why}", dir.display())));
+        }
+        let meta: Meta = serde_json::from_str(&std::fs::read_to_string(&mp).map_err(|e| Error::io(&mp, e))?)
+            .map_err(|e| Error::Dataset(format!("{}: {e}", mp.display())))?;
+        if meta.version != VERSION {
+            return Err(Error::Dataset(format!(
+                "{}: format version {} (expected {VERSION})",
+                mp.display(),
+                meta.version
+            )));
+        }
+        let f = std::fs::File::open(&ip).map_err(|e| Error::io(&ip, e))?;
+        let mut records = Vec::new();
+        for (i, line) in std::io::BufReader::new(f).lines().enumerate() {
+            let line = line.map_err(|e| Error::io(&ip, e))?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            records.push(
+                serde_json::from_str(&line)
+                    .map_err(|e| Error::Dataset(format!("{} line {}: {e}", ip.display(), i + 1)))?,
+            );
+        }
+        Ok(Self { dir: dir.to_path_buf(), meta, records })
+    }
+
+    /// The records of a split (`None`: all).
+    pub fn split(&self, split: Option<Split>) -> Vec<&Record> {
+        self.records.iter().filter(|r| split.is_none_or(|s| r.split == s)).collect()
+    }
+
+    /// Loads a record's RGB frame (`width * height * 3` bytes).
+    pub fn load_rgb(&self, r: &Record) -> Result<Vec<u8>> {
+        let p = self.dir.join(&r.frame);
+        let img = image::open(&p).map_err(|e| Error::image(&p, e))?.into_rgb8();
+        if (img.width() as usize, img.height() as usize) != (self.meta.width, self.meta.height) {
+            return Err(Error::Dataset(format!(
+                "{} is {}x{}, the dataset says {}x{}",
+                p.display(),
+                img.width(),
+                img.height(),
+                self.meta.width,
+                self.meta.height
+            )));
+        }
+        Ok(img.into_raw())
+    }
+}
+
+/// Downsamples an interleaved RGB frame by an integer factor (averaging each
+/// `f x f` block) into planar CHW bytes, the model's input layout.
+pub fn downsample_chw(rgb: &[u8], w: usize, h: usize, f: usize, out: &mut Vec<u8>) {
+    let (ow, oh) = (w / f, h / f);
+    out.clear();
+    out.resize(3 * ow * oh, 0);
+    let norm = (f * f) as u32;
+    let mut acc = vec![0u32; ow * 3];
+    for oy in 0..oh {
+        acc.iter_mut().for_each(|a| *a = 0);
+        for y in oy * f..oy * f + f {
+            let row = &rgb[y * w * 3..(y * w + ow * f) * 3];
+            for (ox, block) in row.chunks_exact(3 * f).enumerate() {
+                for px in block.chunks_exact(3) {
+                    acc[ox * 3] += px[0] as u32;
+                    acc[ox * 3 + 1] += px[1] as u32;
+                    acc[ox * 3 + 2] += px[2] as u32;
+                }
+            }
+        }
+        for ox in 0..ow {
+            for c in 0..3 {
+                out[c * ow * oh + oy * ow + ox] = ((acc[ox * 3 + c] + norm / 2) / norm) as u8;
+            }
+        }
+    }
+}
+
+/// Folds each `f x f` block of a planar CHW image into channels: plane
+/// `c f² + dy f + dx` of the output holds pixel (f x + dx, f y + dy) of
+/// plane `c` (PyTorch's `pixel_unshuffle` order). Lossless, unlike
+/// [`downsample_chw`]: the network sees every pixel at the coarser grid.
+pub fn space_to_depth(chw: &[u8], w: usize, h: usize, f: usize, out: &mut Vec<u8>) {
+    let (ow, oh) = (w / f, h / f);
+    let planes = chw.len() / (w * h);
+    out.clear();
+    out.resize(planes * f * f * ow * oh, 0);
+    for c in 0..planes {
+        for y in 0..oh * f {
+            let src = &chw[(c * h + y) * w..(c * h + y) * w + ow * f];
+            let (oy, dy) = (y / f, y % f);
+            for dx in 0..f {
+                let plane = (c * f + dy) * f + dx;
+                let dst = &mut out[(plane * oh + oy) * ow..(plane * oh + oy + 1) * ow];
+                for (d, s) in dst.iter_mut().zip(src.iter().skip(dx).step_by(f)) {
+                    *d = *s;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn downsample_averages_blocks_into_planes() {
+        // 4x2 RGB frame, factor 2 -> 2x1.
+        let mut rgb = vec![0u8; 4 * 2 * 3];
+        for (i, px) in rgb.chunks_exact_mut(3).enumerate() {
+            px[0] = (i * 10) as u8;
+            px[1] = 100;
+            px[2] = if i % 4 < 2 { 0 } else { 255 };
+        }
+        let mut out = Vec::new();
+        downsample_chw(&rgb, 4, 2, 2, &mut out);
+        // Red: block 0 holds pixels 0, 1, 4, 5 -> (0+10+40+50)/4 = 25.
+        assert_eq!(out, vec![25, 45, 100, 100, 0, 255]);
+    }
+
+    #[test]
+    fn space_to_depth_keeps_every_pixel_in_unshuffle_order() {
+        // One 4x2 plane 0..8, factor 2 -> 4 planes of 2x1.
+        let chw: Vec<u8> = (0..8).collect();
+        let mut out = Vec::new();
+        space_to_depth(&chw, 4, 2, 2, &mut out);
+        // Plane (dy, dx): (0,0) -> 0, 2; (0,1) -> 1, 3; (1,0) -> 4, 6; (1,1) -> 5, 7.
+        assert_eq!(out, vec![0, 2, 1, 3, 4, 6, 5, 7]);
+        let t = tch::Tensor::from_slice(&chw).view([1, 1, 2, 4]).pixel_unshuffle(2);
+        assert_eq!(Vec::<u8>::try_from(t.flatten(0, -1)).expect("bytes"), out);
+    }
+}

@@ -1,0 +1,174 @@
+//! A trained detector: network, its input geometry, checkpoint files, and
+//! detection on raw engine frames.
+//!
+//! A checkpoint directory holds `model.safetensors` (weights, batch-norm
+//! statistics included) and `detector.json` ([`DetectorMeta`]).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Tensor, nn};
+
+use crate::ap::Detection;
+use crate::dataset::{downsample_chw, space_to_depth};
+use crate::error::{Error, Result};
+use crate::model::{CenterNet, STRIDE, weights_channels_last};
+use crate::target::decode;
+
+/// Where `train` writes and `eval` looks by default.
+pub const DEFAULT_DIR: &str = "runs/detector";
+
+/// What a checkpoint says about its network.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct DetectorMeta {
+    /// Class names in index order.
+    pub classes: Vec<String>,
+    /// Frame width the detector expects.
+    pub frame_width: usize,
+    /// Frame height the detector expects.
+    pub frame_height: usize,
+    /// Frame pixels per cell of the network's input grid (integer).
+    pub factor: usize,
+    /// The network reads whole frames and folds each `factor x factor`
+    /// block into channels (space-to-depth) instead of averaging it.
+    #[serde(default)]
+    pub space_to_depth: bool,
+    /// Training iterations done.
+    pub iterations: u64,
+    /// Iterations planned (the schedule's length).
+    pub planned_iterations: u64,
+    /// Dataset it was trained on.
+    pub dataset: String,
+    /// Training frames.
+    pub train_frames: usize,
+    /// Seconds spent training (all sessions).
+    pub train_seconds: f64,
+    /// Mean total loss over the last logged window.
+    pub last_loss: f64,
+}
+
+impl DetectorMeta {
+    /// Width of the network's input grid (frame width / factor).
+    pub fn input_width(&self) -> usize {
+        self.frame_width / self.factor
+    }
+    /// Height of the network's input grid.
+    pub fn input_height(&self) -> usize {
+        self.frame_height / self.factor
+    }
+    /// The factor frames are averaged down by before the network (1 with
+    /// space-to-depth: the network takes them whole).
+    pub fn reduce(&self) -> usize {
+        if self.space_to_depth { 1 } else { self.factor }
+    }
+
+    /// Input planes of the network (3, or 3 factor² with space-to-depth).
+    pub fn in_channels(&self) -> usize {
+        if self.space_to_depth { 3 * self.factor * self.factor } else { 3 }
+    }
+
+    /// Checks that the input is a whole number of output cells.
+    pub fn validate(&self) -> Result<()> {
+        let cells = 2 * STRIDE as usize;
+        if self.factor == 0
+            || !self.frame_width.is_multiple_of(self.factor)
+            || !self.frame_height.is_multiple_of(self.factor)
+            || !self.input_width().is_multiple_of(cells)
+            || !self.input_height().is_multiple_of(cells)
+        {
+            return Err(Error::Config(format!(
+                "input {}x{} / {} does not fit the network (both sides whole multiples of {cells})",
+                self.frame_width, self.frame_height, self.factor
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A detector ready to run.
+pub struct Detector {
+    /// Its variables.
+    pub vs: nn::VarStore,
+    /// The network.
+    pub net: CenterNet,
+    /// Its geometry and history.
+    pub meta: DetectorMeta,
+    chw: Vec<u8>,
+    s2d: Vec<u8>,
+}
+
+impl Detector {
+    /// A freshly initialised detector.
+    pub fn new(meta: DetectorMeta, dev: Device) -> Result<Self> {
+        meta.validate()?;
+        let vs = nn::VarStore::new(dev);
+        let net = CenterNet::new(&vs.root(), meta.classes.len() as i64, meta.in_channels() as i64);
+        weights_channels_last(&vs);
+        Ok(Self { vs, net, meta, chw: Vec::new(), s2d: Vec::new() })
+    }
+
+    /// Loads a checkpoint directory, batch norms folded for inference.
+    pub fn load(dir: &Path, dev: Device) -> Result<Self> {
+        let (w, m) = (dir.join("model.safetensors"), dir.join("detector.json"));
+        if !w.exists() || !m.exists() {
+            return Err(Error::Checkpoint(format!(
+                "no detector in {} (model.safetensors + detector.json): train one with `slamdoom detect train`",
+                dir.display()
+            )));
+        }
+        let meta: DetectorMeta = serde_json::from_str(&std::fs::read_to_string(&m).map_err(|e| Error::io(&m, e))?)
+            .map_err(|e| Error::Checkpoint(format!("{}: {e}", m.display())))?;
+        let mut d = Self::new(meta, dev)?;
+        d.vs.load(&w).map_err(|e| Error::Checkpoint(format!("{}: {e}", w.display())))?;
+        d.net.fuse();
+        Ok(d)
+    }
+
+    /// Writes the checkpoint atomically (temporary files, then renames).
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let tmp_w = dir.join("model.tmp.safetensors");
+        // The weights are channels-last in memory: safetensors wants them
+        // contiguous (the logical NCHW order, which loading copies back).
+        let named: Vec<(String, Tensor)> = self.vs.variables().into_iter().map(|(k, v)| (k, v.contiguous())).collect();
+        Tensor::write_safetensors(&named, &tmp_w)?;
+        let tmp_m = dir.join("detector.json.tmp");
+        let text = serde_json::to_string_pretty(&self.meta).map_err(|e| Error::Checkpoint(e.to_string()))?;
+        std::fs::write(&tmp_m, text).map_err(|e| Error::io(&tmp_m, e))?;
+        let rename = |a: &PathBuf, b: PathBuf| std::fs::rename(a, &b).map_err(|e| Error::io(&b, e));
+        rename(&tmp_w, dir.join("model.safetensors"))?;
+        rename(&tmp_m, dir.join("detector.json"))
+    }
+
+    /// Detects objects in an RGB24 engine frame; boxes in frame pixels,
+    /// best first, at most `k`, scoring at least `min_score`.
+    pub fn detect(
+        &mut self,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+        k: usize,
+        min_score: f32,
+    ) -> Result<Vec<Detection>> {
+        if (width, height) != (self.meta.frame_width, self.meta.frame_height) || rgb.len() != width * height * 3 {
+            return Err(Error::Config(format!(
+                "the detector takes {}x{} RGB frames, got {width}x{height} ({} bytes)",
+                self.meta.frame_width,
+                self.meta.frame_height,
+                rgb.len()
+            )));
+        }
+        downsample_chw(rgb, width, height, self.meta.reduce(), &mut self.chw);
+        let input = if self.meta.space_to_depth {
+            space_to_depth(&self.chw, width, height, self.meta.factor, &mut self.s2d);
+            &self.s2d
+        } else {
+            &self.chw
+        };
+        let (iw, ih) = (self.meta.input_width() as i64, self.meta.input_height() as i64);
+        let c = self.meta.in_channels() as i64;
+        let x = Tensor::from_slice(input).view([1, c, ih, iw]).to_device(self.vs.device());
+        let out = tch::no_grad(|| self.net.forward(&x, false));
+        Ok(decode(&out, 0, k, min_score, self.meta.factor as f32))
+    }
+}

@@ -1,0 +1,46 @@
+//! Object detection for ViZDoom frames, labelled for free by the engine.
+//!
+//! The paper fine-tuned Faster R-CNN on 2,000 hand-labelled frames (93.21%
+//! AP, 60 ms per image on a GPU). Here the labels buffer gives every frame's
+//! boxes and masks ([`boxes`]), `slamdoom detect dataset` plays episodes and
+//! writes them ([`generate`], [`dataset`]), and a small network learns them.
+//!
+//! # Why a CenterNet-style detector
+//! - Doom's objects are sprites: flat, upright, few distinct looks per
+//!   class, never rotated. A detector needs little capacity and no anchor
+//!   tuning: one heatmap peak per object plus its size is enough.
+//! - It must run in a few milliseconds on one CPU core. A centre heatmap
+//!   at stride 4 decodes with a 3x3 max filter (no NMS, no proposals) and
+//!   its cost is the backbone alone (~115 M multiply-adds at 160x120).
+//! - Segmentation + connected components was the alternative (the masks
+//!   are in the dataset too), but pickups of one class lie side by side on
+//!   Doom floors (ammo rows, medikit piles): their masks touch and merge
+//!   into one box, costing recall at IoU 0.5. Centres keep them apart.
+//! - Input 160x120 (the engine's 320x240 halved): 4x cheaper than full size;
+//!   objects under ~6x6 frame pixels are "difficult" by the documented
+//!   [`boxes::LabelRule`] and neither required nor penalised.
+//!
+//! See [`model`] for the network, [`target`] for targets, loss and decoding,
+//! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
+#![deny(missing_docs)]
+
+pub mod ap;
+pub mod boxes;
+pub mod dataset;
+pub mod detector;
+mod error;
+pub mod eval;
+pub mod generate;
+pub mod model;
+pub mod target;
+pub mod train;
+pub mod vis;
+
+pub use ap::Detection;
+pub use boxes::{BBox, GtBox, LabelRule};
+pub use dataset::{Dataset, Split};
+pub use detector::{DEFAULT_DIR, Detector, DetectorMeta};
+pub use error::{Error, Result};
+pub use eval::{EvalReport, evaluate, evaluate_detections};
+pub use generate::{GenConfig, generate};
+pub use train::{TrainConfig, train};

@@ -1,0 +1,264 @@
+//! The network: a small CenterNet-style detector (Zhou et al. 2019,
+//! "Objects as Points").
+//!
+//! ```text
+//! input 3 x H x W (160x120 by default), bytes scaled to [-0.5, 0.5]
+//!   (or, space-to-depth, a 2H x 2W frame folded into 12 x H x W)
+//! C2  conv3x3/2 16                      H/2
+//! C4  conv3x3/2 32, conv3x3 32          H/4
+//! C8  conv3x3/2 64, conv3x3 64          H/8
+//! C16 conv3x3/2 128, conv3x3 128        H/16
+//! P8  = conv3x3 64 (up(1x1 C16) + 1x1 C8)
+//! P4  = conv3x3 48 (up(1x1 P8) + 1x1 C4)
+//! head conv3x3 48 -> 1x1: 5 class heatmaps, 2 sizes, 2 centre offsets (H/4)
+//! ```
+//! Every conv is followed by batch norm and ReLU (the 1x1 laterals and the
+//! final 1x1 outputs excepted). About 0.39 M parameters and ~115 M
+//! multiply-adds at 160x120.
+
+use tch::nn::{self, Module, ModuleT};
+use tch::{Kind, Tensor};
+
+/// Output stride of the heatmaps relative to the input.
+pub const STRIDE: i64 = 4;
+
+/// Heatmap logit bias at initialisation: sigmoid = 0.1, CenterNet's prior,
+/// so that the focal loss starts from few confident background errors.
+const PRIOR_BIAS: f64 = -2.19;
+
+/// The same NCHW tensor with NHWC strides (PyTorch's `channels_last`):
+/// oneDNN's CPU convolutions run ~30% faster on it (measured on this
+/// network: a training step 637 -> 455 ms, batch-1 inference 8.5 -> 7.5 ms
+/// on one core, in PyTorch). tch has no memory-format API; a permute to
+/// NHWC, made contiguous, and permuted back gives that layout.
+pub fn channels_last(t: &Tensor) -> Tensor {
+    t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+/// Moves every 4-D variable (convolution weights) of `vs` to channels-last.
+pub fn weights_channels_last(vs: &nn::VarStore) {
+    for (_, mut v) in vs.variables() {
+        if v.dim() == 4 {
+            tch::no_grad(|| v.set_data(&channels_last(&v)));
+        }
+    }
+}
+
+#[derive(Debug)]
+struct ConvBn {
+    conv: nn::Conv2D,
+    bn: nn::BatchNorm,
+    stride: i64,
+    /// Inference weights and bias with the batch norm folded in.
+    fused: Option<(Tensor, Tensor)>,
+}
+
+impl ConvBn {
+    fn new(p: &nn::Path, i: i64, o: i64, stride: i64) -> Self {
+        let cfg = nn::ConvConfig { stride, padding: 1, bias: false, ..Default::default() };
+        Self {
+            conv: nn::conv2d(p / "conv", i, o, 3, cfg),
+            bn: nn::batch_norm2d(p / "bn", o, Default::default()),
+            stride,
+            fused: None,
+        }
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        match (&self.fused, train) {
+            (Some((w, b)), false) => x.conv2d(w, Some(b), [self.stride; 2], [1, 1], [1, 1], 1).relu(),
+            _ => self.bn.forward_t(&self.conv.forward(x), train).relu(),
+        }
+    }
+
+    /// Folds the batch norm's running statistics into the convolution:
+    /// W' = W γ/σ, b' = β - μ γ/σ per output channel (σ = sqrt(var + ε)).
+    fn fuse(&mut self) {
+        let Some(beta) = self.bn.bs.as_ref() else { return };
+        let Some(gamma) = self.bn.ws.as_ref() else { return };
+        let f = tch::no_grad(|| {
+            let k = gamma / (&self.bn.running_var + 1e-5).sqrt();
+            let w = &self.conv.ws * k.view([-1, 1, 1, 1]);
+            let b = beta - &self.bn.running_mean * &k;
+            (w.detach(), b.detach())
+        });
+        self.fused = Some(f);
+    }
+
+    fn unfuse(&mut self) {
+        self.fused = None;
+    }
+}
+
+/// The detector network.
+#[derive(Debug)]
+pub struct CenterNet {
+    c2: ConvBn,
+    c4a: ConvBn,
+    c4b: ConvBn,
+    c8a: ConvBn,
+    c8b: ConvBn,
+    c16a: ConvBn,
+    c16b: ConvBn,
+    lat16: nn::Conv2D,
+    lat8: nn::Conv2D,
+    p8: ConvBn,
+    lat8p: nn::Conv2D,
+    lat4: nn::Conv2D,
+    p4: ConvBn,
+    head: ConvBn,
+    hm: nn::Conv2D,
+    reg: nn::Conv2D,
+    classes: i64,
+}
+
+/// The network's raw outputs.
+#[derive(Debug)]
+pub struct Outputs {
+    /// Class heatmap logits `[B, classes, H/4, W/4]`.
+    pub heatmap: Tensor,
+    /// Box width and height in output cells `[B, 2, H/4, W/4]`.
+    pub size: Tensor,
+    /// Sub-cell offset of the centre `[B, 2, H/4, W/4]`.
+    pub offset: Tensor,
+}
+
+impl CenterNet {
+    /// Builds the network under `p` for `classes` classes and
+    /// `in_channels` input planes: 3 for RGB, 3 f² for frames `f` times
+    /// larger folded into channels (space-to-depth, see
+    /// [`crate::dataset::space_to_depth`]), which keeps small objects'
+    /// full-resolution colours at almost no cost.
+    pub fn new(p: &nn::Path, classes: i64, in_channels: i64) -> Self {
+        let one = |name: &str, i, o| nn::conv2d(p / name, i, o, 1, Default::default());
+        let hm_cfg = nn::ConvConfig {
+            bs_init: nn::Init::Const(PRIOR_BIAS),
+            ws_init: nn::Init::Randn { mean: 0.0, stdev: 0.01 },
+            ..Default::default()
+        };
+        Self {
+            c2: ConvBn::new(&(p / "c2"), in_channels, 16, 2),
+            c4a: ConvBn::new(&(p / "c4a"), 16, 32, 2),
+            c4b: ConvBn::new(&(p / "c4b"), 32, 32, 1),
+            c8a: ConvBn::new(&(p / "c8a"), 32, 64, 2),
+            c8b: ConvBn::new(&(p / "c8b"), 64, 64, 1),
+            c16a: ConvBn::new(&(p / "c16a"), 64, 128, 2),
+            c16b: ConvBn::new(&(p / "c16b"), 128, 128, 1),
+            lat16: one("lat16", 128, 64),
+            lat8: one("lat8", 64, 64),
+            p8: ConvBn::new(&(p / "p8"), 64, 64, 1),
+            lat8p: one("lat8p", 64, 48),
+            lat4: one("lat4", 32, 48),
+            p4: ConvBn::new(&(p / "p4"), 48, 48, 1),
+            head: ConvBn::new(&(p / "head"), 48, 48, 1),
+            hm: nn::conv2d(p / "hm", 48, classes, 1, hm_cfg),
+            reg: one("reg", 48, 4),
+            classes,
+        }
+    }
+
+    fn blocks(&mut self) -> [&mut ConvBn; 10] {
+        [
+            &mut self.c2,
+            &mut self.c4a,
+            &mut self.c4b,
+            &mut self.c8a,
+            &mut self.c8b,
+            &mut self.c16a,
+            &mut self.c16b,
+            &mut self.p8,
+            &mut self.p4,
+            &mut self.head,
+        ]
+    }
+
+    /// Folds every batch norm into its convolution for inference (the same
+    /// outputs with one operation less per layer). Training forwards keep
+    /// using the unfused layers; call [`CenterNet::unfuse`] after changing
+    /// the weights.
+    pub fn fuse(&mut self) {
+        self.blocks().into_iter().for_each(ConvBn::fuse);
+    }
+
+    /// Drops the folded inference weights.
+    pub fn unfuse(&mut self) {
+        self.blocks().into_iter().for_each(ConvBn::unfuse);
+    }
+
+    /// Number of classes.
+    pub fn classes(&self) -> i64 {
+        self.classes
+    }
+
+    /// Forward pass on a u8 (or float in [0, 255]) batch `[B, C, H, W]`.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Outputs {
+        let x = x.to_kind(Kind::Float) / 255.0 - 0.5;
+        let x = channels_last(&x);
+        let c2 = self.c2.forward(&x, train);
+        let c4 = self.c4b.forward(&self.c4a.forward(&c2, train), train);
+        let c8 = self.c8b.forward(&self.c8a.forward(&c4, train), train);
+        let c16 = self.c16b.forward(&self.c16a.forward(&c8, train), train);
+        let up = |t: &Tensor, like: &Tensor| {
+            let s = like.size();
+            t.upsample_nearest2d([s[2], s[3]], None, None)
+        };
+        let p8 = self.p8.forward(&(up(&self.lat16.forward(&c16), &c8) + self.lat8.forward(&c8)), train);
+        let p4 = self.p4.forward(&(up(&self.lat8p.forward(&p8), &c4) + self.lat4.forward(&c4)), train);
+        let h = self.head.forward(&p4, train);
+        let reg = self.reg.forward(&h);
+        Outputs { heatmap: self.hm.forward(&h), size: reg.narrow(1, 0, 2), offset: reg.narrow(1, 2, 2) }
+    }
+}
+
+impl ModuleT for CenterNet {
+    /// The heatmap logits alone (for `ModuleT` users).
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        self.forward(xs, train).heatmap
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn output_shapes_follow_the_stride() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = CenterNet::new(&vs.root(), 5, 3);
+        let x = Tensor::zeros([2, 3, 120, 160], (Kind::Uint8, Device::Cpu));
+        let o = net.forward(&x, false);
+        assert_eq!(o.heatmap.size(), vec![2, 5, 30, 40]);
+        assert_eq!(o.size.size(), vec![2, 2, 30, 40]);
+        assert_eq!(o.offset.size(), vec![2, 2, 30, 40]);
+        // The prior: every heatmap starts near sigmoid(-2.19) = 0.1.
+        let p = o.heatmap.sigmoid().mean(Kind::Float).double_value(&[]);
+        assert!((p - 0.1).abs() < 0.02, "{p}");
+        let params: i64 = vs.trainable_variables().iter().map(|t| t.numel() as i64).sum();
+        assert!((300_000..450_000).contains(&params), "{params} parameters");
+        // Space-to-depth: 12 planes of the same grid in, the same grid out.
+        let vs2 = nn::VarStore::new(Device::Cpu);
+        let net2 = CenterNet::new(&vs2.root(), 5, 12);
+        let x2 = Tensor::zeros([1, 12, 120, 160], (Kind::Uint8, Device::Cpu));
+        assert_eq!(net2.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
+    }
+
+    #[test]
+    fn folded_batch_norm_gives_the_same_outputs() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = CenterNet::new(&vs.root(), 5, 3);
+        let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
+        // A few training forwards move the running statistics off 0 / 1.
+        for _ in 0..3 {
+            let _ = net.forward(&x, true);
+        }
+        let a = tch::no_grad(|| net.forward(&x, false));
+        net.fuse();
+        let b = tch::no_grad(|| net.forward(&x, false));
+        let diff = (&a.heatmap - &b.heatmap).abs().max().double_value(&[]);
+        let scale = a.heatmap.abs().max().double_value(&[]);
+        assert!(diff < 1e-4 * scale.max(1.0), "max difference {diff} (scale {scale})");
+        let d2 = (&a.size - &b.size).abs().max().double_value(&[]);
+        assert!(d2 < 1e-4 * a.size.abs().max().double_value(&[]).max(1.0), "{d2}");
+    }
+}

@@ -1,0 +1,256 @@
+//! Training targets, the loss, and decoding of the network's outputs.
+//!
+//! Each object is a peak of 1 at its centre cell in its class's heatmap,
+//! spread by an elliptical Gaussian whose σ follows the box (σ = 0.54·w/6,
+//! 0.54·h/6, as TTFNet), plus its size and sub-cell centre offset at that
+//! cell. Difficult objects set no peak and switch the heatmap loss off over
+//! their box, for their class. Loss: CenterNet's penalty-reduced focal loss
+//! on the heatmaps, L1 on sizes (weight 0.1) and offsets (weight 1), all
+//! normalised by the number of objects.
+
+use tch::{Device, Kind, Tensor};
+
+use crate::ap::Detection;
+use crate::boxes::{BBox, GtBox};
+use crate::model::{Outputs, STRIDE};
+
+/// Gaussian spread relative to the box (TTFNet's α).
+const ALPHA: f32 = 0.54;
+
+/// Dense targets for a batch, as flat host buffers.
+#[derive(Debug, Clone)]
+pub struct Targets {
+    /// Batch size.
+    pub batch: usize,
+    /// Classes.
+    pub classes: usize,
+    /// Output height.
+    pub h: usize,
+    /// Output width.
+    pub w: usize,
+    /// Heatmaps `[B, C, H, W]`.
+    pub heatmap: Vec<f32>,
+    /// Heatmap loss weight `[B, C, H, W]` (0 over difficult objects).
+    pub weight: Vec<f32>,
+    /// Sizes in cells `[B, 2, H, W]`, set at centres.
+    pub size: Vec<f32>,
+    /// Centre offsets `[B, 2, H, W]`, set at centres.
+    pub offset: Vec<f32>,
+    /// 1 at object centres `[B, 1, H, W]`.
+    pub centres: Vec<f32>,
+    /// Objects with a centre.
+    pub objects: usize,
+}
+
+impl Targets {
+    /// Encodes boxes given in input pixels, one list per image.
+    pub fn encode(boxes: &[Vec<GtBox>], classes: usize, h: usize, w: usize) -> Self {
+        let b = boxes.len();
+        let plane = h * w;
+        let mut t = Targets {
+            batch: b,
+            classes,
+            h,
+            w,
+            heatmap: vec![0.0; b * classes * plane],
+            weight: vec![1.0; b * classes * plane],
+            size: vec![0.0; b * 2 * plane],
+            offset: vec![0.0; b * 2 * plane],
+            centres: vec![0.0; b * plane],
+            objects: 0,
+        };
+        let s = STRIDE as f32;
+        for (i, list) in boxes.iter().enumerate() {
+            for g in list {
+                let hm = (i * classes + g.class) * plane;
+                let bb = g.bbox.scaled(1.0 / s);
+                if g.difficult {
+                    let (x0, x1) = (bb.x0.floor().max(0.0) as usize, (bb.x1.ceil() as usize).min(w));
+                    let (y0, y1) = (bb.y0.floor().max(0.0) as usize, (bb.y1.ceil() as usize).min(h));
+                    for y in y0..y1 {
+                        t.weight[hm + y * w + x0..hm + y * w + x1.max(x0)].iter_mut().for_each(|v| *v = 0.0);
+                    }
+                    continue;
+                }
+                let (cx, cy) = ((bb.x0 + bb.x1) / 2.0, (bb.y0 + bb.y1) / 2.0);
+                let (ix, iy) =
+                    ((cx.floor() as isize).clamp(0, w as isize - 1), (cy.floor() as isize).clamp(0, h as isize - 1));
+                let (sx, sy) = ((ALPHA * bb.width() / 6.0).max(0.05), (ALPHA * bb.height() / 6.0).max(0.05));
+                let (rx, ry) = ((3.0 * sx).ceil() as isize, (3.0 * sy).ceil() as isize);
+                for y in (iy - ry).max(0)..=(iy + ry).min(h as isize - 1) {
+                    for x in (ix - rx).max(0)..=(ix + rx).min(w as isize - 1) {
+                        let (dx, dy) = ((x - ix) as f32, (y - iy) as f32);
+                        let v = (-(dx * dx) / (2.0 * sx * sx) - (dy * dy) / (2.0 * sy * sy)).exp();
+                        let k = hm + y as usize * w + x as usize;
+                        t.heatmap[k] = t.heatmap[k].max(v);
+                    }
+                }
+                let c = iy as usize * w + ix as usize;
+                t.heatmap[hm + c] = 1.0;
+                t.weight[hm + c] = 1.0;
+                let r = i * 2 * plane;
+                t.size[r + c] = bb.width();
+                t.size[r + plane + c] = bb.height();
+                t.offset[r + c] = cx - ix as f32;
+                t.offset[r + plane + c] = cy - iy as f32;
+                if t.centres[i * plane + c] == 0.0 {
+                    t.objects += 1;
+                }
+                t.centres[i * plane + c] = 1.0;
+            }
+        }
+        t
+    }
+
+    fn tensor(&self, v: &[f32], c: usize, dev: Device) -> Tensor {
+        Tensor::from_slice(v).view([self.batch as i64, c as i64, self.h as i64, self.w as i64]).to_device(dev)
+    }
+}
+
+/// The three loss terms (scalars) and their weighted sum.
+#[derive(Debug)]
+pub struct Loss {
+    /// Weighted total, the one to minimise.
+    pub total: Tensor,
+    /// Focal heatmap loss.
+    pub heatmap: f64,
+    /// Size L1.
+    pub size: f64,
+    /// Offset L1.
+    pub offset: f64,
+}
+
+/// The training loss of `out` against `t`.
+pub fn loss(out: &Outputs, t: &Targets) -> Loss {
+    let dev = out.heatmap.device();
+    let gt = t.tensor(&t.heatmap, t.classes, dev);
+    let weight = t.tensor(&t.weight, t.classes, dev);
+    let centres = t.tensor(&t.centres, 1, dev);
+    let n = (t.objects.max(1)) as f64;
+    let x = &out.heatmap;
+    let p = x.sigmoid();
+    let pos = gt.eq(1.0).to_kind(Kind::Float);
+    let neg = 1.0 - &pos;
+    // log p and log(1 - p) from the logits: stable where p saturates.
+    let pos_l = x.log_sigmoid() * (p.ones_like() - &p).square() * &pos;
+    let neg_l = (-x).log_sigmoid() * p.square() * (gt.ones_like() - &gt).pow_tensor_scalar(4) * &neg * &weight;
+    let focal = -(pos_l.sum(Kind::Float) + neg_l.sum(Kind::Float)) / n;
+    let l1 = |pred: &Tensor, v: &[f32]| ((pred - t.tensor(v, 2, dev)).abs() * &centres).sum(Kind::Float) / n;
+    let size = l1(&out.size, &t.size);
+    let offset = l1(&out.offset, &t.offset);
+    let total = &focal + 0.1 * &size + &offset;
+    Loss { heatmap: focal.double_value(&[]), size: size.double_value(&[]), offset: offset.double_value(&[]), total }
+}
+
+/// Decodes image `i` of a batch into at most `k` detections scoring at
+/// least `min_score`, in input pixels times `scale` (the frame/input
+/// factor, to land in frame pixels). Peaks are local maxima of the class
+/// heatmap over 3x3 (CenterNet's NMS-free decoding).
+pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, scale: f32) -> Vec<Detection> {
+    let heat = out.heatmap.get(i).sigmoid();
+    let s = heat.size();
+    let (c, h, w) = (s[0], s[1], s[2]);
+    let pooled = heat.unsqueeze(0).max_pool2d([3, 3], [1, 1], [1, 1], [1, 1], false).squeeze_dim(0);
+    let peaks = &heat * heat.eq_tensor(&pooled).to_kind(Kind::Float);
+    let kk = (k as i64).min(c * h * w);
+    let (scores, idx) = peaks.flatten(0, -1).topk(kk, 0, true, true);
+    let scores = Vec::<f32>::try_from(&scores).unwrap_or_default();
+    let idx = Vec::<i64>::try_from(&idx).unwrap_or_default();
+    let size = Vec::<f32>::try_from(&out.size.get(i).flatten(0, -1)).unwrap_or_default();
+    let off = Vec::<f32>::try_from(&out.offset.get(i).flatten(0, -1)).unwrap_or_default();
+    let plane = (h * w) as usize;
+    let st = STRIDE as f32 * scale;
+    let mut dets = Vec::new();
+    for (&sc, &ix) in scores.iter().zip(&idx) {
+        if sc < min_score {
+            break;
+        }
+        let ix = ix as usize;
+        let (class, cell) = (ix / plane, ix % plane);
+        let (y, x) = ((cell / w as usize) as f32, (cell % w as usize) as f32);
+        let (Some(&bw), Some(&bh), Some(&ox), Some(&oy)) =
+            (size.get(cell), size.get(plane + cell), off.get(cell), off.get(plane + cell))
+        else {
+            continue;
+        };
+        let (cx, cy) = (x + ox, y + oy);
+        let (bw, bh) = (bw.max(0.0), bh.max(0.0));
+        dets.push(Detection {
+            class,
+            score: sc,
+            bbox: BBox {
+                x0: (cx - bw / 2.0) * st,
+                y0: (cy - bh / 2.0) * st,
+                x1: (cx + bw / 2.0) * st,
+                y1: (cy + bh / 2.0) * st,
+            },
+        });
+    }
+    dets
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gt(class: usize, x0: f32, y0: f32, x1: f32, y1: f32, difficult: bool) -> GtBox {
+        GtBox { class, bbox: BBox { x0, y0, x1, y1 }, pixels: 100, difficult }
+    }
+
+    #[test]
+    fn encode_puts_one_peak_with_size_and_offset() {
+        // Box 16..48 x 8..24 in input pixels -> cells 4..12 x 2..6, centre
+        // (8, 4): peak at cell (8, 4), size 8 x 4, offset 0.
+        let t = Targets::encode(&[vec![gt(1, 16.0, 8.0, 48.0, 24.0, false)]], 2, 10, 16);
+        let plane = 160;
+        let hm1 = &t.heatmap[plane..2 * plane];
+        assert_eq!(hm1[4 * 16 + 8], 1.0);
+        assert_eq!(hm1.iter().filter(|&&v| v == 1.0).count(), 1);
+        assert!(t.heatmap[..plane].iter().all(|&v| v == 0.0), "other class untouched");
+        assert!(hm1[4 * 16 + 9] > 0.0 && hm1[4 * 16 + 9] < 1.0, "Gaussian spread");
+        assert_eq!((t.size[4 * 16 + 8], t.size[plane + 4 * 16 + 8]), (8.0, 4.0));
+        assert_eq!((t.offset[4 * 16 + 8], t.offset[plane + 4 * 16 + 8]), (0.0, 0.0));
+        assert_eq!(t.objects, 1);
+    }
+
+    #[test]
+    fn difficult_boxes_only_mask_the_loss() {
+        let t = Targets::encode(&[vec![gt(0, 0.0, 0.0, 8.0, 8.0, true)]], 1, 10, 16);
+        assert!(t.heatmap.iter().all(|&v| v == 0.0));
+        assert_eq!(t.objects, 0);
+        // Cells 0..2 x 0..2 are switched off.
+        assert_eq!(t.weight.iter().filter(|&&v| v == 0.0).count(), 4);
+        assert_eq!(t.weight[0], 0.0);
+        assert_eq!(t.weight[2], 1.0);
+    }
+
+    #[test]
+    fn decoding_perfect_outputs_gives_the_boxes_back() {
+        let boxes = vec![gt(0, 16.0, 8.0, 48.0, 24.0, false), gt(1, 100.0, 50.0, 110.0, 71.0, false)];
+        let (h, w) = (30usize, 40usize);
+        let t = Targets::encode(std::slice::from_ref(&boxes), 2, h, w);
+        // Logits that make the targets' probabilities (peaks 1 -> large).
+        let p = Tensor::from_slice(&t.heatmap).view([1, 2, h as i64, w as i64]).clamp(1e-6, 1.0 - 1e-6);
+        let logits = (&p / (p.ones_like() - &p)).log();
+        let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
+        let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
+        let out = Outputs { heatmap: logits, size: sz, offset: off };
+        let d = decode(&out, 0, 10, 0.5, 2.0);
+        assert_eq!(d.len(), 2, "{d:?}");
+        for g in &boxes {
+            let m = d.iter().find(|x| x.class == g.class).expect("class found");
+            let want = g.bbox.scaled(2.0);
+            assert!(m.bbox.iou(&want) > 0.99, "{:?} vs {want:?}", m.bbox);
+        }
+        // And the loss of perfect outputs is small next to a blank network's.
+        let l = loss(&out, &t);
+        let blank = Outputs {
+            heatmap: Tensor::full([1, 2, h as i64, w as i64], -2.19, (Kind::Float, Device::Cpu)),
+            size: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
+            offset: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
+        };
+        let lb = loss(&blank, &t);
+        assert!(l.total.double_value(&[]) < 0.05 * lb.total.double_value(&[]), "{l:?} vs {lb:?}");
+        assert!(l.size < 1e-6 && l.offset < 1e-6);
+    }
+}

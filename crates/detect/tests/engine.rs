@@ -1,0 +1,105 @@
+//! Tests against the real engine: a small dataset is played, written, read
+//! back and checked against its own masks; a detector trains on it a little.
+
+use std::sync::atomic::AtomicBool;
+
+use slamdoom_detect::dataset::Dataset;
+use slamdoom_detect::{GenConfig, Split, TrainConfig};
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("slamdoom-detect-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn small(out: &std::path::Path) -> Dataset {
+    let cfg = GenConfig { episodes: 3, max_steps: 120, every: 6, val_every: 3, ..GenConfig::default() };
+    let metas = slamdoom_detect::generate(&cfg, out, |_| {}).expect("generate");
+    assert_eq!(metas.len(), 3);
+    // Episode 3 of every 3 is held out; the split follows the episode.
+    assert_eq!(metas.iter().map(|m| m.split).collect::<Vec<_>>(), vec![Split::Train, Split::Train, Split::Val]);
+    Dataset::open(out).expect("open")
+}
+
+/// Every box is the tight bound of mask pixels of its class, and every
+/// classified mask pixel lies in a box of its class.
+#[test]
+fn dataset_boxes_agree_with_their_masks() {
+    let out = tmp("masks");
+    let ds = small(&out);
+    assert!(ds.records.len() >= 30, "{} frames", ds.records.len());
+    let (w, h) = (ds.meta.width, ds.meta.height);
+    let mut boxes = 0;
+    for r in &ds.records {
+        assert_eq!(r.split, ds.meta.episodes.iter().find(|e| e.seed == r.seed).expect("episode").split);
+        let mask = image::open(ds.dir.join(&r.mask)).expect("mask png").into_luma8().into_raw();
+        assert_eq!(mask.len(), w * h);
+        for b in &r.boxes {
+            boxes += 1;
+            let (x0, y0, x1, y1) = (b.bbox.x0 as usize, b.bbox.y0 as usize, b.bbox.x1 as usize, b.bbox.y1 as usize);
+            assert!(x1 <= w && y1 <= h && x0 < x1 && y0 < y1, "{b:?}");
+            let v = 1 + b.class as u8;
+            let inside =
+                (y0..y1).flat_map(|y| (x0..x1).map(move |x| (x, y))).filter(|&(x, y)| mask[y * w + x] == v).count();
+            assert!(inside >= b.pixels as usize, "box {b:?} holds {inside} pixels of its class");
+            // Tight: each edge row/column has a pixel of the class.
+            let col = |x: usize| (y0..y1).any(|y| mask[y * w + x] == v);
+            let row = |y: usize| (x0..x1).any(|x| mask[y * w + x] == v);
+            assert!(col(x0) && col(x1 - 1) && row(y0) && row(y1 - 1), "box {b:?} is not tight");
+        }
+        for (i, &m) in mask.iter().enumerate() {
+            if m != 0 {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                assert!(
+                    r.boxes.iter().any(|b| 1 + b.class as u8 == m
+                        && b.bbox.x0 <= x
+                        && x < b.bbox.x1
+                        && b.bbox.y0 <= y
+                        && y < b.bbox.y1),
+                    "mask pixel ({x}, {y}) of class {} outside every box of {}",
+                    m - 1,
+                    r.frame
+                );
+            }
+        }
+    }
+    assert!(boxes > 20, "only {boxes} boxes in the small dataset");
+    // A second dataset into the same directory is refused.
+    let again =
+        slamdoom_detect::generate(&GenConfig { episodes: 1, max_steps: 5, ..GenConfig::default() }, &out, |_| {});
+    assert!(again.is_err());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// A hundred iterations on real frames lower the loss well below where it
+/// starts, the checkpoint loads back, and evaluation runs end to end.
+#[test]
+fn the_detector_learns_and_round_trips() {
+    let out = tmp("learn");
+    let ds = small(&out);
+    let dir = out.join("model");
+    let cfg = TrainConfig { iterations: 100, batch: 8, warmup: 5, checkpoint_every: 1000, ..TrainConfig::default() };
+    let mut losses = Vec::new();
+    let stop = AtomicBool::new(false);
+    let det = slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |p| losses.push(p.loss[0]))
+        .expect("train");
+    assert_eq!(det.meta.iterations, 100);
+    // Two logged windows (iterations 1-50, 51-100): the second clearly lower.
+    assert_eq!(losses.len(), 2, "{losses:?}");
+    assert!(losses[1] < 0.85 * losses[0], "{losses:?}");
+    let mut back = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
+    assert_eq!(back.meta.iterations, 100);
+    let rep = slamdoom_detect::evaluate(&mut back, &ds, Some(Split::Val), |_, _| {}).expect("eval");
+    assert!(rep.images > 0 && rep.infer_ms > 0.0);
+    assert!(rep.map50.is_nan() || (0.0..=1.0).contains(&rep.map50));
+    // Same weights, same frame, same detections.
+    let r = &ds.records[0];
+    let rgb = ds.load_rgb(r).expect("frame");
+    let mut again = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
+    let a = back.detect(&rgb, ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
+    let b = again.detect(&rgb, ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
+    assert_eq!(a, b);
+    // A second training into the same directory is refused without --resume.
+    assert!(slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
+    let _ = std::fs::remove_dir_all(&out);
+}
