@@ -65,14 +65,19 @@ impl RmsProp {
                 if !g.defined() {
                     continue;
                 }
-                let _ = self.sq[i].g_mul_scalar_(a).g_add_(&(&g * &g * (1.0 - a)));
+                // In place where possible: the first FC layer alone holds
+                // 1.6 M weights, so every pass over the state costs.
+                let _ = self.sq[i].lerp_(&g.square(), 1.0 - a);
                 let denom = if self.cfg.centered {
-                    let _ = self.g_avg[i].g_mul_scalar_(a).g_add_(&(&g * (1.0 - a)));
-                    (&self.sq[i] - &self.g_avg[i] * &self.g_avg[i] + eps).sqrt()
+                    let _ = self.g_avg[i].lerp_(&g, 1.0 - a);
+                    // sqrt(sq - g_avg² + eps), built in one buffer.
+                    let mut d = self.g_avg[i].square();
+                    let _ = d.neg_().g_add_(&self.sq[i]).g_add_scalar_(eps).sqrt_();
+                    d
                 } else {
-                    self.sq[i].sqrt() + eps
+                    self.sq[i].sqrt().g_add_scalar_(eps)
                 };
-                let _ = p.g_sub_(&(&g / denom * lr));
+                let _ = p.addcdiv_(&(&g * -lr), &denom);
             }
         });
     }
@@ -122,5 +127,26 @@ mod tests {
         let st = opt.named_state();
         assert_eq!(st.len(), 2);
         assert!((st[0].1.double_value(&[0]) - 2.0).abs() < 1e-6);
+        // A second step with g = 2: sq = 0.5*2 + 0.5*4 = 3, g_avg = 1.5,
+        // denominator sqrt(3 - 2.25 + 0.01).
+        opt.zero_grad();
+        (&w * 2.0).sum(Kind::Float).backward();
+        opt.step();
+        let expect2 = expect - 0.1 * 2.0 / (0.76f64).sqrt();
+        assert!((w.double_value(&[0]) - expect2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn plain_rmsprop_known_answer() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[1], nn::Init::Const(1.0));
+        let cfg = RmsPropConfig { lr: 0.1, alpha: 0.5, eps: 0.01, centered: false };
+        let mut opt = RmsProp::new(&vs, cfg);
+        opt.zero_grad();
+        (&w * 2.0).sum(Kind::Float).backward();
+        opt.step();
+        // sq = 0.5 * 4 = 2; step = lr g / (sqrt(sq) + eps).
+        let expect = 1.0 - 0.1 * 2.0 / (2f64.sqrt() + 0.01);
+        assert!((w.double_value(&[0]) - expect).abs() < 1e-6);
     }
 }

@@ -68,6 +68,9 @@ pub enum DetectCmd {
         /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
         #[arg(long)]
         space_to_depth: bool,
+        /// Weight of the auxiliary segmentation loss on the masks (0: off).
+        #[arg(long, default_value_t = TrainConfig::default().seg_weight)]
+        seg_weight: f64,
         /// Random seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -158,6 +161,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             lr,
             factor,
             space_to_depth,
+            seg_weight,
             seed,
             resume,
             threads,
@@ -168,7 +172,16 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             }
             let dev = crate::train::device(&device)?;
             let ds = Dataset::open(&data)?;
-            let cfg = TrainConfig { iterations, batch, lr, factor, space_to_depth, seed, ..TrainConfig::default() };
+            let cfg = TrainConfig {
+                iterations,
+                batch,
+                lr,
+                factor,
+                space_to_depth,
+                seg_weight,
+                seed,
+                ..TrainConfig::default()
+            };
             eprintln!(
                 "training on {} ({} train frames) into {}, {} iterations of {} images, {} torch threads",
                 data.display(),
@@ -181,9 +194,9 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             let pb = bar(iterations, "iterations");
             let det = slamdoom_detect::train(&ds, &cfg, &out, resume, dev, stop, |p| {
                 pb.set_position(p.iter);
-                let [t, h, s, o] = p.loss;
+                let [t, h, s, o, g] = p.loss;
                 let line = format!(
-                    "loss {t:.3} (heat {h:.3} size {s:.3} off {o:.3}) {:.0} img/s lr {:.1e}",
+                    "loss {t:.3} (heat {h:.3} size {s:.3} off {o:.3} seg {g:.3}) {:.0} img/s lr {:.1e}",
                     p.images_per_s, p.lr
                 );
                 if pb.is_hidden() && p.iter % 500 == 0 {

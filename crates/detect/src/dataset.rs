@@ -232,6 +232,18 @@ impl Dataset {
     }
 }
 
+impl Dataset {
+    /// Loads a record's class mask (`width * height` bytes).
+    pub fn load_mask(&self, r: &Record) -> Result<Vec<u8>> {
+        let p = self.dir.join(&r.mask);
+        let img = image::open(&p).map_err(|e| Error::image(&p, e))?.into_luma8();
+        if (img.width() as usize, img.height() as usize) != (self.meta.width, self.meta.height) {
+            return Err(Error::Dataset(format!("{} does not match the frame size", p.display())));
+        }
+        Ok(img.into_raw())
+    }
+}
+
 /// Downsamples an interleaved RGB frame by an integer factor (averaging each
 /// `f x f` block) into planar CHW bytes, the model's input layout.
 pub fn downsample_chw(rgb: &[u8], w: usize, h: usize, f: usize, out: &mut Vec<u8>) {

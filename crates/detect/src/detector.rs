@@ -119,7 +119,13 @@ impl Detector {
         let meta: DetectorMeta = serde_json::from_str(&std::fs::read_to_string(&m).map_err(|e| Error::io(&m, e))?)
             .map_err(|e| Error::Checkpoint(format!("{}: {e}", m.display())))?;
         let mut d = Self::new(meta, dev)?;
-        d.vs.load(&w).map_err(|e| Error::Checkpoint(format!("{}: {e}", w.display())))?;
+        // The auxiliary segmentation head is used in training only:
+        // checkpoints from before it existed load without it.
+        let missing = d.vs.load_partial(&w).map_err(|e| Error::Checkpoint(format!("{}: {e}", w.display())))?;
+        let missing: Vec<String> = missing.into_iter().filter(|k| !k.starts_with("seg.")).collect();
+        if !missing.is_empty() {
+            return Err(Error::Checkpoint(format!("{} lacks {} (another network?)", w.display(), missing.join(", "))));
+        }
         d.net.fuse();
         Ok(d)
     }

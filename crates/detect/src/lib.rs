@@ -19,6 +19,12 @@
 //! - Input 160x120 (the engine's 320x240 halved): 4x cheaper than full size;
 //!   objects under ~6x6 frame pixels are "difficult" by the documented
 //!   [`boxes::LabelRule`] and neither required nor penalised.
+//! - The masks the labels buffer gives for free can feed an auxiliary
+//!   segmentation loss in training (`--seg-weight`; one 1x1 head on the
+//!   last features, unused at inference): a dense class signal on every
+//!   cell, where the heatmap loss has positives only at object centres.
+//!   Measured: no gain at the default budget (map50 0.428 vs 0.429), so it
+//!   is off by default.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

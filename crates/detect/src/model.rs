@@ -11,6 +11,8 @@
 //! P8  = conv3x3 64 (up(1x1 C16) + 1x1 C8)
 //! P4  = conv3x3 48 (up(1x1 P8) + 1x1 C4)
 //! head conv3x3 48 -> 1x1: 5 class heatmaps, 2 sizes, 2 centre offsets (H/4)
+//!      (training only: 1x1 -> 6 per-cell class logits, an auxiliary
+//!      segmentation loss on the labels-buffer masks)
 //! ```
 //! Every conv is followed by batch norm and ReLU (the 1x1 laterals and the
 //! final 1x1 outputs excepted). About 0.39 M parameters and ~115 M
@@ -109,6 +111,7 @@ pub struct CenterNet {
     head: ConvBn,
     hm: nn::Conv2D,
     reg: nn::Conv2D,
+    seg: nn::Conv2D,
     classes: i64,
 }
 
@@ -121,6 +124,9 @@ pub struct Outputs {
     pub size: Tensor,
     /// Sub-cell offset of the centre `[B, 2, H/4, W/4]`.
     pub offset: Tensor,
+    /// Training only: per-cell class logits `[B, classes + 1, H/4, W/4]`
+    /// (0 = background) of the auxiliary segmentation head.
+    pub segment: Option<Tensor>,
 }
 
 impl CenterNet {
@@ -153,6 +159,7 @@ impl CenterNet {
             head: ConvBn::new(&(p / "head"), 48, 48, 1),
             hm: nn::conv2d(p / "hm", 48, classes, 1, hm_cfg),
             reg: one("reg", 48, 4),
+            seg: one("seg", 48, classes + 1),
             classes,
         }
     }
@@ -206,7 +213,12 @@ impl CenterNet {
         let p4 = self.p4.forward(&(up(&self.lat8p.forward(&p8), &c4) + self.lat4.forward(&c4)), train);
         let h = self.head.forward(&p4, train);
         let reg = self.reg.forward(&h);
-        Outputs { heatmap: self.hm.forward(&h), size: reg.narrow(1, 0, 2), offset: reg.narrow(1, 2, 2) }
+        Outputs {
+            heatmap: self.hm.forward(&h),
+            size: reg.narrow(1, 0, 2),
+            offset: reg.narrow(1, 2, 2),
+            segment: train.then(|| self.seg.forward(&h)),
+        }
     }
 }
 

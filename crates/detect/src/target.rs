@@ -40,6 +40,9 @@ pub struct Targets {
     pub centres: Vec<f32>,
     /// Objects with a centre.
     pub objects: usize,
+    /// Per-cell class `[B, H, W]` (0 background, 1 + class) for the
+    /// auxiliary segmentation loss, when masks are given.
+    pub segment: Option<Vec<i64>>,
 }
 
 impl Targets {
@@ -58,6 +61,7 @@ impl Targets {
             offset: vec![0.0; b * 2 * plane],
             centres: vec![0.0; b * plane],
             objects: 0,
+            segment: None,
         };
         let s = STRIDE as f32;
         for (i, list) in boxes.iter().enumerate() {
@@ -102,12 +106,45 @@ impl Targets {
         t
     }
 
+    /// Adds per-cell segmentation labels (one `h * w` grid per image, see
+    /// [`mask_to_grid`]).
+    pub fn with_segment(mut self, grids: &[&[u8]]) -> Self {
+        self.segment = Some(grids.iter().flat_map(|g| g.iter().map(|&v| v as i64)).collect());
+        self
+    }
+
     fn tensor(&self, v: &[f32], c: usize, dev: Device) -> Tensor {
         Tensor::from_slice(v).view([self.batch as i64, c as i64, self.h as i64, self.w as i64]).to_device(dev)
     }
 }
 
-/// The three loss terms (scalars) and their weighted sum.
+/// The class of each `cell x cell` block of a frame-sized class mask (0
+/// background, 1 + class): the most frequent object class if it covers
+/// at least 1/8 of the block, else background.
+pub fn mask_to_grid(mask: &[u8], w: usize, h: usize, cell: usize, classes: usize) -> Vec<u8> {
+    let (gw, gh) = (w / cell, h / cell);
+    let mut out = vec![0u8; gw * gh];
+    let mut counts = vec![0u32; classes + 1];
+    for gy in 0..gh {
+        for gx in 0..gw {
+            counts.iter_mut().for_each(|c| *c = 0);
+            for y in gy * cell..(gy + 1) * cell {
+                for &v in &mask[y * w + gx * cell..y * w + (gx + 1) * cell] {
+                    if (v as usize) <= classes {
+                        counts[v as usize] += 1;
+                    }
+                }
+            }
+            let (best, n) = (1..=classes).map(|c| (c, counts[c])).max_by_key(|&(_, n)| n).unwrap_or((0, 0));
+            if n as usize * 8 >= cell * cell {
+                out[gy * gw + gx] = best as u8;
+            }
+        }
+    }
+    out
+}
+
+/// The loss terms (scalars) and their weighted sum.
 #[derive(Debug)]
 pub struct Loss {
     /// Weighted total, the one to minimise.
@@ -118,10 +155,13 @@ pub struct Loss {
     pub size: f64,
     /// Offset L1.
     pub offset: f64,
+    /// Auxiliary segmentation cross-entropy (0 without masks).
+    pub segment: f64,
 }
 
-/// The training loss of `out` against `t`.
-pub fn loss(out: &Outputs, t: &Targets) -> Loss {
+/// The training loss of `out` against `t`; the segmentation term, when
+/// both sides have it, weighs `seg_weight`.
+pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64) -> Loss {
     let dev = out.heatmap.device();
     let gt = t.tensor(&t.heatmap, t.classes, dev);
     let weight = t.tensor(&t.weight, t.classes, dev);
@@ -138,8 +178,23 @@ pub fn loss(out: &Outputs, t: &Targets) -> Loss {
     let l1 = |pred: &Tensor, v: &[f32]| ((pred - t.tensor(v, 2, dev)).abs() * &centres).sum(Kind::Float) / n;
     let size = l1(&out.size, &t.size);
     let offset = l1(&out.offset, &t.offset);
-    let total = &focal + 0.1 * &size + &offset;
-    Loss { heatmap: focal.double_value(&[]), size: size.double_value(&[]), offset: offset.double_value(&[]), total }
+    let mut total = &focal + 0.1 * &size + &offset;
+    let mut segment = 0.0;
+    if let (Some(logits), Some(labels)) = (&out.segment, &t.segment)
+        && seg_weight > 0.0
+    {
+        let y = Tensor::from_slice(labels).view([t.batch as i64, t.h as i64, t.w as i64]).to_device(dev);
+        let ce = logits.cross_entropy_loss::<Tensor>(&y, None, tch::Reduction::Mean, -100, 0.0);
+        segment = ce.double_value(&[]);
+        total += seg_weight * ce;
+    }
+    Loss {
+        heatmap: focal.double_value(&[]),
+        size: size.double_value(&[]),
+        offset: offset.double_value(&[]),
+        segment,
+        total,
+    }
 }
 
 /// Decodes image `i` of a batch into at most `k` detections scoring at
@@ -214,6 +269,18 @@ mod tests {
     }
 
     #[test]
+    fn mask_cells_take_their_main_class_above_an_eighth() {
+        // 16x8 mask, cells of 8: left cell 8 px of class 2 and 4 of class
+        // 1 -> 2; right cell 2 px of class 2 and 7 of class 1 (under 8 of
+        // 64) -> background.
+        let mut m = vec![0u8; 16 * 8];
+        m[..10].iter_mut().for_each(|v| *v = 2);
+        m[16..20].iter_mut().for_each(|v| *v = 1);
+        m[8 + 16 * 3..15 + 16 * 3].iter_mut().for_each(|v| *v = 1);
+        assert_eq!(mask_to_grid(&m, 16, 8, 8, 5), vec![2, 0]);
+    }
+
+    #[test]
     fn difficult_boxes_only_mask_the_loss() {
         let t = Targets::encode(&[vec![gt(0, 0.0, 0.0, 8.0, 8.0, true)]], 1, 10, 16);
         assert!(t.heatmap.iter().all(|&v| v == 0.0));
@@ -234,7 +301,7 @@ mod tests {
         let logits = (&p / (p.ones_like() - &p)).log();
         let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
         let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
-        let out = Outputs { heatmap: logits, size: sz, offset: off };
+        let out = Outputs { heatmap: logits, size: sz, offset: off, segment: None };
         let d = decode(&out, 0, 10, 0.5, 2.0);
         assert_eq!(d.len(), 2, "{d:?}");
         for g in &boxes {
@@ -243,13 +310,14 @@ mod tests {
             assert!(m.bbox.iou(&want) > 0.99, "{:?} vs {want:?}", m.bbox);
         }
         // And the loss of perfect outputs is small next to a blank network's.
-        let l = loss(&out, &t);
+        let l = loss(&out, &t, 1.0);
         let blank = Outputs {
             heatmap: Tensor::full([1, 2, h as i64, w as i64], -2.19, (Kind::Float, Device::Cpu)),
             size: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
             offset: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
+            segment: None,
         };
-        let lb = loss(&blank, &t);
+        let lb = loss(&blank, &t, 1.0);
         assert!(l.total.double_value(&[]) < 0.05 * lb.total.double_value(&[]), "{l:?} vs {lb:?}");
         assert!(l.size < 1e-6 && l.offset < 1e-6);
     }

@@ -1,8 +1,9 @@
 //! Training: the whole training split held in memory at the network's
 //! input size, random batches with flips and brightness jitter, AdamW with
 //! a linear warm-up and a cosine decay, checkpoints every N iterations and
-//! on request (Ctrl-C), resumable.
+//! on request (Ctrl-C), resumable; the losses go to `DIR/train.csv`.
 
+use std::io::Write;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -16,7 +17,7 @@ use crate::dataset::{Dataset, Split, downsample_chw, space_to_depth};
 use crate::detector::{Detector, DetectorMeta};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
-use crate::target::{Targets, loss};
+use crate::target::{Targets, loss, mask_to_grid};
 
 /// Training settings.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -41,6 +42,10 @@ pub struct TrainConfig {
     pub flip: bool,
     /// Brightness factor drawn from [1 - j, 1 + j] per image.
     pub jitter: f32,
+    /// Weight of the auxiliary segmentation loss on the labels-buffer
+    /// masks (0, the default: off, masks not loaded). Measured at 1.0 with
+    /// the default schedule: map50 0.428 against 0.429 without.
+    pub seg_weight: f64,
     /// Checkpoint every this many iterations.
     pub checkpoint_every: u64,
     /// Random seed (batches, augmentation, initial weights).
@@ -59,6 +64,7 @@ impl Default for TrainConfig {
             weight_decay: 1e-4,
             flip: true,
             jitter: 0.3,
+            seg_weight: 0.0,
             checkpoint_every: 500,
             seed: 1,
         }
@@ -72,8 +78,8 @@ pub struct TrainProgress {
     pub iter: u64,
     /// Iterations planned.
     pub of: u64,
-    /// Mean losses over the window: total, heatmap, size, offset.
-    pub loss: [f64; 4],
+    /// Mean losses over the window: total, heatmap, size, offset, segmentation.
+    pub loss: [f64; 5],
     /// Images per second over the window.
     pub images_per_s: f64,
     /// Learning rate now.
@@ -86,6 +92,8 @@ pub struct InMemory {
     pub images: Vec<u8>,
     /// Boxes per image, in input-grid pixels (frame pixels / factor).
     pub boxes: Vec<Vec<GtBox>>,
+    /// Per-image output-cell classes from the masks (empty when not loaded).
+    pub grids: Vec<Vec<u8>>,
     /// Image width.
     pub w: usize,
     /// Image height.
@@ -94,18 +102,22 @@ pub struct InMemory {
 
 impl InMemory {
     /// Loads the frames of a split, averaged down by `reduce`, with boxes
-    /// scaled by `1 / factor`.
+    /// scaled by `1 / factor`, and, with `masks`, the class of each output
+    /// cell.
     pub fn load(
         ds: &Dataset,
         split: Option<Split>,
         factor: usize,
         reduce: usize,
+        masks: bool,
         mut tick: impl FnMut(usize, usize),
     ) -> Result<Self> {
         let recs = ds.split(split);
         let (w, h) = (ds.meta.width / reduce, ds.meta.height / reduce);
         let mut images = Vec::with_capacity(recs.len() * 3 * w * h);
         let mut boxes = Vec::with_capacity(recs.len());
+        let mut grids = Vec::new();
+        let cell = factor * STRIDE as usize;
         let mut chw = Vec::new();
         let s = 1.0 / factor as f32;
         for (i, r) in recs.iter().enumerate() {
@@ -113,9 +125,13 @@ impl InMemory {
             downsample_chw(&rgb, ds.meta.width, ds.meta.height, reduce, &mut chw);
             images.extend_from_slice(&chw);
             boxes.push(r.boxes.iter().map(|b| GtBox { bbox: b.bbox.scaled(s), ..b.clone() }).collect());
+            if masks {
+                let m = ds.load_mask(r)?;
+                grids.push(mask_to_grid(&m, ds.meta.width, ds.meta.height, cell, ds.meta.classes.len()));
+            }
             tick(i + 1, recs.len());
         }
-        Ok(Self { images, boxes, w, h })
+        Ok(Self { images, boxes, grids, w, h })
     }
 
     /// Number of images.
@@ -153,7 +169,8 @@ pub fn train(
 ) -> Result<Detector> {
     tch::manual_seed(cfg.seed as i64);
     let reduce = if cfg.space_to_depth { 1 } else { cfg.factor };
-    let data = InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, |_, _| {})?;
+    let seg = cfg.seg_weight > 0.0;
+    let data = InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, seg, |_, _| {})?;
     if data.is_empty() {
         return Err(Error::Dataset(format!("{} has no training frames", ds.dir.display())));
     }
@@ -204,8 +221,22 @@ pub fn train(
     let mut folded = Vec::new();
     let mut boxes: Vec<Vec<GtBox>> = vec![Vec::new(); b];
     let mut gains = vec![1f32; b];
+    let mut grids: Vec<Vec<u8>> = vec![Vec::new(); if seg { b } else { 0 }];
     let log_every = 50;
-    let mut window = ([0f64; 4], 0u32, Instant::now());
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let csv_path = dir.join("train.csv");
+    let fresh = !resume || !csv_path.exists();
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(!fresh)
+        .truncate(fresh)
+        .open(&csv_path)
+        .map_err(|e| Error::io(&csv_path, e))?;
+    if fresh {
+        writeln!(csv, "iter,loss,heatmap,size,offset,segment,images_per_s,lr").map_err(|e| Error::io(&csv_path, e))?;
+    }
+    let mut window = ([0f64; 5], 0u32, Instant::now());
     let t_start = Instant::now();
     let seconds_before = det.meta.train_seconds;
     while det.meta.iterations < cfg.iterations {
@@ -222,8 +253,17 @@ pub fn train(
                 }
                 src = &flipped;
                 boxes[j] = data.boxes[k].iter().map(|g| GtBox { bbox: g.bbox.flipped(grid_w), ..g.clone() }).collect();
+                if seg {
+                    grids[j].clear();
+                    for row in data.grids[k].chunks_exact(ow) {
+                        grids[j].extend(row.iter().rev());
+                    }
+                }
             } else {
                 boxes[j] = data.boxes[k].clone();
+                if seg {
+                    grids[j].clone_from(&data.grids[k]);
+                }
             }
             let dst = &mut batch[j * c_in * grid..(j + 1) * c_in * grid];
             if cfg.space_to_depth {
@@ -234,7 +274,11 @@ pub fn train(
             }
             gains[j] = 1.0 + cfg.jitter * (2.0 * rng.unit() as f32 - 1.0);
         }
-        let t = Targets::encode(&boxes, classes, oh, ow);
+        let mut t = Targets::encode(&boxes, classes, oh, ow);
+        if seg {
+            let g: Vec<&[u8]> = grids.iter().map(|g| g.as_slice()).collect();
+            t = t.with_segment(&g);
+        }
         let (gh, gw) = ((ds.meta.height / cfg.factor) as i64, (ds.meta.width / cfg.factor) as i64);
         let x = Tensor::from_slice(&batch).view([b as i64, c_in as i64, gh, gw]).to_device(dev);
         let g = Tensor::from_slice(&gains).view([b as i64, 1, 1, 1]).to_device(dev);
@@ -242,7 +286,7 @@ pub fn train(
         let lr = lr_at(cfg, det.meta.iterations);
         opt.set_lr(lr);
         let out = det.net.forward(&x, true);
-        let l = loss(&out, &t);
+        let l = loss(&out, &t, cfg.seg_weight);
         let total = l.total.double_value(&[]);
         if !total.is_finite() {
             return Err(Error::NonFinite { iter: det.meta.iterations, loss: total });
@@ -254,20 +298,19 @@ pub fn train(
         wl[1] += l.heatmap;
         wl[2] += l.size;
         wl[3] += l.offset;
+        wl[4] += l.segment;
         window.1 += 1;
         let it = det.meta.iterations;
         if it % log_every == 0 || it == cfg.iterations {
             let n = window.1 as f64;
             let mean = window.0.map(|v| v / n);
-            report(&TrainProgress {
-                iter: it,
-                of: cfg.iterations,
-                loss: mean,
-                images_per_s: n * b as f64 / window.2.elapsed().as_secs_f64(),
-                lr,
-            });
+            let ips = n * b as f64 / window.2.elapsed().as_secs_f64();
+            report(&TrainProgress { iter: it, of: cfg.iterations, loss: mean, images_per_s: ips, lr });
             det.meta.last_loss = mean[0];
-            window = ([0f64; 4], 0, Instant::now());
+            let [lt, lh, ls, lo, lg] = mean;
+            writeln!(csv, "{it},{lt:.5},{lh:.5},{ls:.5},{lo:.5},{lg:.5},{ips:.1},{lr:.3e}")
+                .map_err(|e| Error::io(&csv_path, e))?;
+            window = ([0f64; 5], 0, Instant::now());
         }
         if it % cfg.checkpoint_every.max(1) == 0 {
             det.meta.train_seconds = seconds_before + t_start.elapsed().as_secs_f64();

@@ -78,7 +78,15 @@ fn the_detector_learns_and_round_trips() {
     let out = tmp("learn");
     let ds = small(&out);
     let dir = out.join("model");
-    let cfg = TrainConfig { iterations: 100, batch: 8, warmup: 5, checkpoint_every: 1000, ..TrainConfig::default() };
+    // With the auxiliary segmentation loss on, so that its path runs too.
+    let cfg = TrainConfig {
+        iterations: 100,
+        batch: 8,
+        warmup: 5,
+        checkpoint_every: 1000,
+        seg_weight: 1.0,
+        ..TrainConfig::default()
+    };
     let mut losses = Vec::new();
     let stop = AtomicBool::new(false);
     let det = slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |p| losses.push(p.loss[0]))
@@ -87,6 +95,11 @@ fn the_detector_learns_and_round_trips() {
     // Two logged windows (iterations 1-50, 51-100): the second clearly lower.
     assert_eq!(losses.len(), 2, "{losses:?}");
     assert!(losses[1] < 0.85 * losses[0], "{losses:?}");
+    let csv = std::fs::read_to_string(dir.join("train.csv")).expect("train.csv");
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(csv.starts_with("iter,loss,") && csv.contains("\n100,"), "{csv}");
+    let seg: f64 = csv.lines().nth(2).and_then(|l| l.split(',').nth(5)).and_then(|v| v.parse().ok()).expect("segment");
+    assert!(seg > 0.0, "the segmentation loss ran: {csv}");
     let mut back = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
     assert_eq!(back.meta.iterations, 100);
     let rep = slamdoom_detect::evaluate(&mut back, &ds, Some(Split::Val), |_, _| {}).expect("eval");
