@@ -153,9 +153,10 @@ impl Learner {
         if !loss_v.is_finite() {
             return Err(Error::NonFinite { update: self.updates, loss: loss_v });
         }
-        self.opt.zero_grad();
-        loss.backward();
-        self.opt.step();
+        // Gradients as fresh tensors (no zeroing + accumulating into .grad).
+        let params = self.opt.parameters();
+        let grads = Tensor::f_run_backward(&[&loss], &params, false, false)?;
+        self.opt.step_with(&grads);
         self.updates += 1;
         if self.updates.is_multiple_of(self.cfg.target_update_every) {
             self.sync_target()?;

@@ -58,10 +58,23 @@ impl RmsProp {
 
     /// Applies one update from the current gradients.
     pub fn step(&mut self) {
+        let grads: Vec<Tensor> = self.params.iter().map(|(_, p)| p.grad()).collect();
+        self.step_with(&grads);
+    }
+
+    /// The parameters, in the order [`RmsProp::step_with`] takes gradients.
+    pub fn parameters(&self) -> Vec<Tensor> {
+        self.params.iter().map(|(_, p)| p.shallow_clone()).collect()
+    }
+
+    /// One update with gradients given in [`RmsProp::parameters`] order
+    /// (e.g. from `Tensor::run_backward`, which hands back fresh gradient
+    /// tensors: no zeroing and accumulating into `.grad`, like PyTorch's
+    /// `zero_grad(set_to_none=True)`). Undefined gradients are skipped.
+    pub fn step_with(&mut self, grads: &[Tensor]) {
         let (a, lr, eps) = (self.cfg.alpha, self.cfg.lr, self.cfg.eps);
         tch::no_grad(|| {
-            for (i, (_, p)) in self.params.iter_mut().enumerate() {
-                let g = p.grad();
+            for (i, ((_, p), g)) in self.params.iter_mut().zip(grads).enumerate() {
                 if !g.defined() {
                     continue;
                 }
@@ -69,7 +82,7 @@ impl RmsProp {
                 // 1.6 M weights, so every pass over the state costs.
                 let _ = self.sq[i].lerp_(&g.square(), 1.0 - a);
                 let denom = if self.cfg.centered {
-                    let _ = self.g_avg[i].lerp_(&g, 1.0 - a);
+                    let _ = self.g_avg[i].lerp_(g, 1.0 - a);
                     // sqrt(sq - g_avg² + eps), built in one buffer.
                     let mut d = self.g_avg[i].square();
                     let _ = d.neg_().g_add_(&self.sq[i]).g_add_scalar_(eps).sqrt_();
@@ -77,7 +90,7 @@ impl RmsProp {
                 } else {
                     self.sq[i].sqrt().g_add_scalar_(eps)
                 };
-                let _ = p.addcdiv_(&(&g * -lr), &denom);
+                let _ = p.addcdiv_(&(g * -lr), &denom);
             }
         });
     }

@@ -226,12 +226,15 @@ fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
         }
         Ok(median(&mut v))
     };
-    // Two alternating rounds of (PyTorch reference, Rust); the better of
-    // the two for each side, so slow moments of a shared machine hit both.
+    // Alternating rounds of (PyTorch reference, Rust); the best of
+    // the rounds for each side: slow moments of a shared machine (measured:
+    // the same update 65-100 ms minutes apart) hit both, and the minimum is
+    // the uncontended speed.
+    const LEARNER_ROUNDS: usize = 4;
     let py = PythonEnv::locate()?;
     let (mut rs, mut pt) = ([f64::INFINITY; 3], [f64::INFINITY; 3]);
-    for round in 1..=2 {
-        eprintln!("[bench learner] round {round}/2: PyTorch reference, then Rust");
+    for round in 1..=LEARNER_ROUNDS {
+        eprintln!("[bench learner] round {round}/{LEARNER_ROUNDS}: PyTorch reference, then Rust");
         let r = pytorch_learner_reference(&py, threads, c, iters)?;
         for (k, key) in ["train_ms_nature", "train_ms_dueling", "infer_ms"].iter().enumerate() {
             pt[k] = pt[k].min(r[key].as_f64().context("reference output")?);
