@@ -45,45 +45,7 @@ pub enum DetectCmd {
         min_pixels: u32,
     },
     /// Train the detector on a dataset's training episodes.
-    Train {
-        /// Dataset directory.
-        #[arg(long, default_value = "data/det")]
-        data: PathBuf,
-        /// Checkpoint directory.
-        #[arg(long, default_value = slamdoom_detect::DEFAULT_DIR)]
-        out: PathBuf,
-        /// Iterations (batches of --batch images).
-        #[arg(long, default_value_t = TrainConfig::default().iterations)]
-        iterations: u64,
-        /// Images per batch.
-        #[arg(long, default_value_t = TrainConfig::default().batch)]
-        batch: usize,
-        /// Peak learning rate.
-        #[arg(long, default_value_t = TrainConfig::default().lr)]
-        lr: f64,
-        /// Frame pixels per input pixel (2: 320x240 -> 160x120).
-        #[arg(long, default_value_t = TrainConfig::default().factor)]
-        factor: usize,
-        /// Feed whole frames folded into channels (space-to-depth) instead of
-        /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
-        #[arg(long)]
-        space_to_depth: bool,
-        /// Weight of the auxiliary segmentation loss on the masks (0: off).
-        #[arg(long, default_value_t = TrainConfig::default().seg_weight)]
-        seg_weight: f64,
-        /// Random seed.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Continue the checkpoint in --out.
-        #[arg(long)]
-        resume: bool,
-        /// Torch threads (0: every core).
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
-        /// cpu, cuda or auto.
-        #[arg(long, default_value = "auto")]
-        device: String,
-    },
+    Train(TrainArgs),
     /// AP@0.5 per class, map50 and inference time on held-out frames.
     Eval {
         /// Dataset directory.
@@ -107,6 +69,64 @@ pub enum DetectCmd {
         #[arg(long)]
         vis: Option<PathBuf>,
     },
+}
+
+/// Arguments of `slamdoom detect train`.
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// Dataset directory.
+    #[arg(long, default_value = "data/det")]
+    data: PathBuf,
+    /// Checkpoint directory.
+    #[arg(long, default_value = slamdoom_detect::DEFAULT_DIR)]
+    out: PathBuf,
+    /// Iterations (batches of --batch images).
+    #[arg(long, default_value_t = TrainConfig::default().iterations)]
+    iterations: u64,
+    /// Images per batch.
+    #[arg(long, default_value_t = TrainConfig::default().batch)]
+    batch: usize,
+    /// Peak learning rate.
+    #[arg(long, default_value_t = TrainConfig::default().lr)]
+    lr: f64,
+    /// Frame pixels per input pixel (2: 320x240 -> 160x120).
+    #[arg(long, default_value_t = TrainConfig::default().factor)]
+    factor: usize,
+    /// Feed whole frames folded into channels (space-to-depth) instead of
+    /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
+    #[arg(long)]
+    space_to_depth: bool,
+    /// Weight of the auxiliary segmentation loss on the masks (0: off).
+    #[arg(long, default_value_t = TrainConfig::default().seg_weight)]
+    seg_weight: f64,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Continue the checkpoint in --out.
+    #[arg(long)]
+    resume: bool,
+    /// Torch threads (0: every core).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// cpu, cuda or auto.
+    #[arg(long, default_value = "auto")]
+    device: String,
+}
+
+impl TrainArgs {
+    /// The training settings these arguments choose.
+    fn config(&self) -> TrainConfig {
+        TrainConfig {
+            iterations: self.iterations,
+            batch: self.batch,
+            lr: self.lr,
+            factor: self.factor,
+            space_to_depth: self.space_to_depth,
+            seg_weight: self.seg_weight,
+            seed: self.seed,
+            ..TrainConfig::default()
+        }
+    }
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -153,35 +173,14 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             );
             Ok(())
         }
-        DetectCmd::Train {
-            data,
-            out,
-            iterations,
-            batch,
-            lr,
-            factor,
-            space_to_depth,
-            seg_weight,
-            seed,
-            resume,
-            threads,
-            device,
-        } => {
-            if threads > 0 {
-                tch::set_num_threads(threads as i32);
+        DetectCmd::Train(a) => {
+            if a.threads > 0 {
+                tch::set_num_threads(a.threads as i32);
             }
-            let dev = crate::train::device(&device)?;
-            let ds = Dataset::open(&data)?;
-            let cfg = TrainConfig {
-                iterations,
-                batch,
-                lr,
-                factor,
-                space_to_depth,
-                seg_weight,
-                seed,
-                ..TrainConfig::default()
-            };
+            let dev = crate::train::device(&a.device)?;
+            let ds = Dataset::open(&a.data)?;
+            let cfg = a.config();
+            let (data, out, iterations, batch, resume) = (&a.data, &a.out, a.iterations, a.batch, a.resume);
             eprintln!(
                 "training on {} ({} train frames) into {}, {} iterations of {} images, {} torch threads",
                 data.display(),
@@ -192,7 +191,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 tch::get_num_threads()
             );
             let pb = bar(iterations, "iterations");
-            let det = slamdoom_detect::train(&ds, &cfg, &out, resume, dev, stop, |p| {
+            let det = slamdoom_detect::train(&ds, &cfg, out, resume, dev, stop, |p| {
                 pb.set_position(p.iter);
                 let [t, h, s, o, g] = p.loss;
                 let line = format!(
