@@ -132,7 +132,7 @@ pub fn boxes_from_labels(obs: &Observation, rule: &LabelRule) -> Vec<GtBox> {
             || bbox.width() < rule.min_side as f32
             || bbox.height() < rule.min_side as f32
             || (n as f32 / full) < rule.min_visible;
-        out.push(GtBox { class: class_index(class), bbox, pixels: n, difficult });
+        out.push(GtBox { class: class.index(), bbox, pixels: n, difficult });
     }
     out
 }
@@ -144,15 +144,10 @@ pub fn class_mask(obs: &Observation) -> Vec<u8> {
     let mut lut = [0u8; 256];
     for l in &obs.labels {
         if let Some(c) = l.class {
-            lut[l.value as usize] = 1 + class_index(c) as u8;
+            lut[l.value as usize] = 1 + c.index() as u8;
         }
     }
     buf.iter().map(|&v| lut[v as usize]).collect()
-}
-
-/// Index of a class in [`ObjectClass::ALL`].
-pub fn class_index(c: ObjectClass) -> usize {
-    c.index()
 }
 
 /// Short names of the classes, in index order (JSON keys).

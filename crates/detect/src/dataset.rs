@@ -230,9 +230,7 @@ impl Dataset {
         }
         Ok(img.into_raw())
     }
-}
 
-impl Dataset {
     /// Loads a record's class mask (`width * height` bytes).
     pub fn load_mask(&self, r: &Record) -> Result<Vec<u8>> {
         let p = self.dir.join(&r.mask);
