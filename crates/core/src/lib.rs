@@ -15,6 +15,7 @@
 #![deny(missing_docs)]
 
 pub mod camera;
+pub mod depth;
 pub mod image;
 pub mod objects;
 pub mod observation;
@@ -22,6 +23,7 @@ pub mod pose;
 pub mod rng;
 
 pub use camera::Intrinsics;
+pub use depth::DepthModel;
 pub use objects::ObjectClass;
 pub use observation::{GameVars, Label, Line, Observation, Sector, Sectors, WorldObject};
 pub use pose::Pose;

@@ -7,9 +7,7 @@ use slamdoom_core::{Intrinsics, Observation, Pose};
 
 use crate::{Error, Result};
 
-/// The byte at which wall depth saturates (about 920 map units at 240 rows):
-/// a wall pixel with this value may be anywhere beyond.
-pub const WALL_SATURATION: u8 = 127;
+pub use slamdoom_core::depth::{DepthModel, WALL_SATURATION};
 
 /// The depth byte the engine writes for decals (blood splats, scorch marks
 /// on walls) whatever their distance: measured on deathmatch frames, where
@@ -42,43 +40,6 @@ pub fn mark_decals(row: &[u8], out: &mut [bool]) {
         if jump(left) || jump(right) {
             out[start..u].iter_mut().for_each(|o| *o = true);
         }
-    }
-}
-
-/// ViZDoom's depth bytes in map units of z-depth (along the view axis), per
-/// surface kind, as measured at 240 rows (`shared/vizdoom-facts.md`). The
-/// engine scales depth by the frame's rows, so other heights scale every
-/// formula by `240 / rows` (this scaling is from the facts file, not
-/// re-measured here).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DepthModel {
-    scale: f32,
-}
-
-impl DepthModel {
-    /// The model for frames with `rows` rows.
-    pub fn for_rows(rows: usize) -> Self {
-        Self { scale: 240.0 / rows.max(1) as f32 }
-    }
-
-    /// Walls: z = 7.20 d + 5.0 (saturating at d = 127).
-    #[inline]
-    pub fn wall(&self, d: u8) -> f32 {
-        (7.20 * d as f32 + 5.0) * self.scale
-    }
-
-    /// Floors and ceilings: z = (d * 469223 + 716000) / 65536.
-    #[inline]
-    pub fn flat(&self, d: u8) -> f32 {
-        ((d as f32 * 469_223.0 + 716_000.0) / 65_536.0) * self.scale
-    }
-
-    /// Sprites (objects, monsters): z = 7.35 d + 4.4. Not used for the walls
-    /// (objects are masked out); kept here, with the others, for consumers
-    /// that place detected objects.
-    #[inline]
-    pub fn sprite(&self, d: u8) -> f32 {
-        (7.35 * d as f32 + 4.4) * self.scale
     }
 }
 
@@ -419,10 +380,10 @@ impl<'a> Projector<'a> {
                     continue;
                 }
                 let d = depth[i];
-                let mut z = if surface == Surface::Wall { self.model.wall(d) } else { self.model.flat(d) };
+                let mut z = (if surface == Surface::Wall { self.model.wall(d) } else { self.model.flat(d) }) as f32;
                 if surface == Surface::Wall && rh > 0.0 && (self.origin[2] - z * rh - self.feet).abs() < self.snap {
                     surface = Surface::Floor;
-                    z = self.model.flat(d);
+                    z = self.model.flat(d) as f32;
                 }
                 if z > max {
                     n.rejected += 1;

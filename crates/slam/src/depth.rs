@@ -18,37 +18,23 @@ pub enum Surface {
     Flat,
 }
 
-/// The depth conversion for one frame height.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DepthModel {
-    /// 240 / rows: the engine scales depth by rows / 480.
-    scale: f64,
-}
+pub use slamdoom_core::depth::DepthModel;
 
 /// Depth byte at which walls saturate (~920 units at 240 rows).
-pub const SATURATED: u8 = 127;
+pub const SATURATED: u8 = slamdoom_core::depth::WALL_SATURATION;
 
-impl DepthModel {
-    /// The model for frames with `rows` rows.
-    pub fn for_rows(rows: usize) -> Self {
-        Self { scale: 240.0 / rows as f64 }
-    }
-
-    /// Wall z-depth of byte `d`, map units.
-    pub fn wall(&self, d: u8) -> f64 {
-        (7.20 * d as f64 + 5.0) * self.scale
-    }
-
-    /// Floor/ceiling z-depth of byte `d`, map units.
-    pub fn flat(&self, d: u8) -> f64 {
-        (d as f64 * 469223.0 + 716000.0) / 65536.0 * self.scale
-    }
-
+/// Per-keypoint depth: the conversion of [`DepthModel`] plus the rejection
+/// rules of this tracker.
+pub trait KeypointDepth {
     /// Z-depth at pixel (u, v) of a frame `w` pixels wide, or `None` when
     /// the pixel is on an object or the weapon, on a saturated wall, too close
     /// to the image border, or on a depth edge (the 3x3 neighbourhood spans more
     /// than 2 depth steps). `labels` may be absent (no object rejection).
-    pub fn at(&self, depth: &[u8], labels: Option<&[u8]>, w: usize, u: usize, v: usize) -> Option<(f64, Surface)> {
+    fn at(&self, depth: &[u8], labels: Option<&[u8]>, w: usize, u: usize, v: usize) -> Option<(f64, Surface)>;
+}
+
+impl KeypointDepth for DepthModel {
+    fn at(&self, depth: &[u8], labels: Option<&[u8]>, w: usize, u: usize, v: usize) -> Option<(f64, Surface)> {
         let h = depth.len() / w.max(1);
         if u < 1 || v < 1 || u + 1 >= w || v + 1 >= h {
             return None;

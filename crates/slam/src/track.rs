@@ -28,7 +28,7 @@ use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Observation, Pose};
 
-use crate::depth::DepthModel;
+use crate::depth::{DepthModel, KeypointDepth};
 use crate::hint::MotionHint;
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
 use crate::solve::{
