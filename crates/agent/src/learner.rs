@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Reduction, Tensor, nn};
 
 use crate::optim::{RmsProp, RmsPropConfig};
-use crate::qnet::{INPUT, QNet};
+use crate::qnet::{INPUT, QNet, channels_last, weights_channels_last};
 use crate::replay::Batch;
 use crate::{Error, Result};
 
@@ -85,6 +85,8 @@ impl Learner {
         let online = QNet::new(&vs.root(), c, a, cfg.dueling);
         let mut target_vs = nn::VarStore::new(device);
         let target = QNet::new(&target_vs.root(), c, a, cfg.dueling);
+        weights_channels_last(&vs);
+        weights_channels_last(&target_vs);
         target_vs.copy(&vs)?;
         target_vs.freeze();
         let opt = RmsProp::new(&vs, cfg.optimizer.clone());
@@ -107,7 +109,9 @@ impl Learner {
     }
 
     fn states(&self, bytes: &[u8], n: usize) -> Tensor {
-        Tensor::from_slice(bytes).view([n as i64, self.in_channels, INPUT, INPUT]).to_device(self.device)
+        channels_last(
+            &Tensor::from_slice(bytes).view([n as i64, self.in_channels, INPUT, INPUT]).to_device(self.device),
+        )
     }
 
     /// Greedy actions and the max Q of a batch of u8 states.
@@ -184,7 +188,8 @@ impl Learner {
         for (k, t) in self.opt.named_state() {
             named.push((format!("opt/{k}"), t));
         }
-        let cpu: Vec<(String, Tensor)> = named.into_iter().map(|(k, t)| (k, t.to_device(Device::Cpu))).collect();
+        let cpu: Vec<(String, Tensor)> =
+            named.into_iter().map(|(k, t)| (k, t.to_device(Device::Cpu).contiguous())).collect();
         let tmp = path.with_extension("safetensors.tmp");
         Tensor::write_safetensors(&cpu, &tmp)?;
         std::fs::rename(&tmp, path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;

@@ -44,7 +44,9 @@ impl QNet {
         }
     }
 
-    /// Q-values `[B, |A|]` of a u8 (or float in [0, 255]) batch.
+    /// Q-values `[B, |A|]` of a u8 (or float in [0, 255]) batch. Any
+    /// memory layout works; channels-last input (see [`channels_last`]) with
+    /// channels-last weights is the fast one on CPU.
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let x = x.to_kind(Kind::Float) / 255.0;
         let h = self.c1.forward(&x).relu();
@@ -58,6 +60,26 @@ impl QNet {
                 // Q = V + A - mean(A): identifiable, as in Wang et al.
                 v + &adv - adv.mean_dim(-1, true, Kind::Float)
             }
+        }
+    }
+}
+
+/// The same NCHW tensor with NHWC strides (PyTorch's `channels_last`).
+/// oneDNN's CPU convolutions run faster on that layout: a Nature-DQN update
+/// at batch 32 measured 55.7 -> 46.1 ms in PyTorch on this machine (same
+/// run, 2 threads). tch has no memory-format API; a permute to NHWC, made
+/// contiguous, and permuted back gives that layout. Element-wise ops and
+/// `zeros_like` keep it; `copy_` into such a tensor keeps it too.
+pub fn channels_last(t: &Tensor) -> Tensor {
+    t.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+/// Moves every 4-D variable (convolution weights) of `vs` to channels-last.
+/// Call it before an optimiser takes the variables.
+pub fn weights_channels_last(vs: &nn::VarStore) {
+    for (_, mut v) in vs.variables() {
+        if v.dim() == 4 {
+            tch::no_grad(|| v.set_data(&channels_last(&v)));
         }
     }
 }

@@ -23,6 +23,10 @@ pub enum BenchCmd {
         /// Steps of random play before learning starts.
         #[arg(long, default_value_t = 1000)]
         warmup: u64,
+        /// Alternating rounds of reference and trainer; the best round of
+        /// each is compared (the machine's speed drifts between runs).
+        #[arg(long, default_value_t = 2)]
+        rounds: usize,
         /// Print JSON (the only format).
         #[arg(long)]
         json: bool,
@@ -67,7 +71,7 @@ pub enum BenchCmd {
 pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Learner { iters, threads, in_channels, json: _ } => bench_learner(iters, threads, in_channels),
-        BenchCmd::Train { config, steps, warmup, json: _ } => bench_train(&config, steps, warmup),
+        BenchCmd::Train { config, steps, warmup, rounds, json: _ } => bench_train(&config, steps, warmup, rounds),
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
     }
 }
@@ -283,7 +287,7 @@ fn pytorch_learner_reference(py: &PythonEnv, threads: i32, c: usize, iters: usiz
 /// loop on the same scenario, resolution, frame skip and actions, one game,
 /// `reference/dqn_loop.py`), then the real trainer on the config; both
 /// report env steps/s from their first update to the end.
-fn bench_train(config: &std::path::Path, steps: u64, warmup: u64) -> Result<()> {
+fn bench_train(config: &std::path::Path, steps: u64, warmup: u64, rounds: usize) -> Result<()> {
     let mut cfg = crate::config::Config::load(config)?;
     cfg.train.total_steps = steps;
     cfg.train.learning_starts = warmup;
@@ -291,7 +295,6 @@ fn bench_train(config: &std::path::Path, steps: u64, warmup: u64) -> Result<()> 
     cfg.train.checkpoint_every = u64::MAX / 2;
     cfg.replay.capacity = cfg.replay.capacity.min(50_000);
     let dir = std::env::temp_dir().join(format!("slamdoom-bench-train-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
     tch::set_num_threads(crate::train::torch_threads(&cfg));
     let py = PythonEnv::locate()?;
     let env_cfg = cfg.env_config();
@@ -308,36 +311,49 @@ fn bench_train(config: &std::path::Path, steps: u64, warmup: u64) -> Result<()> 
         "seed": cfg.seed,
         "capacity": cfg.replay.capacity,
     });
-    eprintln!("[bench train] the CleanRL-style PyTorch reference: {steps} steps ({warmup} warm-up)");
-    let out = Command::new(&py.python)
-        .arg("-c")
-        .arg(include_str!("reference/dqn_loop.py"))
-        .arg(spec.to_string())
-        .stdin(Stdio::null())
-        .output()
-        .context("running the CleanRL-style reference")?;
-    if !out.status.success() {
-        bail!("the CleanRL-style reference failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr));
-    }
-    let reference: serde_json::Value = serde_json::from_slice(&out.stdout).context("reference output")?;
-    let ref_sps = reference["sps"].as_f64().context("reference sps")?;
-    eprintln!("[bench train] reference {ref_sps:.1} steps/s; now the trainer on {}", config.display());
+    let (mut ref_sps, mut train_sps, mut updates) = (Vec::new(), Vec::new(), 0);
     let stop = std::sync::atomic::AtomicBool::new(false);
-    let sum = crate::train::train(&cfg, &dir, false, tch::Device::Cpu, &stop);
-    let _ = std::fs::remove_dir_all(&dir);
-    let sum = sum?;
+    for round in 1..=rounds.max(1) {
+        eprintln!(
+            "[bench train] round {round}/{rounds}: the CleanRL-style PyTorch reference, {steps} steps ({warmup} warm-up)"
+        );
+        let out = Command::new(&py.python)
+            .arg("-c")
+            .arg(include_str!("reference/dqn_loop.py"))
+            .arg(spec.to_string())
+            .stdin(Stdio::null())
+            .output()
+            .context("running the CleanRL-style reference")?;
+        if !out.status.success() {
+            bail!("the CleanRL-style reference failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr));
+        }
+        let reference: serde_json::Value = serde_json::from_slice(&out.stdout).context("reference output")?;
+        ref_sps.push(reference["sps"].as_f64().context("reference sps")?);
+        eprintln!("[bench train] reference {:.1} steps/s; now the trainer on {}", ref_sps[round - 1], config.display());
+        std::fs::create_dir_all(&dir)?;
+        let sum = crate::train::train(&cfg, &dir, false, tch::Device::Cpu, &stop);
+        let _ = std::fs::remove_dir_all(&dir);
+        let sum = sum?;
+        train_sps.push(sum.train_sps);
+        updates = sum.updates;
+    }
+    let best = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    let (ours, reference) = (best(&train_sps), best(&ref_sps));
     let j = serde_json::json!({
         "config": config,
         "steps": steps,
         "warmup": warmup,
+        "rounds": rounds,
         "workers": cfg.train.workers,
         "torch_threads": tch::get_num_threads(),
         "in_channels": cfg.in_channels(),
-        "updates": sum.updates,
-        "train_sps": round2(sum.train_sps),
-        "reference_cleanrl_sps": round2(ref_sps),
+        "updates": updates,
+        "train_sps": round2(ours),
+        "reference_cleanrl_sps": round2(reference),
+        "train_sps_rounds": train_sps.iter().map(|&v| round2(v)).collect::<Vec<_>>(),
+        "reference_sps_rounds": ref_sps.iter().map(|&v| round2(v)).collect::<Vec<_>>(),
         "reference_envs": 1,
-        "ratio_vs_cleanrl": round3(sum.train_sps / ref_sps),
+        "ratio_vs_cleanrl": round3(ours / reference),
     });
     println!("{}", serde_json::to_string_pretty(&j)?);
     Ok(())

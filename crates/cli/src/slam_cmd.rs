@@ -30,15 +30,22 @@ pub enum SlamCmd {
         /// Do not hand the tracker the action's yaw prior (an ablation).
         #[arg(long)]
         no_hint: bool,
+        /// Track with features only: no scan matching of the horizon rows
+        /// against the wall map (an ablation).
+        #[arg(long)]
+        no_scan: bool,
     },
 }
 
 /// Runs a `slam` subcommand.
 pub fn run(cmd: SlamCmd) -> Result<()> {
     match cmd {
-        SlamCmd::Eval { scenario, steps, seed, json, png, no_hint } => {
-            let cfg =
+        SlamCmd::Eval { scenario, steps, seed, json, png, no_hint, no_scan } => {
+            let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
+            if no_scan {
+                cfg.tracker.scan = None;
+            }
             let rep = eval::run(&cfg).context("slam evaluation")?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);

@@ -209,12 +209,24 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         }
         // ---- act: epsilon-greedy, one batched forward for all games ----
         st.epsilon = linear(t.eps_start, t.eps_end, t.eps_decay_steps, st.step);
-        for (i, s) in stacks.iter().enumerate() {
-            s.write(&mut states[i * sb..(i + 1) * sb]);
+        // The random draws first: the forward runs only for the games that
+        // act greedily (as CleanRL does; early in training that is almost
+        // none, and a batched forward costs ~1 ms of a ~15 ms step here).
+        let mut need = 0;
+        for a in actions.iter_mut() {
+            *a = if rng.unit() < st.epsilon { rng.below(n_actions) } else { usize::MAX };
+            need += usize::from(*a == usize::MAX);
         }
-        let (greedy, _) = learner.greedy(&states, k);
-        for i in 0..k {
-            actions[i] = if rng.unit() < st.epsilon { rng.below(n_actions) } else { greedy[i] };
+        if need > 0 {
+            for (i, s) in stacks.iter().enumerate() {
+                s.write(&mut states[i * sb..(i + 1) * sb]);
+            }
+            let (greedy, _) = learner.greedy(&states, k);
+            for (a, g) in actions.iter_mut().zip(greedy) {
+                if *a == usize::MAX {
+                    *a = g;
+                }
+            }
         }
         // ---- step the engines; learn while they run ----
         let t_env = Instant::now();

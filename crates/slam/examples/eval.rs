@@ -1,5 +1,6 @@
 //! The SLAM evaluation without the CLI (no libtorch needed):
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
+//! [--no-scan] [--no-manhattan] [--refine-tracked]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]`
 //! prints the report as JSON.
 
@@ -25,14 +26,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(v) = flag("--min-th") {
         cfg.tracker.orb.min_threshold = v as u8;
     }
+    if args.iter().any(|a| a == "--no-scan") {
+        cfg.tracker.scan = None;
+    }
+    if let Some(sc) = cfg.tracker.scan.as_mut() {
+        sc.manhattan = !args.iter().any(|a| a == "--no-manhattan");
+        sc.refine_tracked = args.iter().any(|a| a == "--refine-tracked");
+    }
     let verbose = args.iter().any(|a| a == "--verbose");
     let rep = slamdoom_slam::eval::run_with(&cfg, |step, r, o| {
         if verbose {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} {:?} feats {} depth {} matches {} inliers {} kf {} ms {:.1}",
-                o.state, o.features, o.with_depth, o.matches, o.inliers, o.keyframe, o.total_ms
+                "{step} err {err:.1} yaw {yaw:.2} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} ms {:.1}",
+                o.state,
+                o.features,
+                o.with_depth,
+                o.matches,
+                o.inliers,
+                o.keyframe,
+                o.scan_matches,
+                o.scan_points,
+                o.scan_accepted,
+                o.total_ms
             );
         }
     })?;

@@ -107,6 +107,12 @@ pub struct EvalReport {
     pub with_depth_median: f64,
     /// Median inliers per tracked frame.
     pub inliers_median: f64,
+    /// Whether scan matching against the wall map was on.
+    pub scan_matching: bool,
+    /// Frames whose scan alignment was accepted.
+    pub scan_accepted_fraction: f64,
+    /// Median scan points per frame.
+    pub scan_points_median: f64,
 }
 
 /// Per-frame record of a run.
@@ -148,7 +154,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let mut records = Vec::with_capacity(cfg.steps + 1);
     let (mut track_ms, mut extract_ms, mut feats, mut depths, mut inliers) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut reinit, mut keyframes, mut episode) = (0, 0, 0);
+    let (mut reinit, mut keyframes, mut episode, mut scan_ok) = (0, 0, 0, 0usize);
+    let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
     let mut gray = Vec::new();
     for step in 0..=cfg.steps {
@@ -180,6 +187,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
             inliers.push(out.inliers as f64);
         }
         reinit += usize::from(out.reinitialised);
+        scan_ok += usize::from(out.scan_accepted);
+        scan_pts.push(out.scan_points as f64);
         keyframes += usize::from(out.keyframe);
         if step % 10 == 0 {
             slamdoom_core::image::rgb_to_gray(&obs.rgb, &mut gray);
@@ -225,6 +234,9 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         features_median: percentile(&mut feats, 0.5),
         with_depth_median: percentile(&mut depths, 0.5),
         inliers_median: percentile(&mut inliers, 0.5),
+        scan_matching: cfg.tracker.scan.is_some(),
+        scan_accepted_fraction: scan_ok as f64 / records.len().max(1) as f64,
+        scan_points_median: percentile(&mut scan_pts, 0.5),
     })
 }
 

@@ -2,8 +2,9 @@
 //! the engine's ground truth: ORB features ([`orb`]), per-keypoint depth
 //! from the engine's depth buffer ([`depth`]), a 4-DoF pose solver
 //! ([`solve`]), frame tracking against a local map of keyframes and 3-D
-//! points ([`track`]), action priors ([`hint`]) and the evaluation
-//! ([`eval`]).
+//! points ([`track`]), action priors ([`hint`]), 2-D scan matching of the
+//! depth buffer's horizon rows against a wall map with a Manhattan-world yaw
+//! prior ([`scan`]) and the evaluation ([`eval`]).
 //!
 //! ```
 //! use slamdoom_core::Pose;
@@ -33,6 +34,15 @@
 //! yaw prior: frame-to-frame 6-DoF PnP failed on about half of the turning
 //! steps (`vizdoom-facts.md`), and each failed turn loses its yaw for good.
 //!
+//! Second design decision: Doom priors beyond ORB-SLAM2 ([`scan`]). A frame
+//! the features cannot place (a bare or far wall) is placed by aligning its
+//! horizon-row scan to the wall map, and the yaw is pulled towards the
+//! level's Manhattan frame when the scan's walls show it. Measured on
+//! deathmatch, seeds 1-3, 2,000 steps: ATE 50.6 / 213.3 / 155.9 without
+//! either, 46.3 / 30.3 / 22.3 with both; tracked 0.60 / 0.86 / 0.85 →
+//! 0.86 / 0.96 / 0.98 (`results/README.md`). Both are on by default
+//! (`TrackerConfig::scan`).
+//!
 //! Not in this slice: relocalisation (BoW), loop closing, local bundle
 //! adjustment, and the threads of ORB-SLAM2 (tracking runs on the caller's
 //! thread; mapping is inline and small).
@@ -43,6 +53,7 @@ mod error;
 pub mod eval;
 pub mod hint;
 pub mod orb;
+pub mod scan;
 pub mod solve;
 pub mod track;
 

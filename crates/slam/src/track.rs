@@ -13,10 +13,15 @@
 //! 4. 4-DoF RANSAC + Gauss-Newton ([`crate::solve`]), the yaw prior as a
 //!    soft term; then a second, tight projection search around the solved
 //!    pose and a final refinement on all its inliers.
-//! 5. Too few inliers: the frame is lost; the pose is the prediction and
+//! 5. Scan matching ([`crate::scan`], optional): a frame the features could
+//!    not place is aligned by its horizon-row scan to the wall map, from
+//!    the prediction; then the yaw is pulled towards the level's Manhattan
+//!    frame when the scan's walls show it clearly; the scan joins the wall
+//!    map at the final pose.
+//! 6. Neither placed it: the frame is lost; the pose is the prediction and
 //!    the next frame tries again. After a few lost frames the local map is
 //!    rebuilt from the current frame at the dead-reckoned pose.
-//! 6. Keyframes: when the inliers fall under a fraction of the last
+//! 7. Keyframes: when the inliers fall under a fraction of the last
 //!    keyframe's, or under an absolute count, the frame becomes a keyframe
 //!    and its unmatched depth keypoints become map points. The local map
 //!    is the points of the last few keyframes; points found in under a
@@ -31,6 +36,7 @@ use slamdoom_core::{Intrinsics, Observation, Pose};
 use crate::depth::{DepthModel, KeypointDepth};
 use crate::hint::MotionHint;
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
+use crate::scan::{ScanConfig, ScanMap};
 use crate::solve::{
     Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, camera_to_body, chi2, ransac, refine,
     world_to_body,
@@ -108,6 +114,9 @@ pub struct TrackerConfig {
     pub reinit_after: u32,
     /// RANSAC seed.
     pub seed: u64,
+    /// Scan matching of the horizon rows against a wall map after the
+    /// feature step ([`crate::scan`]); `None`: features only.
+    pub scan: Option<ScanConfig>,
 }
 
 impl Default for TrackerConfig {
@@ -129,6 +138,7 @@ impl Default for TrackerConfig {
             yaw_prior_sigma_deg: 1.0,
             reinit_after: 3,
             seed: 1,
+            scan: Some(ScanConfig::default()),
         }
     }
 }
@@ -166,6 +176,14 @@ pub struct TrackOutput {
     pub keyframe: bool,
     /// Whether the local map was rebuilt after losing track.
     pub reinitialised: bool,
+    /// Points in the frame's scan (0 without scan matching).
+    pub scan_points: usize,
+    /// Scan points matched to the wall map.
+    pub scan_matches: usize,
+    /// Whether the scan alignment was accepted (and gave the pose).
+    pub scan_accepted: bool,
+    /// The Manhattan yaw error measured and partly corrected, degrees.
+    pub manhattan_deg: Option<f64>,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -234,6 +252,10 @@ pub struct Tracker {
     next_kf: u32,
     gray: Vec<u8>,
     grid: Vec<Vec<u32>>,
+    walls: ScanMap,
+    /// The level's Manhattan direction in the world (mod 90°), from the
+    /// first frame that showed one clearly.
+    manhattan: Option<f64>,
 }
 
 /// Side of the grid cells used to find keypoints near a projection.
@@ -257,6 +279,8 @@ impl Tracker {
             next_kf: 0,
             gray: Vec::new(),
             grid: Vec::new(),
+            walls: ScanMap::new(cfg.scan.unwrap_or_default()),
+            manhattan: None,
         }
     }
 
@@ -267,6 +291,13 @@ impl Tracker {
         self.velocity = [0.0; 4];
         self.points.clear();
         self.keyframes.clear();
+        self.walls.clear();
+        self.manhattan = None;
+    }
+
+    /// The wall map of the scan matcher (empty without scan matching).
+    pub fn wall_map(&self) -> &ScanMap {
+        &self.walls
     }
 
     /// The current state.
@@ -317,10 +348,17 @@ impl Tracker {
             inliers: 0,
             keyframe: false,
             reinitialised: false,
+            scan_points: 0,
+            scan_matches: 0,
+            scan_accepted: false,
+            manhattan_deg: None,
             extract_ms,
             total_ms: 0.0,
         };
+        let scan = self.cfg.scan.map(|sc| crate::scan::extract(frame, &self.k, &self.depth, &sc)).unwrap_or_default();
+        out.scan_points = scan.len();
         if self.state == TrackState::NotInitialised {
+            self.walls.insert(&scan, &self.pose);
             self.insert_keyframe(&cur, &[], 0);
             self.state = TrackState::Ok;
             out.state = self.state;
@@ -382,7 +420,54 @@ impl Tracker {
             }
             None => None,
         };
+        // Scan matching from the feature pose (or the prediction).
+        let orb_tracked = tracked.is_some();
+        let mut tracked = tracked;
+        if let Some(sc) = self.cfg.scan
+            && !scan.is_empty()
+            && (!orb_tracked || sc.refine_tracked)
+        {
+            let start = tracked.unwrap_or(pred);
+            let prior = if orb_tracked { sc.tracked_prior } else { sc.predicted_prior };
+            let al = self.walls.align(&scan, &start, prior);
+            out.scan_matches = al.matches;
+            out.scan_accepted = al.accepted;
+            if al.accepted {
+                tracked = Some(Pose { z: start.z, ..al.pose });
+            }
+        }
+        // Manhattan yaw prior.
+        if let (Some(sc), Some(pose)) = (self.cfg.scan, tracked.as_mut())
+            && sc.manhattan
+            && let Some(d) = crate::scan::wall_direction(&scan)
+            && d.strength >= sc.manhattan_min_strength
+            && d.length >= sc.manhattan_min_length
+        {
+            let world = crate::scan::wrap_quarter(d.angle + pose.yaw);
+            match self.manhattan {
+                None => self.manhattan = Some(world),
+                Some(m) => {
+                    let err = crate::scan::wrap_quarter(world - m);
+                    if err.abs() <= sc.manhattan_max_deg.to_radians() {
+                        pose.yaw = wrap_angle(pose.yaw - sc.manhattan_gain * err);
+                        out.manhattan_deg = Some(err.to_degrees());
+                    }
+                }
+            }
+        }
+        if let Some(pose) = tracked {
+            self.walls.insert(&scan, &pose);
+        }
         match tracked {
+            Some(pose) if !orb_tracked => {
+                // The scan alone placed the frame: its keypoints become
+                // map points at that pose, so features can take over again.
+                self.velocity = [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
+                self.pose = pose;
+                self.state = TrackState::Ok;
+                self.insert_keyframe(&cur, &[], 0);
+                out.keyframe = true;
+            }
             Some(pose) => {
                 self.velocity = [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
                 self.pose = pose;

@@ -135,3 +135,54 @@ fn straight_walk_distance() {
     // Measured 30/40: far walls saturate the depth buffer on long straights.
     assert!(tracked * 10 >= n * 6, "tracked {tracked}/{n}");
 }
+
+/// The horizon-row scan is the level's walls: every frame's scan, placed at
+/// the engine's pose, lies on the map of the earlier frames' scans (median
+/// distance under the 7.2-unit depth step), and the wall direction it
+/// shows agrees with the deathmatch level's axis-aligned walls.
+#[test]
+fn scan_lies_on_the_walls_and_shows_the_manhattan_frame() {
+    use slamdoom_core::Intrinsics;
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    use slamdoom_slam::depth::DepthModel;
+    use slamdoom_slam::scan::{ScanConfig, ScanMap, extract, to_world, wall_direction, wrap_quarter};
+    let mut env = env();
+    let set = env.action_set().clone();
+    let mut policy = ExplorePolicy::new(&set, 2).expect("explore actions");
+    let mut obs = env.reset(2).expect("reset");
+    let sc = ScanConfig::default();
+    let k = Intrinsics::vizdoom(obs.width, obs.height);
+    let dm = DepthModel::for_rows(obs.height);
+    let mut map = ScanMap::new(sc);
+    let (mut dist, mut dir_err, mut points) = (Vec::new(), Vec::new(), 0);
+    for step in 0..150 {
+        let scan = extract(&Frame::from_observation(&obs).expect("frame"), &k, &dm, &sc);
+        points += scan.len();
+        if step > 0 {
+            let cells = map.points();
+            for b in scan.iter().step_by(10) {
+                let p = to_world(&obs.pose, *b);
+                dist.push(cells.iter().map(|q| (q[0] - p[0]).hypot(q[1] - p[1])).fold(f64::INFINITY, f64::min));
+            }
+        }
+        if let Some(d) = wall_direction(&scan).filter(|d| d.strength >= 0.8 && d.length >= 100.0) {
+            // The level's walls run along the axes: direction 0 mod 90°.
+            dir_err.push(wrap_quarter(d.angle + obs.pose.yaw).to_degrees().abs());
+        }
+        map.insert(&scan, &obs.pose);
+        obs = env.step(policy.act(&obs)).expect("step").obs;
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (d, e) = (med(&mut dist), med(&mut dir_err));
+    eprintln!(
+        "scan: {:.0} points per frame; to the map: median {d:.2} units; Manhattan direction error: median {e:.2} deg over {} frames",
+        points as f64 / 150.0,
+        dir_err.len()
+    );
+    assert!(points > 150 * 40, "too few scan points: {points}");
+    assert!(d < 3.6, "scan points lie {d} units from the walls seen before");
+    assert!(dir_err.len() > 30 && e < 1.5, "wall direction off by {e} deg ({} frames)", dir_err.len());
+}

@@ -1,0 +1,598 @@
+//! 2-D scan matching against a map of the walls seen so far: a Doom prior
+//! beyond ORB-SLAM2.
+//!
+//! Doom's walls are vertical and its camera never pitches or rolls, so the
+//! depth buffer's horizon rows are a laser scan at eye height: one range per
+//! image column, on every frame, whatever the texture. Features need texture
+//! and depth under them (a frame facing a bare or far wall gives ORB too few
+//! points), but a scan needs only walls in range. Each frame's scan is
+//! aligned to a grid map built from the scans of earlier frames (Hector
+//! SLAM's scan-to-map idea, with point-to-line residuals as in
+//! Censi's PL-ICP), starting from the feature tracker's pose or, when that
+//! failed, its prediction; a soft prior towards that start keeps
+//! degenerate scans (a straight corridor constrains no motion along it)
+//! from sliding. Aligning to the map, not to the previous scan, is what keeps
+//! the error from growing while the player stays in mapped space.
+//!
+//! Range quantisation: the buffer gives walls in steps of ~7.2 units (240
+//! rows). Every map cell holds the mean of all points that fell in it, from
+//! many distances and angles, so the map averages the steps out; one scan's
+//! steps are independent from wall to wall and mostly average out in the
+//! least squares.
+
+use std::collections::HashMap;
+
+use slamdoom_core::pose::wrap_angle;
+use slamdoom_core::{Intrinsics, Pose};
+
+use crate::depth::{DepthModel, SATURATED};
+use crate::track::Frame;
+
+/// Scan-matching settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScanConfig {
+    /// Rows above and below the horizon row read for each column.
+    pub half_band: usize,
+    /// Columns between two scan points.
+    pub column_step: usize,
+    /// Map cell side, map units.
+    pub cell: f64,
+    /// Association radius around a scan point, in cells.
+    pub search_cells: i32,
+    /// Half side, in cells, of the neighbourhood whose cell means give a
+    /// wall's direction.
+    pub normal_cells: i32,
+    /// A neighbourhood is a line when its smaller covariance eigenvalue is
+    /// under this fraction of the larger.
+    pub line_ratio: f64,
+    /// Gauss-Newton iterations.
+    pub iterations: usize,
+    /// Standard deviation of a point-to-line residual, map units.
+    pub sigma: f64,
+    /// Residuals over this many sigmas are outliers.
+    pub outlier_sigmas: f64,
+    /// Matched points needed to accept an alignment.
+    pub min_matches: usize,
+    /// Fraction of the scan that must match.
+    pub min_match_fraction: f64,
+    /// Also refine the poses the feature tracker solved (otherwise the scan
+    /// places only the frames the features could not).
+    pub refine_tracked: bool,
+    /// Manhattan-world yaw prior: when the walls a scan sees run along two
+    /// perpendicular directions, their direction in the world must be the
+    /// one the first frames measured (mod 90°); the yaw is pulled towards
+    /// it. For levels whose walls are mostly axis-aligned, as Doom's
+    /// deathmatch map entirely is.
+    pub manhattan: bool,
+    /// Fraction of the Manhattan yaw error corrected per frame.
+    pub manhattan_gain: f64,
+    /// Larger errors (degrees) are taken as a non-Manhattan view and ignored.
+    pub manhattan_max_deg: f64,
+    /// Least agreement of the wall directions with one Manhattan frame
+    /// (1: every wall on it).
+    pub manhattan_min_strength: f64,
+    /// Least length of fitted walls in the scan, map units.
+    pub manhattan_min_length: f64,
+    /// Prior towards the start pose when the feature tracker solved it:
+    /// position and yaw standard deviations (units, degrees).
+    pub tracked_prior: (f64, f64),
+    /// The same when the start is only a prediction.
+    pub predicted_prior: (f64, f64),
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        Self {
+            half_band: 3,
+            column_step: 2,
+            cell: 4.0,
+            search_cells: 3,
+            normal_cells: 3,
+            line_ratio: 0.5,
+            iterations: 12,
+            sigma: 3.0,
+            outlier_sigmas: 3.0,
+            min_matches: 40,
+            min_match_fraction: 0.4,
+            refine_tracked: false,
+            manhattan: true,
+            manhattan_gain: 0.3,
+            manhattan_max_deg: 10.0,
+            manhattan_min_strength: 0.8,
+            manhattan_min_length: 100.0,
+            tracked_prior: (8.0, 2.0),
+            predicted_prior: (40.0, 4.0),
+        }
+    }
+}
+
+/// The scan of one frame: wall points in the body frame (forward, left).
+///
+/// A column gives a point when at least half of its band's pixels are
+/// background (labels 0: no object, floor or weapon), unsaturated, and
+/// agree within one depth byte; the point takes the median byte.
+pub fn extract(frame: &Frame<'_>, k: &Intrinsics, depth: &DepthModel, cfg: &ScanConfig) -> Vec<[f64; 2]> {
+    let (w, h) = (frame.width, frame.height);
+    let cy = (k.cy.round() as usize).clamp(cfg.half_band, h.saturating_sub(cfg.half_band + 1));
+    let mut out = Vec::with_capacity(w / cfg.column_step.max(1) + 1);
+    let mut band = Vec::with_capacity(2 * cfg.half_band + 1);
+    for u in (0..w).step_by(cfg.column_step.max(1)) {
+        band.clear();
+        for v in cy - cfg.half_band..=cy + cfg.half_band {
+            let i = v * w + u;
+            let d = frame.depth[i];
+            if d == 0 || d >= SATURATED || frame.labels.is_some_and(|l| l[i] != 0) {
+                continue;
+            }
+            band.push(d);
+        }
+        if 2 * band.len() < 2 * cfg.half_band + 1 {
+            continue;
+        }
+        band.sort_unstable();
+        if band[band.len() - 1] - band[0] > 1 {
+            continue;
+        }
+        let z = depth.wall(band[band.len() / 2]);
+        out.push([z, (k.cx - u as f64) * z / k.fx]);
+    }
+    out
+}
+
+/// The dominant wall direction of a scan, modulo 90°.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WallDirection {
+    /// Direction in the body frame, radians in [-45°, 45°).
+    pub angle: f64,
+    /// Length-weighted agreement of the walls with it, 0..1 (the mean
+    /// resultant length of 4θ).
+    pub strength: f64,
+    /// Total length of the fitted walls, map units.
+    pub length: f64,
+}
+
+/// Fits straight walls to a scan (runs of neighbouring points split where
+/// they bend: Douglas-Peucker with a tolerance above the range
+/// quantisation) and returns their length-weighted dominant direction
+/// modulo 90° (the 4θ mean). Walls shorter than 30 units or with fewer
+/// than 6 points are left out: over short spans the range steps bias the
+/// direction towards the view's perpendicular.
+pub fn wall_direction(scan: &[[f64; 2]]) -> Option<WallDirection> {
+    let mut runs: Vec<&[[f64; 2]]> = Vec::new();
+    let mut start = 0;
+    for i in 1..=scan.len() {
+        let split = i == scan.len() || {
+            let (a, b) = (scan[i - 1], scan[i]);
+            (a[0] - b[0]).hypot(a[1] - b[1]) > 0.05 * a[0].max(b[0]) + 10.0
+        };
+        if split {
+            runs.push(&scan[start..i]);
+            start = i;
+        }
+    }
+    let mut segs: Vec<&[[f64; 2]]> = Vec::new();
+    for r in runs {
+        split_run(r, 6.0, &mut segs);
+    }
+    let (mut c, mut s, mut wsum) = (0.0, 0.0, 0.0);
+    for seg in segs {
+        let (a, b) = (seg[0], seg[seg.len() - 1]);
+        let len = (a[0] - b[0]).hypot(a[1] - b[1]);
+        if seg.len() < 6 || len < 30.0 {
+            continue;
+        }
+        let th = principal_angle(seg);
+        c += len * (4.0 * th).cos();
+        s += len * (4.0 * th).sin();
+        wsum += len;
+    }
+    if wsum <= 0.0 {
+        return None;
+    }
+    Some(WallDirection { angle: s.atan2(c) / 4.0, strength: c.hypot(s) / wsum, length: wsum })
+}
+
+/// Douglas-Peucker: splits `run` at its farthest point from the chord
+/// while that is over `tol`.
+fn split_run<'a>(run: &'a [[f64; 2]], tol: f64, out: &mut Vec<&'a [[f64; 2]]>) {
+    if run.len() < 3 {
+        out.push(run);
+        return;
+    }
+    let (a, b) = (run[0], run[run.len() - 1]);
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let n = dx.hypot(dy).max(1e-9);
+    let (mut worst, mut at) = (0.0, 0);
+    for (i, p) in run.iter().enumerate() {
+        let d = ((p[0] - a[0]) * dy - (p[1] - a[1]) * dx).abs() / n;
+        if d > worst {
+            (worst, at) = (d, i);
+        }
+    }
+    if worst > tol && at > 0 && at + 1 < run.len() {
+        split_run(&run[..=at], tol, out);
+        split_run(&run[at..], tol, out);
+    } else {
+        out.push(run);
+    }
+}
+
+/// Direction of the principal axis of a point set, radians.
+fn principal_angle(pts: &[[f64; 2]]) -> f64 {
+    let n = pts.len() as f64;
+    let (mx, my) = (pts.iter().map(|p| p[0]).sum::<f64>() / n, pts.iter().map(|p| p[1]).sum::<f64>() / n);
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in pts {
+        let (x, y) = (p[0] - mx, p[1] - my);
+        sxx += x * x;
+        sxy += x * y;
+        syy += y * y;
+    }
+    0.5 * (2.0 * sxy).atan2(sxx - syy)
+}
+
+/// `a` wrapped into [-45°, 45°).
+pub fn wrap_quarter(a: f64) -> f64 {
+    let q = std::f64::consts::FRAC_PI_2;
+    a - q * (a / q).round()
+}
+
+/// What [`ScanMap::align`] found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Alignment {
+    /// The aligned pose (z kept from the start pose).
+    pub pose: Pose,
+    /// Scan points matched to the map within the outlier gate.
+    pub matches: usize,
+    /// Points in the scan.
+    pub points: usize,
+    /// RMS of the matched residuals, map units.
+    pub rms: f64,
+    /// Whether the alignment passed [`ScanConfig::min_matches`] and
+    /// [`ScanConfig::min_match_fraction`].
+    pub accepted: bool,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Cell {
+    sx: f64,
+    sy: f64,
+    n: u32,
+}
+
+impl Cell {
+    fn mean(&self) -> [f64; 2] {
+        [self.sx / self.n as f64, self.sy / self.n as f64]
+    }
+}
+
+/// The wall map: a hash grid of cells, each the mean of the scan points
+/// that fell in it.
+#[derive(Clone, Debug, Default)]
+pub struct ScanMap {
+    cfg: ScanConfig,
+    cells: HashMap<(i32, i32), Cell>,
+}
+
+impl ScanMap {
+    /// An empty map.
+    pub fn new(cfg: ScanConfig) -> Self {
+        Self { cfg, cells: HashMap::new() }
+    }
+
+    /// Cells holding points.
+    pub fn len(&self) -> usize {
+        self.cells.len()
+    }
+
+    /// Whether no scan was inserted yet.
+    pub fn is_empty(&self) -> bool {
+        self.cells.is_empty()
+    }
+
+    /// Drops every cell.
+    pub fn clear(&mut self) {
+        self.cells.clear();
+    }
+
+    fn key(&self, p: [f64; 2]) -> (i32, i32) {
+        ((p[0] / self.cfg.cell).floor() as i32, (p[1] / self.cfg.cell).floor() as i32)
+    }
+
+    /// Cell means, for pictures and tests.
+    pub fn points(&self) -> Vec<[f64; 2]> {
+        self.cells.values().map(Cell::mean).collect()
+    }
+
+    /// Adds a scan seen from `pose`.
+    pub fn insert(&mut self, scan: &[[f64; 2]], pose: &Pose) {
+        for &b in scan {
+            let p = to_world(pose, b);
+            let c = self.cells.entry(self.key(p)).or_default();
+            c.sx += p[0];
+            c.sy += p[1];
+            c.n += 1;
+        }
+    }
+
+    /// The map point nearest to `p` within the search radius, and the unit
+    /// normal of the wall there (PCA of the cell means around it), if the
+    /// neighbourhood is line-like.
+    fn nearest(&self, p: [f64; 2], radius_cells: i32) -> Option<([f64; 2], Option<[f64; 2]>)> {
+        let (kx, ky) = self.key(p);
+        let mut best: Option<((i32, i32), [f64; 2], f64)> = None;
+        for dy in -radius_cells..=radius_cells {
+            for dx in -radius_cells..=radius_cells {
+                if let Some(c) = self.cells.get(&(kx + dx, ky + dy)) {
+                    let m = c.mean();
+                    let d2 = (m[0] - p[0]).powi(2) + (m[1] - p[1]).powi(2);
+                    if best.is_none_or(|b| d2 < b.2) {
+                        best = Some(((kx + dx, ky + dy), m, d2));
+                    }
+                }
+            }
+        }
+        let (key, m, _) = best?;
+        // Covariance of the means of the cells around the match.
+        let (mut n, mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let nb = self.cfg.normal_cells;
+        for dy in -nb..=nb {
+            for dx in -nb..=nb {
+                if let Some(c) = self.cells.get(&(key.0 + dx, key.1 + dy)) {
+                    let q = c.mean();
+                    n += 1.0;
+                    sx += q[0];
+                    sy += q[1];
+                    sxx += q[0] * q[0];
+                    sxy += q[0] * q[1];
+                    syy += q[1] * q[1];
+                }
+            }
+        }
+        if n < 3.0 {
+            return Some((m, None));
+        }
+        let (mx, my) = (sx / n, sy / n);
+        let (a, b, c) = (sxx / n - mx * mx, sxy / n - mx * my, syy / n - my * my);
+        // Eigenvalues of [[a, b], [b, c]]; the normal is the eigenvector of
+        // the smaller one. A blob (two similar eigenvalues: a corner) has none.
+        let tr = 0.5 * (a + c);
+        let disc = (0.25 * (a - c).powi(2) + b * b).sqrt();
+        let (l_small, l_big) = (tr - disc, tr + disc);
+        if l_big <= 0.0 || l_small > self.cfg.line_ratio * l_big {
+            return Some((m, None));
+        }
+        // (A - l_small I) v = 0: v = (b, l_small - a) or (l_small - c, b).
+        let v = if (l_small - a).abs() + b.abs() > (l_small - c).abs() + b.abs() {
+            [b, l_small - a]
+        } else {
+            [l_small - c, b]
+        };
+        let norm = (v[0] * v[0] + v[1] * v[1]).sqrt();
+        if norm < 1e-12 {
+            return Some((m, None));
+        }
+        // Point-to-line: the line through the neighbourhood's mean.
+        let nrm = [v[0] / norm, v[1] / norm];
+        let along = (m[0] - mx) * -nrm[1] + (m[1] - my) * nrm[0];
+        Some(([mx - along * nrm[1], my + along * nrm[0]], Some(nrm)))
+    }
+
+    /// Aligns `scan` to the map by Gauss-Newton on (x, y, yaw) from
+    /// `start`, with a prior of standard deviations `prior` (units,
+    /// degrees) towards it. Point-to-line residuals where the map is
+    /// line-like, point-to-point elsewhere; residuals over the outlier gate
+    /// are dropped each iteration.
+    pub fn align(&self, scan: &[[f64; 2]], start: &Pose, prior: (f64, f64)) -> Alignment {
+        let cfg = &self.cfg;
+        let mut pose = *start;
+        let (wp, wy) = (1.0 / (prior.0 * prior.0), 1.0 / prior.1.to_radians().powi(2));
+        let ws = 1.0 / (cfg.sigma * cfg.sigma);
+        let gate = cfg.outlier_sigmas * cfg.sigma;
+        let (mut matches, mut sq) = (0usize, 0.0);
+        for it in 0..cfg.iterations {
+            // Wide association first, then the gate's reach.
+            let radius = if it < 3 { cfg.search_cells } else { (gate / cfg.cell).ceil() as i32 };
+            let gate_it = if it < 3 { cfg.search_cells as f64 * cfg.cell } else { gate };
+            let mut hm = [[0.0f64; 3]; 3];
+            let mut g = [0.0f64; 3];
+            let (c, s) = (pose.yaw.cos(), pose.yaw.sin());
+            matches = 0;
+            sq = 0.0;
+            for &b in scan {
+                let p = to_world(&pose, b);
+                let Some((m, nrm)) = self.nearest(p, radius) else { continue };
+                // d p / d yaw = perp(R b).
+                let dth = [-(s * b[0] + c * b[1]), c * b[0] - s * b[1]];
+                let rows: Vec<(f64, [f64; 3])> = match nrm {
+                    Some(n) => {
+                        vec![(n[0] * (p[0] - m[0]) + n[1] * (p[1] - m[1]), [n[0], n[1], n[0] * dth[0] + n[1] * dth[1]])]
+                    }
+                    None => vec![(p[0] - m[0], [1.0, 0.0, dth[0]]), (p[1] - m[1], [0.0, 1.0, dth[1]])],
+                };
+                let r2: f64 = rows.iter().map(|(r, _)| r * r).sum();
+                if r2.sqrt() > gate_it {
+                    continue;
+                }
+                matches += 1;
+                sq += r2;
+                for (r, j) in rows {
+                    for a in 0..3 {
+                        g[a] += ws * j[a] * r;
+                        for bb in 0..3 {
+                            hm[a][bb] += ws * j[a] * j[bb];
+                        }
+                    }
+                }
+            }
+            // The prior towards the start.
+            let e = [pose.x - start.x, pose.y - start.y, wrap_angle(pose.yaw - start.yaw)];
+            for (a, w) in [wp, wp, wy].into_iter().enumerate() {
+                hm[a][a] += w;
+                g[a] += w * e[a];
+            }
+            let Some(delta) = solve3(&hm, &g) else { break };
+            pose.x -= delta[0];
+            pose.y -= delta[1];
+            pose.yaw = wrap_angle(pose.yaw - delta[2]);
+            if delta[0].abs() + delta[1].abs() < 1e-3 && delta[2].abs() < 1e-5 && it >= 3 {
+                break;
+            }
+        }
+        let rms = if matches > 0 { (sq / matches as f64).sqrt() } else { f64::INFINITY };
+        let accepted = matches >= cfg.min_matches && matches as f64 >= cfg.min_match_fraction * scan.len() as f64;
+        Alignment { pose, matches, points: scan.len(), rms, accepted }
+    }
+}
+
+/// A body point (forward, left) in the world at `pose`.
+pub fn to_world(pose: &Pose, b: [f64; 2]) -> [f64; 2] {
+    let (c, s) = (pose.yaw.cos(), pose.yaw.sin());
+    [pose.x + b[0] * c - b[1] * s, pose.y + b[0] * s + b[1] * c]
+}
+
+/// Solves the 3x3 system `h x = g` (Cramer's rule); `None` when singular.
+fn solve3(h: &[[f64; 3]; 3], g: &[f64; 3]) -> Option<[f64; 3]> {
+    let det = |m: &[[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(h);
+    if d.abs() < 1e-18 {
+        return None;
+    }
+    let mut x = [0.0; 3];
+    for (i, xi) in x.iter_mut().enumerate() {
+        let mut m = *h;
+        for r in 0..3 {
+            m[r][i] = g[r];
+        }
+        *xi = det(&m) / d;
+    }
+    Some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Body-frame scan of a square room of side 2a centred on the origin,
+    /// seen from `pose`: one ray every degree over 90°, as the camera sees.
+    fn room_scan(pose: &Pose, a: f64) -> Vec<[f64; 2]> {
+        let mut out = Vec::new();
+        for i in 0..90 {
+            let th = pose.yaw + (-45.0 + i as f64).to_radians();
+            let (dx, dy) = (th.cos(), th.sin());
+            // Distance to the first wall hit from (x, y) along (dx, dy).
+            let mut t = f64::INFINITY;
+            for (o, d) in [(pose.x, dx), (pose.y, dy)] {
+                if d.abs() > 1e-9 {
+                    let tt = if d > 0.0 { (a - o) / d } else { (-a - o) / d };
+                    t = t.min(tt);
+                }
+            }
+            let w = [pose.x + t * dx, pose.y + t * dy];
+            // Into the body frame.
+            let (c, s) = (pose.yaw.cos(), pose.yaw.sin());
+            let (ex, ey) = (w[0] - pose.x, w[1] - pose.y);
+            out.push([ex * c + ey * s, -ex * s + ey * c]);
+        }
+        out
+    }
+
+    fn dense_room_map(a: f64) -> ScanMap {
+        let mut m = ScanMap::new(ScanConfig::default());
+        // Scans from the centre facing 4 ways cover every wall.
+        for k in 0..8 {
+            let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: (k as f64 * 45.0).to_radians() };
+            m.insert(&room_scan(&p, a), &p);
+        }
+        m
+    }
+
+    #[test]
+    fn to_world_is_the_body_frame_of_solve() {
+        let p = Pose { x: 10.0, y: -4.0, z: 3.0, yaw: 0.7 };
+        let w = to_world(&p, [5.0, 2.0]);
+        let w3 = crate::solve::body_to_world(&p, [5.0, 2.0, 0.0]);
+        assert!((w[0] - w3[0]).abs() < 1e-12 && (w[1] - w3[1]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn solve3_known_answer() {
+        let h = [[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]];
+        let x = [1.0, -2.0, 0.5];
+        let g = [2.0 - 2.0, 1.0 - 6.0 + 0.5, -2.0 + 2.0];
+        let s = solve3(&h, &g).expect("regular");
+        for i in 0..3 {
+            assert!((s[i] - x[i]).abs() < 1e-12, "{s:?}");
+        }
+        assert!(solve3(&[[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]], &[1.0, 2.0, 3.0]).is_none());
+    }
+
+    #[test]
+    fn aligns_a_displaced_start_back_to_the_true_pose() {
+        let a = 200.0;
+        let map = dense_room_map(a);
+        let truth = Pose { x: 30.0, y: -20.0, z: 0.0, yaw: 0.4 };
+        let scan = room_scan(&truth, a);
+        // Start 6 units and 2 degrees off, with a loose prior.
+        let start = Pose { x: 36.0, y: -16.0, z: 0.0, yaw: 0.4 + 2f64.to_radians() };
+        let al = map.align(&scan, &start, (40.0, 4.0));
+        assert!(al.accepted, "{al:?}");
+        let (dx, dy) = (al.pose.x - truth.x, al.pose.y - truth.y);
+        assert!((dx * dx + dy * dy).sqrt() < 1.0, "position error {dx} {dy}");
+        assert!(wrap_angle(al.pose.yaw - truth.yaw).abs().to_degrees() < 0.3, "yaw {}", al.pose.yaw);
+    }
+
+    #[test]
+    fn a_scan_of_another_place_is_not_accepted() {
+        let map = dense_room_map(200.0);
+        // A room four times as large: no wall lies where the map has one.
+        let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 };
+        let al = map.align(&room_scan(&p, 800.0), &p, (40.0, 4.0));
+        assert!(!al.accepted, "{al:?}");
+    }
+
+    #[test]
+    fn wall_direction_of_an_l_shaped_corner_rotated_by_a_known_angle() {
+        // Two perpendicular walls, 100 units each, sampled every 2 units
+        // with the range quantised to 7.2-unit steps, rotated by 17°.
+        let rot = 17f64.to_radians();
+        let (c, s) = (rot.cos(), rot.sin());
+        let mut scan = Vec::new();
+        for i in 0..50 {
+            scan.push([200.0, 50.0 - 2.0 * i as f64]);
+        }
+        for i in 1..50 {
+            scan.push([200.0 - 2.0 * i as f64, -50.0]);
+        }
+        let scan: Vec<[f64; 2]> = scan
+            .into_iter()
+            .map(|p| {
+                let q = [150.0 + p[0] * c - p[1] * s, p[0] * s + p[1] * c];
+                // Quantise the range along the ray.
+                let r = q[0].hypot(q[1]);
+                let rq = (r / 7.2).round() * 7.2;
+                [q[0] * rq / r, q[1] * rq / r]
+            })
+            .collect();
+        let d = wall_direction(&scan).expect("walls");
+        assert!((d.angle - rot).abs().to_degrees() < 1.5, "angle {}", d.angle.to_degrees());
+        assert!(d.strength > 0.9 && d.length > 150.0, "{d:?}");
+        assert!((wrap_quarter(100f64.to_radians()) - 10f64.to_radians()).abs() < 1e-12);
+        assert!((wrap_quarter(-50f64.to_radians()) - 40f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn insert_averages_points_per_cell() {
+        let mut m = ScanMap::new(ScanConfig::default());
+        let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 };
+        m.insert(&[[1.0, 1.0], [3.0, 3.0], [9.0, 1.0]], &p);
+        assert_eq!(m.len(), 2);
+        let mut pts = m.points();
+        pts.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        assert_eq!(pts[0], [2.0, 2.0]);
+        assert_eq!(pts[1], [9.0, 1.0]);
+    }
+}
