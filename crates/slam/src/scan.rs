@@ -113,7 +113,10 @@ impl Default for ScanConfig {
 /// agree within one depth byte; the point takes the median byte.
 pub fn extract(frame: &Frame<'_>, k: &Intrinsics, depth: &DepthModel, cfg: &ScanConfig) -> Vec<[f64; 2]> {
     let (w, h) = (frame.width, frame.height);
-    let cy = (k.cy.round() as usize).clamp(cfg.half_band, h.saturating_sub(cfg.half_band + 1));
+    if h < 2 * cfg.half_band + 1 {
+        return Vec::new();
+    }
+    let cy = (k.cy.round().max(0.0) as usize).clamp(cfg.half_band, h - cfg.half_band - 1);
     let mut out = Vec::with_capacity(w / cfg.column_step.max(1) + 1);
     let mut band = Vec::with_capacity(2 * cfg.half_band + 1);
     for u in (0..w).step_by(cfg.column_step.max(1)) {
@@ -582,6 +585,25 @@ mod tests {
         assert!(d.strength > 0.9 && d.length > 150.0, "{d:?}");
         assert!((wrap_quarter(100f64.to_radians()) - 10f64.to_radians()).abs() < 1e-12);
         assert!((wrap_quarter(-50f64.to_radians()) - 40f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn extract_reads_the_horizon_band_and_survives_tiny_frames() {
+        let (w, h) = (8, 12);
+        let k = Intrinsics::vizdoom(w, h);
+        let dm = DepthModel::for_rows(h);
+        let rgb = vec![0u8; 3 * w * h];
+        let mut depth = vec![20u8; w * h];
+        // Column 2's band is saturated: no point there.
+        for v in 0..h {
+            depth[v * w + 2] = SATURATED;
+        }
+        let f = Frame { width: w, height: h, rgb: &rgb, depth: &depth, labels: None };
+        let pts = extract(&f, &k, &dm, &ScanConfig::default());
+        assert_eq!(pts.len(), 3, "{pts:?}"); // columns 0, 4, 6
+        assert!(pts.iter().all(|p| (p[0] - dm.wall(20)).abs() < 1e-9));
+        let tiny = Frame { width: 2, height: 4, rgb: &rgb[..24], depth: &depth[..8], labels: None };
+        assert!(extract(&tiny, &Intrinsics::vizdoom(2, 4), &dm, &ScanConfig::default()).is_empty());
     }
 
     #[test]
