@@ -1,6 +1,6 @@
 //! The SLAM evaluation without the CLI (no libtorch needed):
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
-//! [--no-scan] [--no-manhattan] [--refine-tracked]
+//! [--no-scan] [--no-manhattan] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]`
 //! prints the report as JSON.
 
@@ -32,6 +32,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(sc) = cfg.tracker.scan.as_mut() {
         sc.manhattan = !args.iter().any(|a| a == "--no-manhattan");
         sc.refine_tracked = args.iter().any(|a| a == "--refine-tracked");
+        if let Some(g) = flag("--tracked-gain") {
+            sc.tracked_gain = g;
+        }
     }
     let verbose = args.iter().any(|a| a == "--verbose");
     let rep = slamdoom_slam::eval::run_with(&cfg, |step, r, o| {

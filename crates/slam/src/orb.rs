@@ -374,10 +374,14 @@ impl CellGrid {
 }
 
 /// FAST scores at threshold `t` over [x0, x1) x [y0, y1) into `score`.
-/// A branch-free pass over each row first keeps the pixels that differ
-/// from pixel 0 or 8 and from pixel 4 or 12 of their circle by more than
-/// `t` (every 9-arc contains one of each pair); only those get the full
-/// test.
+/// Row by row and branch-free, so that the compiler vectorises it: for
+/// each of the 16 circle pixels one pass sets its bit in a "brighter than
+/// p + t" and a "darker than p - t" mask of every pixel of the row; a
+/// 9-run of set bits (on the circle) makes a corner, and only corners get
+/// their score summed. The scalar version (the full test for every pixel
+/// passing a compass pre-test) took most of the extraction time on Doom's
+/// grainy textures, where many pixels pass the pre-test at the low
+/// threshold.
 fn scores_in(
     img: &[u8],
     w: usize,
@@ -388,25 +392,56 @@ fn scores_in(
     score: &mut [u32],
 ) {
     let n = xr.1 - xr.0;
-    let mut keep = vec![0u8; n];
+    let mut bright = vec![0u16; n];
+    let mut dark = vec![0u16; n];
     let t16 = t.max(1) as i16;
     for y in yr.0..yr.1 {
-        let row = &img[y * w..(y + 1) * w];
-        let up = &img[(y - 3) * w..(y - 2) * w];
-        let dn = &img[(y + 3) * w..(y + 4) * w];
-        let (p, u, d) = (&row[xr.0..xr.1], &up[xr.0..xr.1], &dn[xr.0..xr.1]);
-        let (l, r) = (&row[xr.0 - 3..xr.1 - 3], &row[xr.0 + 3..xr.1 + 3]);
-        for i in 0..n {
-            let pv = p[i] as i16;
-            let a = ((u[i] as i16 - pv).abs() > t16) | ((d[i] as i16 - pv).abs() > t16);
-            let b = ((l[i] as i16 - pv).abs() > t16) | ((r[i] as i16 - pv).abs() > t16);
-            keep[i] = (a & b) as u8;
+        let base = y * w + xr.0;
+        let p = &img[base..base + n];
+        bright.iter_mut().for_each(|m| *m = 0);
+        dark.iter_mut().for_each(|m| *m = 0);
+        for (k, &off) in offs.iter().enumerate() {
+            let at = (base as isize + off) as usize;
+            let c = &img[at..at + n];
+            for i in 0..n {
+                let (pv, v) = (p[i] as i16, c[i] as i16);
+                bright[i] |= u16::from(v > pv + t16) << k;
+                dark[i] |= u16::from(v < pv - t16) << k;
+            }
         }
-        let out = &mut score[y * w + xr.0..y * w + xr.1];
-        for (i, (o, &k)) in out.iter_mut().zip(&keep).enumerate() {
-            *o = if k != 0 { fast_score(img, y * w + xr.0 + i, offs, t).unwrap_or(0) } else { 0 };
+        let out = &mut score[base..base + n];
+        for i in 0..n {
+            let (hb, hd) = (has_arc9(bright[i]), has_arc9(dark[i]));
+            out[i] = if hb | hd { arc_score(img, base + i, offs, t16, hb) } else { 0 };
         }
     }
+}
+
+/// Whether a 16-bit circle mask holds 9 contiguous set bits (wrapping).
+#[inline]
+fn has_arc9(m: u16) -> bool {
+    let mut r = u32::from(m) | (u32::from(m) << 16);
+    for _ in 0..8 {
+        r &= r >> 1;
+    }
+    r != 0
+}
+
+/// The score of a corner: the summed excess over the threshold of its
+/// brighter circle pixels when it has a bright arc, else of its darker ones.
+#[inline]
+fn arc_score(img: &[u8], i: usize, offs: &[isize; 16], t: i16, bright: bool) -> u32 {
+    let p = img[i] as i16;
+    let mut sum = 0u32;
+    for &o in offs {
+        let v = img[(i as isize + o) as usize] as i16;
+        if bright && v > p + t {
+            sum += (v - p - t) as u32;
+        } else if !bright && v < p - t {
+            sum += (p - t - v) as u32;
+        }
+    }
+    sum.max(1)
 }
 
 /// Calls `f(x, y, score)` for the 3x3 maxima of `score` in the ranges.
@@ -437,8 +472,9 @@ fn maxima_in(score: &[u32], w: usize, xr: (usize, usize), yr: (usize, usize), mu
 }
 
 /// FAST-9 test at pixel index `i`: `Some(score)` when 9 contiguous circle
-/// pixels are all brighter than p + t or all darker than p - t.
-#[inline]
+/// pixels are all brighter than p + t or all darker than p - t. The
+/// pixel-at-a-time reference that [`scores_in`] is tested against.
+#[cfg(test)]
 fn fast_score(img: &[u8], i: usize, offs: &[isize; 16], t: u8) -> Option<u32> {
     let p = img[i] as i32;
     let t = t.max(1) as i32;
@@ -727,6 +763,32 @@ mod tests {
             }
         }
         img
+    }
+
+    #[test]
+    fn row_scores_equal_the_pixel_at_a_time_fast_test() {
+        let (w, h) = (64, 48);
+        let img = blobs(w, h, 7);
+        // Grain on top of the blobs, as Doom's textures have.
+        let img: Vec<u8> = img
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| v.saturating_add(((i as u32).wrapping_mul(2654435761) >> 28) as u8 * 3))
+            .collect();
+        let offs: [isize; 16] = CIRCLE.map(|(dx, dy)| dy as isize * w as isize + dx as isize);
+        for t in [7u8, 20] {
+            let mut score = vec![0u32; w * h];
+            scores_in(&img, w, &offs, t, (3, w - 3), (3, h - 3), &mut score);
+            let mut corners = 0;
+            for y in 3..h - 3 {
+                for x in 3..w - 3 {
+                    let want = fast_score(&img, y * w + x, &offs, t).unwrap_or(0);
+                    assert_eq!(score[y * w + x], want, "pixel ({x}, {y}) at t {t}");
+                    corners += usize::from(want > 0);
+                }
+            }
+            assert!(corners > 10, "the test image has corners at t {t}: {corners}");
+        }
     }
 
     #[test]

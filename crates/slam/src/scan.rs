@@ -58,6 +58,11 @@ pub struct ScanConfig {
     /// Also refine the poses the feature tracker solved (otherwise the scan
     /// places only the frames the features could not).
     pub refine_tracked: bool,
+    /// With `refine_tracked`: the fraction of the way from the feature
+    /// position to the scan's that is taken (1: the scan's pose replaces
+    /// the features'; small: a complementary filter, the features' precise
+    /// steps with the map's slow correction of their drift).
+    pub tracked_gain: f64,
     /// Manhattan-world yaw prior: when the walls a scan sees run along two
     /// perpendicular directions, their direction in the world must be the
     /// one the first frames measured (mod 90°); the yaw is pulled towards
@@ -95,6 +100,7 @@ impl Default for ScanConfig {
             min_matches: 40,
             min_match_fraction: 0.4,
             refine_tracked: false,
+            tracked_gain: 1.0,
             manhattan: true,
             manhattan_gain: 0.3,
             manhattan_max_deg: 10.0,

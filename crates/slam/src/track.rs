@@ -433,7 +433,13 @@ impl Tracker {
             out.scan_matches = al.matches;
             out.scan_accepted = al.accepted;
             if al.accepted {
-                tracked = Some(Pose { z: start.z, ..al.pose });
+                let g = if orb_tracked { sc.tracked_gain } else { 1.0 };
+                tracked = Some(Pose {
+                    x: start.x + g * (al.pose.x - start.x),
+                    y: start.y + g * (al.pose.y - start.y),
+                    z: start.z,
+                    yaw: wrap_angle(start.yaw + g * wrap_angle(al.pose.yaw - start.yaw)),
+                });
             }
         }
         // Manhattan yaw prior.
