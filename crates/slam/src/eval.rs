@@ -3,8 +3,9 @@
 //!
 //! One long episode: god mode and an episode timeout past the run's end,
 //! so the steps are consecutive. Should an episode end anyway, the next
-//! one starts with the tracker anchored to ground truth again (counted in
-//! `episodes`; this slice has no relocalisation).
+//! one starts at an unknown pose ([`Tracker::kidnapped`]): its first frame
+//! is relocalised against the keyframes of the earlier ones or, failing
+//! that, anchored to ground truth (counted in `anchored_episodes`).
 //!
 //! Metrics (map units, degrees):
 //! - `ate_rmse`: RMSE of the planar (x, y) position error over all frames,
@@ -86,8 +87,12 @@ pub struct EvalReport {
     pub tracked_fraction: f64,
     /// Times the local map was rebuilt after losing track.
     pub reinitialisations: usize,
-    /// Relocalisations (not implemented in this slice: always 0).
+    /// Frames whose pose came from relocalisation (lost frames, episode
+    /// starts).
     pub relocalisations: usize,
+    /// Episodes after the first whose start could not be relocalised and
+    /// was anchored to ground truth.
+    pub anchored_episodes: usize,
     /// Loop closures (not implemented in this slice: always 0).
     pub loop_closures: usize,
     /// Keyframes inserted.
@@ -155,6 +160,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let (mut track_ms, mut extract_ms, mut feats, mut depths, mut inliers) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut reinit, mut keyframes, mut episode, mut scan_ok) = (0, 0, 0, 0usize);
+    let (mut relocs, mut anchored) = (0usize, 0usize);
     let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
     let mut gray = Vec::new();
@@ -170,7 +176,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
                 obs = env.reset(cfg.seed + episode as u64)?;
                 policy.reset();
                 turns.reset();
-                tracker.reset(obs.pose);
+                tracker.kidnapped();
                 None
             } else {
                 obs = s.obs;
@@ -178,7 +184,13 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
             }
         };
         let frame = Frame::from_observation(&obs)?;
-        let out = tracker.track(&frame, hint)?;
+        let mut out = tracker.track(&frame, hint)?;
+        if out.state == TrackState::Unknown {
+            anchored += 1;
+            tracker.reset(obs.pose);
+            out = tracker.track(&frame, None)?;
+        }
+        relocs += usize::from(out.relocalised);
         track_ms.push(out.total_ms);
         extract_ms.push(out.extract_ms);
         feats.push(out.features as f64);
@@ -224,7 +236,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         trajectory: m,
         tracked_fraction: records.iter().filter(|r| r.tracked).count() as f64 / records.len().max(1) as f64,
         reinitialisations: reinit,
-        relocalisations: 0,
+        relocalisations: relocs,
+        anchored_episodes: anchored,
         loop_closures: 0,
         keyframes,
         track_ms_median: percentile(&mut track_ms, 0.5),

@@ -2,7 +2,8 @@
 //! the engine's ground truth: ORB features ([`orb`]), per-keypoint depth
 //! from the engine's depth buffer ([`depth`]), a 4-DoF pose solver
 //! ([`solve`]), frame tracking against a local map of keyframes and 3-D
-//! points ([`track`]), action priors ([`hint`]), 2-D scan matching of the
+//! points ([`track`]), relocalisation ([`reloc`]), action priors
+//! ([`hint`]), 2-D scan matching of the
 //! depth buffer's horizon rows against a wall map with a Manhattan-world yaw
 //! prior ([`scan`]) and the evaluation ([`eval`]).
 //!
@@ -43,9 +44,13 @@
 //! 0.86 / 0.96 / 0.98 (`results/README.md`). Both are on by default
 //! (`TrackerConfig::scan`).
 //!
-//! Not in this slice: relocalisation (BoW), loop closing, local bundle
-//! adjustment, and the threads of ORB-SLAM2 (tracking runs on the caller's
-//! thread; mapping is inline and small).
+//! Relocalisation ([`reloc`]) matches a frame against a thinned database
+//! of earlier keyframes (exhaustively, not by bag of words: the module
+//! says why) after [`Tracker::kidnapped`].
+//!
+//! Not in this slice: loop closing, local bundle adjustment, and the
+//! threads of ORB-SLAM2 (tracking runs on the caller's thread; mapping is
+//! inline and small).
 #![deny(missing_docs)]
 
 pub mod depth;
@@ -53,6 +58,7 @@ mod error;
 pub mod eval;
 pub mod hint;
 pub mod orb;
+pub mod reloc;
 pub mod scan;
 pub mod solve;
 pub mod track;

@@ -36,6 +36,7 @@ use slamdoom_core::{Intrinsics, Observation, Pose};
 use crate::depth::{DepthModel, KeypointDepth};
 use crate::hint::MotionHint;
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
+use crate::reloc::{KeyFrameDb, QueryPoint, RelocConfig};
 use crate::scan::{ScanConfig, ScanMap};
 use crate::solve::{
     Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, camera_to_body, chi2, ransac, refine,
@@ -117,6 +118,16 @@ pub struct TrackerConfig {
     /// Scan matching of the horizon rows against a wall map after the
     /// feature step ([`crate::scan`]); `None`: features only.
     pub scan: Option<ScanConfig>,
+    /// Relocalisation against a database of earlier keyframes
+    /// ([`crate::reloc`]) after [`Tracker::kidnapped`] (and for lost frames
+    /// with `reloc_lost`); `None`: off.
+    pub reloc: Option<RelocConfig>,
+    /// Relocalise lost frames too, accepting a pose only this close (map
+    /// units) to the dead-reckoned one (the level repeats its rooms).
+    /// Default `None`: measured on deathmatch seed 1 with a 150-unit gate,
+    /// 3 lost frames snapped to a look-alike place and the ATE went from
+    /// 46.3 to 103.2.
+    pub reloc_lost: Option<f64>,
 }
 
 impl Default for TrackerConfig {
@@ -139,6 +150,8 @@ impl Default for TrackerConfig {
             reinit_after: 3,
             seed: 1,
             scan: Some(ScanConfig::default()),
+            reloc: Some(RelocConfig::default()),
+            reloc_lost: None,
         }
     }
 }
@@ -155,6 +168,9 @@ pub enum TrackState {
         /// Consecutive lost frames.
         frames: u32,
     },
+    /// The pose is unknown (after [`Tracker::kidnapped`]) until a frame is
+    /// relocalised; the reported pose is the last known one.
+    Unknown,
 }
 
 /// What [`Tracker::track`] says about one frame.
@@ -184,6 +200,9 @@ pub struct TrackOutput {
     pub scan_accepted: bool,
     /// The Manhattan yaw error measured and partly corrected, degrees.
     pub manhattan_deg: Option<f64>,
+    /// Whether the pose came from relocalisation against the keyframe
+    /// database.
+    pub relocalised: bool,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -253,6 +272,7 @@ pub struct Tracker {
     gray: Vec<u8>,
     grid: Vec<Vec<u32>>,
     walls: ScanMap,
+    db: KeyFrameDb,
     /// The level's Manhattan direction in the world (mod 90°), from the
     /// first frame that showed one clearly.
     manhattan: Option<f64>,
@@ -280,6 +300,7 @@ impl Tracker {
             gray: Vec::new(),
             grid: Vec::new(),
             walls: ScanMap::new(cfg.scan.unwrap_or_default()),
+            db: KeyFrameDb::new(cfg.reloc.unwrap_or_default()),
             manhattan: None,
         }
     }
@@ -292,7 +313,36 @@ impl Tracker {
         self.points.clear();
         self.keyframes.clear();
         self.walls.clear();
+        self.db.clear();
         self.manhattan = None;
+    }
+
+    /// The next frame is somewhere unknown (a new episode at another spot,
+    /// the player carried off): the local map and the motion are dropped,
+    /// the maps of the places seen (keyframe database, wall map) are kept,
+    /// and frames are relocalised against them until one succeeds. Without
+    /// relocalisation the state stays [`TrackState::Unknown`]: the caller
+    /// anchors with [`Tracker::reset`].
+    pub fn kidnapped(&mut self) {
+        self.state = TrackState::Unknown;
+        self.velocity = [0.0; 4];
+        self.points.clear();
+        self.keyframes.clear();
+    }
+
+    /// Keyframes in the relocalisation database.
+    pub fn database_len(&self) -> usize {
+        self.db.len()
+    }
+
+    fn relocalise(&mut self, cur: &[Cur]) -> Option<crate::reloc::Relocalised> {
+        self.cfg.reloc?;
+        let s = self.cfg.orb.scale_factor as f64;
+        let q: Vec<QueryPoint> = cur
+            .iter()
+            .map(|c| QueryPoint { body: c.body, pixel: c.pixel, sigma_px: s.powi(c.level as i32), desc: c.desc })
+            .collect();
+        self.db.query(&self.k, &self.cfg.noise, self.cfg.ransac.chi2, &q, &mut self.rng)
     }
 
     /// The wall map of the scan matcher (empty without scan matching).
@@ -352,6 +402,7 @@ impl Tracker {
             scan_matches: 0,
             scan_accepted: false,
             manhattan_deg: None,
+            relocalised: false,
             extract_ms,
             total_ms: 0.0,
         };
@@ -359,10 +410,24 @@ impl Tracker {
         out.scan_points = scan.len();
         if self.state == TrackState::NotInitialised {
             self.walls.insert(&scan, &self.pose);
-            self.insert_keyframe(&cur, &[], 0);
+            self.insert_keyframe(&cur, &[], 0, true);
             self.state = TrackState::Ok;
             out.state = self.state;
             out.keyframe = true;
+            out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
+            return Ok(out);
+        }
+        if self.state == TrackState::Unknown {
+            if let Some(r) = self.relocalise(&cur) {
+                self.pose = Pose { z: r.pose.z, ..r.pose };
+                self.state = TrackState::Ok;
+                self.insert_keyframe(&cur, &[], 0, false);
+                out.keyframe = true;
+                out.relocalised = true;
+                out.inliers = r.inliers;
+            }
+            out.pose = self.pose;
+            out.state = self.state;
             out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
             return Ok(out);
         }
@@ -442,6 +507,17 @@ impl Tracker {
                 });
             }
         }
+        // Neither features nor scan: relocalise against older keyframes,
+        // near the prediction.
+        if tracked.is_none()
+            && let Some(gate) = self.cfg.reloc_lost
+            && let Some(r) = self.relocalise(&cur)
+            && (r.pose.x - pred.x).hypot(r.pose.y - pred.y) <= gate
+        {
+            tracked = Some(r.pose);
+            out.relocalised = true;
+            out.inliers = r.inliers;
+        }
         // Manhattan yaw prior.
         if let (Some(sc), Some(pose)) = (self.cfg.scan, tracked.as_mut())
             && sc.manhattan
@@ -466,12 +542,17 @@ impl Tracker {
         }
         match tracked {
             Some(pose) if !orb_tracked => {
-                // The scan alone placed the frame: its keypoints become
-                // map points at that pose, so features can take over again.
-                self.velocity = [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
+                // The scan (or relocalisation) alone placed the frame: its
+                // keypoints become map points at that pose, so features can
+                // take over again. A relocalised pose corrects the drift of
+                // the dead-reckoned ones before it: no velocity from that.
+                if !out.relocalised {
+                    self.velocity =
+                        [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
+                }
                 self.pose = pose;
                 self.state = TrackState::Ok;
-                self.insert_keyframe(&cur, &[], 0);
+                self.insert_keyframe(&cur, &[], 0, true);
                 out.keyframe = true;
             }
             Some(pose) => {
@@ -488,7 +569,7 @@ impl Tracker {
                 } else if (out.inliers as f64) < self.cfg.keyframe_ratio * last as f64
                     || out.inliers < self.cfg.keyframe_min_inliers
                 {
-                    self.insert_keyframe(&cur, &matched, out.inliers);
+                    self.insert_keyframe(&cur, &matched, out.inliers, true);
                     out.keyframe = true;
                 }
             }
@@ -507,7 +588,7 @@ impl Tracker {
                 if frames >= self.cfg.reinit_after {
                     self.points.clear();
                     self.keyframes.clear();
-                    self.insert_keyframe(&cur, &[], 0);
+                    self.insert_keyframe(&cur, &[], 0, false);
                     out.keyframe = true;
                     out.reinitialised = true;
                     // Tracking restarts from this map on the next frame.
@@ -608,7 +689,14 @@ impl Tracker {
             .collect()
     }
 
-    fn insert_keyframe(&mut self, cur: &[Cur], matched: &[bool], inliers: usize) {
+    /// Makes the current frame a keyframe; `store`: also offer it to the
+    /// relocalisation database (only frames whose pose was measured, not
+    /// dead-reckoned).
+    fn insert_keyframe(&mut self, cur: &[Cur], matched: &[bool], inliers: usize, store: bool) {
+        if store && self.cfg.reloc.is_some() {
+            let pts: Vec<([f64; 3], Descriptor)> = cur.iter().map(|c| (c.body, c.desc)).collect();
+            self.db.offer(&self.pose, &pts);
+        }
         let id = KeyFrameId(self.next_kf);
         self.next_kf += 1;
         self.keyframes.push(KeyFrame { id, pose: self.pose, inliers });

@@ -186,3 +186,54 @@ fn scan_lies_on_the_walls_and_shows_the_manhattan_frame() {
     assert!(d < 3.6, "scan points lie {d} units from the walls seen before");
     assert!(dir_err.len() > 30 && e < 1.5, "wall direction off by {e} deg ({} frames)", dir_err.len());
 }
+
+/// Kidnap: after mapping part of the level, a new episode starts at a spawn
+/// spot the tracker is not told; it reports the pose unknown until, back
+/// where it has mapped, a frame is relocalised against the keyframe
+/// database, near the engine's pose (a look-alike room of this symmetric
+/// level would be hundreds of units off).
+#[test]
+fn kidnapped_tracker_relocalises_in_a_mapped_area() {
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    let mut env = env();
+    let set = env.action_set().clone();
+    let mut policy = ExplorePolicy::new(&set, 3).expect("explore actions");
+    let mut turns = TurnModel::new(env.config().frame_skip);
+    let mut obs = env.reset(3).expect("reset");
+    let first_start = obs.pose;
+    let mut t = Tracker::new(TrackerConfig::default(), obs.width, obs.height, obs.pose);
+    t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+    for _ in 0..400 {
+        let a = policy.act(&obs);
+        let hint = turns.hint(&set.actions[a].name);
+        obs = env.step(a).expect("step").obs;
+        t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+    }
+    let stored = t.database_len();
+    assert!(stored >= 5, "only {stored} keyframes stored");
+    // A new episode: another spawn spot, nothing told to the tracker.
+    obs = env.reset(11).expect("reset");
+    policy.reset();
+    let start = obs.pose;
+    t.kidnapped();
+    let mut found = None;
+    for step in 0..500 {
+        let out = t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        if out.relocalised {
+            found = Some((step, out, obs.pose));
+            break;
+        }
+        assert_eq!(out.state, TrackState::Unknown, "step {step}: a pose without relocalisation");
+        obs = env.step(policy.act(&obs)).expect("step").obs;
+    }
+    let (step, out, truth) = found.expect("relocalised within 500 steps");
+    let err = (out.pose.x - truth.x).hypot(out.pose.y - truth.y);
+    let yaw = wrap_angle(out.pose.yaw - truth.yaw).to_degrees();
+    eprintln!(
+        "kidnap: {stored} keyframes stored; new start {:.0} units from the first; relocalised after {step} steps \
+         with {} inliers: position error {err:.1}, yaw error {yaw:.2} deg",
+        (start.x - first_start.x).hypot(start.y - first_start.y),
+        out.inliers
+    );
+    assert!(err < 60.0 && yaw.abs() < 5.0, "relocalised {err} units / {yaw} deg off");
+}
