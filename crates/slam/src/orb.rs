@@ -590,21 +590,33 @@ fn umax() -> &'static [i32; 16] {
 
 /// Orientation by the intensity centroid over the radius-15 disc.
 fn ic_angle(img: &[u8], w: usize, x: usize, y: usize) -> f32 {
+    // i32 sums over contiguous row slices (exact: |m10| < 15 * 510 * 709),
+    // which the compiler vectorises; the disc's rows come in pairs.
+    const RAMP: [i32; 2 * HALF_PATCH as usize + 1] = {
+        let mut r = [0i32; 2 * HALF_PATCH as usize + 1];
+        let mut i = 0;
+        while i < r.len() {
+            r[i] = i as i32 - HALF_PATCH;
+            i += 1;
+        }
+        r
+    };
     let u = umax();
     let c = y * w + x;
-    let (mut m01, mut m10) = (0i64, 0i64);
-    for dx in -HALF_PATCH..=HALF_PATCH {
-        m10 += dx as i64 * img[(c as isize + dx as isize) as usize] as i64;
-    }
-    for dy in 1..=HALF_PATCH {
-        let d = u[dy as usize];
-        let (up, dn) = (c - dy as usize * w, c + dy as usize * w);
-        for dx in -d..=d {
-            let a = img[(dn as isize + dx as isize) as usize] as i64;
-            let b = img[(up as isize + dx as isize) as usize] as i64;
-            m10 += dx as i64 * (a + b);
-            m01 += dy as i64 * (a - b);
+    let h = HALF_PATCH as usize;
+    let mut m10: i32 = img[c - h..=c + h].iter().zip(&RAMP).map(|(&a, &r)| r * a as i32).sum();
+    let mut m01 = 0i32;
+    for (dy, &d) in u.iter().enumerate().take(h + 1).skip(1) {
+        let d = d as usize;
+        let (up, dn) = (c - dy * w, c + dy * w);
+        let (a_row, b_row, ramp) = (&img[dn - d..=dn + d], &img[up - d..=up + d], &RAMP[h - d..=h + d]);
+        let (mut s10, mut s01) = (0i32, 0i32);
+        for ((&a, &b), &r) in a_row.iter().zip(b_row).zip(ramp) {
+            s10 += r * (a as i32 + b as i32);
+            s01 += a as i32 - b as i32;
         }
+        m10 += s10;
+        m01 += dy as i32 * s01;
     }
     (m01 as f32).atan2(m10 as f32)
 }
@@ -788,6 +800,25 @@ mod tests {
                 }
             }
             assert!(corners > 10, "the test image has corners at t {t}: {corners}");
+        }
+    }
+
+    #[test]
+    fn ic_angle_equals_the_intensity_centroid_summed_pixel_by_pixel() {
+        let (w, h) = (64, 64);
+        let img = blobs(w, h, 11);
+        let u = umax();
+        for (x, y) in [(20, 20), (32, 40), (44, 17), (16, 47)] {
+            let (mut m01, mut m10) = (0i64, 0i64);
+            for dy in -HALF_PATCH..=HALF_PATCH {
+                let d = u[dy.unsigned_abs() as usize];
+                for dx in -d..=d {
+                    let v = img[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize] as i64;
+                    m10 += dx as i64 * v;
+                    m01 += dy as i64 * v;
+                }
+            }
+            assert_eq!(ic_angle(&img, w, x, y), (m01 as f32).atan2(m10 as f32), "at ({x}, {y})");
         }
     }
 
