@@ -9,8 +9,8 @@
 //!
 //! Metrics (map units, degrees):
 //! - `ate_rmse`: RMSE of the planar (x, y) position error over all frames,
-//!   the first pose of each episode anchored to ground truth, no alignment
-//!   afterwards. Height is scored apart (`z_rmse`): view bob moves the
+//!   the first pose anchored to ground truth (later episodes: relocalised
+//!   or anchored), no alignment afterwards. Height is scored apart (`z_rmse`): view bob moves the
 //!   camera while POSITION_Z stays put.
 //! - `rpe_trans`, `rpe_rot_deg`: RMSE over consecutive frames of the error
 //!   of the relative motion (translation in the earlier frame's heading
@@ -76,7 +76,8 @@ pub struct EvalReport {
     pub god_mode: bool,
     /// Whether the action's yaw prior was used.
     pub use_hint: bool,
-    /// Episodes the steps spanned (each start anchored to ground truth).
+    /// Episodes the steps spanned (each start after the first relocalised
+    /// or, failing that, anchored to ground truth).
     pub episodes: usize,
     /// Trajectory errors against ground truth, flattened into the JSON
     /// (`path_length`, `ate_rmse`, `ate_max`, `final_error`, `z_rmse`,
@@ -187,7 +188,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         let mut out = tracker.track(&frame, hint)?;
         if out.state == TrackState::Unknown {
             anchored += 1;
-            tracker.reset(obs.pose);
+            tracker.anchor(obs.pose);
             out = tracker.track(&frame, None)?;
         }
         relocs += usize::from(out.relocalised);

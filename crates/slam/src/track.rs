@@ -330,6 +330,16 @@ impl Tracker {
         self.keyframes.clear();
     }
 
+    /// The next frame is at the known `pose` (a new episode anchored to
+    /// ground truth): like [`Tracker::kidnapped`] the local map and motion
+    /// are dropped and the maps of the places seen are kept, but tracking
+    /// restarts at `pose` with no relocalisation.
+    pub fn anchor(&mut self, pose: Pose) {
+        self.kidnapped();
+        self.state = TrackState::NotInitialised;
+        self.pose = pose;
+    }
+
     /// Keyframes in the relocalisation database.
     pub fn database_len(&self) -> usize {
         self.db.len()
