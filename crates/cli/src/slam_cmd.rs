@@ -21,6 +21,12 @@ pub enum SlamCmd {
         /// Episode and policy seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Several seeds (e.g. `1-5` or `1,3,7`) instead of --seed: one run
+        /// each, then the mean and standard deviation of every figure (the
+        /// runs are chaotic: one seed says little). With --png, seed S draws
+        /// into FILE-seedS.png.
+        #[arg(long, conflicts_with = "seed")]
+        seeds: Option<String>,
         /// Print the report as JSON (otherwise a short summary).
         #[arg(long)]
         json: bool,
@@ -40,11 +46,14 @@ pub enum SlamCmd {
 /// Runs a `slam` subcommand.
 pub fn run(cmd: SlamCmd) -> Result<()> {
     match cmd {
-        SlamCmd::Eval { scenario, steps, seed, json, png, no_hint, no_scan } => {
+        SlamCmd::Eval { scenario, steps, seed, seeds, json, png, no_hint, no_scan } => {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
             if no_scan {
                 cfg.tracker.scan = None;
+            }
+            if let Some(list) = seeds {
+                return run_seeds(&cfg, &parse_seeds(&list)?, json);
             }
             let rep = eval::run(&cfg).context("slam evaluation")?;
             if json {
@@ -65,6 +74,82 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
                 eprintln!("wrote {}", p.display());
             }
             Ok(())
+        }
+    }
+}
+
+/// Seeds from `a-b` or `a,b,c`.
+fn parse_seeds(list: &str) -> Result<Vec<u64>> {
+    let bad = || anyhow::anyhow!("--seeds wants a range like 1-5 or a list like 1,3,7, not '{list}'");
+    let seeds: Vec<u64> = if let Some((a, b)) = list.split_once('-') {
+        let (a, b): (u64, u64) = (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?);
+        if a > b {
+            return Err(bad());
+        }
+        (a..=b).collect()
+    } else {
+        list.split(',').map(|s| s.trim().parse().map_err(|_| bad())).collect::<Result<_>>()?
+    };
+    if seeds.is_empty() { Err(bad()) } else { Ok(seeds) }
+}
+
+/// One evaluation per seed, then mean and standard deviation of each
+/// numeric figure of the reports.
+fn run_seeds(base: &EvalConfig, seeds: &[u64], json: bool) -> Result<()> {
+    let mut reports = Vec::new();
+    for &seed in seeds {
+        let png = base.png.as_ref().map(|p| {
+            let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            p.with_file_name(format!("{stem}-seed{seed}.png"))
+        });
+        let cfg = EvalConfig { seed, png, ..base.clone() };
+        eprintln!("[slam eval] seed {seed} ({} of {})", reports.len() + 1, seeds.len());
+        let rep = eval::run(&cfg).with_context(|| format!("slam evaluation, seed {seed}"))?;
+        eprintln!(
+            "[slam eval] seed {seed}: ate_rmse {:.1}, tracked {:.3}",
+            rep.trajectory.ate_rmse, rep.tracked_fraction
+        );
+        reports.push(serde_json::to_value(&rep)?);
+    }
+    let mut summary = serde_json::Map::new();
+    if let Some(first) = reports.first().and_then(|r| r.as_object()) {
+        for key in first.keys() {
+            let vals: Vec<f64> = reports.iter().filter_map(|r| r.get(key).and_then(|v| v.as_f64())).collect();
+            if vals.len() != reports.len() || key == "seed" || key == "steps" {
+                continue;
+            }
+            let n = vals.len() as f64;
+            let mean = vals.iter().sum::<f64>() / n;
+            let std = (vals.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+            summary.insert(key.clone(), serde_json::json!({ "mean": mean, "std": std }));
+        }
+    }
+    let out = serde_json::json!({ "seeds": seeds, "summary": summary, "runs": reports });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        let get = |k: &str| {
+            summary.get(k).map_or((f64::NAN, f64::NAN), |v| {
+                (v["mean"].as_f64().unwrap_or(f64::NAN), v["std"].as_f64().unwrap_or(f64::NAN))
+            })
+        };
+        let ((a, sa), (t, st)) = (get("ate_rmse"), get("tracked_fraction"));
+        println!("{} seeds: ate_rmse {a:.1} ± {sa:.1}  tracked {t:.3} ± {st:.3}", seeds.len());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_seeds;
+
+    #[test]
+    fn seeds_parse_as_ranges_and_lists_and_bad_input_says_so() {
+        assert_eq!(parse_seeds("1-5").expect("range"), vec![1, 2, 3, 4, 5]);
+        assert_eq!(parse_seeds("2, 7,9").expect("list"), vec![2, 7, 9]);
+        for bad in ["5-1", "a-3", "1,,2", ""] {
+            let e = parse_seeds(bad).expect_err(bad).to_string();
+            assert!(e.contains("--seeds"), "{e}");
         }
     }
 }
