@@ -413,19 +413,22 @@ impl ScanMap {
                 let Some((m, nrm)) = self.nearest(p, radius) else { continue };
                 // d p / d yaw = perp(R b).
                 let dth = [-(s * b[0] + c * b[1]), c * b[0] - s * b[1]];
-                let rows: Vec<(f64, [f64; 3])> = match nrm {
+                // One point-to-line row, or two point-to-point rows.
+                let (all, used) = match nrm {
                     Some(n) => {
-                        vec![(n[0] * (p[0] - m[0]) + n[1] * (p[1] - m[1]), [n[0], n[1], n[0] * dth[0] + n[1] * dth[1]])]
+                        let r = n[0] * (p[0] - m[0]) + n[1] * (p[1] - m[1]);
+                        ([(r, [n[0], n[1], n[0] * dth[0] + n[1] * dth[1]]), (0.0, [0.0; 3])], 1)
                     }
-                    None => vec![(p[0] - m[0], [1.0, 0.0, dth[0]]), (p[1] - m[1], [0.0, 1.0, dth[1]])],
+                    None => ([(p[0] - m[0], [1.0, 0.0, dth[0]]), (p[1] - m[1], [0.0, 1.0, dth[1]])], 2),
                 };
+                let rows = &all[..used];
                 let r2: f64 = rows.iter().map(|(r, _)| r * r).sum();
                 if r2.sqrt() > gate_it {
                     continue;
                 }
                 matches += 1;
                 sq += r2;
-                for (r, j) in rows {
+                for &(r, j) in rows {
                     for a in 0..3 {
                         g[a] += ws * j[a] * r;
                         for bb in 0..3 {
