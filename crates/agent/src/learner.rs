@@ -14,9 +14,10 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Reduction, Tensor, nn};
 
 use crate::optim::{RmsProp, RmsPropConfig};
-use crate::qnet::{INPUT, QNet, channels_last, weights_channels_last};
+use crate::qnet::{Bf16Weights, INPUT, QNet, channels_last, weights_channels_last};
 use crate::replay::Batch;
 use crate::{Error, Result};
+pub use slamdoom_core::precision::{Precision, cpu_has_native_bf16};
 
 /// Learner settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -36,6 +37,10 @@ pub struct LearnerConfig {
     pub target_update_every: u64,
     /// The optimiser.
     pub optimizer: RmsPropConfig,
+    /// Arithmetic of the update's hidden layers (default `auto`: bf16 mixed
+    /// precision on a CPU with native bf16, f32 elsewhere). Acting and
+    /// evaluation compute in f32 either way.
+    pub precision: Precision,
 }
 
 impl Default for LearnerConfig {
@@ -48,6 +53,7 @@ impl Default for LearnerConfig {
             huber_delta: 1.0,
             target_update_every: 10_000,
             optimizer: RmsPropConfig::default(),
+            precision: Precision::default(),
         }
     }
 }
@@ -75,6 +81,9 @@ pub struct Learner {
     target: QNet,
     opt: RmsProp,
     updates: u64,
+    /// The target network's hidden weights in bf16 (mixed precision only),
+    /// cast once per target sync.
+    target_bf16: Option<Bf16Weights>,
 }
 
 impl Learner {
@@ -90,7 +99,30 @@ impl Learner {
         target_vs.copy(&vs)?;
         target_vs.freeze();
         let opt = RmsProp::new(&vs, cfg.optimizer.clone());
-        Ok(Self { cfg, device, in_channels: c, actions: a, vs, online, target_vs, target, opt, updates: 0 })
+        let mut l = Self {
+            cfg,
+            device,
+            in_channels: c,
+            actions: a,
+            vs,
+            online,
+            target_vs,
+            target,
+            opt,
+            updates: 0,
+            target_bf16: None,
+        };
+        l.cast_target();
+        Ok(l)
+    }
+
+    /// Whether updates compute in bf16.
+    pub fn uses_bf16(&self) -> bool {
+        self.cfg.precision.uses_bf16(self.device == Device::Cpu)
+    }
+
+    fn cast_target(&mut self) {
+        self.target_bf16 = self.uses_bf16().then(|| tch::no_grad(|| self.target.bf16_weights()));
     }
 
     /// The device the networks live on.
@@ -135,17 +167,22 @@ impl Learner {
         let ret = Tensor::from_slice(&b.returns).to_device(dev);
         let disc = Tensor::from_slice(&b.discounts).to_device(dev);
         let w = Tensor::from_slice(&b.weights).to_device(dev);
+        let bf16 = self.target_bf16.is_some();
+        let online = |x: &Tensor| if bf16 { self.online.forward_bf16(x, None) } else { self.online.forward(x) };
         let y = tch::no_grad(|| {
-            let qt = self.target.forward(&ns);
+            let qt = match &self.target_bf16 {
+                Some(w) => self.target.forward_bf16(&ns, Some(w)),
+                None => self.target.forward(&ns),
+            };
             let next = if self.cfg.double {
-                let best = self.online.forward(&ns).argmax(1, true);
+                let best = online(&ns).argmax(1, true);
                 qt.gather(1, &best, false).squeeze_dim(1)
             } else {
                 qt.max_dim(1, false).0
             };
             &ret + &disc * next
         });
-        let q = self.online.forward(&s).gather(1, &a, false).squeeze_dim(1);
+        let q = online(&s).gather(1, &a, false).squeeze_dim(1);
         let per = q.huber_loss(&y, Reduction::None, self.cfg.huber_delta) * &w;
         // The gradient is of the SUM over the batch, as in DeepMind's DQN
         // (each sample's clipped TD error is backpropagated as is): their
@@ -172,6 +209,7 @@ impl Learner {
     /// Copies the online weights into the target network.
     pub fn sync_target(&mut self) -> Result<()> {
         self.target_vs.copy(&self.vs)?;
+        self.cast_target();
         Ok(())
     }
 
@@ -211,6 +249,7 @@ impl Learner {
         load_into(&mut self.vs, &pick("online/"))?;
         load_into(&mut self.target_vs, &pick("target/"))?;
         self.opt.load_state(&pick("opt/")).map_err(Error::Checkpoint)?;
+        self.cast_target();
         Ok(())
     }
 
@@ -304,6 +343,45 @@ mod tests {
         });
         assert!(expect.allclose(&got, 1e-6, 1e-6, false));
         l.update(&b).expect("update runs with double targets");
+    }
+
+    #[test]
+    fn mixed_precision_matches_f32_and_learns() {
+        // The same weights give the same Q-values in bf16 within its ~3
+        // significant digits, for both heads.
+        for dueling in [false, true] {
+            let cfg = LearnerConfig { dueling, precision: Precision::Bf16, ..Default::default() };
+            let l = Learner::new(cfg, 4, 3, Device::Cpu).expect("learner");
+            let x = l.states(&batch(8, 4).states, 8);
+            let (q32, q16) = tch::no_grad(|| (l.online.forward(&x), l.online.forward_bf16(&x, None)));
+            assert_eq!(q16.kind(), Kind::Float);
+            let err = (&q32 - &q16).abs().max().double_value(&[]);
+            let scale = q32.abs().max().double_value(&[]);
+            assert!(err <= 0.02 * scale + 1e-4, "dueling {dueling}: |dQ| {err} vs |Q| {scale}");
+            // The frozen target's cached cast gives the online net's answer
+            // right after a sync.
+            let qt = tch::no_grad(|| l.target.forward_bf16(&x, l.target_bf16.as_ref()));
+            assert!(qt.allclose(&q16, 0.0, 0.0, false));
+        }
+        // Gradients reach the f32 weights: the known-answer regression of
+        // `target_known_answer_without_bootstrap` converges in bf16 too.
+        let cfg = LearnerConfig {
+            optimizer: RmsPropConfig { lr: 1e-3, ..Default::default() },
+            target_update_every: 1,
+            precision: Precision::Bf16,
+            ..Default::default()
+        };
+        let mut l = Learner::new(cfg, 4, 3, Device::Cpu).expect("learner");
+        assert!(l.uses_bf16());
+        let mut b = batch(4, 4);
+        b.discounts = vec![0.0; 4];
+        b.returns = vec![1.0, -1.0, 0.5, 2.0];
+        let first = l.update(&b).expect("update").loss;
+        let mut last = first;
+        for _ in 0..300 {
+            last = l.update(&b).expect("update").loss;
+        }
+        assert!(last < 1e-2 && last < first / 20.0, "loss {first} -> {last}");
     }
 
     #[test]

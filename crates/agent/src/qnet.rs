@@ -52,17 +52,77 @@ impl QNet {
         let h = self.c1.forward(&x).relu();
         let h = self.c2.forward(&h).relu();
         let h = self.c3.forward(&h).relu().flatten(1, -1);
-        let adv = self.out.forward(&self.fc.forward(&h).relu());
-        match &self.value {
-            None => adv,
-            Some((vfc, vout)) => {
-                let v = vout.forward(&vfc.forward(&h).relu());
+        let value_fc = self.value.as_ref().map(|(vfc, _)| vfc.forward(&h).relu());
+        self.head(self.fc.forward(&h).relu(), value_fc)
+    }
+
+    /// The same Q-values with the hidden layers computed in bfloat16
+    /// (mixed precision: the weights stay f32 and get the gradients; the
+    /// output layers, whose Q-values must resolve rewards of 0.01, stay f32).
+    /// On CPUs with AMX or AVX512-BF16, oneDNN runs these convolutions and
+    /// products 2-3x faster than in f32. `cast` holds weights already cast
+    /// by [`QNet::bf16_weights`] (the frozen target network); without it
+    /// they are cast here, inside the autograd graph.
+    pub fn forward_bf16(&self, x: &Tensor, cast: Option<&Bf16Weights>) -> Tensor {
+        let own;
+        let w = match cast {
+            Some(w) => w,
+            None => {
+                own = self.bf16_weights();
+                &own
+            }
+        };
+        let [c1, c2, c3, fc] = &w.layers;
+        let conv = |x: &Tensor, (wt, b): &Layer, s: i64| x.conv2d(wt, b.as_ref(), [s, s], [0, 0], [1, 1], 1);
+        let x = x.to_kind(Kind::BFloat16) / 255.0;
+        let h = conv(&x, c1, 4).relu();
+        let h = conv(&h, c2, 2).relu();
+        let h = conv(&h, c3, 1).relu().flatten(1, -1);
+        let f = h.linear(&fc.0, fc.1.as_ref()).relu().to_kind(Kind::Float);
+        let value_fc = w.value_fc.as_ref().map(|(wt, b)| h.linear(wt, b.as_ref()).relu().to_kind(Kind::Float));
+        self.head(f, value_fc)
+    }
+
+    /// The hidden layers' weights cast to bfloat16 (differentiable casts).
+    pub fn bf16_weights(&self) -> Bf16Weights {
+        let cast =
+            |w: &Tensor, b: &Option<Tensor>| (w.to_kind(Kind::BFloat16), b.as_ref().map(|b| b.to_kind(Kind::BFloat16)));
+        Bf16Weights {
+            layers: [
+                cast(&self.c1.ws, &self.c1.bs),
+                cast(&self.c2.ws, &self.c2.bs),
+                cast(&self.c3.ws, &self.c3.bs),
+                cast(&self.fc.ws, &self.fc.bs),
+            ],
+            value_fc: self.value.as_ref().map(|(vfc, _)| cast(&vfc.ws, &vfc.bs)),
+        }
+    }
+
+    /// The output layer(s) on the first FC's activations `f` and, for a
+    /// dueling network, the value stream's FC activations.
+    fn head(&self, f: Tensor, value_fc: Option<Tensor>) -> Tensor {
+        let adv = self.out.forward(&f);
+        match (&self.value, value_fc) {
+            (Some((_, vout)), Some(vf)) => {
+                let v = vout.forward(&vf);
                 // Q = V + A - mean(A): identifiable, as in Wang et al.
                 v + &adv - adv.mean_dim(-1, true, Kind::Float)
             }
+            _ => adv,
         }
     }
 }
+
+/// A Q-network's hidden-layer weights and biases in bfloat16 (see
+/// [`QNet::forward_bf16`]).
+#[derive(Debug)]
+pub struct Bf16Weights {
+    layers: [Layer; 4],
+    value_fc: Option<Layer>,
+}
+
+/// One layer's weight and bias.
+type Layer = (Tensor, Option<Tensor>);
 
 /// The same NCHW tensor with NHWC strides (PyTorch's `channels_last`).
 /// oneDNN's CPU convolutions run faster on that layout: a Nature-DQN update

@@ -27,6 +27,9 @@ pub enum BenchCmd {
         /// each is compared (the machine's speed drifts between runs).
         #[arg(long, default_value_t = 2)]
         rounds: usize,
+        /// Override the config's `learner.precision` (f32, bf16 or auto).
+        #[arg(long)]
+        precision: Option<String>,
         /// Print JSON (the only format).
         #[arg(long)]
         json: bool,
@@ -71,7 +74,9 @@ pub enum BenchCmd {
 pub fn run(cmd: BenchCmd) -> Result<()> {
     match cmd {
         BenchCmd::Learner { iters, threads, in_channels, json: _ } => bench_learner(iters, threads, in_channels),
-        BenchCmd::Train { config, steps, warmup, rounds, json: _ } => bench_train(&config, steps, warmup, rounds),
+        BenchCmd::Train { config, steps, warmup, rounds, precision, json: _ } => {
+            bench_train(&config, steps, warmup, rounds, precision.as_deref())
+        }
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
     }
 }
@@ -187,7 +192,7 @@ fn round3(x: f64) -> f64 {
 }
 
 fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
-    use slamdoom_agent::learner::{Learner, LearnerConfig};
+    use slamdoom_agent::learner::{Learner, LearnerConfig, Precision, cpu_has_native_bf16};
     use slamdoom_agent::replay::Batch;
     let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
     let threads = threads.unwrap_or(cores);
@@ -205,8 +210,9 @@ fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
         weights: vec![1.0; n],
         slots: (0..n).collect(),
     };
-    let time_update = |dueling: bool| -> Result<f64> {
-        let mut l = Learner::new(LearnerConfig { dueling, ..Default::default() }, c, 13, tch::Device::Cpu)?;
+    let time_update = |dueling: bool, precision: Precision| -> Result<f64> {
+        let cfg = LearnerConfig { dueling, precision, ..Default::default() };
+        let mut l = Learner::new(cfg, c, 13, tch::Device::Cpu)?;
         let mut v = Vec::new();
         for i in 0..iters + 5 {
             let t0 = Instant::now();
@@ -237,18 +243,31 @@ fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
     const LEARNER_ROUNDS: usize = 4;
     let py = PythonEnv::locate()?;
     let (mut rs, mut pt) = ([f64::INFINITY; 3], [f64::INFINITY; 3]);
+    // Mixed precision where the CPU computes bf16 natively (else it is slow
+    // emulation, not worth a figure).
+    let bf16 = cpu_has_native_bf16();
+    let (mut rs_bf16, mut pt_bf16) = ([f64::INFINITY; 2], [f64::INFINITY; 2]);
     for round in 1..=LEARNER_ROUNDS {
         eprintln!("[bench learner] round {round}/{LEARNER_ROUNDS}: PyTorch reference, then Rust");
-        let r = pytorch_learner_reference(&py, threads, c, iters)?;
+        let r = pytorch_learner_reference(&py, threads, c, iters, bf16)?;
         for (k, key) in ["train_ms_nature", "train_ms_dueling", "infer_ms"].iter().enumerate() {
             pt[k] = pt[k].min(r[key].as_f64().context("reference output")?);
         }
-        let now = [time_update(false)?, time_update(true)?, time_infer()?];
+        if bf16 {
+            for (k, key) in ["train_ms_nature_bf16", "train_ms_dueling_bf16"].iter().enumerate() {
+                pt_bf16[k] = pt_bf16[k].min(r[key].as_f64().context("reference output")?);
+            }
+        }
+        let now = [time_update(false, Precision::F32)?, time_update(true, Precision::F32)?, time_infer()?];
         for k in 0..3 {
             rs[k] = rs[k].min(now[k]);
         }
+        if bf16 {
+            rs_bf16[0] = rs_bf16[0].min(time_update(false, Precision::Bf16)?);
+            rs_bf16[1] = rs_bf16[1].min(time_update(true, Precision::Bf16)?);
+        }
     }
-    let j = serde_json::json!({
+    let mut j = serde_json::json!({
         "device": "cpu",
         "threads": threads,
         "in_channels": c,
@@ -262,18 +281,38 @@ fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
             "train_dueling": round3(rs[1] / pt[1]),
             "infer": round3(rs[2] / pt[2]),
         },
+        "cpu_native_bf16": bf16,
     });
+    if bf16 {
+        // Same update with `learner.precision = "bf16"`, against PyTorch's
+        // autocast bf16 (and, as `*_bf16_vs_f32`, its plain f32 update).
+        j["train_ms_nature_bf16"] = round3(rs_bf16[0]).into();
+        j["train_ms_dueling_bf16"] = round3(rs_bf16[1]).into();
+        j["pytorch_ms"]["train_nature_bf16"] = round3(pt_bf16[0]).into();
+        j["pytorch_ms"]["train_dueling_bf16"] = round3(pt_bf16[1]).into();
+        j["ratio_vs_pytorch"]["train_nature_bf16"] = round3(rs_bf16[0] / pt_bf16[0]).into();
+        j["ratio_vs_pytorch"]["train_dueling_bf16"] = round3(rs_bf16[1] / pt_bf16[1]).into();
+        j["ratio_vs_pytorch"]["train_nature_bf16_vs_f32"] = round3(rs_bf16[0] / pt[0]).into();
+        j["ratio_vs_pytorch"]["train_dueling_bf16_vs_f32"] = round3(rs_bf16[1] / pt[1]).into();
+    }
     println!("{}", serde_json::to_string_pretty(&j)?);
     Ok(())
 }
 
 /// The same update and inference in PyTorch (the venv's torch wheel, the
 /// libtorch tch links), run in this call: `reference/learner.py`.
-fn pytorch_learner_reference(py: &PythonEnv, threads: i32, c: usize, iters: usize) -> Result<serde_json::Value> {
+fn pytorch_learner_reference(
+    py: &PythonEnv,
+    threads: i32,
+    c: usize,
+    iters: usize,
+    bf16: bool,
+) -> Result<serde_json::Value> {
+    let mode = if bf16 { "bf16" } else { "f32" };
     let out = Command::new(&py.python)
         .arg("-c")
         .arg(include_str!("reference/learner.py"))
-        .args([threads.to_string(), c.to_string(), iters.to_string()])
+        .args([threads.to_string(), c.to_string(), iters.to_string(), mode.to_string()])
         .stdin(Stdio::null())
         .output()
         .context("running the PyTorch reference")?;
@@ -287,8 +326,18 @@ fn pytorch_learner_reference(py: &PythonEnv, threads: i32, c: usize, iters: usiz
 /// loop on the same scenario, resolution, frame skip and actions, one game,
 /// `reference/dqn_loop.py`), then the real trainer on the config; both
 /// report env steps/s from their first update to the end.
-fn bench_train(config: &std::path::Path, steps: u64, warmup: u64, rounds: usize) -> Result<()> {
+fn bench_train(
+    config: &std::path::Path,
+    steps: u64,
+    warmup: u64,
+    rounds: usize,
+    precision: Option<&str>,
+) -> Result<()> {
     let mut cfg = crate::config::Config::load(config)?;
+    if let Some(p) = precision {
+        cfg.learner.precision = serde_json::from_value(serde_json::Value::String(p.into()))
+            .map_err(|_| anyhow::anyhow!("--precision {p}: expected f32, bf16 or auto"))?;
+    }
     cfg.train.total_steps = steps;
     cfg.train.learning_starts = warmup;
     cfg.train.eval_every = 0;
@@ -346,6 +395,7 @@ fn bench_train(config: &std::path::Path, steps: u64, warmup: u64, rounds: usize)
         "rounds": rounds,
         "workers": cfg.train.workers,
         "torch_threads": tch::get_num_threads(),
+        "learner_precision": if cfg.learner.precision.uses_bf16(true) { "bf16" } else { "f32" },
         "in_channels": cfg.in_channels(),
         "updates": updates,
         "train_sps": round2(ours),

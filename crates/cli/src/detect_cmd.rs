@@ -7,6 +7,7 @@ use std::sync::atomic::AtomicBool;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
+use slamdoom_core::Precision;
 use slamdoom_detect::{Dataset, DetectorMeta, GenConfig, LabelRule, Split, TrainConfig};
 
 use crate::play::parse_resolution;
@@ -68,6 +69,10 @@ pub enum DetectCmd {
         /// grey), detections scoring >= 0.3 in their class colour.
         #[arg(long)]
         vis: Option<PathBuf>,
+        /// Inference arithmetic: f32, bf16 (mixed) or auto (bf16 on a CPU
+        /// with native bf16).
+        #[arg(long, default_value = "f32", value_parser = parse_precision)]
+        precision: Precision,
     },
 }
 
@@ -111,6 +116,16 @@ pub struct TrainArgs {
     /// cpu, cuda or auto.
     #[arg(long, default_value = "auto")]
     device: String,
+    /// Training arithmetic: f32, bf16 (mixed) or auto (bf16 on a CPU with
+    /// native bf16).
+    #[arg(long, default_value = "auto", value_parser = parse_precision)]
+    precision: Precision,
+}
+
+/// Parses f32, bf16 or auto.
+pub fn parse_precision(s: &str) -> std::result::Result<Precision, String> {
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("'{s}': expected f32, bf16 or auto"))
 }
 
 impl TrainArgs {
@@ -124,6 +139,7 @@ impl TrainArgs {
             space_to_depth: self.space_to_depth,
             seg_weight: self.seg_weight,
             seed: self.seed,
+            precision: self.precision,
             ..TrainConfig::default()
         }
     }
@@ -216,11 +232,12 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             );
             Ok(())
         }
-        DetectCmd::Eval { data, model, all, threads, json, vis } => {
+        DetectCmd::Eval { data, model, all, threads, json, vis, precision } => {
             tch::set_num_threads(threads.max(1) as i32);
             let ds = Dataset::open(&data)?;
             let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
+            det.set_precision(precision);
             let split = if all { None } else { Some(Split::Val) };
             let pb = bar(ds.split(split).len() as u64, "frames");
             let (rep, dets) =
@@ -231,7 +248,9 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 eprintln!("wrote {}", path.display());
             }
             if json {
-                println!("{}", serde_json::to_string_pretty(&rep)?);
+                let mut j = serde_json::to_value(&rep)?;
+                j["precision"] = if det.is_bf16() { "bf16" } else { "f32" }.into();
+                println!("{}", serde_json::to_string_pretty(&j)?);
             } else {
                 println!("map50 {:.4} on {} frames ({})", rep.map50, rep.images, rep.split);
                 for (k, v) in &rep.ap50 {

@@ -20,6 +20,7 @@ pub mod image;
 pub mod objects;
 pub mod observation;
 pub mod pose;
+pub mod precision;
 pub mod rng;
 
 pub use camera::Intrinsics;
@@ -27,3 +28,4 @@ pub use depth::DepthModel;
 pub use objects::ObjectClass;
 pub use observation::{GameVars, Label, Line, Observation, Sector, Sectors, WorldObject};
 pub use pose::Pose;
+pub use precision::Precision;

@@ -7,6 +7,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use slamdoom_core::Precision;
 use tch::{Device, Tensor, nn};
 
 use crate::ap::Detection;
@@ -128,6 +129,18 @@ impl Detector {
         }
         d.net.fuse();
         Ok(d)
+    }
+
+    /// Chooses the inference arithmetic (loading picks f32); the batch
+    /// norms are folded again in the new type.
+    pub fn set_precision(&mut self, p: Precision) {
+        self.net.set_bf16(p.uses_bf16(self.vs.device() == Device::Cpu));
+        self.net.fuse();
+    }
+
+    /// Whether detections compute in bf16.
+    pub fn is_bf16(&self) -> bool {
+        self.net.is_bf16()
     }
 
     /// Writes the checkpoint atomically (temporary files, then renames).

@@ -18,7 +18,7 @@
 //! final 1x1 outputs excepted). About 0.39 M parameters and ~115 M
 //! multiply-adds at 160x120.
 
-use tch::nn::{self, Module, ModuleT};
+use tch::nn::{self, ModuleT};
 use tch::{Kind, Tensor};
 
 /// Output stride of the heatmaps relative to the input.
@@ -66,23 +66,31 @@ impl ConvBn {
         }
     }
 
+    /// `x` in f32 or bf16; the convolution computes in `x`'s type (the
+    /// weights cast to it), the batch norm keeps f32 statistics either way.
     fn forward(&self, x: &Tensor, train: bool) -> Tensor {
         match (&self.fused, train) {
-            (Some((w, b)), false) => x.conv2d(w, Some(b), [self.stride; 2], [1, 1], [1, 1], 1).relu(),
-            _ => self.bn.forward_t(&self.conv.forward(x), train).relu(),
+            (Some((w, b)), false) => {
+                x.conv2d(&w.to_kind(x.kind()), Some(b.to_kind(x.kind())), [self.stride; 2], [1, 1], [1, 1], 1).relu()
+            }
+            _ => {
+                let y = x.conv2d::<Tensor>(&self.conv.ws.to_kind(x.kind()), None, [self.stride; 2], [1, 1], [1, 1], 1);
+                self.bn.forward_t(&y, train).relu()
+            }
         }
     }
 
     /// Folds the batch norm's running statistics into the convolution:
-    /// W' = W γ/σ, b' = β - μ γ/σ per output channel (σ = sqrt(var + ε)).
-    fn fuse(&mut self) {
+    /// W' = W γ/σ, b' = β - μ γ/σ per output channel (σ = sqrt(var + ε)),
+    /// kept in `kind` (f32, or bf16 for mixed-precision inference).
+    fn fuse(&mut self, kind: Kind) {
         let Some(beta) = self.bn.bs.as_ref() else { return };
         let Some(gamma) = self.bn.ws.as_ref() else { return };
         let f = tch::no_grad(|| {
             let k = gamma / (&self.bn.running_var + 1e-5).sqrt();
             let w = &self.conv.ws * k.view([-1, 1, 1, 1]);
             let b = beta - &self.bn.running_mean * &k;
-            (w.detach(), b.detach())
+            (w.detach().to_kind(kind), b.detach().to_kind(kind))
         });
         self.fused = Some(f);
     }
@@ -113,6 +121,8 @@ pub struct CenterNet {
     reg: nn::Conv2D,
     seg: nn::Conv2D,
     classes: i64,
+    /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
+    bf16: bool,
 }
 
 /// The network's raw outputs.
@@ -161,6 +171,7 @@ impl CenterNet {
             reg: one("reg", 48, 4),
             seg: one("seg", 48, classes + 1),
             classes,
+            bf16: false,
         }
     }
 
@@ -184,7 +195,26 @@ impl CenterNet {
     /// using the unfused layers; call [`CenterNet::unfuse`] after changing
     /// the weights.
     pub fn fuse(&mut self) {
-        self.blocks().into_iter().for_each(ConvBn::fuse);
+        let kind = self.kind();
+        self.blocks().into_iter().for_each(|b| b.fuse(kind));
+    }
+
+    /// Computes in bfloat16 from now on (mixed precision: the weights, the
+    /// batch norms' statistics and the outputs stay f32; worth it only on a
+    /// CPU with native bf16, see `slamdoom_core::precision`). Folded
+    /// inference weights are dropped: fuse again after.
+    pub fn set_bf16(&mut self, on: bool) {
+        self.bf16 = on;
+        self.unfuse();
+    }
+
+    /// Whether the network computes in bfloat16.
+    pub fn is_bf16(&self) -> bool {
+        self.bf16
+    }
+
+    fn kind(&self) -> Kind {
+        if self.bf16 { Kind::BFloat16 } else { Kind::Float }
     }
 
     /// Drops the folded inference weights.
@@ -199,8 +229,13 @@ impl CenterNet {
 
     /// Forward pass on a u8 (or float in [0, 255]) batch `[B, C, H, W]`.
     pub fn forward(&self, x: &Tensor, train: bool) -> Outputs {
-        let x = x.to_kind(Kind::Float) / 255.0 - 0.5;
+        let x = (x.to_kind(Kind::Float) / 255.0 - 0.5).to_kind(self.kind());
         let x = channels_last(&x);
+        // A 1x1 convolution in the input's type.
+        let one = |c: &nn::Conv2D, x: &Tensor| {
+            let b = c.bs.as_ref().map(|b| b.to_kind(x.kind()));
+            x.conv2d(&c.ws.to_kind(x.kind()), b.as_ref(), [1, 1], [0, 0], [1, 1], 1)
+        };
         let c2 = self.c2.forward(&x, train);
         let c4 = self.c4b.forward(&self.c4a.forward(&c2, train), train);
         let c8 = self.c8b.forward(&self.c8a.forward(&c4, train), train);
@@ -209,15 +244,16 @@ impl CenterNet {
             let s = like.size();
             t.upsample_nearest2d([s[2], s[3]], None, None)
         };
-        let p8 = self.p8.forward(&(up(&self.lat16.forward(&c16), &c8) + self.lat8.forward(&c8)), train);
-        let p4 = self.p4.forward(&(up(&self.lat8p.forward(&p8), &c4) + self.lat4.forward(&c4)), train);
+        let p8 = self.p8.forward(&(up(&one(&self.lat16, &c16), &c8) + one(&self.lat8, &c8)), train);
+        let p4 = self.p4.forward(&(up(&one(&self.lat8p, &p8), &c4) + one(&self.lat4, &c4)), train);
         let h = self.head.forward(&p4, train);
-        let reg = self.reg.forward(&h);
+        let f32 = |t: Tensor| t.to_kind(Kind::Float);
+        let reg = f32(one(&self.reg, &h));
         Outputs {
-            heatmap: self.hm.forward(&h),
+            heatmap: f32(one(&self.hm, &h)),
             size: reg.narrow(1, 0, 2),
             offset: reg.narrow(1, 2, 2),
-            segment: train.then(|| self.seg.forward(&h)),
+            segment: train.then(|| f32(one(&self.seg, &h))),
         }
     }
 }
@@ -272,5 +308,23 @@ mod tests {
         assert!(diff < 1e-4 * scale.max(1.0), "max difference {diff} (scale {scale})");
         let d2 = (&a.size - &b.size).abs().max().double_value(&[]);
         assert!(d2 < 1e-4 * a.size.abs().max().double_value(&[]).max(1.0), "{d2}");
+        // Mixed precision, fused and not, in training and inference mode:
+        // the same outputs within bf16's ~3 digits, in f32.
+        net.set_bf16(true);
+        let c = tch::no_grad(|| net.forward(&x, false));
+        net.fuse();
+        let d = tch::no_grad(|| net.forward(&x, false));
+        let t = net.forward(&x, true);
+        for (o, what) in [(&c, "bf16"), (&d, "bf16 fused")] {
+            assert_eq!(o.heatmap.kind(), Kind::Float);
+            let diff = (&a.heatmap - &o.heatmap).abs().max().double_value(&[]);
+            assert!(diff < 0.05 * scale.max(1.0), "{what}: max difference {diff} (scale {scale})");
+        }
+        assert_eq!(t.heatmap.kind(), Kind::Float);
+        t.heatmap.sum(Kind::Float).backward();
+        let grads: Vec<Tensor> = vs.trainable_variables().iter().map(|v| v.grad()).filter(|g| g.defined()).collect();
+        assert!(grads.len() > 20, "{} gradients", grads.len());
+        let g = grads.iter().map(|g| g.abs().sum(Kind::Float).double_value(&[])).sum::<f64>();
+        assert!(g.is_finite() && g > 0.0, "gradients reach the f32 weights: {g}");
     }
 }

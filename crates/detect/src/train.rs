@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
+use slamdoom_core::Precision;
 use slamdoom_core::rng::Rng;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
@@ -50,6 +51,9 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Random seed (batches, augmentation, initial weights).
     pub seed: u64,
+    /// Arithmetic of the forward and backward passes (default `auto`: bf16
+    /// mixed precision on a CPU with native bf16, f32 elsewhere).
+    pub precision: Precision,
 }
 
 impl Default for TrainConfig {
@@ -67,6 +71,7 @@ impl Default for TrainConfig {
             seg_weight: 0.0,
             checkpoint_every: 500,
             seed: 1,
+            precision: Precision::default(),
         }
     }
 }
@@ -207,6 +212,7 @@ pub fn train(
         Detector::new(meta, dev)?
     };
     det.meta.planned_iterations = cfg.iterations;
+    det.net.set_bf16(cfg.precision.uses_bf16(dev == Device::Cpu));
     let mut opt = nn::AdamW { wd: cfg.weight_decay, ..Default::default() }.build(&det.vs, cfg.lr)?;
     let mut rng = Rng::new(cfg.seed ^ det.meta.iterations.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let (w, h, b) = (data.w, data.h, cfg.batch);

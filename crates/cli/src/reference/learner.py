@@ -4,7 +4,12 @@ network, Huber loss summed over the batch, centered RMSProp lr 2.5e-4,
 alpha 0.95, eps 0.01) and batch-1 inference, timed the same way (median of
 `iters` after 5 warm-up iterations). Prints one JSON object.
 
-usage: python learner.py THREADS IN_CHANNELS ITERS
+With a fourth argument `bf16` it also times PyTorch's own best CPU mixed
+precision for the update: channels-last model and inputs under
+`torch.autocast("cpu", torch.bfloat16)` (keys `train_ms_*_bf16`), the
+reference for the Rust learner's `precision = "bf16"`.
+
+usage: python learner.py THREADS IN_CHANNELS ITERS [bf16]
 """
 import json
 import sys
@@ -57,16 +62,23 @@ def main():
     ret = torch.full((n,), 0.5)
     disc = torch.full((n,), 0.99)
 
-    def time_update(dueling):
+    def time_update(dueling, bf16=False):
         online, target = QNet(c, actions, dueling), QNet(c, actions, dueling)
         target.load_state_dict(online.state_dict())
+        xs, xns = s, ns
+        if bf16:
+            online = online.to(memory_format=torch.channels_last)
+            target = target.to(memory_format=torch.channels_last)
+            xs = s.contiguous(memory_format=torch.channels_last)
+            xns = ns.contiguous(memory_format=torch.channels_last)
         opt = torch.optim.RMSprop(online.parameters(), lr=2.5e-4, alpha=0.95, eps=0.01, centered=True)
         times = []
         for i in range(iters + 5):
             t0 = time.perf_counter()
-            with torch.no_grad():
-                y = ret + disc * target(ns).max(1).values
-            q = online(s).gather(1, a).squeeze(1)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                with torch.no_grad():
+                    y = ret + disc * target(xns).float().max(1).values
+                q = online(xs).float().gather(1, a).squeeze(1)
             loss = F.huber_loss(q, y, reduction="none").sum()
             opt.zero_grad()
             loss.backward()
@@ -87,8 +99,12 @@ def main():
             _ = net(one).argmax(1).tolist()
             if i >= 5:
                 times.append((time.perf_counter() - t0) * 1e3)
-    print(json.dumps({"train_ms_nature": nature, "train_ms_dueling": dueling, "infer_ms": median(times),
-                      "torch": torch.__version__}))
+    out = {"train_ms_nature": nature, "train_ms_dueling": dueling, "infer_ms": median(times),
+           "torch": torch.__version__}
+    if len(sys.argv) > 4 and sys.argv[4] == "bf16":
+        out["train_ms_nature_bf16"] = time_update(False, True)
+        out["train_ms_dueling_bf16"] = time_update(True, True)
+    print(json.dumps(out))
 
 
 if __name__ == "__main__":
