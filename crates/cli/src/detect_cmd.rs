@@ -101,6 +101,14 @@ pub struct TrainArgs {
     /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
     #[arg(long)]
     space_to_depth: bool,
+    /// Channel width multiplier of the network (1: 16-32-64-128; compute
+    /// grows with its square).
+    #[arg(long, default_value_t = TrainConfig::default().width)]
+    width: f64,
+    /// Regress ln(box size) instead of the size in cells (a relative error,
+    /// as IoU counts it).
+    #[arg(long)]
+    log_size: bool,
     /// Weight of the auxiliary segmentation loss on the masks (0: off).
     #[arg(long, default_value_t = TrainConfig::default().seg_weight)]
     seg_weight: f64,
@@ -137,6 +145,8 @@ impl TrainArgs {
             lr: self.lr,
             factor: self.factor,
             space_to_depth: self.space_to_depth,
+            width: self.width,
+            log_size: self.log_size,
             seg_weight: self.seg_weight,
             seed: self.seed,
             precision: self.precision,

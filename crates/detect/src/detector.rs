@@ -34,6 +34,13 @@ pub struct DetectorMeta {
     /// block into channels (space-to-depth) instead of averaging it.
     #[serde(default)]
     pub space_to_depth: bool,
+    /// Channel width multiplier of the network (1: the default
+    /// 16-32-64-128 backbone; checkpoints from before it existed are 1).
+    #[serde(default = "one")]
+    pub width: f64,
+    /// The network regresses ln(size) (see `CenterNet::set_log_size`).
+    #[serde(default)]
+    pub log_size: bool,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -46,6 +53,10 @@ pub struct DetectorMeta {
     pub train_seconds: f64,
     /// Mean total loss over the last logged window.
     pub last_loss: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl DetectorMeta {
@@ -70,6 +81,9 @@ impl DetectorMeta {
 
     /// Checks that the input is a whole number of output cells.
     pub fn validate(&self) -> Result<()> {
+        if !(0.25..=4.0).contains(&self.width) {
+            return Err(Error::Config(format!("network width {} is outside 0.25-4", self.width)));
+        }
         let cells = 2 * STRIDE as usize;
         if self.factor == 0
             || !self.frame_width.is_multiple_of(self.factor)
@@ -103,7 +117,9 @@ impl Detector {
     pub fn new(meta: DetectorMeta, dev: Device) -> Result<Self> {
         meta.validate()?;
         let vs = nn::VarStore::new(dev);
-        let net = CenterNet::new(&vs.root(), meta.classes.len() as i64, meta.in_channels() as i64);
+        let mut net =
+            CenterNet::with_width(&vs.root(), meta.classes.len() as i64, meta.in_channels() as i64, meta.width);
+        net.set_log_size(meta.log_size);
         weights_channels_last(&vs);
         Ok(Self { vs, net, meta, chw: Vec::new(), s2d: Vec::new() })
     }

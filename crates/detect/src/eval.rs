@@ -30,6 +30,11 @@ pub struct EvalReport {
     /// AP@0.5 with every class merged into one (localisation alone: the
     /// gap to `map50` is class confusion).
     pub ap50_class_agnostic: f64,
+    /// Mean per-class AP at IoU 0.3 (the gap to `map50` is box precision:
+    /// objects found, boxes too loose for IoU 0.5).
+    pub map30: f64,
+    /// Class-agnostic AP at IoU 0.3.
+    pub ap30_class_agnostic: f64,
     /// At the operating point (score >= 0.3): recall of non-difficult
     /// objects by visible box area in frame pixels, and precision.
     pub at_03: OperatingPoint,
@@ -163,6 +168,8 @@ pub fn evaluate_detections(
     let merged: Vec<(&[GtBox], &[Detection])> =
         merged_g.iter().map(|g| g.as_slice()).zip(merged_d.iter().map(|d| d.as_slice())).collect();
     let agnostic = crate::ap::class_ap(&merged, 0, 0.5).ap.unwrap_or(f64::NAN);
+    let (_, map30) = mean_ap(&pairs, names.len(), 0.3);
+    let agnostic30 = crate::ap::class_ap(&merged, 0, 0.3).ap.unwrap_or(f64::NAN);
     // The first detections warm caches and allocate: time the rest.
     let warm = times.len().min(5);
     let mut t = times[warm..].to_vec();
@@ -176,6 +183,8 @@ pub fn evaluate_detections(
         ap50: names.iter().cloned().zip(per.iter().map(|c| c.ap)).collect(),
         positives: names.iter().cloned().zip(per.iter().map(|c| c.positives)).collect(),
         ap50_class_agnostic: agnostic,
+        map30,
+        ap30_class_agnostic: agnostic30,
         at_03: operating_point(&gts, &dets, 0.3),
         difficult: recs.iter().map(|r| r.boxes.iter().filter(|b| b.difficult).count()).sum(),
         images: recs.len(),

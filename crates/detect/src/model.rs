@@ -123,6 +123,8 @@ pub struct CenterNet {
     classes: i64,
     /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
     bf16: bool,
+    /// Sizes regressed as ln(cells) (see [`CenterNet::set_log_size`]).
+    log_size: bool,
 }
 
 /// The network's raw outputs.
@@ -132,6 +134,9 @@ pub struct Outputs {
     pub heatmap: Tensor,
     /// Box width and height in output cells `[B, 2, H/4, W/4]`.
     pub size: Tensor,
+    /// A log-size network's raw size outputs, ln(cells) (what its loss
+    /// compares); `None` for a network regressing cells directly.
+    pub size_log: Option<Tensor>,
     /// Sub-cell offset of the centre `[B, 2, H/4, W/4]`.
     pub offset: Tensor,
     /// Training only: per-cell class logits `[B, classes + 1, H/4, W/4]`
@@ -146,6 +151,14 @@ impl CenterNet {
     /// [`crate::dataset::space_to_depth`]), which keeps small objects'
     /// full-resolution colours at almost no cost.
     pub fn new(p: &nn::Path, classes: i64, in_channels: i64) -> Self {
+        Self::with_width(p, classes, in_channels, 1.0)
+    }
+
+    /// The same network with every layer's channels scaled by `width`
+    /// (rounded to multiples of 8; compute grows with its square).
+    pub fn with_width(p: &nn::Path, classes: i64, in_channels: i64, width: f64) -> Self {
+        let ch = |c: i64| (((c as f64 * width) / 8.0).round() as i64).max(1) * 8;
+        let (c2, c4, c8, c16, f8, f4) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48));
         let one = |name: &str, i, o| nn::conv2d(p / name, i, o, 1, Default::default());
         let hm_cfg = nn::ConvConfig {
             bs_init: nn::Init::Const(PRIOR_BIAS),
@@ -153,25 +166,26 @@ impl CenterNet {
             ..Default::default()
         };
         Self {
-            c2: ConvBn::new(&(p / "c2"), in_channels, 16, 2),
-            c4a: ConvBn::new(&(p / "c4a"), 16, 32, 2),
-            c4b: ConvBn::new(&(p / "c4b"), 32, 32, 1),
-            c8a: ConvBn::new(&(p / "c8a"), 32, 64, 2),
-            c8b: ConvBn::new(&(p / "c8b"), 64, 64, 1),
-            c16a: ConvBn::new(&(p / "c16a"), 64, 128, 2),
-            c16b: ConvBn::new(&(p / "c16b"), 128, 128, 1),
-            lat16: one("lat16", 128, 64),
-            lat8: one("lat8", 64, 64),
-            p8: ConvBn::new(&(p / "p8"), 64, 64, 1),
-            lat8p: one("lat8p", 64, 48),
-            lat4: one("lat4", 32, 48),
-            p4: ConvBn::new(&(p / "p4"), 48, 48, 1),
-            head: ConvBn::new(&(p / "head"), 48, 48, 1),
-            hm: nn::conv2d(p / "hm", 48, classes, 1, hm_cfg),
-            reg: one("reg", 48, 4),
-            seg: one("seg", 48, classes + 1),
+            c2: ConvBn::new(&(p / "c2"), in_channels, c2, 2),
+            c4a: ConvBn::new(&(p / "c4a"), c2, c4, 2),
+            c4b: ConvBn::new(&(p / "c4b"), c4, c4, 1),
+            c8a: ConvBn::new(&(p / "c8a"), c4, c8, 2),
+            c8b: ConvBn::new(&(p / "c8b"), c8, c8, 1),
+            c16a: ConvBn::new(&(p / "c16a"), c8, c16, 2),
+            c16b: ConvBn::new(&(p / "c16b"), c16, c16, 1),
+            lat16: one("lat16", c16, f8),
+            lat8: one("lat8", c8, f8),
+            p8: ConvBn::new(&(p / "p8"), f8, f8, 1),
+            lat8p: one("lat8p", f8, f4),
+            lat4: one("lat4", c4, f4),
+            p4: ConvBn::new(&(p / "p4"), f4, f4, 1),
+            head: ConvBn::new(&(p / "head"), f4, f4, 1),
+            hm: nn::conv2d(p / "hm", f4, classes, 1, hm_cfg),
+            reg: one("reg", f4, 4),
+            seg: one("seg", f4, classes + 1),
             classes,
             bf16: false,
+            log_size: false,
         }
     }
 
@@ -206,6 +220,14 @@ impl CenterNet {
     pub fn set_bf16(&mut self, on: bool) {
         self.bf16 = on;
         self.unfuse();
+    }
+
+    /// Regress box sizes as ln(cells) instead of cells: an L1 error then
+    /// weighs the same relative error at every size, as IoU does (a
+    /// one-pixel error costs a 6-pixel box half its IoU, a 60-pixel box
+    /// nothing). The outputs' `size` is in cells either way.
+    pub fn set_log_size(&mut self, on: bool) {
+        self.log_size = on;
     }
 
     /// Whether the network computes in bfloat16.
@@ -249,9 +271,12 @@ impl CenterNet {
         let h = self.head.forward(&p4, train);
         let f32 = |t: Tensor| t.to_kind(Kind::Float);
         let reg = f32(one(&self.reg, &h));
+        let raw = reg.narrow(1, 0, 2);
+        let (size, size_log) = if self.log_size { (raw.clamp_max(8.0).exp(), Some(raw)) } else { (raw, None) };
         Outputs {
             heatmap: f32(one(&self.hm, &h)),
-            size: reg.narrow(1, 0, 2),
+            size,
+            size_log,
             offset: reg.narrow(1, 2, 2),
             segment: train.then(|| f32(one(&self.seg, &h))),
         }

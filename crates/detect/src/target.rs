@@ -5,8 +5,9 @@
 //! 0.54·h/6, as TTFNet), plus its size and sub-cell centre offset at that
 //! cell. Difficult objects set no peak and switch the heatmap loss off over
 //! their box, for their class. Loss: CenterNet's penalty-reduced focal loss
-//! on the heatmaps, L1 on sizes (weight 0.1) and offsets (weight 1), all
-//! normalised by the number of objects.
+//! on the heatmaps, L1 on sizes (weight 0.1; or on log sizes, weight 1, for
+//! a network that regresses those) and offsets (weight 1), all normalised by
+//! the number of objects.
 
 use tch::{Device, Kind, Tensor};
 
@@ -176,9 +177,17 @@ pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64) -> Loss {
     let neg_l = (-x).log_sigmoid() * p.square() * (gt.ones_like() - &gt).pow_tensor_scalar(4) * &neg * &weight;
     let focal = -(pos_l.sum(Kind::Float) + neg_l.sum(Kind::Float)) / n;
     let l1 = |pred: &Tensor, v: &[f32]| ((pred - t.tensor(v, 2, dev)).abs() * &centres).sum(Kind::Float) / n;
-    let size = l1(&out.size, &t.size);
     let offset = l1(&out.offset, &t.offset);
-    let mut total = &focal + 0.1 * &size + &offset;
+    // Sizes: L1 in cells at weight 0.1 (CenterNet), or, for a log-size
+    // network, L1 in ln(cells) at weight 1 (0.1 there is a 10% error).
+    let (size, size_w) = match &out.size_log {
+        Some(raw) => {
+            let target = t.tensor(&t.size, 2, dev).clamp_min(1e-2).log();
+            (((raw - target).abs() * &centres).sum(Kind::Float) / n, 1.0)
+        }
+        None => (l1(&out.size, &t.size), 0.1),
+    };
+    let mut total = &focal + size_w * &size + &offset;
     let mut segment = 0.0;
     if let (Some(logits), Some(labels)) = (&out.segment, &t.segment)
         && seg_weight > 0.0
@@ -301,7 +310,7 @@ mod tests {
         let logits = (&p / (p.ones_like() - &p)).log();
         let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
         let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
-        let out = Outputs { heatmap: logits, size: sz, offset: off, segment: None };
+        let out = Outputs { heatmap: logits, size: sz, size_log: None, offset: off, segment: None };
         let d = decode(&out, 0, 10, 0.5, 2.0);
         assert_eq!(d.len(), 2, "{d:?}");
         for g in &boxes {
@@ -314,11 +323,20 @@ mod tests {
         let blank = Outputs {
             heatmap: Tensor::full([1, 2, h as i64, w as i64], -2.19, (Kind::Float, Device::Cpu)),
             size: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
+            size_log: None,
             offset: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
             segment: None,
         };
         let lb = loss(&blank, &t, 1.0);
         assert!(l.total.double_value(&[]) < 0.05 * lb.total.double_value(&[]), "{l:?} vs {lb:?}");
+        // A log-size network with exact log sizes: no size loss; 10% too
+        // large everywhere: ln 1.1 per coordinate, 2 coordinates an object.
+        let exact = out.size.clamp_min(1e-2).log();
+        let log_out = Outputs { size_log: Some(exact.shallow_clone()), ..out };
+        assert!(loss(&log_out, &t, 1.0).size < 1e-6);
+        let off_by = Outputs { size_log: Some(exact + 1.1f64.ln()), ..log_out };
+        let ls = loss(&off_by, &t, 1.0).size;
+        assert!((ls - 2.0 * 1.1f64.ln()).abs() < 1e-4, "{ls}");
         assert!(l.size < 1e-6 && l.offset < 1e-6);
     }
 }

@@ -29,6 +29,10 @@ pub struct TrainConfig {
     /// Feed whole frames, folded into channels (see `CenterNet::new`),
     /// instead of averaging them down.
     pub space_to_depth: bool,
+    /// Channel width multiplier of a new network (default 1).
+    pub width: f64,
+    /// A new network regresses ln(size) (default false).
+    pub log_size: bool,
     /// Images per batch.
     pub batch: usize,
     /// Iterations (batches) in the schedule.
@@ -61,6 +65,8 @@ impl Default for TrainConfig {
         Self {
             factor: 2,
             space_to_depth: false,
+            width: 1.0,
+            log_size: false,
             batch: 16,
             iterations: 6000,
             lr: 2e-3,
@@ -184,9 +190,13 @@ pub fn train(
         d.net.unfuse();
         if d.meta.factor != cfg.factor
             || d.meta.space_to_depth != cfg.space_to_depth
+            || d.meta.width != cfg.width
+            || d.meta.log_size != cfg.log_size
             || d.meta.frame_width != ds.meta.width
         {
-            return Err(Error::Checkpoint("the checkpoint was trained at another input size".into()));
+            return Err(Error::Checkpoint(
+                "the checkpoint was trained at another input size, network width or size encoding".into(),
+            ));
         }
         d
     } else {
@@ -202,6 +212,8 @@ pub fn train(
             frame_height: ds.meta.height,
             factor: cfg.factor,
             space_to_depth: cfg.space_to_depth,
+            width: cfg.width,
+            log_size: cfg.log_size,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),

@@ -392,27 +392,36 @@ fn scores_in(
     score: &mut [u32],
 ) {
     let n = xr.1 - xr.0;
-    let mut bright = vec![0u16; n];
-    let mut dark = vec![0u16; n];
-    let t16 = t.max(1) as i16;
+    // Circle bits 0-7 and 8-15 in separate byte masks: the comparisons then
+    // run on u8 lanes (16 or 32 per vector instruction) with saturating
+    // differences, v > p + t <=> v -sat p > t, and p - t > v the same way.
+    let mut masks = vec![0u8; 4 * n];
+    let (bright, rest) = masks.split_at_mut(2 * n);
+    let (dark, _) = rest.split_at_mut(2 * n);
+    let t8 = t.max(1);
     for y in yr.0..yr.1 {
         let base = y * w + xr.0;
         let p = &img[base..base + n];
-        bright.iter_mut().for_each(|m| *m = 0);
-        dark.iter_mut().for_each(|m| *m = 0);
+        bright.fill(0);
+        dark.fill(0);
         for (k, &off) in offs.iter().enumerate() {
             let at = (base as isize + off) as usize;
             let c = &img[at..at + n];
+            let half = (k / 8) * n;
+            let (bm, dm) = (&mut bright[half..half + n], &mut dark[half..half + n]);
+            let bit = 1u8 << (k % 8);
             for i in 0..n {
-                let (pv, v) = (p[i] as i16, c[i] as i16);
-                bright[i] |= u16::from(v > pv + t16) << k;
-                dark[i] |= u16::from(v < pv - t16) << k;
+                let (pv, v) = (p[i], c[i]);
+                bm[i] |= u8::from(v.saturating_sub(pv) > t8).wrapping_neg() & bit;
+                dm[i] |= u8::from(pv.saturating_sub(v) > t8).wrapping_neg() & bit;
             }
         }
         let out = &mut score[base..base + n];
         for i in 0..n {
-            let (hb, hd) = (has_arc9(bright[i]), has_arc9(dark[i]));
-            out[i] = if hb | hd { arc_score(img, base + i, offs, t16, hb) } else { 0 };
+            let b16 = u16::from(bright[i]) | u16::from(bright[n + i]) << 8;
+            let d16 = u16::from(dark[i]) | u16::from(dark[n + i]) << 8;
+            let (hb, hd) = (has_arc9(b16), has_arc9(d16));
+            out[i] = if hb | hd { arc_score(img, base + i, offs, t8 as i16, hb) } else { 0 };
         }
     }
 }
