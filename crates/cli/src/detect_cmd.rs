@@ -71,7 +71,7 @@ pub enum DetectCmd {
         vis: Option<PathBuf>,
         /// Inference arithmetic: f32, bf16 (mixed) or auto (bf16 on a CPU
         /// with native bf16).
-        #[arg(long, default_value = "f32", value_parser = parse_precision)]
+        #[arg(long, default_value = "auto", value_parser = parse_precision)]
         precision: Precision,
     },
 }

@@ -40,17 +40,23 @@ pub enum SlamCmd {
         /// against the wall map (an ablation).
         #[arg(long)]
         no_scan: bool,
+        /// No loop closing (an ablation).
+        #[arg(long)]
+        no_loops: bool,
     },
 }
 
 /// Runs a `slam` subcommand.
 pub fn run(cmd: SlamCmd) -> Result<()> {
     match cmd {
-        SlamCmd::Eval { scenario, steps, seed, seeds, json, png, no_hint, no_scan } => {
+        SlamCmd::Eval { scenario, steps, seed, seeds, json, png, no_hint, no_scan, no_loops } => {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
             if no_scan {
                 cfg.tracker.scan = None;
+            }
+            if no_loops {
+                cfg.tracker.loops = None;
             }
             if let Some(list) = seeds {
                 return run_seeds(&cfg, &parse_seeds(&list)?, json);
@@ -60,11 +66,12 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {
                 println!(
-                    "ate_rmse {:.1}  rpe_trans {:.2}  rpe_rot {:.2} deg  tracked {:.3}  track {:.2} ms (p95 {:.2})  extract {:.2} ms",
+                    "ate_rmse {:.1}  rpe_trans {:.2}  rpe_rot {:.2} deg  tracked {:.3}  loops {}  track {:.2} ms (p95 {:.2})  extract {:.2} ms",
                     rep.trajectory.ate_rmse,
                     rep.trajectory.rpe_trans,
                     rep.trajectory.rpe_rot_deg,
                     rep.tracked_fraction,
+                    rep.loop_closures,
                     rep.track_ms_median,
                     rep.track_ms_p95,
                     rep.extract_bench_ms_median

@@ -29,7 +29,7 @@ pub struct TrainConfig {
     /// Feed whole frames, folded into channels (see `CenterNet::new`),
     /// instead of averaging them down.
     pub space_to_depth: bool,
-    /// Channel width multiplier of a new network (default 1).
+    /// Channel width multiplier of a new network (default 1.5).
     pub width: f64,
     /// A new network regresses ln(size) (default false).
     pub log_size: bool,
@@ -65,10 +65,10 @@ impl Default for TrainConfig {
         Self {
             factor: 2,
             space_to_depth: false,
-            width: 1.0,
+            width: 1.5,
             log_size: false,
             batch: 16,
-            iterations: 6000,
+            iterations: 12000,
             lr: 2e-3,
             warmup: 300,
             weight_decay: 1e-4,

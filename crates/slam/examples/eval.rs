@@ -1,6 +1,7 @@
 //! The SLAM evaluation without the CLI (no libtorch needed):
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
-//! [--no-scan] [--no-manhattan] [--refine-tracked [--tracked-gain G]]
+//! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
+//! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]`
 //! prints the report as JSON.
 
@@ -26,6 +27,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(v) = flag("--min-th") {
         cfg.tracker.orb.min_threshold = v as u8;
     }
+    if args.iter().any(|a| a == "--no-physics") {
+        cfg.tracker.doom_physics = false;
+    }
+    if let Some(v) = flag("--scan-momentum") {
+        cfg.tracker.scan_momentum_share = v;
+    }
+    if args.iter().any(|a| a == "--no-loops") {
+        cfg.tracker.loops = None;
+    }
+    if let Some(lc) = cfg.tracker.loops.as_mut() {
+        if let Some(v) = flag("--loop-gate") {
+            lc.max_correction = v;
+        }
+        if let Some(v) = flag("--loop-inliers") {
+            lc.min_inliers = v as usize;
+        }
+        if let Some(v) = flag("--loop-every") {
+            lc.every_frames = v as u32;
+        }
+    }
+    if let Some(rc) = cfg.tracker.reloc.as_mut() {
+        if let Some(v) = flag("--db-dist") {
+            rc.min_distance = v;
+        }
+        if let Some(v) = flag("--db-turn") {
+            rc.min_turn_deg = v;
+        }
+    }
     if args.iter().any(|a| a == "--no-scan") {
         cfg.tracker.scan = None;
     }
@@ -42,7 +71,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} ms {:.1}",
                 o.state,
                 o.features,
                 o.with_depth,
@@ -52,6 +81,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o.scan_matches,
                 o.scan_points,
                 o.scan_accepted,
+                o.loop_closed,
+                o.loop_correction,
+                o.loop_pending,
                 o.total_ms
             );
         }

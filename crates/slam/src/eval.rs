@@ -94,8 +94,13 @@ pub struct EvalReport {
     /// Episodes after the first whose start could not be relocalised and
     /// was anchored to ground truth.
     pub anchored_episodes: usize,
-    /// Loop closures (not implemented in this slice: always 0).
+    /// Loop closures: frames that matched a keyframe far back along the
+    /// path within a plausible drift and added a loop edge.
     pub loop_closures: usize,
+    /// Mean position correction of those loops, map units.
+    pub loop_correction_mean: f64,
+    /// Whether loop closing was on.
+    pub loop_closing: bool,
     /// Keyframes inserted.
     pub keyframes: usize,
     /// Median ms of one `track` call (extraction included), one thread.
@@ -162,6 +167,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut reinit, mut keyframes, mut episode, mut scan_ok) = (0, 0, 0, 0usize);
     let (mut relocs, mut anchored) = (0usize, 0usize);
+    let mut loop_corrections = Vec::new();
     let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
     let mut gray = Vec::new();
@@ -192,6 +198,9 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
             out = tracker.track(&frame, None)?;
         }
         relocs += usize::from(out.relocalised);
+        if out.loop_closed {
+            loop_corrections.push(out.loop_correction);
+        }
         track_ms.push(out.total_ms);
         extract_ms.push(out.extract_ms);
         feats.push(out.features as f64);
@@ -239,7 +248,9 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         reinitialisations: reinit,
         relocalisations: relocs,
         anchored_episodes: anchored,
-        loop_closures: 0,
+        loop_closures: loop_corrections.len(),
+        loop_correction_mean: loop_corrections.iter().sum::<f64>() / loop_corrections.len().max(1) as f64,
+        loop_closing: cfg.tracker.loops.is_some(),
         keyframes,
         track_ms_median: percentile(&mut track_ms, 0.5),
         track_ms_p95: percentile(&mut track_ms, 0.95),

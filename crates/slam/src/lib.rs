@@ -3,7 +3,7 @@
 //! from the engine's depth buffer ([`depth`]), a 4-DoF pose solver
 //! ([`solve`]), frame tracking against a local map of keyframes and 3-D
 //! points ([`track`]), relocalisation ([`reloc`]), action priors
-//! ([`hint`]), 2-D scan matching of the
+//! ([`hint`]), loop closing ([`loop_closing`]), 2-D scan matching of the
 //! depth buffer's horizon rows against a wall map with a Manhattan-world yaw
 //! prior ([`scan`]) and the evaluation ([`eval`]).
 //!
@@ -48,15 +48,22 @@
 //! of earlier keyframes (exhaustively, not by bag of words: the module
 //! says why) after [`Tracker::kidnapped`].
 //!
-//! Not in this slice: loop closing, local bundle adjustment, and the
-//! threads of ORB-SLAM2 (tracking runs on the caller's thread; mapping is
-//! inline and small).
+//! Loop closing ([`loop_closing`]) keeps a 4-DoF pose graph of the
+//! keyframes; a keyframe that matches one far back along the path within a
+//! plausible drift adds a loop edge, and the optimised graph moves the
+//! pose, the local map, the database and the wall map.
+//!
+//! Not in this slice: local bundle adjustment, a bag-of-words index, and
+//! the threads of ORB-SLAM2 (tracking, mapping and loop closing all run on
+//! the caller's thread; mapping is inline and small, a loop query and
+//! optimisation take a few milliseconds on the frames that run one).
 #![deny(missing_docs)]
 
 pub mod depth;
 mod error;
 pub mod eval;
 pub mod hint;
+pub mod loop_closing;
 pub mod orb;
 pub mod reloc;
 pub mod scan;

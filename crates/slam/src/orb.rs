@@ -395,9 +395,9 @@ fn scores_in(
     // Circle bits 0-7 and 8-15 in separate byte masks: the comparisons then
     // run on u8 lanes (16 or 32 per vector instruction) with saturating
     // differences, v > p + t <=> v -sat p > t, and p - t > v the same way.
-    let mut masks = vec![0u8; 4 * n];
+    let mut masks = vec![0u8; 5 * n];
     let (bright, rest) = masks.split_at_mut(2 * n);
-    let (dark, _) = rest.split_at_mut(2 * n);
+    let (dark, arc) = rest.split_at_mut(2 * n);
     let t8 = t.max(1);
     for y in yr.0..yr.1 {
         let base = y * w + xr.0;
@@ -416,23 +416,30 @@ fn scores_in(
                 dm[i] |= u8::from(pv.saturating_sub(v) > t8).wrapping_neg() & bit;
             }
         }
-        let out = &mut score[base..base + n];
+        // The arc test as its own branch-free pass (vectorised on u32
+        // lanes), then scores only where it fired: corners are rare.
         for i in 0..n {
             let b16 = u16::from(bright[i]) | u16::from(bright[n + i]) << 8;
             let d16 = u16::from(dark[i]) | u16::from(dark[n + i]) << 8;
-            let (hb, hd) = (has_arc9(b16), has_arc9(d16));
-            out[i] = if hb | hd { arc_score(img, base + i, offs, t8 as i16, hb) } else { 0 };
+            arc[i] = u8::from(has_arc9(b16)) | u8::from(has_arc9(d16)) << 1;
+        }
+        let out = &mut score[base..base + n];
+        for (i, (o, &a)) in out.iter_mut().zip(arc.iter()).enumerate() {
+            *o = if a == 0 { 0 } else { arc_score(img, base + i, offs, t8 as i16, a & 1 != 0) };
         }
     }
 }
 
 /// Whether a 16-bit circle mask holds 9 contiguous set bits (wrapping).
+/// Doubling run lengths: after `r &= r >> 1`, `>> 2`, `>> 4` a bit is set
+/// where 8 bits from it are, and one more `>> 1` makes 9.
 #[inline]
 fn has_arc9(m: u16) -> bool {
     let mut r = u32::from(m) | (u32::from(m) << 16);
-    for _ in 0..8 {
-        r &= r >> 1;
-    }
+    r &= r >> 1;
+    r &= r >> 2;
+    r &= r >> 4;
+    r &= r >> 1;
     r != 0
 }
 
@@ -784,6 +791,14 @@ mod tests {
             }
         }
         img
+    }
+
+    #[test]
+    fn arc9_test_agrees_with_brute_force_on_every_mask() {
+        for m in 0..=u16::MAX {
+            let brute = (0..16).any(|i| (0..9).all(|j| m >> ((i + j) % 16) & 1 == 1));
+            assert_eq!(has_arc9(m), brute, "mask {m:016b}");
+        }
     }
 
     #[test]

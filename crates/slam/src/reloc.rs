@@ -20,8 +20,9 @@ use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Pose};
 
+use crate::loop_closing::{compose, relative};
 use crate::orb::{Descriptor, hamming};
-use crate::solve::{Correspondence, NoiseModel, RansacConfig, body_to_world, ransac};
+use crate::solve::{Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, ransac, world_to_body};
 
 /// Relocalisation settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -67,6 +68,8 @@ impl Default for RelocConfig {
 #[derive(Clone, Debug)]
 struct Stored {
     pose: Pose,
+    /// The pose-graph node of the keyframe ([`crate::loop_closing`]).
+    node: usize,
     descs: Vec<Descriptor>,
     world: Vec<[f64; 3]>,
 }
@@ -94,6 +97,10 @@ pub struct Relocalised {
     pub inliers: usize,
     /// Index of the stored keyframe it was solved against.
     pub keyframe: usize,
+    /// Pose of that stored keyframe.
+    pub keyframe_pose: Pose,
+    /// Its pose-graph node.
+    pub node: usize,
 }
 
 /// The keyframe database.
@@ -124,10 +131,10 @@ impl KeyFrameDb {
         self.frames.clear();
     }
 
-    /// Offers a keyframe at `pose` with its depth keypoints (body point,
-    /// descriptor); stored when it is far or turned enough from every
-    /// stored one. Returns whether it was stored.
-    pub fn offer(&mut self, pose: &Pose, points: &[([f64; 3], Descriptor)]) -> bool {
+    /// Offers a keyframe at `pose` (pose-graph node `node`) with its depth
+    /// keypoints (body point, descriptor); stored when it is far or turned
+    /// enough from every stored one. Returns whether it was stored.
+    pub fn offer(&mut self, pose: &Pose, node: usize, points: &[([f64; 3], Descriptor)]) -> bool {
         let near = self.frames.iter().any(|f| {
             (f.pose.x - pose.x).hypot(f.pose.y - pose.y) < self.cfg.min_distance
                 && wrap_angle(f.pose.yaw - pose.yaw).abs() < self.cfg.min_turn_deg.to_radians()
@@ -140,10 +147,23 @@ impl KeyFrameDb {
         order.truncate(self.cfg.points);
         self.frames.push(Stored {
             pose: *pose,
+            node,
             descs: order.iter().map(|&i| points[i].1).collect(),
             world: order.iter().map(|&i| body_to_world(pose, points[i].0)).collect(),
         });
         true
+    }
+
+    /// Moves every stored keyframe with its pose-graph node: a keyframe of
+    /// node `i` goes from `before[i]` to `after[i]`, its points with it.
+    pub fn move_nodes(&mut self, before: &[Pose], after: &[Pose]) {
+        for f in &mut self.frames {
+            let (Some(b), Some(a)) = (before.get(f.node), after.get(f.node)) else { continue };
+            for w in &mut f.world {
+                *w = body_to_world(a, world_to_body(b, *w));
+            }
+            f.pose = compose(a, &relative(b, &f.pose));
+        }
     }
 
     /// The pose of a frame from its keypoints, or `None` when no stored
@@ -156,12 +176,34 @@ impl KeyFrameDb {
         cur: &[QueryPoint],
         rng: &mut Rng,
     ) -> Option<Relocalised> {
+        self.query_where(k, noise, chi2, cur, rng, self.cfg.min_inliers, None, |_| true)
+    }
+
+    /// [`KeyFrameDb::query`] against the stored keyframes whose pose-graph
+    /// node passes `keep`, asking for `min_inliers` inliers (loop
+    /// detection: only keyframes far back along the path). With a yaw
+    /// `prior` the hypotheses take its yaw (one-point samples) and the
+    /// refinement holds to it: a position search for a frame whose heading
+    /// is known.
+    #[allow(clippy::too_many_arguments)]
+    pub fn query_where(
+        &self,
+        k: &Intrinsics,
+        noise: &NoiseModel,
+        chi2: f64,
+        cur: &[QueryPoint],
+        rng: &mut Rng,
+        min_inliers: usize,
+        prior: Option<YawPrior>,
+        keep: impl Fn(usize) -> bool,
+    ) -> Option<Relocalised> {
         let cfg = &self.cfg;
         // (matches as (query, stored point), keyframe)
         let mut ranked: Vec<(Vec<(usize, usize)>, usize)> = self
             .frames
             .iter()
             .enumerate()
+            .filter(|(_, f)| keep(f.node))
             .map(|(fi, f)| {
                 let m: Vec<(usize, usize)> = cur
                     .iter()
@@ -185,7 +227,10 @@ impl KeyFrameDb {
             .filter(|(m, _)| m.len() >= cfg.min_matches)
             .collect();
         ranked.sort_by_key(|r| std::cmp::Reverse(r.0.len()));
-        let rcfg = RansacConfig { iterations: cfg.iterations, prior_iterations: 0, chi2 };
+        let rcfg = match prior {
+            None => RansacConfig { iterations: cfg.iterations, prior_iterations: 0, chi2 },
+            Some(_) => RansacConfig { iterations: 0, prior_iterations: cfg.iterations, chi2 },
+        };
         for (m, fi) in ranked.into_iter().take(cfg.candidates) {
             let f = &self.frames[fi];
             let cs: Vec<Correspondence> = m
@@ -197,10 +242,16 @@ impl KeyFrameDb {
                     sigma_px: cur[qi].sigma_px,
                 })
                 .collect();
-            if let Some(s) = ransac(k, noise, &cs, None, None, &rcfg, rng)
-                && s.n_inliers >= cfg.min_inliers
+            if let Some(s) = ransac(k, noise, &cs, None, prior, &rcfg, rng)
+                && s.n_inliers >= min_inliers
             {
-                return Some(Relocalised { pose: s.pose, inliers: s.n_inliers, keyframe: fi });
+                return Some(Relocalised {
+                    pose: s.pose,
+                    inliers: s.n_inliers,
+                    keyframe: fi,
+                    keyframe_pose: f.pose,
+                    node: f.node,
+                });
             }
         }
         None
@@ -210,7 +261,7 @@ impl KeyFrameDb {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solve::{camera_to_body, world_to_body};
+    use crate::solve::camera_to_body;
 
     fn desc(i: u64) -> Descriptor {
         let h = |s: u64| s.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17) ^ s;
@@ -255,24 +306,50 @@ mod tests {
         let to_body = |s: &[([f64; 3], Descriptor)]| -> Vec<([f64; 3], Descriptor)> {
             s.iter().map(|(w, d)| (world_to_body(&origin, *w), *d)).collect()
         };
-        assert!(db.offer(&origin, &to_body(&a)));
+        assert!(db.offer(&origin, 0, &to_body(&a)));
         // The same spot again is not stored twice.
-        assert!(!db.offer(&origin, &to_body(&a)));
+        assert!(!db.offer(&origin, 1, &to_body(&a)));
         let far = Pose { x: 5000.0, ..origin };
         let b_far: Vec<([f64; 3], Descriptor)> = b.iter().map(|(w, d)| ([w[0] + 5000.0, w[1], w[2]], *d)).collect();
-        assert!(db.offer(&far, &b_far.iter().map(|(w, d)| (world_to_body(&far, *w), *d)).collect::<Vec<_>>()));
+        assert!(db.offer(&far, 7, &b_far.iter().map(|(w, d)| (world_to_body(&far, *w), *d)).collect::<Vec<_>>()));
         assert_eq!(db.len(), 2);
         // A frame in place B, displaced and turned.
         let truth = Pose { x: 5030.0, y: -20.0, z: 0.0, yaw: 0.15 };
         let q = observe(&truth, &b_far, &k);
         let mut rng = Rng::new(3);
         let r = db.query(&k, &NoiseModel::default(), crate::solve::CHI2_3DOF, &q, &mut rng).expect("relocalised");
-        assert_eq!(r.keyframe, 1);
+        assert_eq!((r.keyframe, r.node), (1, 7));
+        assert_eq!(r.keyframe_pose, far);
+        // Loop detection may rule place B out by its node: then nothing
+        // else matches.
+        let chi2 = crate::solve::CHI2_3DOF;
+        assert!(db.query_where(&k, &NoiseModel::default(), chi2, &q, &mut rng, 30, None, |n| n != 7).is_none());
         assert!((r.pose.x - truth.x).hypot(r.pose.y - truth.y) < 1.0, "{r:?}");
         assert!(wrap_angle(r.pose.yaw - truth.yaw).abs() < 0.01, "{r:?}");
         // A frame of a place never mapped is not relocalised.
         let unseen =
             observe(&truth, &scene(3).iter().map(|(w, d)| ([w[0] + 5000.0, w[1], w[2]], *d)).collect::<Vec<_>>(), &k);
         assert!(db.query(&k, &NoiseModel::default(), crate::solve::CHI2_3DOF, &unseen, &mut rng).is_none());
+    }
+
+    #[test]
+    fn moving_a_node_moves_its_keyframe_and_points_rigidly() {
+        let k = Intrinsics::vizdoom(320, 240);
+        let mut db = KeyFrameDb::new(RelocConfig::default());
+        let a = scene(1);
+        let origin = Pose::default();
+        let body: Vec<([f64; 3], Descriptor)> = a.iter().map(|(w, d)| (world_to_body(&origin, *w), *d)).collect();
+        assert!(db.offer(&origin, 0, &body));
+        // The node turns 90° about the origin and shifts 100 along x.
+        let after = Pose { x: 100.0, y: 0.0, z: 0.0, yaw: std::f64::consts::FRAC_PI_2 };
+        db.move_nodes(&[origin], &[after]);
+        // A frame at the old origin now relocalises at the moved one.
+        let moved: Vec<([f64; 3], Descriptor)> = a.iter().map(|(w, d)| (body_to_world(&after, *w), *d)).collect();
+        let q = observe(&after, &moved, &k);
+        let mut rng = Rng::new(4);
+        let r = db.query(&k, &NoiseModel::default(), crate::solve::CHI2_3DOF, &q, &mut rng).expect("relocalised");
+        assert!((r.pose.x - 100.0).abs() < 1.0 && r.pose.y.abs() < 1.0, "{r:?}");
+        assert!(wrap_angle(r.pose.yaw - after.yaw).abs() < 0.01, "{r:?}");
+        assert_eq!(r.keyframe_pose, after);
     }
 }

@@ -4,8 +4,10 @@
 //! 1. ORB features; a depth for each (walls, floors; objects rejected).
 //! 2. Predict the pose: constant velocity in the world frame for the
 //!    position (slowed by Doom's friction when the action holds no move
-//!    key), the action's yaw change ([`MotionHint`]) for the heading
-//!    (constant velocities without a hint).
+//!    key; optionally Doom's player physics from the action's thrust,
+//!    [`crate::hint::simulate`], off by default), the action's yaw change
+//!    ([`MotionHint`]) for the heading (constant velocities without a
+//!    hint).
 //! 3. Project the local map into the prediction and search each point's
 //!    window for the closest descriptor (ratio test, depth gate, predicted
 //!    pyramid level); keep one point per keypoint (mutual consistency).
@@ -26,6 +28,12 @@
 //!    and its unmatched depth keypoints become map points. The local map
 //!    is the points of the last few keyframes; points found in under a
 //!    quarter of the frames that should have seen them are culled.
+//! 8. Loop closing ([`crate::loop_closing`], optional): every keyframe is
+//!    a node of a 4-DoF pose graph; now and then a keyframe is solved
+//!    against database keyframes far back along the path, and a match
+//!    within a plausible drift adds a loop edge, optimises the graph and
+//!    moves the pose, the local map, the database and the wall map with
+//!    it.
 
 use std::time::Instant;
 
@@ -35,6 +43,7 @@ use slamdoom_core::{Intrinsics, Observation, Pose};
 
 use crate::depth::{DepthModel, KeypointDepth};
 use crate::hint::MotionHint;
+use crate::loop_closing::{LoopConfig, PoseGraph, compose, relative};
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
 use crate::reloc::{KeyFrameDb, QueryPoint, RelocConfig};
 use crate::scan::{ScanConfig, ScanMap};
@@ -128,6 +137,21 @@ pub struct TrackerConfig {
     /// 3 lost frames snapped to a look-alike place and the ATE went from
     /// 46.3 to 103.2.
     pub reloc_lost: Option<f64>,
+    /// Loop closing against the keyframe database with a pose graph
+    /// ([`crate::loop_closing`]); needs `reloc` (the database). `None`: off.
+    pub loops: Option<LoopConfig>,
+    /// Predict translation with Doom's player physics from the action's
+    /// thrust ([`crate::hint::simulate`]) instead of a constant velocity.
+    /// Default off: measured on deathmatch seeds 1-5 (2,000 steps) the ATE
+    /// went from 44.9 / 30.3 / 20.4 / 48.8 / 7.6 to 20.6 / 89.2 / 29.8 /
+    /// 197.9 / 4.8. The model is exact for a free player (tests), but the
+    /// explore policy keeps walking into walls and monsters that stop it,
+    /// and a frame the scan places along a corridor keeps the overshoot.
+    pub doom_physics: bool,
+    /// Share of the momentum correction ([`crate::hint::momentum_gain`])
+    /// taken from a frame the scan alone placed (its pose is noisier than
+    /// a feature pose).
+    pub scan_momentum_share: f64,
 }
 
 impl Default for TrackerConfig {
@@ -152,6 +176,9 @@ impl Default for TrackerConfig {
             scan: Some(ScanConfig::default()),
             reloc: Some(RelocConfig::default()),
             reloc_lost: None,
+            loops: Some(LoopConfig::default()),
+            doom_physics: false,
+            scan_momentum_share: 0.5,
         }
     }
 }
@@ -203,6 +230,13 @@ pub struct TrackOutput {
     /// Whether the pose came from relocalisation against the keyframe
     /// database.
     pub relocalised: bool,
+    /// Whether this frame closed a loop (and moved the map).
+    pub loop_closed: bool,
+    /// The position correction of that loop, map units (0 without one).
+    pub loop_correction: f64,
+    /// A loop detection within the gates, waiting for its confirmation:
+    /// its position correction, map units.
+    pub loop_pending: Option<f64>,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -266,6 +300,9 @@ pub struct Tracker {
     pose: Pose,
     /// World-frame velocity (dx, dy, dz) and yaw rate per frame.
     velocity: [f64; 4],
+    /// The player's momentum estimate (world x, y, map units per tic after
+    /// friction) for the physics prediction.
+    momentum: [f64; 2],
     points: Vec<MapPoint>,
     keyframes: Vec<KeyFrame>,
     next_kf: u32,
@@ -276,6 +313,23 @@ pub struct Tracker {
     /// The level's Manhattan direction in the world (mod 90°), from the
     /// first frame that showed one clearly.
     manhattan: Option<f64>,
+    /// Pose graph of the keyframes (one node per keyframe).
+    graph: PoseGraph,
+    /// Node of each keyframe still referenced (local map, database).
+    kf_nodes: std::collections::HashMap<KeyFrameId, usize>,
+    /// The next node starts a new chain (after a reset, kidnap or anchor).
+    chain_broken: bool,
+    /// Every scan in the wall map as (node, pose relative to it, points),
+    /// to rebuild the map after a loop moves the nodes (loop closing only).
+    scans: Vec<(usize, Pose, Vec<[f64; 2]>)>,
+    /// Frames since the last loop query.
+    since_loop_query: u32,
+    /// A loop detection waiting for its confirmation: its correction
+    /// (dx, dy, dyaw) and the queries since.
+    pending_loop: Option<([f64; 3], u32)>,
+    /// Loop queries draw from their own generator, so that a run whose
+    /// loops are all rejected tracks exactly as one without loop closing.
+    loop_rng: Rng,
 }
 
 /// Side of the grid cells used to find keypoints near a projection.
@@ -294,6 +348,7 @@ impl Tracker {
             state: TrackState::NotInitialised,
             pose: start,
             velocity: [0.0; 4],
+            momentum: [0.0; 2],
             points: Vec::new(),
             keyframes: Vec::new(),
             next_kf: 0,
@@ -302,6 +357,13 @@ impl Tracker {
             walls: ScanMap::new(cfg.scan.unwrap_or_default()),
             db: KeyFrameDb::new(cfg.reloc.unwrap_or_default()),
             manhattan: None,
+            graph: PoseGraph::new(),
+            kf_nodes: std::collections::HashMap::new(),
+            chain_broken: true,
+            scans: Vec::new(),
+            since_loop_query: 0,
+            pending_loop: None,
+            loop_rng: Rng::new(cfg.seed ^ 0x100F),
         }
     }
 
@@ -310,11 +372,17 @@ impl Tracker {
         self.state = TrackState::NotInitialised;
         self.pose = pose;
         self.velocity = [0.0; 4];
+        self.momentum = [0.0; 2];
         self.points.clear();
         self.keyframes.clear();
         self.walls.clear();
         self.db.clear();
         self.manhattan = None;
+        self.graph.clear();
+        self.kf_nodes.clear();
+        self.scans.clear();
+        self.chain_broken = true;
+        self.pending_loop = None;
     }
 
     /// The next frame is somewhere unknown (a new episode at another spot,
@@ -326,8 +394,11 @@ impl Tracker {
     pub fn kidnapped(&mut self) {
         self.state = TrackState::Unknown;
         self.velocity = [0.0; 4];
+        self.momentum = [0.0; 2];
         self.points.clear();
         self.keyframes.clear();
+        self.chain_broken = true;
+        self.pending_loop = None;
     }
 
     /// The next frame is at the known `pose` (a new episode anchored to
@@ -353,6 +424,11 @@ impl Tracker {
             .map(|c| QueryPoint { body: c.body, pixel: c.pixel, sigma_px: s.powi(c.level as i32), desc: c.desc })
             .collect();
         self.db.query(&self.k, &self.cfg.noise, self.cfg.ransac.chi2, &q, &mut self.rng)
+    }
+
+    /// The keyframes' pose graph (loops included).
+    pub fn pose_graph(&self) -> &PoseGraph {
+        &self.graph
     }
 
     /// The wall map of the scan matcher (empty without scan matching).
@@ -413,14 +489,17 @@ impl Tracker {
             scan_accepted: false,
             manhattan_deg: None,
             relocalised: false,
+            loop_closed: false,
+            loop_correction: 0.0,
+            loop_pending: None,
             extract_ms,
             total_ms: 0.0,
         };
         let scan = self.cfg.scan.map(|sc| crate::scan::extract(frame, &self.k, &self.depth, &sc)).unwrap_or_default();
         out.scan_points = scan.len();
         if self.state == TrackState::NotInitialised {
-            self.walls.insert(&scan, &self.pose);
             self.insert_keyframe(&cur, &[], 0, true);
+            self.insert_scan(scan, self.pose);
             self.state = TrackState::Ok;
             out.state = self.state;
             out.keyframe = true;
@@ -445,11 +524,23 @@ impl Tracker {
         let prev = self.pose;
         let dyaw = hint.map_or(self.velocity[3], |h| h.dyaw);
         let speed = hint.map_or(1.0, |h| h.speed);
-        let pred = Pose {
-            x: prev.x + speed * self.velocity[0],
-            y: prev.y + speed * self.velocity[1],
-            z: prev.z + self.velocity[2],
-            yaw: wrap_angle(prev.yaw + dyaw),
+        // Physics: (simulated displacement, momentum after the step).
+        let physics = hint
+            .filter(|h| self.cfg.doom_physics && h.tics > 0)
+            .map(|h| crate::hint::simulate(self.momentum, prev.yaw, &h));
+        let (dx, dy) = match physics {
+            Some((d, _)) => (d[0], d[1]),
+            None => (speed * self.velocity[0], speed * self.velocity[1]),
+        };
+        let pred =
+            Pose { x: prev.x + dx, y: prev.y + dy, z: prev.z + self.velocity[2], yaw: wrap_angle(prev.yaw + dyaw) };
+        // The momentum after the step given the measured end pose.
+        let tics = hint.map_or(0, |h| h.tics);
+        let momentum_from = |pose: &Pose, share: f64| {
+            physics.map(|(d, v)| {
+                let g = share * crate::hint::momentum_gain(tics);
+                [v[0] + g * (pose.x - prev.x - d[0]), v[1] + g * (pose.y - prev.y - d[1])]
+            })
         };
         let prior = hint.map(|_| YawPrior { yaw: pred.yaw, sigma: self.cfg.yaw_prior_sigma_deg.to_radians() });
         let mut solved = None;
@@ -548,7 +639,7 @@ impl Tracker {
             }
         }
         if let Some(pose) = tracked {
-            self.walls.insert(&scan, &pose);
+            self.insert_scan(scan, pose);
         }
         match tracked {
             Some(pose) if !orb_tracked => {
@@ -559,6 +650,11 @@ impl Tracker {
                 if !out.relocalised {
                     self.velocity =
                         [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
+                    if let Some(m) = momentum_from(&pose, self.cfg.scan_momentum_share) {
+                        self.momentum = m;
+                    }
+                } else if let Some((_, v)) = physics {
+                    self.momentum = v;
                 }
                 self.pose = pose;
                 self.state = TrackState::Ok;
@@ -567,6 +663,9 @@ impl Tracker {
             }
             Some(pose) => {
                 self.velocity = [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
+                if let Some(m) = momentum_from(&pose, 1.0) {
+                    self.momentum = m;
+                }
                 self.pose = pose;
                 self.state = TrackState::Ok;
                 let last = self.keyframes.last().map_or(0, |k| k.inliers);
@@ -590,6 +689,9 @@ impl Tracker {
                 let decay = if hint.is_some() { speed } else { crate::hint::FRICTION.powi(4) };
                 self.pose = pred;
                 self.velocity = [decay * self.velocity[0], decay * self.velocity[1], 0.0, decay * dyaw];
+                if let Some((_, v)) = physics {
+                    self.momentum = v;
+                }
                 let frames = match self.state {
                     TrackState::Lost { frames } => frames + 1,
                     _ => 1,
@@ -607,10 +709,122 @@ impl Tracker {
             }
         }
         self.cull();
+        self.since_loop_query = self.since_loop_query.saturating_add(1);
+        if out.keyframe
+            && self.state == TrackState::Ok
+            && !out.relocalised
+            && let Some(lc) = self.cfg.loops
+            && self.since_loop_query >= lc.every_frames
+        {
+            self.since_loop_query = 0;
+            if let Some(c) = self.close_loop(&cur, &lc) {
+                out.loop_closed = true;
+                out.loop_correction = c;
+            }
+            out.loop_pending = self.pending_loop.filter(|p| p.1 == 0).map(|(d, _)| d[0].hypot(d[1]));
+        }
         out.pose = self.pose;
         out.state = self.state;
         out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(out)
+    }
+
+    /// Adds a scan to the wall map at `pose` (and keeps it for rebuilds).
+    fn insert_scan(&mut self, scan: Vec<[f64; 2]>, pose: Pose) {
+        self.walls.insert(&scan, &pose);
+        if self.cfg.loops.is_some()
+            && let Some(node) = self.graph.nodes().len().checked_sub(1)
+        {
+            let rel = relative(&self.graph.nodes()[node].pose, &pose);
+            self.scans.push((node, rel, scan));
+        }
+    }
+
+    /// Tries to close a loop from the current frame (the newest node):
+    /// solves it against database keyframes far back along the path and,
+    /// when the pose found lies within a plausible drift of the tracked
+    /// one, adds the loop edge and moves everything with the optimised
+    /// graph. Returns the position correction.
+    fn close_loop(&mut self, cur: &[Cur], lc: &LoopConfig) -> Option<f64> {
+        self.cfg.reloc?;
+        let c = self.graph.nodes().len().checked_sub(1)?;
+        let (nodes, path_c) = (self.graph.nodes(), self.graph.nodes()[c].path);
+        let here = self.pose;
+        let candidate = |n: usize| {
+            let p = &nodes[n].pose;
+            n + lc.min_gap_nodes <= c
+                && path_c - nodes[n].path >= lc.min_path
+                && (p.x - here.x).hypot(p.y - here.y) <= lc.search_radius
+                && wrap_angle(p.yaw - here.yaw).abs() <= lc.search_turn_deg.to_radians()
+        };
+        let s = self.cfg.orb.scale_factor as f64;
+        let q: Vec<QueryPoint> = cur
+            .iter()
+            .map(|c| QueryPoint { body: c.body, pixel: c.pixel, sigma_px: s.powi(c.level as i32), desc: c.desc })
+            .collect();
+        let waited = self.pending_loop.map(|(d, n)| (d, n + 1)).filter(|&(_, n)| n <= lc.confirm_within);
+        self.pending_loop = waited;
+        let r = self.db.query_where(
+            &self.k,
+            &self.cfg.noise,
+            self.cfg.ransac.chi2,
+            &q,
+            &mut self.loop_rng,
+            lc.min_inliers,
+            Some(YawPrior { yaw: here.yaw, sigma: lc.yaw_sigma_deg.to_radians() }),
+            candidate,
+        )?;
+        let delta = [r.pose.x - self.pose.x, r.pose.y - self.pose.y, wrap_angle(r.pose.yaw - self.pose.yaw)];
+        let correction = delta[0].hypot(delta[1]);
+        if correction > lc.max_correction || delta[2].abs() > lc.max_yaw_deg.to_radians() {
+            return None;
+        }
+        // Confirmation: the previous detection saw the same drift.
+        let agrees = |p: &[f64; 3]| {
+            (p[0] - delta[0]).hypot(p[1] - delta[1]) <= lc.confirm_distance
+                && (p[2] - delta[2]).abs() <= lc.confirm_yaw_deg.to_radians()
+        };
+        if !self.pending_loop.is_some_and(|(p, _)| agrees(&p)) {
+            self.pending_loop = Some((delta, 0));
+            return None;
+        }
+        self.pending_loop = None;
+        self.graph.add_loop(r.node, c, relative(&r.keyframe_pose, &r.pose), lc.loop_weight);
+        if correction >= lc.min_correction {
+            let before = self.graph.optimise();
+            let after: Vec<Pose> = self.graph.nodes().iter().map(|n| n.pose).collect();
+            self.move_nodes(&before, &after, c);
+        }
+        Some(correction)
+    }
+
+    /// Moves what hangs off the graph's nodes from `before` to `after`:
+    /// the pose (the frame is node `current`), the keyframes, the local
+    /// map's points, the database and the wall map.
+    fn move_nodes(&mut self, before: &[Pose], after: &[Pose], current: usize) {
+        let moved = |n: usize, p: &Pose| compose(&after[n], &relative(&before[n], p));
+        let dyaw = wrap_angle(after[current].yaw - before[current].yaw);
+        self.pose = moved(current, &self.pose);
+        let (c, s) = (dyaw.cos(), dyaw.sin());
+        let v = self.velocity;
+        self.velocity = [v[0] * c - v[1] * s, v[0] * s + v[1] * c, v[2], v[3]];
+        let m = self.momentum;
+        self.momentum = [m[0] * c - m[1] * s, m[0] * s + m[1] * c];
+        for kf in &mut self.keyframes {
+            if let Some(&n) = self.kf_nodes.get(&kf.id) {
+                kf.pose = moved(n, &kf.pose);
+            }
+        }
+        for p in &mut self.points {
+            if let Some(&n) = self.kf_nodes.get(&p.keyframe) {
+                p.pos = body_to_world(&after[n], world_to_body(&before[n], p.pos));
+            }
+        }
+        self.db.move_nodes(before, after);
+        self.walls.clear();
+        for (n, rel, scan) in &self.scans {
+            self.walls.insert(scan, &compose(&after[*n], rel));
+        }
     }
 
     fn build_grid(&mut self, cur: &[Cur]) {
@@ -703,12 +917,15 @@ impl Tracker {
     /// relocalisation database (only frames whose pose was measured, not
     /// dead-reckoned).
     fn insert_keyframe(&mut self, cur: &[Cur], matched: &[bool], inliers: usize, store: bool) {
+        let node = self.graph.add_node(self.pose, !self.chain_broken);
+        self.chain_broken = false;
         if store && self.cfg.reloc.is_some() {
             let pts: Vec<([f64; 3], Descriptor)> = cur.iter().map(|c| (c.body, c.desc)).collect();
-            self.db.offer(&self.pose, &pts);
+            self.db.offer(&self.pose, node, &pts);
         }
         let id = KeyFrameId(self.next_kf);
         self.next_kf += 1;
+        self.kf_nodes.insert(id, node);
         self.keyframes.push(KeyFrame { id, pose: self.pose, inliers });
         let mut fresh: Vec<usize> = (0..cur.len()).filter(|&i| !matched.get(i).copied().unwrap_or(false)).collect();
         fresh.sort_by(|&a, &b| cur[a].body[0].total_cmp(&cur[b].body[0]));
@@ -735,5 +952,8 @@ impl Tracker {
     fn cull(&mut self) {
         let oldest = self.keyframes.first().map_or(KeyFrameId(0), |k| k.id);
         self.points.retain(|p| p.keyframe >= oldest && !(p.visible >= 6 && (p.found as f64) < 0.25 * p.visible as f64));
+        // Keyframes out of the local map need their node no more (the
+        // database keeps node numbers itself).
+        self.kf_nodes.retain(|id, _| *id >= oldest);
     }
 }

@@ -43,6 +43,40 @@ fn turn_per_step_follows_the_model() {
     }
 }
 
+/// Walking follows Doom's player physics as `hint::simulate` runs it:
+/// the walk approaches 4 x thrust / (1 - friction) = 33.3 units per step,
+/// and a released key slides each step by friction^4 of the one before.
+#[test]
+fn walk_and_slide_follow_the_physics_model() {
+    use slamdoom_slam::hint::{FRICTION, MotionHint, THRUST_FORWARD, simulate};
+    let mut env = env();
+    let set = env.action_set().clone();
+    let (fwd, idle) = (set.index_of("forward").expect("forward"), set.index_of("attack").expect("attack"));
+    let mut obs = env.reset(3).expect("reset");
+    let mut steps = Vec::new();
+    for &a in [vec![fwd; 14], vec![idle; 4]].concat().iter() {
+        let next = env.step(a).expect("step").obs;
+        steps.push((next.pose.x - obs.pose.x).hypot(next.pose.y - obs.pose.y));
+        obs = next;
+    }
+    eprintln!("per-step displacement: {steps:?}");
+    // The model from rest, started on the first step that moved (the input
+    // lands late at episode start), 4 tics a step.
+    let first = steps.iter().position(|&d| d > 0.1).expect("the walk moved");
+    let hint = MotionHint { dyaw: 0.0, speed: 1.0, thrust: [THRUST_FORWARD, 0.0], tics: 4 };
+    let (_, mut v) = simulate([0.0; 2], 0.0, &MotionHint { tics: 1, ..hint });
+    assert!((steps[first] - THRUST_FORWARD).abs() < 0.01, "first moving step {}", steps[first]);
+    for (i, &got) in steps.iter().enumerate().take(14).skip(first + 1) {
+        let (d, v1) = simulate(v, 0.0, &hint);
+        assert!((got - d[0]).abs() < 0.05 * d[0] + 0.1, "step {i}: engine {got}, model {}", d[0]);
+        v = v1;
+    }
+    let slide = &steps[15..18];
+    for w in slide.windows(2) {
+        assert!((w[1] / w[0] - FRICTION.powi(4)).abs() < 0.01, "slide {slide:?}");
+    }
+}
+
 /// Turning in place through a full circle: the tracker's yaw follows.
 #[test]
 fn rotation_in_place_full_circle_keeps_yaw() {
