@@ -21,7 +21,7 @@ pub enum DetectCmd {
         #[arg(long, default_value = "deathmatch")]
         scenario: String,
         /// Episodes to play (every --val-every-th is held out).
-        #[arg(long, default_value_t = 30)]
+        #[arg(long, default_value_t = 80)]
         episodes: u32,
         /// Output directory.
         #[arg(long, default_value = "data/det")]

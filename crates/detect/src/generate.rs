@@ -42,7 +42,7 @@ impl Default for GenConfig {
     fn default() -> Self {
         Self {
             scenario: "deathmatch".into(),
-            episodes: 30,
+            episodes: 80,
             seed: 1,
             every: 4,
             val_every: 5,

@@ -25,6 +25,18 @@
 //!   cell, where the heatmap loss has positives only at object centres.
 //!   Measured: no gain at the default budget (map50 0.428 vs 0.429), so it
 //!   is off by default.
+//! - Width: channels 24-48-96-192 by default (`--width 1.5`). Measured at
+//!   3,000 iterations on the same data: width 1 map50 0.356, space-to-depth
+//!   full-resolution input 0.372, width 1.5 0.416; at 12,000 iterations
+//!   width 1.5 reaches 0.515 (width 1 at 9,000: 0.444), and with twice the
+//!   data (80 episodes, the dataset default) and 20,000 iterations (the
+//!   training default, 22 min here) 0.615. Regressing ln(box
+//!   size) instead of the size in cells (`--log-size`) gave 0.421 vs 0.416
+//!   at 3,000 iterations, within noise, so it is off by default.
+//! - Arithmetic: on a CPU with native bf16 (AVX512-BF16/AMX) training and
+//!   inference run in bf16 mixed precision by default (`--precision
+//!   auto`): 1.5x the training images/s and 2.9 vs 5.1 ms per frame for
+//!   the same map50 (0.515 vs 0.516).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

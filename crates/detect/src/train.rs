@@ -68,7 +68,7 @@ impl Default for TrainConfig {
             width: 1.5,
             log_size: false,
             batch: 16,
-            iterations: 12000,
+            iterations: 20000,
             lr: 2e-3,
             warmup: 300,
             weight_decay: 1e-4,

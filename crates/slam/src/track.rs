@@ -418,12 +418,16 @@ impl Tracker {
 
     fn relocalise(&mut self, cur: &[Cur]) -> Option<crate::reloc::Relocalised> {
         self.cfg.reloc?;
-        let s = self.cfg.orb.scale_factor as f64;
-        let q: Vec<QueryPoint> = cur
-            .iter()
-            .map(|c| QueryPoint { body: c.body, pixel: c.pixel, sigma_px: s.powi(c.level as i32), desc: c.desc })
-            .collect();
+        let q = self.query_points(cur);
         self.db.query(&self.k, &self.cfg.noise, self.cfg.ransac.chi2, &q, &mut self.rng)
+    }
+
+    /// The current keypoints as the database's queries take them.
+    fn query_points(&self, cur: &[Cur]) -> Vec<QueryPoint> {
+        let s = self.cfg.orb.scale_factor as f64;
+        cur.iter()
+            .map(|c| QueryPoint { body: c.body, pixel: c.pixel, sigma_px: s.powi(c.level as i32), desc: c.desc })
+            .collect()
     }
 
     /// The keyframes' pose graph (loops included).
@@ -757,11 +761,7 @@ impl Tracker {
                 && (p.x - here.x).hypot(p.y - here.y) <= lc.search_radius
                 && wrap_angle(p.yaw - here.yaw).abs() <= lc.search_turn_deg.to_radians()
         };
-        let s = self.cfg.orb.scale_factor as f64;
-        let q: Vec<QueryPoint> = cur
-            .iter()
-            .map(|c| QueryPoint { body: c.body, pixel: c.pixel, sigma_px: s.powi(c.level as i32), desc: c.desc })
-            .collect();
+        let q = self.query_points(cur);
         let waited = self.pending_loop.map(|(d, n)| (d, n + 1)).filter(|&(_, n)| n <= lc.confirm_within);
         self.pending_loop = waited;
         let r = self.db.query_where(
