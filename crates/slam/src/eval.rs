@@ -101,6 +101,13 @@ pub struct EvalReport {
     pub loop_correction_mean: f64,
     /// Whether loop closing was on.
     pub loop_closing: bool,
+    /// Loop queries run (a keyframe every few frames).
+    pub loop_queries: usize,
+    /// Median ms of a loop query (database search, RANSAC, and the graph
+    /// optimisation when it closed a loop), inside `track`.
+    pub loop_ms_median: f64,
+    /// Longest loop query or closure, ms.
+    pub loop_ms_max: f64,
     /// Keyframes inserted.
     pub keyframes: usize,
     /// Median ms of one `track` call (extraction included), one thread.
@@ -168,6 +175,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let (mut reinit, mut keyframes, mut episode, mut scan_ok) = (0, 0, 0, 0usize);
     let (mut relocs, mut anchored) = (0usize, 0usize);
     let mut loop_corrections = Vec::new();
+    let mut loop_ms = Vec::new();
     let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
     let mut gray = Vec::new();
@@ -201,6 +209,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         if out.loop_closed {
             loop_corrections.push(out.loop_correction);
         }
+        loop_ms.extend(out.loop_ms);
         track_ms.push(out.total_ms);
         extract_ms.push(out.extract_ms);
         feats.push(out.features as f64);
@@ -251,6 +260,9 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         loop_closures: loop_corrections.len(),
         loop_correction_mean: loop_corrections.iter().sum::<f64>() / loop_corrections.len().max(1) as f64,
         loop_closing: cfg.tracker.loops.is_some(),
+        loop_queries: loop_ms.len(),
+        loop_ms_max: loop_ms.iter().copied().fold(0.0, f64::max),
+        loop_ms_median: percentile(&mut loop_ms, 0.5),
         keyframes,
         track_ms_median: percentile(&mut track_ms, 0.5),
         track_ms_p95: percentile(&mut track_ms, 0.95),

@@ -55,8 +55,8 @@
 //!
 //! Not in this slice: local bundle adjustment, a bag-of-words index, and
 //! the threads of ORB-SLAM2 (tracking, mapping and loop closing all run on
-//! the caller's thread; mapping is inline and small, a loop query and
-//! optimisation take a few milliseconds on the frames that run one).
+//! the caller's thread; mapping is inline and small, a loop query takes
+//! 0.9 ms median and a closure with its optimisation up to ~30 ms).
 #![deny(missing_docs)]
 
 pub mod depth;

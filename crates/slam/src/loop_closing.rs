@@ -15,8 +15,10 @@
 //! edge says yaw_to - yaw_from = its turn), then with the yaws fixed the
 //! positions (each edge says p_to - p_from = R(yaw_from) times its step),
 //! one scalar problem per axis. Each is a weighted graph Laplacian, solved
-//! by Jacobi-preconditioned conjugate gradients on the sparse edges: a few
-//! milliseconds for a thousand nodes, no linear-algebra dependency, and no
+//! by Jacobi-preconditioned conjugate gradients on the sparse edges (a
+//! query takes 0.9 ms median in the evaluation, 17-29 ms at most with the
+//! optimisation of ~1,200 nodes and the map moved: `loop_ms_median`,
+//! `loop_ms_max`), no linear-algebra dependency, and no
 //! SE(3) machinery for degrees of freedom the game does not have (the
 //! same 4-DoF reduction VINS-Mono uses for its loop closure). The
 //! rotation-first split is exact when the yaws agree with every edge and

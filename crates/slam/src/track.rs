@@ -237,6 +237,9 @@ pub struct TrackOutput {
     /// A loop detection within the gates, waiting for its confirmation:
     /// its position correction, map units.
     pub loop_pending: Option<f64>,
+    /// Milliseconds of loop closing in this call (query, and optimisation
+    /// when a loop closed); `None` when no loop query ran.
+    pub loop_ms: Option<f64>,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -496,6 +499,7 @@ impl Tracker {
             loop_closed: false,
             loop_correction: 0.0,
             loop_pending: None,
+            loop_ms: None,
             extract_ms,
             total_ms: 0.0,
         };
@@ -721,7 +725,10 @@ impl Tracker {
             && self.since_loop_query >= lc.every_frames
         {
             self.since_loop_query = 0;
-            if let Some(c) = self.close_loop(&cur, &lc) {
+            let t_loop = Instant::now();
+            let closed = self.close_loop(&cur, &lc);
+            out.loop_ms = Some(t_loop.elapsed().as_secs_f64() * 1e3);
+            if let Some(c) = closed {
                 out.loop_closed = true;
                 out.loop_correction = c;
             }
