@@ -96,15 +96,14 @@ impl Default for LoopConfig {
 
 /// The pose of `b` in the frame of `a` (a⁻¹ ∘ b), 4-DoF.
 pub fn relative(a: &Pose, b: &Pose) -> Pose {
-    let (c, s) = (a.yaw.cos(), a.yaw.sin());
-    let (dx, dy) = (b.x - a.x, b.y - a.y);
-    Pose { x: dx * c + dy * s, y: -dx * s + dy * c, z: b.z - a.z, yaw: wrap_angle(b.yaw - a.yaw) }
+    let (x, y) = a.to_local(b.x, b.y);
+    Pose { x, y, z: b.z - a.z, yaw: wrap_angle(b.yaw - a.yaw) }
 }
 
 /// `a ∘ r`: the pose `r` (in the frame of `a`) in the world.
 pub fn compose(a: &Pose, r: &Pose) -> Pose {
-    let (c, s) = (a.yaw.cos(), a.yaw.sin());
-    Pose { x: a.x + r.x * c - r.y * s, y: a.y + r.x * s + r.y * c, z: a.z + r.z, yaw: wrap_angle(a.yaw + r.yaw) }
+    let (x, y) = a.to_world(r.x, r.y);
+    Pose { x, y, z: a.z + r.z, yaw: wrap_angle(a.yaw + r.yaw) }
 }
 
 /// A node of the graph.

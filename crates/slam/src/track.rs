@@ -318,8 +318,9 @@ pub struct Tracker {
     manhattan: Option<f64>,
     /// Pose graph of the keyframes (one node per keyframe).
     graph: PoseGraph,
-    /// Node of each keyframe still referenced (local map, database).
-    kf_nodes: std::collections::HashMap<KeyFrameId, usize>,
+    /// The keyframe id of node 0 (every keyframe since the last reset is a
+    /// node, in order).
+    node_base: u32,
     /// The next node starts a new chain (after a reset, kidnap or anchor).
     chain_broken: bool,
     /// Every scan in the wall map as (node, pose relative to it, points),
@@ -361,7 +362,7 @@ impl Tracker {
             db: KeyFrameDb::new(cfg.reloc.unwrap_or_default()),
             manhattan: None,
             graph: PoseGraph::new(),
-            kf_nodes: std::collections::HashMap::new(),
+            node_base: 0,
             chain_broken: true,
             scans: Vec::new(),
             since_loop_query: 0,
@@ -382,7 +383,7 @@ impl Tracker {
         self.db.clear();
         self.manhattan = None;
         self.graph.clear();
-        self.kf_nodes.clear();
+        self.node_base = self.next_kf;
         self.scans.clear();
         self.chain_broken = true;
         self.pending_loop = None;
@@ -817,13 +818,14 @@ impl Tracker {
         self.velocity = [v[0] * c - v[1] * s, v[0] * s + v[1] * c, v[2], v[3]];
         let m = self.momentum;
         self.momentum = [m[0] * c - m[1] * s, m[0] * s + m[1] * c];
+        let node = |id: KeyFrameId| id.0.checked_sub(self.node_base).map(|n| n as usize).filter(|&n| n < after.len());
         for kf in &mut self.keyframes {
-            if let Some(&n) = self.kf_nodes.get(&kf.id) {
+            if let Some(n) = node(kf.id) {
                 kf.pose = moved(n, &kf.pose);
             }
         }
         for p in &mut self.points {
-            if let Some(&n) = self.kf_nodes.get(&p.keyframe) {
+            if let Some(n) = node(p.keyframe) {
                 p.pos = body_to_world(&after[n], world_to_body(&before[n], p.pos));
             }
         }
@@ -932,7 +934,7 @@ impl Tracker {
         }
         let id = KeyFrameId(self.next_kf);
         self.next_kf += 1;
-        self.kf_nodes.insert(id, node);
+        debug_assert_eq!(id.0 - self.node_base, node as u32, "one node per keyframe since the reset");
         self.keyframes.push(KeyFrame { id, pose: self.pose, inliers });
         let mut fresh: Vec<usize> = (0..cur.len()).filter(|&i| !matched.get(i).copied().unwrap_or(false)).collect();
         fresh.sort_by(|&a, &b| cur[a].body[0].total_cmp(&cur[b].body[0]));
@@ -959,8 +961,5 @@ impl Tracker {
     fn cull(&mut self) {
         let oldest = self.keyframes.first().map_or(KeyFrameId(0), |k| k.id);
         self.points.retain(|p| p.keyframe >= oldest && !(p.visible >= 6 && (p.found as f64) < 0.25 * p.visible as f64));
-        // Keyframes out of the local map need their node no more (the
-        // database keeps node numbers itself).
-        self.kf_nodes.retain(|id, _| *id >= oldest);
     }
 }
