@@ -28,6 +28,8 @@
 use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
 
+use crate::solve::{body_to_world, world_to_body};
+
 /// Loop-closing settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LoopConfig {
@@ -104,6 +106,12 @@ pub fn relative(a: &Pose, b: &Pose) -> Pose {
 pub fn compose(a: &Pose, r: &Pose) -> Pose {
     let (x, y) = a.to_world(r.x, r.y);
     Pose { x, y, z: a.z + r.z, yaw: wrap_angle(a.yaw + r.yaw) }
+}
+
+/// A world point `w` attached to a node that moves from `before` to
+/// `after`: where it goes (the node's rigid motion applied to it).
+pub fn move_point(before: &Pose, after: &Pose, w: [f64; 3]) -> [f64; 3] {
+    body_to_world(after, world_to_body(before, w))
 }
 
 /// A node of the graph.

@@ -20,9 +20,9 @@ use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Pose};
 
-use crate::loop_closing::{compose, relative};
+use crate::loop_closing::{compose, move_point, relative};
 use crate::orb::{Descriptor, hamming};
-use crate::solve::{Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, ransac, world_to_body};
+use crate::solve::{Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, ransac};
 
 /// Relocalisation settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -160,7 +160,7 @@ impl KeyFrameDb {
         for f in &mut self.frames {
             let (Some(b), Some(a)) = (before.get(f.node), after.get(f.node)) else { continue };
             for w in &mut f.world {
-                *w = body_to_world(a, world_to_body(b, *w));
+                *w = move_point(b, a, *w);
             }
             f.pose = compose(a, &relative(b, &f.pose));
         }
@@ -261,7 +261,7 @@ impl KeyFrameDb {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solve::camera_to_body;
+    use crate::solve::{camera_to_body, world_to_body};
 
     fn desc(i: u64) -> Descriptor {
         let h = |s: u64| s.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17) ^ s;

@@ -43,7 +43,7 @@ use slamdoom_core::{Intrinsics, Observation, Pose};
 
 use crate::depth::{DepthModel, KeypointDepth};
 use crate::hint::MotionHint;
-use crate::loop_closing::{LoopConfig, PoseGraph, compose, relative};
+use crate::loop_closing::{LoopConfig, PoseGraph, compose, move_point, relative};
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
 use crate::reloc::{KeyFrameDb, QueryPoint, RelocConfig};
 use crate::scan::{ScanConfig, ScanMap};
@@ -814,10 +814,10 @@ impl Tracker {
         let dyaw = wrap_angle(after[current].yaw - before[current].yaw);
         self.pose = moved(current, &self.pose);
         let (c, s) = (dyaw.cos(), dyaw.sin());
-        let v = self.velocity;
-        self.velocity = [v[0] * c - v[1] * s, v[0] * s + v[1] * c, v[2], v[3]];
-        let m = self.momentum;
-        self.momentum = [m[0] * c - m[1] * s, m[0] * s + m[1] * c];
+        let turn = |x: f64, y: f64| [x * c - y * s, x * s + y * c];
+        let [vx, vy] = turn(self.velocity[0], self.velocity[1]);
+        (self.velocity[0], self.velocity[1]) = (vx, vy);
+        self.momentum = turn(self.momentum[0], self.momentum[1]);
         let node = |id: KeyFrameId| id.0.checked_sub(self.node_base).map(|n| n as usize).filter(|&n| n < after.len());
         for kf in &mut self.keyframes {
             if let Some(n) = node(kf.id) {
@@ -826,7 +826,7 @@ impl Tracker {
         }
         for p in &mut self.points {
             if let Some(n) = node(p.keyframe) {
-                p.pos = body_to_world(&after[n], world_to_body(&before[n], p.pos));
+                p.pos = move_point(&before[n], &after[n], p.pos);
             }
         }
         self.db.move_nodes(before, after);
