@@ -69,6 +69,15 @@ pub enum DetectCmd {
         /// grey), detections scoring >= 0.3 in their class colour.
         #[arg(long)]
         vis: Option<PathBuf>,
+        /// Write every evaluated frame's detections (score >= 0.01, at most
+        /// 100) as JSON lines `{"frame": ..., "detections": [...]}`, for
+        /// error analysis.
+        #[arg(long)]
+        dump: Option<PathBuf>,
+        /// Decoding: per-class box NMS at this IoU, or 0 for CenterNet's
+        /// 3x3 heatmap peaks only.
+        #[arg(long, default_value_t = slamdoom_detect::DEFAULT_NMS_IOU)]
+        nms: f32,
         /// Inference arithmetic: f32, bf16 (mixed) or auto (bf16 on a CPU
         /// with native bf16).
         #[arg(long, default_value = "auto", value_parser = parse_precision)]
@@ -242,12 +251,16 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             );
             Ok(())
         }
-        DetectCmd::Eval { data, model, all, threads, json, vis, precision } => {
+        DetectCmd::Eval { data, model, all, threads, json, vis, dump, nms, precision } => {
             tch::set_num_threads(threads.max(1) as i32);
             let ds = Dataset::open(&data)?;
             let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
             det.set_precision(precision);
+            if !(0.0..=1.0).contains(&nms) {
+                anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {nms}");
+            }
+            det.set_nms((nms > 0.0).then_some(nms));
             let split = if all { None } else { Some(Split::Val) };
             let pb = bar(ds.split(split).len() as u64, "frames");
             let (rep, dets) =
@@ -257,9 +270,14 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 write_vis(&ds, split, &dets, &path)?;
                 eprintln!("wrote {}", path.display());
             }
+            if let Some(path) = dump {
+                write_dump(&ds, split, &dets, &path)?;
+                eprintln!("wrote {}", path.display());
+            }
             if json {
                 let mut j = serde_json::to_value(&rep)?;
                 j["precision"] = if det.is_bf16() { "bf16" } else { "f32" }.into();
+                j["nms"] = det.nms().map_or(serde_json::Value::from("peaks"), serde_json::Value::from);
                 println!("{}", serde_json::to_string_pretty(&j)?);
             } else {
                 println!("map50 {:.4} on {} frames ({})", rep.map50, rep.images, rep.split);
@@ -277,6 +295,24 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// One JSON line per evaluated frame: its file and its detections.
+fn write_dump(
+    ds: &Dataset,
+    split: Option<Split>,
+    dets: &[Vec<slamdoom_detect::Detection>],
+    path: &std::path::Path,
+) -> Result<()> {
+    use std::io::Write;
+    let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    for (r, d) in ds.split(split).iter().zip(dets) {
+        let line = serde_json::json!({ "frame": r.frame, "detections": d });
+        writeln!(out, "{line}").with_context(|| format!("writing {}", path.display()))?;
+    }
+    out.flush().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }
 
 /// Eight frames spread over the evaluated ones (those with objects to

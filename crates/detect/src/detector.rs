@@ -108,9 +108,20 @@ pub struct Detector {
     pub net: CenterNet,
     /// Its geometry and history.
     pub meta: DetectorMeta,
+    /// Decoding: box NMS at this IoU, or (`None`) 3x3 heatmap peaks only
+    /// (see [`decode`]).
+    nms: Option<f32>,
     chw: Vec<u8>,
     s2d: Vec<u8>,
 }
+
+/// Default decoding: per-class box NMS at IoU 0.5. Measured on 4,887
+/// held-out frames with the 80-episode model (`detect eval --nms`): map50
+/// 0.620 with 3x3 peaks (CenterNet's decoding, which drops one of two
+/// objects in neighbouring cells: a quarter of the objects have a
+/// same-class neighbour within one cell), 0.683 / 0.710 / 0.713 / 0.711
+/// with box NMS at IoU 0.3 / 0.5 / 0.6 / 0.7.
+pub const DEFAULT_NMS_IOU: f32 = 0.5;
 
 impl Detector {
     /// A freshly initialised detector.
@@ -121,7 +132,7 @@ impl Detector {
             CenterNet::with_width(&vs.root(), meta.classes.len() as i64, meta.in_channels() as i64, meta.width);
         net.set_log_size(meta.log_size);
         weights_channels_last(&vs);
-        Ok(Self { vs, net, meta, chw: Vec::new(), s2d: Vec::new() })
+        Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), chw: Vec::new(), s2d: Vec::new() })
     }
 
     /// Loads a checkpoint directory, batch norms folded for inference.
@@ -152,6 +163,17 @@ impl Detector {
     pub fn set_precision(&mut self, p: Precision) {
         self.net.set_bf16(p.uses_bf16(self.vs.device() == Device::Cpu));
         self.net.fuse();
+    }
+
+    /// Chooses the decoding: box NMS at IoU `iou`, or `None` for 3x3
+    /// heatmap peaks only.
+    pub fn set_nms(&mut self, iou: Option<f32>) {
+        self.nms = iou;
+    }
+
+    /// The decoding in use (see [`Detector::set_nms`]).
+    pub fn nms(&self) -> Option<f32> {
+        self.nms
     }
 
     /// Whether detections compute in bf16.
@@ -204,6 +226,6 @@ impl Detector {
         let c = self.meta.in_channels() as i64;
         let x = Tensor::from_slice(input).view([1, c, ih, iw]).to_device(self.vs.device());
         let out = tch::no_grad(|| self.net.forward(&x, false));
-        Ok(decode(&out, 0, k, min_score, self.meta.factor as f32))
+        Ok(decode(&out, 0, k, min_score, self.meta.factor as f32, self.nms))
     }
 }

@@ -10,8 +10,14 @@
 //!   class, never rotated. A detector needs little capacity and no anchor
 //!   tuning: one heatmap peak per object plus its size is enough.
 //! - It must run in a few milliseconds on one CPU core. A centre heatmap
-//!   at stride 4 decodes with a 3x3 max filter (no NMS, no proposals) and
-//!   its cost is the backbone alone (~115 M multiply-adds at 160x120).
+//!   at stride 4 needs no proposals and its cost is the backbone alone
+//!   (~115 M multiply-adds at 160x120 at width 1, about twice that at
+//!   the default width 1.5). CenterNet decodes with
+//!   a 3x3 max filter instead of NMS, but Doom's pickups lie in rows: a
+//!   quarter of the objects have a same-class neighbour within one output
+//!   cell, and the max filter keeps one of the two. Per-class box NMS on
+//!   the best cells (IoU 0.5, [`DEFAULT_NMS_IOU`]) raised map50 from 0.620
+//!   to 0.710 with the same weights.
 //! - Segmentation + connected components was the alternative (the masks
 //!   are in the dataset too), but pickups of one class lie side by side on
 //!   Doom floors (ammo rows, medikit piles): their masks touch and merge
@@ -57,7 +63,7 @@ pub mod vis;
 pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
-pub use detector::{DEFAULT_DIR, Detector, DetectorMeta};
+pub use detector::{DEFAULT_DIR, DEFAULT_NMS_IOU, Detector, DetectorMeta};
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};

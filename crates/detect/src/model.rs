@@ -15,8 +15,9 @@
 //!      segmentation loss on the labels-buffer masks)
 //! ```
 //! Every conv is followed by batch norm and ReLU (the 1x1 laterals and the
-//! final 1x1 outputs excepted). About 0.39 M parameters and ~115 M
-//! multiply-adds at 160x120.
+//! final 1x1 outputs excepted). At width 1 (the channels above) about
+//! 0.39 M parameters and ~115 M multiply-adds at 160x120; the default width
+//! 1.5 multiplies every channel count by 1.5.
 
 use tch::nn::{self, ModuleT};
 use tch::{Kind, Tensor};

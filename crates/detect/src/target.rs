@@ -208,15 +208,26 @@ pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64) -> Loss {
 
 /// Decodes image `i` of a batch into at most `k` detections scoring at
 /// least `min_score`, in input pixels times `scale` (the frame/input
-/// factor, to land in frame pixels). Peaks are local maxima of the class
-/// heatmap over 3x3 (CenterNet's NMS-free decoding).
-pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, scale: f32) -> Vec<Detection> {
+/// factor, to land in frame pixels).
+///
+/// `nms`: `None` keeps the cells that are local maxima of their class
+/// heatmap over 3x3 (CenterNet's NMS-free decoding); `Some(t)` takes the
+/// best-scoring cells whether or not a neighbour scores higher and removes,
+/// per class, boxes overlapping a better one by IoU above `t` (greedy box
+/// NMS), so that two objects in neighbouring cells (a row of ammo) both
+/// survive.
+pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, scale: f32, nms: Option<f32>) -> Vec<Detection> {
     let heat = out.heatmap.get(i).sigmoid();
     let s = heat.size();
     let (c, h, w) = (s[0], s[1], s[2]);
-    let pooled = heat.unsqueeze(0).max_pool2d([3, 3], [1, 1], [1, 1], [1, 1], false).squeeze_dim(0);
-    let peaks = &heat * heat.eq_tensor(&pooled).to_kind(Kind::Float);
-    let kk = (k as i64).min(c * h * w);
+    let (peaks, take) = match nms {
+        None => {
+            let pooled = heat.unsqueeze(0).max_pool2d([3, 3], [1, 1], [1, 1], [1, 1], false).squeeze_dim(0);
+            (&heat * heat.eq_tensor(&pooled).to_kind(Kind::Float), k)
+        }
+        Some(_) => (heat, k * NMS_CANDIDATES),
+    };
+    let kk = (take as i64).min(c * h * w);
     let (scores, idx) = peaks.flatten(0, -1).topk(kk, 0, true, true);
     let scores = Vec::<f32>::try_from(&scores).unwrap_or_default();
     let idx = Vec::<i64>::try_from(&idx).unwrap_or_default();
@@ -224,9 +235,9 @@ pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, scale: f32) -> Ve
     let off = Vec::<f32>::try_from(&out.offset.get(i).flatten(0, -1)).unwrap_or_default();
     let plane = (h * w) as usize;
     let st = STRIDE as f32 * scale;
-    let mut dets = Vec::new();
+    let mut dets: Vec<Detection> = Vec::new();
     for (&sc, &ix) in scores.iter().zip(&idx) {
-        if sc < min_score {
+        if sc < min_score || dets.len() >= k {
             break;
         }
         let ix = ix as usize;
@@ -239,19 +250,25 @@ pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, scale: f32) -> Ve
         };
         let (cx, cy) = (x + ox, y + oy);
         let (bw, bh) = (bw.max(0.0), bh.max(0.0));
-        dets.push(Detection {
-            class,
-            score: sc,
-            bbox: BBox {
-                x0: (cx - bw / 2.0) * st,
-                y0: (cy - bh / 2.0) * st,
-                x1: (cx + bw / 2.0) * st,
-                y1: (cy + bh / 2.0) * st,
-            },
-        });
+        let bbox = BBox {
+            x0: (cx - bw / 2.0) * st,
+            y0: (cy - bh / 2.0) * st,
+            x1: (cx + bw / 2.0) * st,
+            y1: (cy + bh / 2.0) * st,
+        };
+        if let Some(t) = nms
+            && dets.iter().any(|d| d.class == class && d.bbox.iou(&bbox) > t)
+        {
+            continue;
+        }
+        dets.push(Detection { class, score: sc, bbox });
     }
     dets
 }
+
+/// With box NMS, cells considered per detection kept (a peak's
+/// neighbours are candidates too).
+const NMS_CANDIDATES: usize = 4;
 
 #[cfg(test)]
 mod tests {
@@ -301,6 +318,48 @@ mod tests {
     }
 
     #[test]
+    fn box_nms_keeps_neighbouring_objects_that_peaks_merge() {
+        // Two pickups side by side: centres (20, 12) and (25, 12) input
+        // pixels -> cells 5 and 6 of row 3, IoU 3/13 with each other.
+        let boxes = vec![gt(0, 16.0, 8.0, 24.0, 16.0, false), gt(0, 21.0, 8.0, 29.0, 16.0, false)];
+        let (h, w) = (30usize, 40usize);
+        let t = Targets::encode(std::slice::from_ref(&boxes), 1, h, w);
+        let mut heat = t.heatmap.clone();
+        heat[3 * w + 6] = 0.8;
+        let p = Tensor::from_slice(&heat).view([1, 1, h as i64, w as i64]).clamp(1e-6, 1.0 - 1e-6);
+        let out = Outputs {
+            heatmap: (&p / (p.ones_like() - &p)).log(),
+            size: Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]),
+            size_log: None,
+            offset: Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]),
+            segment: None,
+        };
+        let peaks = decode(&out, 0, 10, 0.7, 1.0, None);
+        assert_eq!(peaks.len(), 1, "the 3x3 maximum hides the weaker neighbour: {peaks:?}");
+        let nms = decode(&out, 0, 10, 0.7, 1.0, Some(0.5));
+        assert_eq!(nms.len(), 2, "{nms:?}");
+        for g in &boxes {
+            assert!(nms.iter().any(|d| d.bbox.iou(&g.bbox) > 0.99), "{g:?} not in {nms:?}");
+        }
+        // Two boxes of one object from neighbouring cells: NMS keeps one.
+        let mut size = t.size.clone();
+        let mut off = t.offset.clone();
+        let plane = h * w;
+        size[3 * w + 6] = size[3 * w + 5];
+        size[plane + 3 * w + 6] = size[plane + 3 * w + 5];
+        off[3 * w + 6] = off[3 * w + 5] - 1.0;
+        off[plane + 3 * w + 6] = off[plane + 3 * w + 5];
+        let dup = Outputs {
+            size: Tensor::from_slice(&size).view([1, 2, h as i64, w as i64]),
+            offset: Tensor::from_slice(&off).view([1, 2, h as i64, w as i64]),
+            ..out
+        };
+        let one = decode(&dup, 0, 10, 0.7, 1.0, Some(0.5));
+        assert_eq!(one.len(), 1, "{one:?}");
+        assert!((one[0].score - 1.0).abs() < 1e-3, "the better box stays: {one:?}");
+    }
+
+    #[test]
     fn decoding_perfect_outputs_gives_the_boxes_back() {
         let boxes = vec![gt(0, 16.0, 8.0, 48.0, 24.0, false), gt(1, 100.0, 50.0, 110.0, 71.0, false)];
         let (h, w) = (30usize, 40usize);
@@ -311,7 +370,7 @@ mod tests {
         let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
         let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
         let out = Outputs { heatmap: logits, size: sz, size_log: None, offset: off, segment: None };
-        let d = decode(&out, 0, 10, 0.5, 2.0);
+        let d = decode(&out, 0, 10, 0.5, 2.0, None);
         assert_eq!(d.len(), 2, "{d:?}");
         for g in &boxes {
             let m = d.iter().find(|x| x.class == g.class).expect("class found");
