@@ -21,7 +21,7 @@ pub enum DetectCmd {
         #[arg(long, default_value = "deathmatch")]
         scenario: String,
         /// Episodes to play (every --val-every-th is held out).
-        #[arg(long, default_value_t = 80)]
+        #[arg(long, default_value_t = 160)]
         episodes: u32,
         /// Output directory.
         #[arg(long, default_value = "data/det")]
@@ -110,6 +110,10 @@ pub struct TrainArgs {
     /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
     #[arg(long)]
     space_to_depth: bool,
+    /// A stride-1 3x3 stem on the full-resolution frame folded into
+    /// channels (implies --space-to-depth).
+    #[arg(long)]
+    stem: bool,
     /// Channel width multiplier of the network (1: 16-32-64-128; compute
     /// grows with its square).
     #[arg(long, default_value_t = TrainConfig::default().width)]
@@ -121,6 +125,14 @@ pub struct TrainArgs {
     /// Weight of the auxiliary segmentation loss on the masks (0: off).
     #[arg(long, default_value_t = TrainConfig::default().seg_weight)]
     seg_weight: f64,
+    /// Weight of a GIoU loss on the regressed boxes (0: off).
+    #[arg(long, default_value_t = TrainConfig::default().giou_weight)]
+    giou_weight: f64,
+    /// Repeat-factor sampling threshold t: images of classes shown in
+    /// fewer than a share t of the training images are drawn more often
+    /// (0: uniform).
+    #[arg(long, default_value_t = TrainConfig::default().repeat_threshold)]
+    repeat_threshold: f64,
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -153,10 +165,13 @@ impl TrainArgs {
             batch: self.batch,
             lr: self.lr,
             factor: self.factor,
-            space_to_depth: self.space_to_depth,
+            space_to_depth: self.space_to_depth || self.stem,
+            stem: self.stem,
             width: self.width,
             log_size: self.log_size,
             seg_weight: self.seg_weight,
+            giou_weight: self.giou_weight,
+            repeat_threshold: self.repeat_threshold,
             seed: self.seed,
             precision: self.precision,
             ..TrainConfig::default()
@@ -228,9 +243,9 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             let pb = bar(iterations, "iterations");
             let det = slamdoom_detect::train(&ds, &cfg, out, resume, dev, stop, |p| {
                 pb.set_position(p.iter);
-                let [t, h, s, o, g] = p.loss;
+                let [t, h, s, o, g, iou] = p.loss;
                 let line = format!(
-                    "loss {t:.3} (heat {h:.3} size {s:.3} off {o:.3} seg {g:.3}) {:.0} img/s lr {:.1e}",
+                    "loss {t:.3} (heat {h:.3} size {s:.3} off {o:.3} seg {g:.3} giou {iou:.3}) {:.0} img/s lr {:.1e}",
                     p.images_per_s, p.lr
                 );
                 if pb.is_hidden() && p.iter % 500 == 0 {

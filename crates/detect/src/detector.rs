@@ -41,6 +41,10 @@ pub struct DetectorMeta {
     /// The network regresses ln(size) (see `CenterNet::set_log_size`).
     #[serde(default)]
     pub log_size: bool,
+    /// A stride-1 3x3 convolution on the folded full-resolution input
+    /// before the backbone (needs `space_to_depth`; see `CenterNet`).
+    #[serde(default)]
+    pub stem: bool,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -83,6 +87,9 @@ impl DetectorMeta {
     pub fn validate(&self) -> Result<()> {
         if !(0.25..=4.0).contains(&self.width) {
             return Err(Error::Config(format!("network width {} is outside 0.25-4", self.width)));
+        }
+        if self.stem && !self.space_to_depth {
+            return Err(Error::Config("the full-resolution stem needs space-to-depth input".into()));
         }
         let cells = 2 * STRIDE as usize;
         if self.factor == 0
@@ -128,8 +135,13 @@ impl Detector {
     pub fn new(meta: DetectorMeta, dev: Device) -> Result<Self> {
         meta.validate()?;
         let vs = nn::VarStore::new(dev);
-        let mut net =
-            CenterNet::with_width(&vs.root(), meta.classes.len() as i64, meta.in_channels() as i64, meta.width);
+        let mut net = CenterNet::with_options(
+            &vs.root(),
+            meta.classes.len() as i64,
+            meta.in_channels() as i64,
+            meta.width,
+            meta.stem,
+        );
         net.set_log_size(meta.log_size);
         weights_channels_last(&vs);
         Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), chw: Vec::new(), s2d: Vec::new() })

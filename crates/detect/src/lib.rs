@@ -35,14 +35,31 @@
 //!   3,000 iterations on the same data: width 1 map50 0.356, space-to-depth
 //!   full-resolution input 0.372, width 1.5 0.416; at 12,000 iterations
 //!   width 1.5 reaches 0.515 (width 1 at 9,000: 0.444), and with twice the
-//!   data (80 episodes, the dataset default) and 20,000 iterations (the
-//!   training default, 22 min here) 0.615. Regressing ln(box
+//!   data (80 episodes) and 20,000 iterations 0.615 (all with 3x3-peak
+//!   decoding). Regressing ln(box
 //!   size) instead of the size in cells (`--log-size`) gave 0.421 vs 0.416
 //!   at 3,000 iterations, within noise, so it is off by default.
 //! - Arithmetic: on a CPU with native bf16 (AVX512-BF16/AMX) training and
 //!   inference run in bf16 mixed precision by default (`--precision
 //!   auto`): 1.5x the training images/s and 2.9 vs 5.1 ms per frame for
 //!   the same map50 (0.515 vs 0.516).
+//!
+//! - Box precision was the limit once decoding kept neighbours: with box
+//!   NMS, map30 was 0.866 but map50 0.710, and most misses had a detection
+//!   of their class at IoU 0.2-0.5 (small boxes ~20% too large or 2 px
+//!   off). A GIoU loss on the box regressed at each centre
+//!   (`--giou-weight`, default 2) and repeat-factor sampling of images
+//!   showing rare classes (`--repeat-threshold`, default 0.3: high-grade
+//!   weapons appear in 10% of the frames) were measured at 4,000
+//!   iterations on the 160-episode set (`results/detect-ablation-4k.json`):
+//!   map50 0.575 without either, 0.606 / 0.615 with GIoU weight 1 / 2,
+//!   0.643 with both. Tried and not kept: dense box regression over every
+//!   Gaussian cell (TTFNet-style: 0.517) and a full-resolution stem
+//!   (`--stem`, kept as an option: 0.619 vs 0.606, but half the training
+//!   images/s and 4.3 vs 3.0 ms per frame).
+//! - The defaults together (160 dataset episodes, 22,000 iterations, GIoU
+//!   2, repeat threshold 0.3, box NMS 0.5; 26 min of training here): map50
+//!   0.798 on 4,887 held-out frames (`results/detect-eval-160ep.json`).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -104,6 +104,7 @@ impl ConvBn {
 /// The detector network.
 #[derive(Debug)]
 pub struct CenterNet {
+    stem: Option<ConvBn>,
     c2: ConvBn,
     c4a: ConvBn,
     c4b: ConvBn,
@@ -158,6 +159,15 @@ impl CenterNet {
     /// The same network with every layer's channels scaled by `width`
     /// (rounded to multiples of 8; compute grows with its square).
     pub fn with_width(p: &nn::Path, classes: i64, in_channels: i64, width: f64) -> Self {
+        Self::with_options(p, classes, in_channels, width, false)
+    }
+
+    /// [`CenterNet::with_width`], with `stem` a stride-1 3x3 convolution
+    /// (16 channels times `width`) in front of `c2`. On a space-to-depth
+    /// input it reads the full-resolution frame through a 6x6 window at
+    /// stride 2 before the backbone halves it, for boxes of a few pixels
+    /// whose edges the averaged 160x120 input blurs.
+    pub fn with_options(p: &nn::Path, classes: i64, in_channels: i64, width: f64, stem: bool) -> Self {
         let ch = |c: i64| (((c as f64 * width) / 8.0).round() as i64).max(1) * 8;
         let (c2, c4, c8, c16, f8, f4) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48));
         let one = |name: &str, i, o| nn::conv2d(p / name, i, o, 1, Default::default());
@@ -166,8 +176,11 @@ impl CenterNet {
             ws_init: nn::Init::Randn { mean: 0.0, stdev: 0.01 },
             ..Default::default()
         };
+        let stem = stem.then(|| ConvBn::new(&(p / "stem"), in_channels, c2, 1));
+        let c2_in = if stem.is_some() { c2 } else { in_channels };
         Self {
-            c2: ConvBn::new(&(p / "c2"), in_channels, c2, 2),
+            stem,
+            c2: ConvBn::new(&(p / "c2"), c2_in, c2, 2),
             c4a: ConvBn::new(&(p / "c4a"), c2, c4, 2),
             c4b: ConvBn::new(&(p / "c4b"), c4, c4, 1),
             c8a: ConvBn::new(&(p / "c8a"), c4, c8, 2),
@@ -190,8 +203,9 @@ impl CenterNet {
         }
     }
 
-    fn blocks(&mut self) -> [&mut ConvBn; 10] {
-        [
+    fn blocks(&mut self) -> Vec<&mut ConvBn> {
+        let mut v: Vec<&mut ConvBn> = self.stem.iter_mut().collect();
+        v.extend([
             &mut self.c2,
             &mut self.c4a,
             &mut self.c4b,
@@ -202,7 +216,8 @@ impl CenterNet {
             &mut self.p8,
             &mut self.p4,
             &mut self.head,
-        ]
+        ]);
+        v
     }
 
     /// Folds every batch norm into its convolution for inference (the same
@@ -258,6 +273,10 @@ impl CenterNet {
         let one = |c: &nn::Conv2D, x: &Tensor| {
             let b = c.bs.as_ref().map(|b| b.to_kind(x.kind()));
             x.conv2d(&c.ws.to_kind(x.kind()), b.as_ref(), [1, 1], [0, 0], [1, 1], 1)
+        };
+        let x = match &self.stem {
+            Some(st) => st.forward(&x, train),
+            None => x,
         };
         let c2 = self.c2.forward(&x, train);
         let c4 = self.c4b.forward(&self.c4a.forward(&c2, train), train);
@@ -315,6 +334,14 @@ mod tests {
         let net2 = CenterNet::new(&vs2.root(), 5, 12);
         let x2 = Tensor::zeros([1, 12, 120, 160], (Kind::Uint8, Device::Cpu));
         assert_eq!(net2.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
+        // The stem: one more 3x3 layer at full grid resolution, same outputs.
+        let vs3 = nn::VarStore::new(Device::Cpu);
+        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, 1.0, true);
+        assert_eq!(net3.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
+        let extra: i64 = vs3.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>()
+            - vs2.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
+        // stem 12 -> 16 (3x3 + batch norm) and c2 reading 16 planes, not 12.
+        assert_eq!(extra, 12 * 16 * 9 + 2 * 16 + (16 - 12) * 16 * 9, "{extra}");
     }
 
     #[test]

@@ -158,11 +158,40 @@ pub struct Loss {
     pub offset: f64,
     /// Auxiliary segmentation cross-entropy (0 without masks).
     pub segment: f64,
+    /// 1 - GIoU of the regressed boxes (0 when its weight is 0).
+    pub giou: f64,
 }
 
 /// The training loss of `out` against `t`; the segmentation term, when
 /// both sides have it, weighs `seg_weight`.
 pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64) -> Loss {
+    loss_with(out, t, seg_weight, 0.0)
+}
+
+/// 1 - GIoU (Rezatofighi et al. 2019) per cell of the boxes that sizes
+/// `[B, 2, H, W]` and offsets `[B, 2, H, W]` (both in cells) describe
+/// around each cell, `[B, 1, H, W]`.
+fn giou_loss(size: &Tensor, offset: &Tensor, t_size: &Tensor, t_offset: &Tensor) -> Tensor {
+    let edges = |s: &Tensor, o: &Tensor| {
+        let s = s.clamp_min(0.0);
+        let (w, h) = (s.narrow(1, 0, 1), s.narrow(1, 1, 1));
+        let (x, y) = (o.narrow(1, 0, 1), o.narrow(1, 1, 1));
+        (&x - &w * 0.5, &y - &h * 0.5, &x + &w * 0.5, &y + &h * 0.5, &w * &h)
+    };
+    let (px0, py0, px1, py1, pa) = edges(size, offset);
+    let (tx0, ty0, tx1, ty1, ta) = edges(t_size, t_offset);
+    let iw = (px1.minimum(&tx1) - px0.maximum(&tx0)).clamp_min(0.0);
+    let ih = (py1.minimum(&ty1) - py0.maximum(&ty0)).clamp_min(0.0);
+    let inter = iw * ih;
+    let union = pa + ta - &inter + 1e-6;
+    let hull = (px1.maximum(&tx1) - px0.minimum(&tx0)) * (py1.maximum(&ty1) - py0.minimum(&ty0)) + 1e-6;
+    let giou = &inter / &union - (&hull - &union) / &hull;
+    giou.ones_like() - giou
+}
+
+/// [`loss`] with a GIoU term on the regressed boxes weighing `giou_weight`
+/// (0: none).
+pub fn loss_with(out: &Outputs, t: &Targets, seg_weight: f64, giou_weight: f64) -> Loss {
     let dev = out.heatmap.device();
     let gt = t.tensor(&t.heatmap, t.classes, dev);
     let weight = t.tensor(&t.weight, t.classes, dev);
@@ -188,6 +217,13 @@ pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64) -> Loss {
         None => (l1(&out.size, &t.size), 0.1),
     };
     let mut total = &focal + size_w * &size + &offset;
+    let mut giou = 0.0;
+    if giou_weight > 0.0 {
+        let (ts, to) = (t.tensor(&t.size, 2, dev), t.tensor(&t.offset, 2, dev));
+        let g = (giou_loss(&out.size, &out.offset, &ts, &to) * &centres).sum(Kind::Float) / n;
+        giou = g.double_value(&[]);
+        total += giou_weight * g;
+    }
     let mut segment = 0.0;
     if let (Some(logits), Some(labels)) = (&out.segment, &t.segment)
         && seg_weight > 0.0
@@ -202,6 +238,7 @@ pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64) -> Loss {
         size: size.double_value(&[]),
         offset: offset.double_value(&[]),
         segment,
+        giou,
         total,
     }
 }
@@ -315,6 +352,17 @@ mod tests {
         assert_eq!(t.weight.iter().filter(|&&v| v == 0.0).count(), 4);
         assert_eq!(t.weight[0], 0.0);
         assert_eq!(t.weight[2], 1.0);
+    }
+
+    #[test]
+    fn giou_loss_has_known_values() {
+        let cell = |a: f32, b: f32| Tensor::from_slice(&[a, b]).view([1, 2, 1, 1]);
+        let l = |o: (f32, f32)| giou_loss(&cell(2.0, 2.0), &cell(0.0, 0.0), &cell(2.0, 2.0), &cell(o.0, o.1));
+        assert!(l((0.0, 0.0)).double_value(&[0, 0, 0, 0]).abs() < 1e-5, "same box");
+        // Shifted by half its width: IoU 2/6, hull = union -> 1 - 1/3.
+        assert!((l((1.0, 0.0)).double_value(&[0, 0, 0, 0]) - 2.0 / 3.0).abs() < 1e-5);
+        // Disjoint, a gap of 1: IoU 0, hull 10, union 8 -> 1 + 0.2.
+        assert!((l((3.0, 0.0)).double_value(&[0, 0, 0, 0]) - 1.2).abs() < 1e-5);
     }
 
     #[test]

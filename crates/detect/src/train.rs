@@ -18,7 +18,7 @@ use crate::dataset::{Dataset, Split, downsample_chw, space_to_depth};
 use crate::detector::{Detector, DetectorMeta};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
-use crate::target::{Targets, loss, mask_to_grid};
+use crate::target::{Targets, loss_with, mask_to_grid};
 
 /// Training settings.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -29,6 +29,9 @@ pub struct TrainConfig {
     /// Feed whole frames, folded into channels (see `CenterNet::new`),
     /// instead of averaging them down.
     pub space_to_depth: bool,
+    /// A stride-1 stem on the folded full-resolution input (needs
+    /// `space_to_depth`).
+    pub stem: bool,
     /// Channel width multiplier of a new network (default 1.5).
     pub width: f64,
     /// A new network regresses ln(size) (default false).
@@ -51,6 +54,13 @@ pub struct TrainConfig {
     /// masks (0, the default: off, masks not loaded). Measured at 1.0 with
     /// the default schedule: map50 0.428 against 0.429 without.
     pub seg_weight: f64,
+    /// Weight of a GIoU loss (1 - GIoU) on the boxes regressed at the
+    /// cells that regress boxes (0: off).
+    pub giou_weight: f64,
+    /// Repeat-factor sampling (Gupta et al. 2019, LVIS): an image is drawn
+    /// in proportion to max over its classes of max(1, sqrt(t / f)), f the
+    /// share of training images showing that class (0: uniform).
+    pub repeat_threshold: f64,
     /// Checkpoint every this many iterations.
     pub checkpoint_every: u64,
     /// Random seed (batches, augmentation, initial weights).
@@ -65,16 +75,19 @@ impl Default for TrainConfig {
         Self {
             factor: 2,
             space_to_depth: false,
+            stem: false,
             width: 1.5,
             log_size: false,
             batch: 16,
-            iterations: 20000,
+            iterations: 22000,
             lr: 2e-3,
             warmup: 300,
             weight_decay: 1e-4,
             flip: true,
             jitter: 0.3,
             seg_weight: 0.0,
+            giou_weight: 2.0,
+            repeat_threshold: 0.3,
             checkpoint_every: 500,
             seed: 1,
             precision: Precision::default(),
@@ -89,8 +102,9 @@ pub struct TrainProgress {
     pub iter: u64,
     /// Iterations planned.
     pub of: u64,
-    /// Mean losses over the window: total, heatmap, size, offset, segmentation.
-    pub loss: [f64; 5],
+    /// Mean losses over the window: total, heatmap, size, offset,
+    /// segmentation, GIoU.
+    pub loss: [f64; 6],
     /// Images per second over the window.
     pub images_per_s: f64,
     /// Learning rate now.
@@ -156,6 +170,40 @@ impl InMemory {
     }
 }
 
+/// Cumulative sampling weights of repeat-factor sampling over `boxes` (one
+/// list per image) with threshold `t`; `None` when `t` is 0 (uniform).
+pub fn repeat_factors(boxes: &[Vec<GtBox>], classes: usize, t: f64) -> Option<Vec<f64>> {
+    if t <= 0.0 || boxes.is_empty() {
+        return None;
+    }
+    let shown = |b: &[GtBox], c: usize| b.iter().any(|g| g.class == c && !g.difficult);
+    let freq: Vec<f64> =
+        (0..classes).map(|c| boxes.iter().filter(|b| shown(b, c)).count() as f64 / boxes.len() as f64).collect();
+    let mut acc = 0.0;
+    Some(
+        boxes
+            .iter()
+            .map(|b| {
+                let r =
+                    (0..classes).filter(|&c| shown(b, c)).map(|c| (t / freq[c]).sqrt().max(1.0)).fold(1.0, f64::max);
+                acc += r;
+                acc
+            })
+            .collect(),
+    )
+}
+
+/// Draws an image index: uniform, or by the cumulative weights `cum`.
+fn draw(rng: &mut Rng, n: usize, cum: Option<&[f64]>) -> usize {
+    match cum {
+        Some(c) => {
+            let u = rng.unit() * c[c.len() - 1];
+            c.partition_point(|&v| v <= u).min(n - 1)
+        }
+        None => rng.below(n),
+    }
+}
+
 /// Learning rate at iteration `i`: linear warm-up, then cosine to 5% of peak.
 pub fn lr_at(cfg: &TrainConfig, i: u64) -> f64 {
     if i < cfg.warmup {
@@ -190,6 +238,7 @@ pub fn train(
         d.net.unfuse();
         if d.meta.factor != cfg.factor
             || d.meta.space_to_depth != cfg.space_to_depth
+            || d.meta.stem != cfg.stem
             || d.meta.width != cfg.width
             || d.meta.log_size != cfg.log_size
             || d.meta.frame_width != ds.meta.width
@@ -212,6 +261,7 @@ pub fn train(
             frame_height: ds.meta.height,
             factor: cfg.factor,
             space_to_depth: cfg.space_to_depth,
+            stem: cfg.stem,
             width: cfg.width,
             log_size: cfg.log_size,
             iterations: 0,
@@ -240,6 +290,7 @@ pub fn train(
     let mut boxes: Vec<Vec<GtBox>> = vec![Vec::new(); b];
     let mut gains = vec![1f32; b];
     let mut grids: Vec<Vec<u8>> = vec![Vec::new(); if seg { b } else { 0 }];
+    let cum = repeat_factors(&data.boxes, classes, cfg.repeat_threshold);
     let log_every = 50;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let csv_path = dir.join("train.csv");
@@ -252,9 +303,10 @@ pub fn train(
         .open(&csv_path)
         .map_err(|e| Error::io(&csv_path, e))?;
     if fresh {
-        writeln!(csv, "iter,loss,heatmap,size,offset,segment,images_per_s,lr").map_err(|e| Error::io(&csv_path, e))?;
+        writeln!(csv, "iter,loss,heatmap,size,offset,segment,giou,images_per_s,lr")
+            .map_err(|e| Error::io(&csv_path, e))?;
     }
-    let mut window = ([0f64; 5], 0u32, Instant::now());
+    let mut window = ([0f64; 6], 0u32, Instant::now());
     let t_start = Instant::now();
     let seconds_before = det.meta.train_seconds;
     while det.meta.iterations < cfg.iterations {
@@ -262,7 +314,7 @@ pub fn train(
             break;
         }
         for j in 0..b {
-            let k = rng.below(data.len());
+            let k = draw(&mut rng, data.len(), cum.as_deref());
             let mut src = &data.images[k * img..(k + 1) * img];
             let flip = cfg.flip && rng.unit() < 0.5;
             if flip {
@@ -304,7 +356,7 @@ pub fn train(
         let lr = lr_at(cfg, det.meta.iterations);
         opt.set_lr(lr);
         let out = det.net.forward(&x, true);
-        let l = loss(&out, &t, cfg.seg_weight);
+        let l = loss_with(&out, &t, cfg.seg_weight, cfg.giou_weight);
         let total = l.total.double_value(&[]);
         if !total.is_finite() {
             return Err(Error::NonFinite { iter: det.meta.iterations, loss: total });
@@ -317,6 +369,7 @@ pub fn train(
         wl[2] += l.size;
         wl[3] += l.offset;
         wl[4] += l.segment;
+        wl[5] += l.giou;
         window.1 += 1;
         let it = det.meta.iterations;
         if it % log_every == 0 || it == cfg.iterations {
@@ -325,10 +378,10 @@ pub fn train(
             let ips = n * b as f64 / window.2.elapsed().as_secs_f64();
             report(&TrainProgress { iter: it, of: cfg.iterations, loss: mean, images_per_s: ips, lr });
             det.meta.last_loss = mean[0];
-            let [lt, lh, ls, lo, lg] = mean;
-            writeln!(csv, "{it},{lt:.5},{lh:.5},{ls:.5},{lo:.5},{lg:.5},{ips:.1},{lr:.3e}")
+            let [lt, lh, ls, lo, lg, li] = mean;
+            writeln!(csv, "{it},{lt:.5},{lh:.5},{ls:.5},{lo:.5},{lg:.5},{li:.5},{ips:.1},{lr:.3e}")
                 .map_err(|e| Error::io(&csv_path, e))?;
-            window = ([0f64; 5], 0, Instant::now());
+            window = ([0f64; 6], 0, Instant::now());
         }
         if it % cfg.checkpoint_every.max(1) == 0 {
             det.meta.train_seconds = seconds_before + t_start.elapsed().as_secs_f64();
@@ -343,6 +396,25 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn repeat_factors_oversample_images_of_rare_classes() {
+        let g = |class| GtBox {
+            class,
+            bbox: crate::boxes::BBox { x0: 0.0, y0: 0.0, x1: 8.0, y1: 8.0 },
+            pixels: 64,
+            difficult: false,
+        };
+        // Class 1 in 1 image of 4 (f = 0.25), class 0 in all.
+        let boxes = vec![vec![g(0)], vec![g(0)], vec![g(0)], vec![g(0), g(1)]];
+        assert!(repeat_factors(&boxes, 2, 0.0).is_none());
+        let cum = repeat_factors(&boxes, 2, 1.0).expect("weights");
+        // r = sqrt(1 / 0.25) = 2 for the last image, 1 for the others.
+        assert_eq!(cum, vec![1.0, 2.0, 3.0, 5.0]);
+        let mut rng = Rng::new(3);
+        let last = (0..10_000).filter(|_| draw(&mut rng, 4, Some(&cum)) == 3).count();
+        assert!((last as f64 / 10_000.0 - 0.4).abs() < 0.02, "{last}");
+    }
 
     #[test]
     fn schedule_warms_up_then_decays_to_five_percent() {

@@ -71,7 +71,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} ms {:.1}",
+                r.truth.x,
+                r.truth.y,
+                r.estimate.x,
+                r.estimate.y,
                 o.state,
                 o.features,
                 o.with_depth,
