@@ -2,7 +2,8 @@
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
 //! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
-//! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]`
+//! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
+//! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -32,6 +33,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = flag("--scan-momentum") {
         cfg.tracker.scan_momentum_share = v;
+    }
+    if args.iter().any(|a| a == "--alias-check") {
+        cfg.tracker.alias_check = Some(slamdoom_slam::track::AliasCheck::default());
+    }
+    if let Some(ac) = cfg.tracker.alias_check.as_mut() {
+        if let Some(v) = flag("--alias-keep") {
+            ac.keep_ratio = v;
+        }
+        if let Some(v) = flag("--alias-gap") {
+            ac.gap_fraction = v;
+        }
+        if let Some(v) = flag("--alias-min-step") {
+            ac.min_step = v;
+        }
     }
     if args.iter().any(|a| a == "--no-loops") {
         cfg.tracker.loops = None;
@@ -71,7 +86,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} alias {:?} ms {:.1}",
                 r.truth.x,
                 r.truth.y,
                 r.estimate.x,
@@ -88,6 +103,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o.loop_closed,
                 o.loop_correction,
                 o.loop_pending,
+                o.alias,
                 o.total_ms
             );
         }

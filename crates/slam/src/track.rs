@@ -148,6 +148,17 @@ pub struct TrackerConfig {
     /// explore policy keeps walking into walls and monsters that stop it,
     /// and a frame the scan places along a corridor keeps the overshoot.
     pub doom_physics: bool,
+    /// Cross-check a solved step against Doom's physics for the held keys
+    /// and solve the physics' prediction too when they disagree (see
+    /// [`AliasCheck`]). Default `None` (off): measured on deathmatch seeds
+    /// 1-20 (2,000 steps) it fixes the failure it targets — seed 6 walked a
+    /// brick corridor whose texture period matched its 33-unit steps and
+    /// was tracked standing still for 15 frames, ATE 444 → 94 — but the
+    /// mean ATE over the 20 seeds went 79.5 → 76.6 (keep ratio 0.9) and
+    /// 84.5 (1.0): it misjudges knockback (a player thrown backwards while
+    /// walking forwards), and the runs being chaotic, other seeds lose as
+    /// much (seed 19: 113 → 387).
+    pub alias_check: Option<AliasCheck>,
     /// Share of the momentum correction ([`crate::hint::momentum_gain`])
     /// taken from a frame the scan alone placed (its pose is noisier than
     /// a feature pose).
@@ -178,8 +189,31 @@ impl Default for TrackerConfig {
             reloc_lost: None,
             loops: Some(LoopConfig::default()),
             doom_physics: false,
+            alias_check: None,
             scan_momentum_share: 0.5,
         }
+    }
+}
+
+/// When a solved step is checked against Doom's physics (repeated
+/// textures alias a walking player to a standing one).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AliasCheck {
+    /// Only steps the physics expects to move at least this far (units).
+    pub min_step: f64,
+    /// The solved and simulated displacements differ by at least this
+    /// (units) ...
+    pub min_gap: f64,
+    /// ... and by this fraction of the simulated step.
+    pub gap_fraction: f64,
+    /// The physics' solution is taken when its inliers reach this ratio of
+    /// the constant-velocity solution's.
+    pub keep_ratio: f64,
+}
+
+impl Default for AliasCheck {
+    fn default() -> Self {
+        Self { min_step: 12.0, min_gap: 10.0, gap_fraction: 0.5, keep_ratio: 0.9 }
     }
 }
 
@@ -240,6 +274,9 @@ pub struct TrackOutput {
     /// Milliseconds of loop closing in this call (query, and optimisation
     /// when a loop closed); `None` when no loop query ran.
     pub loop_ms: Option<f64>,
+    /// The physics cross-check ([`AliasCheck`]) ran: whether the physics'
+    /// solution replaced the constant-velocity one.
+    pub alias: Option<bool>,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -501,6 +538,7 @@ impl Tracker {
             loop_correction: 0.0,
             loop_pending: None,
             loop_ms: None,
+            alias: None,
             extract_ms,
             total_ms: 0.0,
         };
@@ -533,10 +571,11 @@ impl Tracker {
         let prev = self.pose;
         let dyaw = hint.map_or(self.velocity[3], |h| h.dyaw);
         let speed = hint.map_or(1.0, |h| h.speed);
-        // Physics: (simulated displacement, momentum after the step).
-        let physics = hint
-            .filter(|h| self.cfg.doom_physics && h.tics > 0)
-            .map(|h| crate::hint::simulate(self.momentum, prev.yaw, &h));
+        // Doom's physics: (simulated displacement, momentum after the
+        // step), kept up to date whenever there is a hint; the prediction
+        // with `doom_physics`, a second hypothesis with `alias_check`.
+        let sim = hint.filter(|h| h.tics > 0).map(|h| crate::hint::simulate(self.momentum, prev.yaw, &h));
+        let physics = sim.filter(|_| self.cfg.doom_physics);
         let (dx, dy) = match physics {
             Some((d, _)) => (d[0], d[1]),
             None => (speed * self.velocity[0], speed * self.velocity[1]),
@@ -546,23 +585,35 @@ impl Tracker {
         // The momentum after the step given the measured end pose.
         let tics = hint.map_or(0, |h| h.tics);
         let momentum_from = |pose: &Pose, share: f64| {
-            physics.map(|(d, v)| {
+            sim.map(|(d, v)| {
                 let g = share * crate::hint::momentum_gain(tics);
                 [v[0] + g * (pose.x - prev.x - d[0]), v[1] + g * (pose.y - prev.y - d[1])]
             })
         };
         let prior = hint.map(|_| YawPrior { yaw: pred.yaw, sigma: self.cfg.yaw_prior_sigma_deg.to_radians() });
-        let mut solved = None;
-        for radius in [self.cfg.radius, self.cfg.wide_radius] {
-            let m = self.search(&cur, &pred, radius, false);
-            let cs = self.correspondences(&cur, &m);
-            if let Some(s) = ransac(&self.k, &self.cfg.noise, &cs, Some(pred), prior, &self.cfg.ransac, &mut self.rng)
-                && s.n_inliers >= self.cfg.min_inliers
-            {
-                solved = Some(s.pose);
-                break;
+        let mut solved = self.solve_from(&cur, &pred, prior);
+        // Repeated textures: a corridor's bricks repeat every 32 or 64
+        // units, and a player walking 33 units a step matches them as if it
+        // stood still. Once the velocity has collapsed so, constant velocity
+        // keeps predicting it. When the solved step and Doom's physics for
+        // the held keys disagree, the physics' prediction is solved too and
+        // wins unless it explains clearly fewer matches (a player blocked
+        // by a wall does not match at the physics' pose).
+        if let (Some(ac), Some((d, _)), Some((sp, sn))) = (self.cfg.alias_check, sim, solved) {
+            let (ex, ey) = (sp.x - prev.x - d[0], sp.y - prev.y - d[1]);
+            let step = d[0].hypot(d[1]);
+            if step >= ac.min_step && ex.hypot(ey) >= ac.min_gap.max(ac.gap_fraction * step) {
+                let alt = Pose { x: prev.x + d[0], y: prev.y + d[1], ..pred };
+                out.alias = Some(false);
+                if let Some((ap, an)) = self.solve_from(&cur, &alt, prior)
+                    && an as f64 >= ac.keep_ratio * sn as f64
+                {
+                    solved = Some((ap, an));
+                    out.alias = Some(true);
+                }
             }
         }
+        let solved = solved.map(|(p, _)| p);
         let mut matched = vec![false; cur.len()];
         let tracked = match solved {
             Some(p) => {
@@ -662,7 +713,7 @@ impl Tracker {
                     if let Some(m) = momentum_from(&pose, self.cfg.scan_momentum_share) {
                         self.momentum = m;
                     }
-                } else if let Some((_, v)) = physics {
+                } else if let Some((_, v)) = sim {
                     self.momentum = v;
                 }
                 self.pose = pose;
@@ -698,7 +749,7 @@ impl Tracker {
                 let decay = if hint.is_some() { speed } else { crate::hint::FRICTION.powi(4) };
                 self.pose = pred;
                 self.velocity = [decay * self.velocity[0], decay * self.velocity[1], 0.0, decay * dyaw];
-                if let Some((_, v)) = physics {
+                if let Some((_, v)) = sim {
                     self.momentum = v;
                 }
                 let frames = match self.state {
@@ -739,6 +790,22 @@ impl Tracker {
         out.state = self.state;
         out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(out)
+    }
+
+    /// Searches the local map around the projections at `pred` (the normal
+    /// window, then the wide one) and solves the pose by RANSAC: the pose
+    /// and its inliers, or `None` under `min_inliers`.
+    fn solve_from(&mut self, cur: &[Cur], pred: &Pose, prior: Option<YawPrior>) -> Option<(Pose, usize)> {
+        for radius in [self.cfg.radius, self.cfg.wide_radius] {
+            let m = self.search(cur, pred, radius, false);
+            let cs = self.correspondences(cur, &m);
+            if let Some(s) = ransac(&self.k, &self.cfg.noise, &cs, Some(*pred), prior, &self.cfg.ransac, &mut self.rng)
+                && s.n_inliers >= self.cfg.min_inliers
+            {
+                return Some((s.pose, s.n_inliers));
+            }
+        }
+        None
     }
 
     /// Adds a scan to the wall map at `pose` (and keeps it for rebuilds).
