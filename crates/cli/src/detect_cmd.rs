@@ -78,6 +78,10 @@ pub enum DetectCmd {
         /// 3x3 heatmap peaks only.
         #[arg(long, default_value_t = slamdoom_detect::DEFAULT_NMS_IOU)]
         nms: f32,
+        /// No flip test (on by default: the frame and its mirror image are
+        /// detected together, their heatmaps and box sizes averaged).
+        #[arg(long)]
+        no_flip_test: bool,
         /// Inference arithmetic: f32, bf16 (mixed) or auto (bf16 on a CPU
         /// with native bf16).
         #[arg(long, default_value = "auto", value_parser = parse_precision)]
@@ -266,7 +270,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             );
             Ok(())
         }
-        DetectCmd::Eval { data, model, all, threads, json, vis, dump, nms, precision } => {
+        DetectCmd::Eval { data, model, all, threads, json, vis, dump, nms, no_flip_test, precision } => {
             tch::set_num_threads(threads.max(1) as i32);
             let ds = Dataset::open(&data)?;
             let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
@@ -276,6 +280,9 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {nms}");
             }
             det.set_nms((nms > 0.0).then_some(nms));
+            if no_flip_test {
+                det.set_flip_test(false);
+            }
             let split = if all { None } else { Some(Split::Val) };
             let pb = bar(ds.split(split).len() as u64, "frames");
             let (rep, dets) =
@@ -292,6 +299,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             if json {
                 let mut j = serde_json::to_value(&rep)?;
                 j["precision"] = if det.is_bf16() { "bf16" } else { "f32" }.into();
+                j["flip_test"] = det.flip_test().into();
                 j["nms"] = det.nms().map_or(serde_json::Value::from("peaks"), serde_json::Value::from);
                 println!("{}", serde_json::to_string_pretty(&j)?);
             } else {

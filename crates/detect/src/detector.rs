@@ -118,6 +118,11 @@ pub struct Detector {
     /// Decoding: box NMS at this IoU, or (`None`) 3x3 heatmap peaks only
     /// (see [`decode`]).
     nms: Option<f32>,
+    /// Flip test: the frame and its mirror image in one batch of two,
+    /// merged by [`crate::model::Outputs::merge_flipped`]. On by default
+    /// (not with space-to-depth): measured with the 160-episode model on
+    /// 4,887 held-out frames, map50 0.798 -> 0.815 for 3.1 -> 3.8 ms.
+    flip_test: bool,
     chw: Vec<u8>,
     s2d: Vec<u8>,
 }
@@ -144,7 +149,8 @@ impl Detector {
         );
         net.set_log_size(meta.log_size);
         weights_channels_last(&vs);
-        Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), chw: Vec::new(), s2d: Vec::new() })
+        let flip_test = !meta.space_to_depth;
+        Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), flip_test, chw: Vec::new(), s2d: Vec::new() })
     }
 
     /// Loads a checkpoint directory, batch norms folded for inference.
@@ -181,6 +187,17 @@ impl Detector {
     /// heatmap peaks only.
     pub fn set_nms(&mut self, iou: Option<f32>) {
         self.nms = iou;
+    }
+
+    /// Turns the flip test on or off (it needs the averaged input, not
+    /// space-to-depth: a folded frame does not mirror by its columns).
+    pub fn set_flip_test(&mut self, on: bool) {
+        self.flip_test = on && !self.meta.space_to_depth;
+    }
+
+    /// Whether the flip test is on.
+    pub fn flip_test(&self) -> bool {
+        self.flip_test
     }
 
     /// The decoding in use (see [`Detector::set_nms`]).
@@ -237,7 +254,13 @@ impl Detector {
         let (iw, ih) = (self.meta.input_width() as i64, self.meta.input_height() as i64);
         let c = self.meta.in_channels() as i64;
         let x = Tensor::from_slice(input).view([1, c, ih, iw]).to_device(self.vs.device());
-        let out = tch::no_grad(|| self.net.forward(&x, false));
+        let out = tch::no_grad(|| {
+            if self.flip_test {
+                self.net.forward(&Tensor::cat(&[&x, &x.flip([3])], 0), false).merge_flipped()
+            } else {
+                self.net.forward(&x, false)
+            }
+        });
         Ok(decode(&out, 0, k, min_score, self.meta.factor as f32, self.nms))
     }
 }

@@ -59,7 +59,9 @@
 //!   images/s and 4.3 vs 3.0 ms per frame).
 //! - The defaults together (160 dataset episodes, 22,000 iterations, GIoU
 //!   2, repeat threshold 0.3, box NMS 0.5; 26 min of training here): map50
-//!   0.798 on 4,887 held-out frames (`results/detect-eval-160ep.json`).
+//!   0.798 on 4,887 held-out frames, 0.815 with the flip test at inference
+//!   (the frame and its mirror in one batch: 3.7 instead of 3.1 ms; on by
+//!   default), `results/detect-eval-160ep.json`.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -146,6 +146,25 @@ pub struct Outputs {
     pub segment: Option<Tensor>,
 }
 
+impl Outputs {
+    /// Merges the outputs of a batch of two, an image and its mirror image
+    /// (flip test): the heatmap probabilities and box sizes averaged with
+    /// the mirror's, mirrored back; the offsets the original's (a mirrored
+    /// offset lands in another cell). One image out, as logits again.
+    pub fn merge_flipped(&self) -> Outputs {
+        let mirror = |t: &Tensor| t.get(1).flip([2]).unsqueeze(0);
+        let first = |t: &Tensor| t.get(0).unsqueeze(0);
+        let p = ((first(&self.heatmap).sigmoid() + mirror(&self.heatmap).sigmoid()) * 0.5).clamp(1e-6, 1.0 - 1e-6);
+        Outputs {
+            heatmap: (&p / (p.ones_like() - &p)).log(),
+            size: (first(&self.size) + mirror(&self.size)) * 0.5,
+            size_log: None,
+            offset: first(&self.offset),
+            segment: None,
+        }
+    }
+}
+
 impl CenterNet {
     /// Builds the network under `p` for `classes` classes and
     /// `in_channels` input planes: 3 for RGB, 3 f² for frames `f` times
@@ -314,6 +333,27 @@ impl ModuleT for CenterNet {
 mod tests {
     use super::*;
     use tch::Device;
+
+    #[test]
+    fn merging_a_mirrored_pair_gives_the_original_back() {
+        let h = Tensor::randn([1, 5, 6, 8], (Kind::Float, Device::Cpu));
+        let sz = Tensor::rand([1, 2, 6, 8], (Kind::Float, Device::Cpu)) * 5.0;
+        let off = Tensor::rand([1, 2, 6, 8], (Kind::Float, Device::Cpu));
+        let pair = |t: &Tensor| Tensor::cat(&[t.shallow_clone(), t.flip([3])], 0);
+        let o = Outputs { heatmap: pair(&h), size: pair(&sz), size_log: None, offset: pair(&off), segment: None };
+        let m = o.merge_flipped();
+        assert_eq!(m.heatmap.size(), vec![1, 5, 6, 8]);
+        let close = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]) < 1e-4;
+        assert!(close(&m.heatmap.sigmoid(), &h.sigmoid()));
+        assert!(close(&m.size, &sz) && close(&m.offset, &off));
+        // A peak seen only in the mirror lands, mirrored back, at half weight.
+        let mut one = Tensor::full([2, 1, 1, 4], -20.0, (Kind::Float, Device::Cpu));
+        let _ = one.get(1).get(0).get(0).get(0).fill_(20.0);
+        let z = Tensor::zeros([2, 2, 1, 4], (Kind::Float, Device::Cpu));
+        let o = Outputs { heatmap: one, size: z.shallow_clone(), size_log: None, offset: z, segment: None };
+        let p = o.merge_flipped().heatmap.sigmoid();
+        assert!((p.double_value(&[0, 0, 0, 3]) - 0.5).abs() < 1e-4 && p.double_value(&[0, 0, 0, 0]) < 1e-4);
+    }
 
     #[test]
     fn output_shapes_follow_the_stride() {
