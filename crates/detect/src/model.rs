@@ -347,7 +347,7 @@ mod tests {
         assert!(close(&m.heatmap.sigmoid(), &h.sigmoid()));
         assert!(close(&m.size, &sz) && close(&m.offset, &off));
         // A peak seen only in the mirror lands, mirrored back, at half weight.
-        let mut one = Tensor::full([2, 1, 1, 4], -20.0, (Kind::Float, Device::Cpu));
+        let one = Tensor::full([2, 1, 1, 4], -20.0, (Kind::Float, Device::Cpu));
         let _ = one.get(1).get(0).get(0).get(0).fill_(20.0);
         let z = Tensor::zeros([2, 2, 1, 4], (Kind::Float, Device::Cpu));
         let o = Outputs { heatmap: one, size: z.shallow_clone(), size_log: None, offset: z, segment: None };
