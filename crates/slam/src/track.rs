@@ -154,7 +154,7 @@ pub struct TrackerConfig {
     /// 1-20 (2,000 steps) it fixes the failure it targets — seed 6 walked a
     /// brick corridor whose texture period matched its 33-unit steps and
     /// was tracked standing still for 15 frames, ATE 444 → 94 — but the
-    /// mean ATE over the 20 seeds went 79.5 → 76.6 (keep ratio 0.9) and
+    /// mean ATE over the 20 seeds went 79.4 → 76.6 (keep ratio 0.9) and
     /// 84.5 (1.0): it misjudges knockback (a player thrown backwards while
     /// walking forwards), and the runs being chaotic, other seeds lose as
     /// much (seed 19: 113 → 387).
