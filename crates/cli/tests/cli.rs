@@ -164,15 +164,37 @@ fn detect_dataset_train_eval() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("no detector"), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run(&["detect", "train", "--data", &s(&data), "--out", &s(&model), "--iterations", "20", "--batch", "4"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let vis = d.join("vis.png");
-    let out =
-        run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--json", "--all", "--vis", &s(&vis)]);
+    let (vis, dump) = (d.join("vis.png"), d.join("dets.jsonl"));
+    let out = run(&[
+        "detect",
+        "eval",
+        "--data",
+        &s(&data),
+        "--model",
+        &s(&model),
+        "--json",
+        "--all",
+        "--vis",
+        &s(&vis),
+        "--dump",
+        &s(&dump),
+    ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
     for k in ["map50", "ap50", "infer_ms", "images", "positives"] {
         assert!(rep.get(k).is_some(), "{k} missing from {rep}");
     }
     assert_eq!(rep["split"], "all");
+    assert_eq!((rep["nms"].as_f64(), rep["flip_test"].as_bool()), (Some(0.5), Some(true)), "{rep}");
+    let lines = std::fs::read_to_string(&dump).expect("dump written");
+    assert_eq!(Some(lines.lines().count() as u64), rep["images"].as_u64());
+    for l in lines.lines() {
+        let v: serde_json::Value = serde_json::from_str(l).expect("a JSON line");
+        assert!(v["frame"].is_string() && v["detections"].is_array(), "{v}");
+    }
+    let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--nms", "2"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--nms"), "{}", String::from_utf8_lossy(&out.stderr));
     let png = std::fs::read(&vis).expect("vis written");
     assert!(png.starts_with(b"\x89PNG"), "not a PNG");
     let _ = std::fs::remove_dir_all(d);
