@@ -154,9 +154,9 @@ impl Outputs {
     pub fn merge_flipped(&self) -> Outputs {
         let mirror = |t: &Tensor| t.get(1).flip([2]).unsqueeze(0);
         let first = |t: &Tensor| t.get(0).unsqueeze(0);
-        let p = ((first(&self.heatmap).sigmoid() + mirror(&self.heatmap).sigmoid()) * 0.5).clamp(1e-6, 1.0 - 1e-6);
+        let p = (first(&self.heatmap).sigmoid() + mirror(&self.heatmap).sigmoid()) * 0.5;
         Outputs {
-            heatmap: (&p / (p.ones_like() - &p)).log(),
+            heatmap: p.logit(1e-6),
             size: (first(&self.size) + mirror(&self.size)) * 0.5,
             size_log: None,
             offset: first(&self.offset),

@@ -162,12 +162,6 @@ pub struct Loss {
     pub giou: f64,
 }
 
-/// The training loss of `out` against `t`; the segmentation term, when
-/// both sides have it, weighs `seg_weight`.
-pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64) -> Loss {
-    loss_with(out, t, seg_weight, 0.0)
-}
-
 /// 1 - GIoU (Rezatofighi et al. 2019) per cell of the boxes that sizes
 /// `[B, 2, H, W]` and offsets `[B, 2, H, W]` (both in cells) describe
 /// around each cell, `[B, 1, H, W]`.
@@ -189,9 +183,10 @@ fn giou_loss(size: &Tensor, offset: &Tensor, t_size: &Tensor, t_offset: &Tensor)
     giou.ones_like() - giou
 }
 
-/// [`loss`] with a GIoU term on the regressed boxes weighing `giou_weight`
-/// (0: none).
-pub fn loss_with(out: &Outputs, t: &Targets, seg_weight: f64, giou_weight: f64) -> Loss {
+/// The training loss of `out` against `t`; the segmentation term, when
+/// both sides have it, weighs `seg_weight`, and a GIoU term on the
+/// regressed boxes `giou_weight` (0: none).
+pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64, giou_weight: f64) -> Loss {
     let dev = out.heatmap.device();
     let gt = t.tensor(&t.heatmap, t.classes, dev);
     let weight = t.tensor(&t.weight, t.classes, dev);
@@ -426,7 +421,7 @@ mod tests {
             assert!(m.bbox.iou(&want) > 0.99, "{:?} vs {want:?}", m.bbox);
         }
         // And the loss of perfect outputs is small next to a blank network's.
-        let l = loss(&out, &t, 1.0);
+        let l = loss(&out, &t, 1.0, 0.0);
         let blank = Outputs {
             heatmap: Tensor::full([1, 2, h as i64, w as i64], -2.19, (Kind::Float, Device::Cpu)),
             size: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
@@ -434,15 +429,15 @@ mod tests {
             offset: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
             segment: None,
         };
-        let lb = loss(&blank, &t, 1.0);
+        let lb = loss(&blank, &t, 1.0, 0.0);
         assert!(l.total.double_value(&[]) < 0.05 * lb.total.double_value(&[]), "{l:?} vs {lb:?}");
         // A log-size network with exact log sizes: no size loss; 10% too
         // large everywhere: ln 1.1 per coordinate, 2 coordinates an object.
         let exact = out.size.clamp_min(1e-2).log();
         let log_out = Outputs { size_log: Some(exact.shallow_clone()), ..out };
-        assert!(loss(&log_out, &t, 1.0).size < 1e-6);
+        assert!(loss(&log_out, &t, 1.0, 0.0).size < 1e-6);
         let off_by = Outputs { size_log: Some(exact + 1.1f64.ln()), ..log_out };
-        let ls = loss(&off_by, &t, 1.0).size;
+        let ls = loss(&off_by, &t, 1.0, 0.0).size;
         assert!((ls - 2.0 * 1.1f64.ln()).abs() < 1e-4, "{ls}");
         assert!(l.size < 1e-6 && l.offset < 1e-6);
     }

@@ -18,7 +18,7 @@ use crate::dataset::{Dataset, Split, downsample_chw, space_to_depth};
 use crate::detector::{Detector, DetectorMeta};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
-use crate::target::{Targets, loss_with, mask_to_grid};
+use crate::target::{Targets, loss, mask_to_grid};
 
 /// Training settings.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -356,7 +356,7 @@ pub fn train(
         let lr = lr_at(cfg, det.meta.iterations);
         opt.set_lr(lr);
         let out = det.net.forward(&x, true);
-        let l = loss_with(&out, &t, cfg.seg_weight, cfg.giou_weight);
+        let l = loss(&out, &t, cfg.seg_weight, cfg.giou_weight);
         let total = l.total.double_value(&[]);
         if !total.is_finite() {
             return Err(Error::NonFinite { iter: det.meta.iterations, loss: total });
