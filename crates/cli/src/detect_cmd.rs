@@ -78,6 +78,10 @@ pub enum DetectCmd {
         /// 3x3 heatmap peaks only.
         #[arg(long, default_value_t = slamdoom_detect::DEFAULT_NMS_IOU)]
         nms: f32,
+        /// Detect at this input size WxH (frames area-resampled to it)
+        /// instead of the one the detector was trained for.
+        #[arg(long, value_parser = parse_size)]
+        input: Option<[usize; 2]>,
         /// No flip test (on by default: the frame and its mirror image are
         /// detected together, their heatmaps and box sizes averaged).
         #[arg(long)]
@@ -110,6 +114,24 @@ pub struct TrainArgs {
     /// Frame pixels per input pixel (2: 320x240 -> 160x120).
     #[arg(long, default_value_t = TrainConfig::default().factor)]
     factor: usize,
+    /// Detection size WxH: frames are area-resampled to it (default
+    /// 224x168). `--input none` averages them down by --factor instead
+    /// (with `--scales none --crop none`).
+    #[arg(long, value_parser = parse_opt_size)]
+    input: Option<MaybeSize>,
+    /// Train on random WxH crops of each (rescaled) image: the training
+    /// cost of the crop, detection at --input (default 160x120; `none`:
+    /// whole images).
+    #[arg(long, value_parser = parse_opt_size)]
+    crop: Option<MaybeSize>,
+    /// Scale augmentation: sizes WxH, each training image resampled to one
+    /// of them, then cropped to --crop (default 160x120,192x144,224x168;
+    /// `none`: the --input size only).
+    #[arg(long, value_parser = parse_opt_size, value_delimiter = ',')]
+    scales: Option<Vec<MaybeSize>>,
+    /// No dilated context block at stride 16 (on by default).
+    #[arg(long)]
+    no_context: bool,
     /// Feed whole frames folded into channels (space-to-depth) instead of
     /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
     #[arg(long)]
@@ -155,6 +177,22 @@ pub struct TrainArgs {
     precision: Precision,
 }
 
+/// Parses a size WxH.
+pub fn parse_size(s: &str) -> std::result::Result<[usize; 2], String> {
+    let bad = || format!("'{s}': expected WIDTHxHEIGHT, e.g. 192x144");
+    let (w, h) = s.split_once('x').ok_or_else(bad)?;
+    Ok([w.trim().parse().map_err(|_| bad())?, h.trim().parse().map_err(|_| bad())?])
+}
+
+/// A size WxH, or `none`.
+#[derive(Clone, Copy, Debug)]
+pub struct MaybeSize(pub Option<[usize; 2]>);
+
+/// Parses a size WxH or `none`.
+pub fn parse_opt_size(s: &str) -> std::result::Result<MaybeSize, String> {
+    if s == "none" { Ok(MaybeSize(None)) } else { parse_size(s).map(|v| MaybeSize(Some(v))) }
+}
+
 /// Parses f32, bf16 or auto.
 pub fn parse_precision(s: &str) -> std::result::Result<Precision, String> {
     serde_json::from_value(serde_json::Value::String(s.into()))
@@ -164,6 +202,10 @@ pub fn parse_precision(s: &str) -> std::result::Result<Precision, String> {
 impl TrainArgs {
     /// The training settings these arguments choose.
     fn config(&self) -> TrainConfig {
+        let d = TrainConfig::default();
+        // Space-to-depth and the segmentation loss take whole frames at a
+        // whole factor: no resampling, crops or scales unless asked for.
+        let plain = self.space_to_depth || self.stem || self.seg_weight > 0.0;
         TrainConfig {
             iterations: self.iterations,
             batch: self.batch,
@@ -171,6 +213,14 @@ impl TrainArgs {
             factor: self.factor,
             space_to_depth: self.space_to_depth || self.stem,
             stem: self.stem,
+            input: self.input.map_or(if plain { None } else { d.input }, |m| m.0),
+            crop: self.crop.map_or(if plain { None } else { d.crop }, |m| m.0),
+            scales: match &self.scales {
+                Some(v) => v.iter().filter_map(|m| m.0).collect(),
+                None if plain => Vec::new(),
+                None => d.scales.clone(),
+            },
+            context: !self.no_context,
             width: self.width,
             log_size: self.log_size,
             seg_weight: self.seg_weight,
@@ -270,12 +320,13 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             );
             Ok(())
         }
-        DetectCmd::Eval { data, model, all, threads, json, vis, dump, nms, no_flip_test, precision } => {
+        DetectCmd::Eval { data, model, all, threads, json, vis, dump, nms, input, no_flip_test, precision } => {
             tch::set_num_threads(threads.max(1) as i32);
             let ds = Dataset::open(&data)?;
             let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
             det.set_precision(precision);
+            det.set_input(input)?;
             if !(0.0..=1.0).contains(&nms) {
                 anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {nms}");
             }
@@ -300,6 +351,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 let mut j = serde_json::to_value(&rep)?;
                 j["precision"] = if det.is_bf16() { "bf16" } else { "f32" }.into();
                 j["flip_test"] = det.flip_test().into();
+                j["input"] = serde_json::json!([det.meta.input_width(), det.meta.input_height()]);
                 j["nms"] = det.nms().map_or(serde_json::Value::from("peaks"), serde_json::Value::from);
                 println!("{}", serde_json::to_string_pretty(&j)?);
             } else {

@@ -192,6 +192,16 @@ fn detect_dataset_train_eval() {
         let v: serde_json::Value = serde_json::from_str(l).expect("a JSON line");
         assert!(v["frame"].is_string() && v["detections"].is_array(), "{v}");
     }
+    // Another detection size: reported in the JSON; one that does not fit
+    // the network is a clear error.
+    let out =
+        run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--json", "--all", "--input", "224x168"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    assert_eq!(rep["input"], serde_json::json!([224, 168]), "{rep}");
+    let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--input", "100x75"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("does not fit"), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--nms", "2"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--nms"), "{}", String::from_utf8_lossy(&out.stderr));

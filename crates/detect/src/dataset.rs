@@ -8,7 +8,8 @@
 //! DIR/masks/SEED_STEP.png    class mask: 0 background, 1 + class index
 //! ```
 //! Frames are kept at the engine's resolution; a model reads them at its
-//! own input size (an integer factor smaller) through [`downsample_chw`].
+//! own input size through [`downsample_chw`] (an integer factor smaller) or
+//! [`AreaResize`] (any smaller size).
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -270,6 +271,92 @@ pub fn downsample_chw(rgb: &[u8], w: usize, h: usize, f: usize, out: &mut Vec<u8
     }
 }
 
+/// Area resampling of interleaved RGB frames to a smaller planar CHW size
+/// by any factor (box filter: each output pixel averages the input area it
+/// covers, partial pixels weighted by their covered fraction). For a whole
+/// factor it equals [`downsample_chw`]. Written here because the `image`
+/// crate's resize filters are separable kernels without an exact area mode
+/// and allocate per call; this one keeps its taps and buffers.
+#[derive(Clone, Debug)]
+pub struct AreaResize {
+    /// Input width and height.
+    pub from: (usize, usize),
+    /// Output width and height.
+    pub to: (usize, usize),
+    taps_x: Vec<Vec<(usize, f32)>>,
+    taps_y: Vec<Vec<(usize, f32)>>,
+    rows: Vec<f32>,
+}
+
+/// For `n` input pixels onto `m` output pixels: each output pixel's input
+/// pixels and their weights (summing to 1).
+fn area_taps(n: usize, m: usize) -> Vec<Vec<(usize, f32)>> {
+    let s = n as f64 / m as f64;
+    (0..m)
+        .map(|o| {
+            let (a, b) = (o as f64 * s, (o + 1) as f64 * s);
+            let mut taps = Vec::new();
+            let mut i = a.floor() as usize;
+            while (i as f64) < b && i < n {
+                let cover = (b.min(i as f64 + 1.0) - a.max(i as f64)).max(0.0);
+                if cover > 1e-9 {
+                    taps.push((i, (cover / s) as f32));
+                }
+                i += 1;
+            }
+            taps
+        })
+        .collect()
+}
+
+impl AreaResize {
+    /// A resampler from `from` (width, height) to the smaller or equal `to`.
+    pub fn new(from: (usize, usize), to: (usize, usize)) -> Self {
+        Self {
+            from,
+            to,
+            taps_x: area_taps(from.0, to.0),
+            taps_y: area_taps(from.1, to.1),
+            rows: vec![0.0; from.1 * to.0 * 3],
+        }
+    }
+
+    /// Resamples one interleaved RGB frame of size `from` into planar CHW
+    /// bytes of size `to`.
+    pub fn apply(&mut self, rgb: &[u8], out: &mut Vec<u8>) {
+        let ((w, h), (ow, oh)) = (self.from, self.to);
+        for y in 0..h {
+            let src = &rgb[y * w * 3..(y + 1) * w * 3];
+            let row = &mut self.rows[y * ow * 3..(y + 1) * ow * 3];
+            for (ox, taps) in self.taps_x.iter().enumerate() {
+                let mut acc = [0f32; 3];
+                for &(x, wt) in taps {
+                    for c in 0..3 {
+                        acc[c] += wt * src[x * 3 + c] as f32;
+                    }
+                }
+                row[ox * 3..ox * 3 + 3].copy_from_slice(&acc);
+            }
+        }
+        out.clear();
+        out.resize(3 * ow * oh, 0);
+        let mut acc = vec![0f32; ow * 3];
+        for (oy, taps) in self.taps_y.iter().enumerate() {
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            for &(y, wt) in taps {
+                for (a, v) in acc.iter_mut().zip(&self.rows[y * ow * 3..(y + 1) * ow * 3]) {
+                    *a += wt * v;
+                }
+            }
+            for ox in 0..ow {
+                for c in 0..3 {
+                    out[c * ow * oh + oy * ow + ox] = (acc[ox * 3 + c] + 0.5).clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+    }
+}
+
 /// Folds each `f x f` block of a planar CHW image into channels: plane
 /// `c f² + dy f + dx` of the output holds pixel (f x + dx, f y + dy) of
 /// plane `c` (PyTorch's `pixel_unshuffle` order). Lossless, unlike
@@ -311,6 +398,33 @@ mod tests {
         downsample_chw(&rgb, 4, 2, 2, &mut out);
         // Red: block 0 holds pixels 0, 1, 4, 5 -> (0+10+40+50)/4 = 25.
         assert_eq!(out, vec![25, 45, 100, 100, 0, 255]);
+    }
+
+    #[test]
+    fn area_resize_matches_block_average_and_weights_partial_pixels() {
+        let mut rgb = vec![0u8; 6 * 4 * 3];
+        for (i, v) in rgb.iter_mut().enumerate() {
+            *v = ((i * 37) % 251) as u8;
+        }
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        downsample_chw(&rgb, 6, 4, 2, &mut a);
+        AreaResize::new((6, 4), (3, 2)).apply(&rgb, &mut b);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((*x as i32 - *y as i32).abs() <= 1, "{a:?} vs {b:?}");
+        }
+        // One row 0, 30, 60 (grey), 3 -> 2 pixels: [0 + 30/2] / 1.5 = 10,
+        // [30/2 + 60] / 1.5 = 50.
+        let row: Vec<u8> = [0u8, 30, 60].iter().flat_map(|&v| [v, v, v]).collect();
+        AreaResize::new((3, 1), (2, 1)).apply(&row, &mut b);
+        assert_eq!(b, vec![10, 50, 10, 50, 10, 50]);
+        assert_eq!(
+            area_taps(5, 3)
+                .iter()
+                .map(|t| t.iter().map(|p| p.1).sum::<f32>())
+                .map(|s| (s * 1e4).round())
+                .collect::<Vec<_>>(),
+            vec![1e4; 3]
+        );
     }
 
     #[test]

@@ -11,7 +11,7 @@ use slamdoom_core::Precision;
 use tch::{Device, Tensor, nn};
 
 use crate::ap::Detection;
-use crate::dataset::{downsample_chw, space_to_depth};
+use crate::dataset::{AreaResize, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{CenterNet, STRIDE, weights_channels_last};
 use crate::target::decode;
@@ -45,6 +45,14 @@ pub struct DetectorMeta {
     /// before the backbone (needs `space_to_depth`; see `CenterNet`).
     #[serde(default)]
     pub stem: bool,
+    /// The network's input size (width, height) when frames are
+    /// area-resampled to it by a fractional factor (see
+    /// [`crate::dataset::AreaResize`]); `None`: frame size / `factor`.
+    #[serde(default)]
+    pub input: Option<[usize; 2]>,
+    /// A dilated context block at stride 16 (see `CenterNet::with_options`).
+    #[serde(default)]
+    pub context: bool,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -64,13 +72,18 @@ fn one() -> f64 {
 }
 
 impl DetectorMeta {
-    /// Width of the network's input grid (frame width / factor).
+    /// Width of the network's input grid (frame width / factor, or the
+    /// resampled `input` size).
     pub fn input_width(&self) -> usize {
-        self.frame_width / self.factor
+        self.input.map_or(self.frame_width / self.factor.max(1), |i| i[0])
     }
     /// Height of the network's input grid.
     pub fn input_height(&self) -> usize {
-        self.frame_height / self.factor
+        self.input.map_or(self.frame_height / self.factor.max(1), |i| i[1])
+    }
+    /// Frame pixels per input pixel (fractional with a resampled `input`).
+    pub fn scale(&self) -> f32 {
+        self.frame_width as f32 / self.input_width() as f32
     }
     /// The factor frames are averaged down by before the network (1 with
     /// space-to-depth: the network takes them whole).
@@ -92,6 +105,25 @@ impl DetectorMeta {
             return Err(Error::Config("the full-resolution stem needs space-to-depth input".into()));
         }
         let cells = 2 * STRIDE as usize;
+        if let Some([w, h]) = self.input {
+            let (sx, sy) = (self.frame_width as f64 / w as f64, self.frame_height as f64 / h as f64);
+            if self.space_to_depth
+                || w == 0
+                || h == 0
+                || w > self.frame_width
+                || h > self.frame_height
+                || (sx - sy).abs() > 0.01 * sx
+                || !w.is_multiple_of(cells)
+                || !h.is_multiple_of(cells)
+            {
+                return Err(Error::Config(format!(
+                    "input {w}x{h} does not fit {}x{} frames (no larger, the same aspect ratio, both sides whole \
+                     multiples of {cells}, not with space-to-depth)",
+                    self.frame_width, self.frame_height
+                )));
+            }
+            return Ok(());
+        }
         if self.factor == 0
             || !self.frame_width.is_multiple_of(self.factor)
             || !self.frame_height.is_multiple_of(self.factor)
@@ -125,6 +157,7 @@ pub struct Detector {
     flip_test: bool,
     chw: Vec<u8>,
     s2d: Vec<u8>,
+    resize: Option<AreaResize>,
 }
 
 /// Default decoding: per-class box NMS at IoU 0.5. Measured on 4,887
@@ -146,11 +179,13 @@ impl Detector {
             meta.in_channels() as i64,
             meta.width,
             meta.stem,
+            meta.context,
         );
         net.set_log_size(meta.log_size);
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;
-        Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), flip_test, chw: Vec::new(), s2d: Vec::new() })
+        let resize = meta.input.map(|[w, h]| AreaResize::new((meta.frame_width, meta.frame_height), (w, h)));
+        Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), flip_test, chw: Vec::new(), s2d: Vec::new(), resize })
     }
 
     /// Loads a checkpoint directory, batch norms folded for inference.
@@ -193,6 +228,19 @@ impl Detector {
     /// space-to-depth: a folded frame does not mirror by its columns).
     pub fn set_flip_test(&mut self, on: bool) {
         self.flip_test = on && !self.meta.space_to_depth;
+    }
+
+    /// Detects at another input size (area-resampled; `None`: the size it
+    /// was trained for). A fully convolutional network takes any size that
+    /// is a whole number of cells; one trained on crops at several scales
+    /// is meant for that (see `TrainConfig::scales`).
+    pub fn set_input(&mut self, input: Option<[usize; 2]>) -> Result<()> {
+        let Some([w, h]) = input else { return Ok(()) };
+        let meta = DetectorMeta { input: Some([w, h]), ..self.meta.clone() };
+        meta.validate()?;
+        self.resize = Some(AreaResize::new((meta.frame_width, meta.frame_height), (w, h)));
+        self.meta = meta;
+        Ok(())
     }
 
     /// Whether the flip test is on.
@@ -244,7 +292,10 @@ impl Detector {
                 rgb.len()
             )));
         }
-        downsample_chw(rgb, width, height, self.meta.reduce(), &mut self.chw);
+        match &mut self.resize {
+            Some(r) => r.apply(rgb, &mut self.chw),
+            None => downsample_chw(rgb, width, height, self.meta.reduce(), &mut self.chw),
+        }
         let input = if self.meta.space_to_depth {
             space_to_depth(&self.chw, width, height, self.meta.factor, &mut self.s2d);
             &self.s2d
@@ -261,6 +312,6 @@ impl Detector {
                 self.net.forward(&x, false)
             }
         });
-        Ok(decode(&out, 0, k, min_score, self.meta.factor as f32, self.nms))
+        Ok(decode(&out, 0, k, min_score, self.meta.scale(), self.nms))
     }
 }

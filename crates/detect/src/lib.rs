@@ -22,8 +22,9 @@
 //!   are in the dataset too), but pickups of one class lie side by side on
 //!   Doom floors (ammo rows, medikit piles): their masks touch and merge
 //!   into one box, costing recall at IoU 0.5. Centres keep them apart.
-//! - Input 160x120 (the engine's 320x240 halved): 4x cheaper than full size;
-//!   objects under ~6x6 frame pixels are "difficult" by the documented
+//! - Input: 160x120 (the engine's 320x240 halved, 4x cheaper than full
+//!   size) at first, now 224x168 at detection (see Scale below); objects
+//!   under ~6x6 frame pixels are "difficult" by the documented
 //!   [`boxes::LabelRule`] and neither required nor penalised.
 //! - The masks the labels buffer gives for free can feed an auxiliary
 //!   segmentation loss in training (`--seg-weight`; one 1x1 head on the
@@ -57,11 +58,26 @@
 //!   Gaussian cell (TTFNet-style: 0.517) and a full-resolution stem
 //!   (`--stem`, kept as an option: 0.619 vs 0.606, but half the training
 //!   images/s and 4.3 vs 3.0 ms per frame).
-//! - The defaults together (160 dataset episodes, 22,000 iterations, GIoU
-//!   2, repeat threshold 0.3, box NMS 0.5; 26 min of training here): map50
-//!   0.798 on 4,887 held-out frames, 0.815 with the flip test at inference
-//!   (the frame and its mirror in one batch: 3.7 instead of 3.1 ms; on by
-//!   default), `results/detect-eval-160ep.json`.
+//! - With those (22,000 iterations on whole 160x120 frames; 26 min of
+//!   training here): map50 0.798 on 4,887 held-out frames, 0.815 with the
+//!   flip test at inference (the frame and its mirror in one batch: 3.7
+//!   instead of 3.1 ms; on by default), `results/detect-eval-160ep.json`.
+//!   Small objects were the misses (recall 0.81 vs 0.92 for large ones).
+//! - Scale: detection runs on whole frames area-resampled to 224x168
+//!   ([`dataset::AreaResize`]; `--input`), while training keeps the cost
+//!   of 160x120: each training frame is resampled to 160x120, 192x144 or
+//!   224x168 (`--scales`) and a random 160x120 crop of it is taken
+//!   (`--crop`; boxes cut to under half their area are ignored). The same
+//!   weights detect small objects better the larger the input (recall
+//!   0.64 / 0.76 / 0.84 at 160 / 192 / 224 wide, 4,000 iterations) and
+//!   large ones worse (0.87 → 0.83: they outgrow the ~87-pixel receptive
+//!   field); a residual 3x3 convolution of dilation 2 at stride 16
+//!   (`--no-context` drops it) widens it to ~150 pixels (large recall
+//!   0.836 → 0.859 at 192x144) for 14% of the training speed, paid by
+//!   19,500 instead of 22,000 iterations. All together, same data and
+//!   training time: map50 **0.846** (0.815 before), 6.0 ms per frame with
+//!   the flip test (`results/detect-eval-ms.json`; 224x168 was chosen on
+//!   these val frames over 192x144, 0.840 at 5.3 ms).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -2,12 +2,14 @@
 //! "Objects as Points").
 //!
 //! ```text
-//! input 3 x H x W (160x120 by default), bytes scaled to [-0.5, 0.5]
+//! input 3 x H x W (any multiple of 8; 224x168 at detection and 160x120
+//!   training crops by default), bytes scaled to [-0.5, 0.5]
 //!   (or, space-to-depth, a 2H x 2W frame folded into 12 x H x W)
 //! C2  conv3x3/2 16                      H/2
 //! C4  conv3x3/2 32, conv3x3 32          H/4
 //! C8  conv3x3/2 64, conv3x3 64          H/8
 //! C16 conv3x3/2 128, conv3x3 128        H/16
+//!     (+ conv3x3 dilation 2 128, added: the context block, on by default)
 //! P8  = conv3x3 64 (up(1x1 C16) + 1x1 C8)
 //! P4  = conv3x3 48 (up(1x1 P8) + 1x1 C4)
 //! head conv3x3 48 -> 1x1: 5 class heatmaps, 2 sizes, 2 centre offsets (H/4)
@@ -52,17 +54,24 @@ struct ConvBn {
     conv: nn::Conv2D,
     bn: nn::BatchNorm,
     stride: i64,
+    dilation: i64,
     /// Inference weights and bias with the batch norm folded in.
     fused: Option<(Tensor, Tensor)>,
 }
 
 impl ConvBn {
     fn new(p: &nn::Path, i: i64, o: i64, stride: i64) -> Self {
-        let cfg = nn::ConvConfig { stride, padding: 1, bias: false, ..Default::default() };
+        Self::dilated(p, i, o, stride, 1)
+    }
+
+    /// A 3x3 convolution with holes of `dilation` (padded to keep the size).
+    fn dilated(p: &nn::Path, i: i64, o: i64, stride: i64, dilation: i64) -> Self {
+        let cfg = nn::ConvConfig { stride, padding: dilation, dilation, bias: false, ..Default::default() };
         Self {
             conv: nn::conv2d(p / "conv", i, o, 3, cfg),
             bn: nn::batch_norm2d(p / "bn", o, Default::default()),
             stride,
+            dilation,
             fused: None,
         }
     }
@@ -72,10 +81,12 @@ impl ConvBn {
     fn forward(&self, x: &Tensor, train: bool) -> Tensor {
         match (&self.fused, train) {
             (Some((w, b)), false) => {
-                x.conv2d(&w.to_kind(x.kind()), Some(b.to_kind(x.kind())), [self.stride; 2], [1, 1], [1, 1], 1).relu()
+                let d = [self.dilation; 2];
+                x.conv2d(&w.to_kind(x.kind()), Some(b.to_kind(x.kind())), [self.stride; 2], d, d, 1).relu()
             }
             _ => {
-                let y = x.conv2d::<Tensor>(&self.conv.ws.to_kind(x.kind()), None, [self.stride; 2], [1, 1], [1, 1], 1);
+                let d = [self.dilation; 2];
+                let y = x.conv2d::<Tensor>(&self.conv.ws.to_kind(x.kind()), None, [self.stride; 2], d, d, 1);
                 self.bn.forward_t(&y, train).relu()
             }
         }
@@ -112,6 +123,8 @@ pub struct CenterNet {
     c8b: ConvBn,
     c16a: ConvBn,
     c16b: ConvBn,
+    /// Optional context block: a dilated 3x3 at stride 16 added to `c16b`.
+    ctx: Option<ConvBn>,
     lat16: nn::Conv2D,
     lat8: nn::Conv2D,
     p8: ConvBn,
@@ -178,15 +191,18 @@ impl CenterNet {
     /// The same network with every layer's channels scaled by `width`
     /// (rounded to multiples of 8; compute grows with its square).
     pub fn with_width(p: &nn::Path, classes: i64, in_channels: i64, width: f64) -> Self {
-        Self::with_options(p, classes, in_channels, width, false)
+        Self::with_options(p, classes, in_channels, width, false, false)
     }
 
     /// [`CenterNet::with_width`], with `stem` a stride-1 3x3 convolution
     /// (16 channels times `width`) in front of `c2`. On a space-to-depth
     /// input it reads the full-resolution frame through a 6x6 window at
     /// stride 2 before the backbone halves it, for boxes of a few pixels
-    /// whose edges the averaged 160x120 input blurs.
-    pub fn with_options(p: &nn::Path, classes: i64, in_channels: i64, width: f64, stem: bool) -> Self {
+    /// whose edges the averaged 160x120 input blurs. With `context`, a
+    /// residual 3x3 convolution of dilation 2 at stride 16 widens the
+    /// receptive field (~87 to ~150 input pixels) for objects that fill
+    /// a large part of a larger input.
+    pub fn with_options(p: &nn::Path, classes: i64, in_channels: i64, width: f64, stem: bool, context: bool) -> Self {
         let ch = |c: i64| (((c as f64 * width) / 8.0).round() as i64).max(1) * 8;
         let (c2, c4, c8, c16, f8, f4) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48));
         let one = |name: &str, i, o| nn::conv2d(p / name, i, o, 1, Default::default());
@@ -206,6 +222,7 @@ impl CenterNet {
             c8b: ConvBn::new(&(p / "c8b"), c8, c8, 1),
             c16a: ConvBn::new(&(p / "c16a"), c8, c16, 2),
             c16b: ConvBn::new(&(p / "c16b"), c16, c16, 1),
+            ctx: context.then(|| ConvBn::dilated(&(p / "ctx"), c16, c16, 1, 2)),
             lat16: one("lat16", c16, f8),
             lat8: one("lat8", c8, f8),
             p8: ConvBn::new(&(p / "p8"), f8, f8, 1),
@@ -236,6 +253,7 @@ impl CenterNet {
             &mut self.p4,
             &mut self.head,
         ]);
+        v.extend(self.ctx.iter_mut());
         v
     }
 
@@ -301,6 +319,10 @@ impl CenterNet {
         let c4 = self.c4b.forward(&self.c4a.forward(&c2, train), train);
         let c8 = self.c8b.forward(&self.c8a.forward(&c4, train), train);
         let c16 = self.c16b.forward(&self.c16a.forward(&c8, train), train);
+        let c16 = match &self.ctx {
+            Some(ctx) => &c16 + ctx.forward(&c16, train),
+            None => c16,
+        };
         let up = |t: &Tensor, like: &Tensor| {
             let s = like.size();
             t.upsample_nearest2d([s[2], s[3]], None, None)
@@ -376,12 +398,34 @@ mod tests {
         assert_eq!(net2.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
         // The stem: one more 3x3 layer at full grid resolution, same outputs.
         let vs3 = nn::VarStore::new(Device::Cpu);
-        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, 1.0, true);
+        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, 1.0, true, false);
         assert_eq!(net3.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
         let extra: i64 = vs3.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>()
             - vs2.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
         // stem 12 -> 16 (3x3 + batch norm) and c2 reading 16 planes, not 12.
         assert_eq!(extra, 12 * 16 * 9 + 2 * 16 + (16 - 12) * 16 * 9, "{extra}");
+    }
+
+    #[test]
+    fn context_block_keeps_the_grid_and_folds_like_the_rest() {
+        let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let mut net = CenterNet::with_options(&vs.root(), 5, 3, 1.0, false, true);
+        let _plain = CenterNet::with_options(&vs0.root(), 5, 3, 1.0, false, false);
+        let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
+        // One 3x3 128 -> 128 convolution (no bias) and its batch norm.
+        assert_eq!(count(&vs) - count(&vs0), 128 * 128 * 9 + 2 * 128);
+        // A 192x144 input (the resampled size): a 48x36 output grid.
+        let x = Tensor::rand([2, 3, 144, 192], (Kind::Float, Device::Cpu)) * 255.0;
+        for _ in 0..3 {
+            let _ = net.forward(&x, true);
+        }
+        let a = tch::no_grad(|| net.forward(&x, false));
+        assert_eq!(a.heatmap.size(), vec![2, 5, 36, 48]);
+        net.fuse();
+        let b = tch::no_grad(|| net.forward(&x, false));
+        let diff = (&a.heatmap - &b.heatmap).abs().max().double_value(&[]);
+        let scale = a.heatmap.abs().max().double_value(&[]);
+        assert!(diff < 1e-4 * scale.max(1.0), "the folded dilated block differs by {diff}");
     }
 
     #[test]

@@ -13,8 +13,9 @@ use slamdoom_core::Precision;
 use slamdoom_core::rng::Rng;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
+use crate::boxes::BBox;
 use crate::boxes::GtBox;
-use crate::dataset::{Dataset, Split, downsample_chw, space_to_depth};
+use crate::dataset::{AreaResize, Dataset, Split, downsample_chw, space_to_depth};
 use crate::detector::{Detector, DetectorMeta};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
@@ -32,6 +33,22 @@ pub struct TrainConfig {
     /// A stride-1 stem on the folded full-resolution input (needs
     /// `space_to_depth`).
     pub stem: bool,
+    /// The network's input size (the detection size) when frames are
+    /// area-resampled to it by a fractional factor; `None`: frame size /
+    /// `factor`. Default 224x168.
+    pub input: Option<[usize; 2]>,
+    /// Train on random crops of this size from each input-size image
+    /// (boxes cut by the crop edge to less than half their area are
+    /// ignored); `None`: whole images. Detection runs on whole images, so a
+    /// larger `input` with a crop of the old size keeps the training cost
+    /// and raises only the inference cost.
+    pub crop: Option<[usize; 2]>,
+    /// Scale augmentation: sizes the training images are resampled to, one
+    /// drawn per image, each cropped to `crop` (empty: the input size
+    /// only). Default 160x120, 192x144 and 224x168 with 160x120 crops.
+    pub scales: Vec<[usize; 2]>,
+    /// A dilated context block at stride 16 in a new network (default on).
+    pub context: bool,
     /// Channel width multiplier of a new network (default 1.5).
     pub width: f64,
     /// A new network regresses ln(size) (default false).
@@ -76,10 +93,14 @@ impl Default for TrainConfig {
             factor: 2,
             space_to_depth: false,
             stem: false,
+            input: Some([224, 168]),
+            crop: Some([160, 120]),
+            scales: vec![[160, 120], [192, 144], [224, 168]],
+            context: true,
             width: 1.5,
             log_size: false,
             batch: 16,
-            iterations: 22000,
+            iterations: 19500,
             lr: 2e-3,
             warmup: 300,
             weight_decay: 1e-4,
@@ -111,52 +132,78 @@ pub struct TrainProgress {
     pub lr: f64,
 }
 
-/// Images as the network takes them and boxes on its input grid.
-pub struct InMemory {
+/// The training images at one input size.
+pub struct Level {
     /// `[N, 3, H, W]` bytes.
     pub images: Vec<u8>,
-    /// Boxes per image, in input-grid pixels (frame pixels / factor).
-    pub boxes: Vec<Vec<GtBox>>,
-    /// Per-image output-cell classes from the masks (empty when not loaded).
-    pub grids: Vec<Vec<u8>>,
     /// Image width.
     pub w: usize,
     /// Image height.
     pub h: usize,
+    /// Input-grid pixels per frame pixel (the boxes' scale).
+    pub box_scale: f32,
+}
+
+/// Images as the network takes them, at one or more input sizes, and
+/// their boxes.
+pub struct InMemory {
+    /// The images at each size loaded.
+    pub levels: Vec<Level>,
+    /// Boxes per image, in frame pixels.
+    pub boxes: Vec<Vec<GtBox>>,
+    /// Per-image output-cell classes from the masks (empty when not loaded).
+    pub grids: Vec<Vec<u8>>,
 }
 
 impl InMemory {
-    /// Loads the frames of a split, averaged down by `reduce`, with boxes
-    /// scaled by `1 / factor`, and, with `masks`, the class of each output
-    /// cell.
+    /// Loads the frames of a split: for each entry of `sizes`, averaged
+    /// down by `reduce` (`None`; boxes at `1 / factor`) or area-resampled
+    /// to that size; with `masks`, the class of each output cell (whole
+    /// factors only).
     pub fn load(
         ds: &Dataset,
         split: Option<Split>,
         factor: usize,
         reduce: usize,
+        sizes: &[Option<[usize; 2]>],
         masks: bool,
         mut tick: impl FnMut(usize, usize),
     ) -> Result<Self> {
         let recs = ds.split(split);
-        let (w, h) = (ds.meta.width / reduce, ds.meta.height / reduce);
-        let mut images = Vec::with_capacity(recs.len() * 3 * w * h);
+        let frame = (ds.meta.width, ds.meta.height);
+        let mut resizers: Vec<Option<AreaResize>> =
+            sizes.iter().map(|z| z.map(|[w, h]| AreaResize::new(frame, (w, h)))).collect();
+        let mut levels: Vec<Level> = sizes
+            .iter()
+            .map(|z| {
+                let (w, h, box_scale) = match z {
+                    Some([w, h]) => (*w, *h, *w as f32 / frame.0 as f32),
+                    None => (frame.0 / reduce, frame.1 / reduce, 1.0 / factor as f32),
+                };
+                Level { images: Vec::with_capacity(recs.len() * 3 * w * h), w, h, box_scale }
+            })
+            .collect();
         let mut boxes = Vec::with_capacity(recs.len());
         let mut grids = Vec::new();
         let cell = factor * STRIDE as usize;
         let mut chw = Vec::new();
-        let s = 1.0 / factor as f32;
         for (i, r) in recs.iter().enumerate() {
             let rgb = ds.load_rgb(r)?;
-            downsample_chw(&rgb, ds.meta.width, ds.meta.height, reduce, &mut chw);
-            images.extend_from_slice(&chw);
-            boxes.push(r.boxes.iter().map(|b| GtBox { bbox: b.bbox.scaled(s), ..b.clone() }).collect());
+            for (level, resize) in levels.iter_mut().zip(&mut resizers) {
+                match resize {
+                    Some(z) => z.apply(&rgb, &mut chw),
+                    None => downsample_chw(&rgb, frame.0, frame.1, reduce, &mut chw),
+                }
+                level.images.extend_from_slice(&chw);
+            }
+            boxes.push(r.boxes.clone());
             if masks {
                 let m = ds.load_mask(r)?;
-                grids.push(mask_to_grid(&m, ds.meta.width, ds.meta.height, cell, ds.meta.classes.len()));
+                grids.push(mask_to_grid(&m, frame.0, frame.1, cell, ds.meta.classes.len()));
             }
             tick(i + 1, recs.len());
         }
-        Ok(Self { images, boxes, grids, w, h })
+        Ok(Self { levels, boxes, grids })
     }
 
     /// Number of images.
@@ -204,6 +251,26 @@ fn draw(rng: &mut Rng, n: usize, cum: Option<&[f64]>) -> usize {
     }
 }
 
+/// The boxes of an image as seen through a crop whose top-left corner is
+/// `(x, y)` and size `(w, h)`, in the crop's pixels: boxes outside it are
+/// dropped, boxes cut to less than half their area become difficult
+/// (ignored by the loss), the others are clipped to it.
+pub fn crop_boxes(boxes: &[GtBox], x: f32, y: f32, w: f32, h: f32) -> Vec<GtBox> {
+    boxes
+        .iter()
+        .filter_map(|g| {
+            let b = &g.bbox;
+            let c =
+                BBox { x0: (b.x0 - x).max(0.0), y0: (b.y0 - y).max(0.0), x1: (b.x1 - x).min(w), y1: (b.y1 - y).min(h) };
+            if c.area() <= 0.0 {
+                return None;
+            }
+            let difficult = g.difficult || c.area() < 0.5 * b.area();
+            Some(GtBox { bbox: c, difficult, ..g.clone() })
+        })
+        .collect()
+}
+
 /// Learning rate at iteration `i`: linear warm-up, then cosine to 5% of peak.
 pub fn lr_at(cfg: &TrainConfig, i: u64) -> f64 {
     if i < cfg.warmup {
@@ -229,7 +296,28 @@ pub fn train(
     tch::manual_seed(cfg.seed as i64);
     let reduce = if cfg.space_to_depth { 1 } else { cfg.factor };
     let seg = cfg.seg_weight > 0.0;
-    let data = InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, seg, |_, _| {})?;
+    if (cfg.input.is_some() || cfg.crop.is_some()) && (seg || cfg.space_to_depth) {
+        return Err(Error::Config(
+            "a resampled input size or crops work with neither space-to-depth nor the segmentation loss".into(),
+        ));
+    }
+    if !cfg.scales.is_empty() && cfg.crop.is_none() {
+        return Err(Error::Config("training at several scales needs a crop size (--crop)".into()));
+    }
+    let sizes: Vec<Option<[usize; 2]>> =
+        if cfg.scales.is_empty() { vec![cfg.input] } else { cfg.scales.iter().copied().map(Some).collect() };
+    let data = InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg, |_, _| {})?;
+    let cells = 2 * STRIDE as usize;
+    if let Some([cw, ch]) = cfg.crop {
+        for l in &data.levels {
+            if cw > l.w || ch > l.h || cw == 0 || ch == 0 || !cw.is_multiple_of(cells) || !ch.is_multiple_of(cells) {
+                return Err(Error::Config(format!(
+                    "crop {cw}x{ch} must fit the {}x{} input, both sides whole multiples of {cells}",
+                    l.w, l.h
+                )));
+            }
+        }
+    }
     if data.is_empty() {
         return Err(Error::Dataset(format!("{} has no training frames", ds.dir.display())));
     }
@@ -241,6 +329,8 @@ pub fn train(
             || d.meta.stem != cfg.stem
             || d.meta.width != cfg.width
             || d.meta.log_size != cfg.log_size
+            || d.meta.input != cfg.input
+            || d.meta.context != cfg.context
             || d.meta.frame_width != ds.meta.width
         {
             return Err(Error::Checkpoint(
@@ -264,6 +354,8 @@ pub fn train(
             stem: cfg.stem,
             width: cfg.width,
             log_size: cfg.log_size,
+            input: cfg.input,
+            context: cfg.context,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),
@@ -277,15 +369,15 @@ pub fn train(
     det.net.set_bf16(cfg.precision.uses_bf16(dev == Device::Cpu));
     let mut opt = nn::AdamW { wd: cfg.weight_decay, ..Default::default() }.build(&det.vs, cfg.lr)?;
     let mut rng = Rng::new(cfg.seed ^ det.meta.iterations.wrapping_mul(0x9e37_79b9_7f4a_7c15));
-    let (w, h, b) = (data.w, data.h, cfg.batch);
-    let img = 3 * w * h;
-    let (oh, ow) = (ds.meta.height / cfg.factor / STRIDE as usize, ds.meta.width / cfg.factor / STRIDE as usize);
-    let grid_w = (ds.meta.width / cfg.factor) as f32;
+    let b = cfg.batch;
+    // The network's training input: the whole input grid, or the crop.
+    let (gw, gh) = cfg.crop.map_or((det.meta.input_width(), det.meta.input_height()), |[cw, ch]| (cw, ch));
+    let (oh, ow) = (gh / STRIDE as usize, gw / STRIDE as usize);
     let classes = det.meta.classes.len();
     let c_in = det.meta.in_channels();
-    let grid = (ds.meta.height / cfg.factor) * (ds.meta.width / cfg.factor);
+    let grid = gh * gw;
     let mut batch = vec![0u8; b * c_in * grid];
-    let mut flipped = vec![0u8; img];
+    let mut flipped = Vec::new();
     let mut folded = Vec::new();
     let mut boxes: Vec<Vec<GtBox>> = vec![Vec::new(); b];
     let mut gains = vec![1f32; b];
@@ -315,14 +407,20 @@ pub fn train(
         }
         for j in 0..b {
             let k = draw(&mut rng, data.len(), cum.as_deref());
-            let mut src = &data.images[k * img..(k + 1) * img];
+            let level = &data.levels[if data.levels.len() > 1 { rng.below(data.levels.len()) } else { 0 }];
+            let (w, h, bs) = (level.w, level.h, level.box_scale);
+            let img = 3 * w * h;
+            let mut src = &level.images[k * img..(k + 1) * img];
+            let scaled = data.boxes[k].iter().map(|g| GtBox { bbox: g.bbox.scaled(bs), ..g.clone() });
             let flip = cfg.flip && rng.unit() < 0.5;
             if flip {
+                flipped.resize(img, 0);
                 for (drow, srow) in flipped.chunks_exact_mut(w).zip(src.chunks_exact(w)) {
                     drow.iter_mut().zip(srow.iter().rev()).for_each(|(d, s)| *d = *s);
                 }
                 src = &flipped;
-                boxes[j] = data.boxes[k].iter().map(|g| GtBox { bbox: g.bbox.flipped(grid_w), ..g.clone() }).collect();
+                let grid_w = ds.meta.width as f32 * bs;
+                boxes[j] = scaled.map(|g| GtBox { bbox: g.bbox.flipped(grid_w), ..g }).collect();
                 if seg {
                     grids[j].clear();
                     for row in data.grids[k].chunks_exact(ow) {
@@ -330,13 +428,22 @@ pub fn train(
                     }
                 }
             } else {
-                boxes[j] = data.boxes[k].clone();
+                boxes[j] = scaled.collect();
                 if seg {
                     grids[j].clone_from(&data.grids[k]);
                 }
             }
             let dst = &mut batch[j * c_in * grid..(j + 1) * c_in * grid];
-            if cfg.space_to_depth {
+            if cfg.crop.is_some() {
+                let (x0, y0) = (rng.below(w - gw + 1), rng.below(h - gh + 1));
+                for c in 0..3 {
+                    for y in 0..gh {
+                        let s0 = (c * h + y0 + y) * w + x0;
+                        dst[(c * gh + y) * gw..(c * gh + y + 1) * gw].copy_from_slice(&src[s0..s0 + gw]);
+                    }
+                }
+                boxes[j] = crop_boxes(&boxes[j], x0 as f32, y0 as f32, gw as f32, gh as f32);
+            } else if cfg.space_to_depth {
                 space_to_depth(src, w, h, cfg.factor, &mut folded);
                 dst.copy_from_slice(&folded);
             } else {
@@ -349,8 +456,7 @@ pub fn train(
             let g: Vec<&[u8]> = grids.iter().map(|g| g.as_slice()).collect();
             t = t.with_segment(&g);
         }
-        let (gh, gw) = ((ds.meta.height / cfg.factor) as i64, (ds.meta.width / cfg.factor) as i64);
-        let x = Tensor::from_slice(&batch).view([b as i64, c_in as i64, gh, gw]).to_device(dev);
+        let x = Tensor::from_slice(&batch).view([b as i64, c_in as i64, gh as i64, gw as i64]).to_device(dev);
         let g = Tensor::from_slice(&gains).view([b as i64, 1, 1, 1]).to_device(dev);
         let x = (x.to_kind(Kind::Float) * g).clamp(0.0, 255.0);
         let lr = lr_at(cfg, det.meta.iterations);
@@ -414,6 +520,30 @@ mod tests {
         let mut rng = Rng::new(3);
         let last = (0..10_000).filter(|_| draw(&mut rng, 4, Some(&cum)) == 3).count();
         assert!((last as f64 / 10_000.0 - 0.4).abs() < 0.02, "{last}");
+    }
+
+    #[test]
+    fn crop_drops_outside_boxes_clips_the_cut_and_ignores_halves() {
+        let g = |x0, y0, x1, y1| GtBox { class: 2, bbox: BBox { x0, y0, x1, y1 }, pixels: 10, difficult: false };
+        // Crop at (10, 5), 20 x 10.
+        let out = crop_boxes(
+            &[g(12.0, 6.0, 16.0, 10.0), g(0.0, 0.0, 8.0, 8.0), g(26.0, 8.0, 34.0, 12.0), g(8.0, 6.0, 12.0, 10.0)],
+            10.0,
+            5.0,
+            20.0,
+            10.0,
+        );
+        assert_eq!(out.len(), 3, "the box left of the crop is dropped");
+        assert_eq!(out[0].bbox, BBox { x0: 2.0, y0: 1.0, x1: 6.0, y1: 5.0 });
+        assert!(!out[0].difficult);
+        // 26..34 cut at 30: half of its width kept -> clipped, kept.
+        assert_eq!(out[1].bbox, BBox { x0: 16.0, y0: 3.0, x1: 20.0, y1: 7.0 });
+        assert!(!out[1].difficult);
+        // 8..12 cut at 10: half kept, not less -> kept; the test at the
+        // threshold is strict.
+        assert!(!out[2].difficult);
+        let cut = crop_boxes(&[g(7.0, 6.0, 11.0, 10.0)], 10.0, 5.0, 20.0, 10.0);
+        assert!(cut[0].difficult, "a quarter left is ignored");
     }
 
     #[test]

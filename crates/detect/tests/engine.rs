@@ -78,15 +78,9 @@ fn the_detector_learns_and_round_trips() {
     let out = tmp("learn");
     let ds = small(&out);
     let dir = out.join("model");
-    // With the auxiliary segmentation loss on, so that its path runs too.
-    let cfg = TrainConfig {
-        iterations: 100,
-        batch: 8,
-        warmup: 5,
-        checkpoint_every: 1000,
-        seg_weight: 1.0,
-        ..TrainConfig::default()
-    };
+    // The default geometry: three scales, 160x120 crops, detection at
+    // 224x168, the context block.
+    let cfg = TrainConfig { iterations: 100, batch: 8, warmup: 5, checkpoint_every: 1000, ..TrainConfig::default() };
     let mut losses = Vec::new();
     let stop = AtomicBool::new(false);
     let det = slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |p| losses.push(p.loss[0]))
@@ -98,10 +92,9 @@ fn the_detector_learns_and_round_trips() {
     let csv = std::fs::read_to_string(dir.join("train.csv")).expect("train.csv");
     assert_eq!(csv.lines().count(), 3, "{csv}");
     assert!(csv.starts_with("iter,loss,") && csv.contains("\n100,"), "{csv}");
-    let seg: f64 = csv.lines().nth(2).and_then(|l| l.split(',').nth(5)).and_then(|v| v.parse().ok()).expect("segment");
-    assert!(seg > 0.0, "the segmentation loss ran: {csv}");
     let mut back = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
     assert_eq!(back.meta.iterations, 100);
+    assert_eq!((back.meta.input, back.meta.context), (Some([224, 168]), true));
     let rep = slamdoom_detect::evaluate(&mut back, &ds, Some(Split::Val), |_, _| {}).expect("eval");
     assert!(rep.images > 0 && rep.infer_ms > 0.0);
     assert!(rep.map50.is_nan() || (0.0..=1.0).contains(&rep.map50));
@@ -114,5 +107,15 @@ fn the_detector_learns_and_round_trips() {
     assert_eq!(a, b);
     // A second training into the same directory is refused without --resume.
     assert!(slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
+    // The auxiliary segmentation loss needs whole frames at a whole factor:
+    // refused with crops, run on the plain geometry.
+    let seg = TrainConfig { iterations: 50, seg_weight: 1.0, ..cfg.clone() };
+    let seg_dir = out.join("seg");
+    assert!(slamdoom_detect::train(&ds, &seg, &seg_dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
+    let seg = TrainConfig { input: None, crop: None, scales: Vec::new(), ..seg };
+    slamdoom_detect::train(&ds, &seg, &seg_dir, false, tch::Device::Cpu, &stop, |_| {}).expect("train with masks");
+    let csv = std::fs::read_to_string(seg_dir.join("train.csv")).expect("train.csv");
+    let l: f64 = csv.lines().nth(1).and_then(|l| l.split(',').nth(5)).and_then(|v| v.parse().ok()).expect("segment");
+    assert!(l > 0.0, "the segmentation loss ran: {csv}");
     let _ = std::fs::remove_dir_all(&out);
 }
