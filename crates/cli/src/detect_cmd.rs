@@ -159,6 +159,10 @@ pub struct TrainArgs {
     /// (0: uniform).
     #[arg(long, default_value_t = TrainConfig::default().repeat_threshold)]
     repeat_threshold: f64,
+    /// Decay of an exponential moving average of the weights, saved as
+    /// the model (0: off; the raw weights go to train-state.safetensors).
+    #[arg(long, default_value_t = TrainConfig::default().ema)]
+    ema: f64,
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -227,6 +231,7 @@ impl TrainArgs {
             giou_weight: self.giou_weight,
             repeat_threshold: self.repeat_threshold,
             seed: self.seed,
+            ema: self.ema,
             precision: self.precision,
             ..TrainConfig::default()
         }

@@ -77,7 +77,9 @@
 //!   19,500 instead of 22,000 iterations. All together, same data and
 //!   training time: map50 **0.846** (0.815 before), 6.0 ms per frame with
 //!   the flip test (`results/detect-eval-ms.json`; 224x168 was chosen on
-//!   these val frames over 192x144, 0.840 at 5.3 ms).
+//!   these val frames over 192x144, 0.840 at 5.3 ms). An exponential
+//!   moving average of the weights (`--ema`) added nothing on top (0.8457
+//!   vs 0.8464), so it is off.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -117,5 +117,13 @@ fn the_detector_learns_and_round_trips() {
     let csv = std::fs::read_to_string(seg_dir.join("train.csv")).expect("train.csv");
     let l: f64 = csv.lines().nth(1).and_then(|l| l.split(',').nth(5)).and_then(|v| v.parse().ok()).expect("segment");
     assert!(l > 0.0, "the segmentation loss ran: {csv}");
+    // A weight average: the model is the average, the raw weights resume.
+    let ema_dir = out.join("ema");
+    let ema = TrainConfig { iterations: 10, ema: 0.9, ..cfg.clone() };
+    slamdoom_detect::train(&ds, &ema, &ema_dir, false, tch::Device::Cpu, &stop, |_| {}).expect("train with EMA");
+    assert!(ema_dir.join(slamdoom_detect::train::RAW_WEIGHTS).exists() && ema_dir.join("model.safetensors").exists());
+    let more = TrainConfig { iterations: 15, ..ema };
+    let d = slamdoom_detect::train(&ds, &more, &ema_dir, true, tch::Device::Cpu, &stop, |_| {}).expect("resume");
+    assert_eq!(d.meta.iterations, 15);
     let _ = std::fs::remove_dir_all(&out);
 }
