@@ -8,32 +8,35 @@ pub fn rgb_to_gray(rgb: &[u8], out: &mut Vec<u8>) {
     );
 }
 
+/// Area-resampling taps for `n` source pixels onto `m` destination
+/// pixels: for each destination pixel, the source pixels under it and the
+/// share of it each covers (fractional borders weighted; summing to 1).
+pub fn area_taps(n: usize, m: usize) -> Vec<Vec<(usize, f32)>> {
+    let s = n as f64 / m as f64;
+    (0..m)
+        .map(|o| {
+            let (a, b) = (o as f64 * s, (o + 1) as f64 * s);
+            let mut taps = Vec::new();
+            let mut i = a.floor() as usize;
+            while (i as f64) < b && i < n {
+                let cover = (b.min(i as f64 + 1.0) - a.max(i as f64)).max(0.0);
+                if cover > 1e-9 {
+                    taps.push((i, (cover / s) as f32));
+                }
+                i += 1;
+            }
+            taps
+        })
+        .collect()
+}
+
 /// Resizes a single-channel image by averaging the source area under each
 /// destination pixel (fractional borders weighted), as a downscaler should:
 /// no aliasing from skipped pixels.
 pub fn resize_area(src: &[u8], w: usize, h: usize, ow: usize, oh: usize) -> Vec<u8> {
     assert_eq!(src.len(), w * h, "buffer size does not match {w}x{h}");
-    let sx = w as f32 / ow as f32;
-    let sy = h as f32 / oh as f32;
-    let spans = |n: usize, s: f32, lim: usize| -> Vec<Vec<(usize, f32)>> {
-        (0..n)
-            .map(|i| {
-                let (a, b) = (i as f32 * s, (i + 1) as f32 * s);
-                let mut v = Vec::new();
-                let mut k = a.floor() as usize;
-                while (k as f32) < b && k < lim {
-                    let wgt = (b.min(k as f32 + 1.0) - a.max(k as f32)).max(0.0);
-                    if wgt > 0.0 {
-                        v.push((k, wgt));
-                    }
-                    k += 1;
-                }
-                v
-            })
-            .collect()
-    };
-    let xs = spans(ow, sx, w);
-    let ys = spans(oh, sy, h);
+    let xs = area_taps(w, ow);
+    let ys = area_taps(h, oh);
     let mut out = vec![0u8; ow * oh];
     let mut row = vec![0f32; ow];
     for (oy, yspan) in ys.iter().enumerate() {
@@ -74,6 +77,13 @@ mod tests {
         // 4x2 -> 2x1: each output pixel is the mean of a 2x2 block.
         let src = [0, 10, 100, 200, 20, 30, 100, 0];
         assert_eq!(resize_area(&src, 4, 2, 2, 1), vec![15, 100]);
+        // Taps: 5 -> 3 pixels, each weight a covered share of 5/3.
+        let t = area_taps(5, 3);
+        assert_eq!(t[1].iter().map(|p| p.0).collect::<Vec<_>>(), vec![1, 2, 3]);
+        for taps in &t {
+            assert!((taps.iter().map(|p| p.1).sum::<f32>() - 1.0).abs() < 1e-6);
+        }
+        assert!((t[0][1].1 - 0.4).abs() < 1e-6, "pixel 1 covers 2/3 of the first 5/3-pixel span");
         // Constant images stay constant at non-integer ratios.
         let flat = vec![42u8; 320 * 240];
         assert!(resize_area(&flat, 320, 240, 84, 84).iter().all(|&v| v == 42));

@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use slamdoom_core::Observation;
+use slamdoom_core::image::area_taps;
 
 use crate::boxes::{GtBox, LabelRule, boxes_from_labels, class_mask, class_names};
 use crate::error::{Error, Result};
@@ -274,9 +275,10 @@ pub fn downsample_chw(rgb: &[u8], w: usize, h: usize, f: usize, out: &mut Vec<u8
 /// Area resampling of interleaved RGB frames to a smaller planar CHW size
 /// by any factor (box filter: each output pixel averages the input area it
 /// covers, partial pixels weighted by their covered fraction). For a whole
-/// factor it equals [`downsample_chw`]. Written here because the `image`
-/// crate's resize filters are separable kernels without an exact area mode
-/// and allocate per call; this one keeps its taps and buffers.
+/// factor it equals [`downsample_chw`]. The RGB, planar-output sibling of
+/// `slamdoom_core::image::resize_area` (same taps), keeping its taps and
+/// buffers between frames; the `image` crate's filters have no exact area
+/// mode.
 #[derive(Clone, Debug)]
 pub struct AreaResize {
     /// Input width and height.
@@ -286,27 +288,6 @@ pub struct AreaResize {
     taps_x: Vec<Vec<(usize, f32)>>,
     taps_y: Vec<Vec<(usize, f32)>>,
     rows: Vec<f32>,
-}
-
-/// For `n` input pixels onto `m` output pixels: each output pixel's input
-/// pixels and their weights (summing to 1).
-fn area_taps(n: usize, m: usize) -> Vec<Vec<(usize, f32)>> {
-    let s = n as f64 / m as f64;
-    (0..m)
-        .map(|o| {
-            let (a, b) = (o as f64 * s, (o + 1) as f64 * s);
-            let mut taps = Vec::new();
-            let mut i = a.floor() as usize;
-            while (i as f64) < b && i < n {
-                let cover = (b.min(i as f64 + 1.0) - a.max(i as f64)).max(0.0);
-                if cover > 1e-9 {
-                    taps.push((i, (cover / s) as f32));
-                }
-                i += 1;
-            }
-            taps
-        })
-        .collect()
 }
 
 impl AreaResize {
@@ -417,14 +398,6 @@ mod tests {
         let row: Vec<u8> = [0u8, 30, 60].iter().flat_map(|&v| [v, v, v]).collect();
         AreaResize::new((3, 1), (2, 1)).apply(&row, &mut b);
         assert_eq!(b, vec![10, 50, 10, 50, 10, 50]);
-        assert_eq!(
-            area_taps(5, 3)
-                .iter()
-                .map(|t| t.iter().map(|p| p.1).sum::<f32>())
-                .map(|s| (s * 1e4).round())
-                .collect::<Vec<_>>(),
-            vec![1e4; 3]
-        );
     }
 
     #[test]
