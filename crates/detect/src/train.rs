@@ -13,8 +13,7 @@ use slamdoom_core::Precision;
 use slamdoom_core::rng::Rng;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
-use crate::boxes::BBox;
-use crate::boxes::GtBox;
+use crate::boxes::{BBox, GtBox};
 use crate::dataset::{AreaResize, Dataset, Split, downsample_chw, space_to_depth};
 use crate::detector::{Detector, DetectorMeta};
 use crate::error::{Error, Result};
