@@ -66,10 +66,12 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {
                 println!(
-                    "ate_rmse {:.1}  rpe_trans {:.2}  rpe_rot {:.2} deg  tracked {:.3}  loops {}  track {:.2} ms (p95 {:.2})  extract {:.2} ms",
+                    "ate_rmse {:.1}  rpe_trans {:.2}  rpe_rot {:.2} deg  bad steps {} turns {}  tracked {:.3}  loops {}  track {:.2} ms (p95 {:.2})  extract {:.2} ms",
                     rep.trajectory.ate_rmse,
                     rep.trajectory.rpe_trans,
                     rep.trajectory.rpe_rot_deg,
+                    rep.trajectory.bad_steps,
+                    rep.trajectory.bad_turns,
                     rep.tracked_fraction,
                     rep.loop_closures,
                     rep.track_ms_median,

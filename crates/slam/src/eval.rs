@@ -15,6 +15,12 @@
 //! - `rpe_trans`, `rpe_rot_deg`: RMSE over consecutive frames of the error
 //!   of the relative motion (translation in the earlier frame's heading
 //!   frame; yaw change).
+//! - `bad_steps`, `bad_turns`: steps whose relative translation error
+//!   exceeds [`BAD_STEP_UNITS`] (8 units, the ATE target) or whose yaw
+//!   change is off by more than [`BAD_TURN_DEG`] (3°): the failure events
+//!   themselves. The runs are chaotic — one changed decision changes the
+//!   keyframes and every later failure — so ATE over a few seeds swings
+//!   with it; event counts move by the events a change causes or removes.
 //! - `tracked_fraction`: frames whose state after tracking is `Ok`.
 
 use std::path::{Path, PathBuf};
@@ -296,7 +302,20 @@ pub struct Metrics {
     pub rpe_trans: f64,
     /// Relative yaw error RMSE per step, degrees.
     pub rpe_rot_deg: f64,
+    /// Steps with a relative translation error over [`BAD_STEP_UNITS`].
+    #[serde(default)]
+    pub bad_steps: usize,
+    /// Steps with a relative yaw error over [`BAD_TURN_DEG`].
+    #[serde(default)]
+    pub bad_turns: usize,
 }
+
+/// A step whose relative translation is off by more than this (map units)
+/// counts in `bad_steps`.
+pub const BAD_STEP_UNITS: f64 = 8.0;
+/// A step whose yaw change is off by more than this (degrees) counts in
+/// `bad_turns`.
+pub const BAD_TURN_DEG: f64 = 3.0;
 
 /// Scores per-frame records.
 pub fn score(records: &[FrameRecord]) -> Metrics {
@@ -324,8 +343,11 @@ pub fn score(records: &[FrameRecord]) -> Metrics {
         };
         let g = rel(&p[0].truth, &p[1].truth);
         let e = rel(&p[0].estimate, &p[1].estimate);
-        et += (g.0 - e.0).powi(2) + (g.1 - e.1).powi(2);
-        er += wrap_angle(g.2 - e.2).powi(2);
+        let (dt, dr) = ((g.0 - e.0).hypot(g.1 - e.1), wrap_angle(g.2 - e.2));
+        et += dt * dt;
+        er += dr * dr;
+        m.bad_steps += usize::from(dt > BAD_STEP_UNITS);
+        m.bad_turns += usize::from(dr.abs().to_degrees() > BAD_TURN_DEG);
         k += 1;
     }
     if k > 0 {
@@ -431,6 +453,11 @@ mod tests {
         assert_eq!(m.rpe_rot_deg, 0.0);
         assert_eq!(m.path_length, 20.0);
         assert_eq!(m.final_error, 2.0);
+        assert_eq!((m.bad_steps, m.bad_turns), (0, 0));
+        // One step 9 units short and 4 degrees off: one bad step, one bad turn.
+        let r3 =
+            vec![rec(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), rec(0, (10.0, 0.0, 0.0), (1.0, 0.0, 4f64.to_radians()))];
+        assert_eq!((score(&r3).bad_steps, score(&r3).bad_turns), (1, 1));
         // A new episode does not count as a step.
         let r2 = vec![rec(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), rec(1, (500.0, 0.0, 1.0), (500.0, 0.0, 1.0))];
         assert_eq!(score(&r2).path_length, 0.0);
