@@ -74,8 +74,9 @@
 //!   field); a residual 3x3 convolution of dilation 2 at stride 16
 //!   (`--no-context` drops it) widens it to ~150 pixels (large recall
 //!   0.836 → 0.859 at 192x144) for 14% of the training speed, paid by
-//!   19,500 instead of 22,000 iterations. All together, same data and
-//!   training time: map50 **0.846** (0.815 before), 6.0 ms per frame with
+//!   19,500 instead of 22,000 iterations (without it, 22,000 iterations
+//!   in the same time made 0.837: `results/detect-eval-noctx.json`). All
+//!   together, same data and training time: map50 **0.846** (0.815 before), 6.0 ms per frame with
 //!   the flip test (`results/detect-eval-ms.json`; 224x168 was chosen on
 //!   these val frames over 192x144, 0.840 at 5.3 ms). An exponential
 //!   moving average of the weights (`--ema`) added nothing on top (0.8457
