@@ -81,6 +81,11 @@ impl DetectorMeta {
     pub fn input_height(&self) -> usize {
         self.input.map_or(self.frame_height / self.factor.max(1), |i| i[1])
     }
+    /// The resampler of a resampled `input` (`None` otherwise).
+    fn resizer(&self) -> Option<AreaResize> {
+        self.input.map(|[w, h]| AreaResize::new((self.frame_width, self.frame_height), (w, h)))
+    }
+
     /// Frame pixels per input pixel (fractional with a resampled `input`).
     pub fn scale(&self) -> f32 {
         self.frame_width as f32 / self.input_width() as f32
@@ -184,7 +189,7 @@ impl Detector {
         net.set_log_size(meta.log_size);
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;
-        let resize = meta.input.map(|[w, h]| AreaResize::new((meta.frame_width, meta.frame_height), (w, h)));
+        let resize = meta.resizer();
         Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), flip_test, chw: Vec::new(), s2d: Vec::new(), resize })
     }
 
@@ -238,7 +243,7 @@ impl Detector {
         let Some([w, h]) = input else { return Ok(()) };
         let meta = DetectorMeta { input: Some([w, h]), ..self.meta.clone() };
         meta.validate()?;
-        self.resize = Some(AreaResize::new((meta.frame_width, meta.frame_height), (w, h)));
+        self.resize = meta.resizer();
         self.meta = meta;
         Ok(())
     }

@@ -227,45 +227,41 @@ impl InMemory {
 /// File of the raw (not averaged) weights when training keeps an EMA.
 pub const RAW_WEIGHTS: &str = "train-state.safetensors";
 
-/// An exponential moving average of every variable of a `VarStore`.
+/// An exponential moving average of every variable of a `VarStore`: each
+/// variable (sharing its storage: loading a checkpoint copies into it in
+/// place) next to its average.
 struct Ema {
     decay: f64,
     updates: u64,
-    shadow: Vec<(String, Tensor)>,
+    pairs: Vec<(Tensor, Tensor)>,
 }
 
 impl Ema {
     /// Starts the average at the store's values, `updates` already done.
     fn new(vs: &nn::VarStore, decay: f64, updates: u64) -> Self {
-        let shadow = vs.variables().into_iter().map(|(k, v)| (k, v.detach().copy())).collect();
-        Self { decay, updates, shadow }
+        let pairs = vs.variables().into_values().map(|v| (v.shallow_clone(), v.detach().copy())).collect();
+        Self { decay, updates, pairs }
     }
 
-    /// One step of the average towards the store's values.
-    fn update(&mut self, vs: &nn::VarStore) {
+    /// One step of the average towards the variables' values.
+    fn update(&mut self) {
         self.updates += 1;
         let d = self.decay * (1.0 - (-(self.updates as f64) / 2000.0).exp());
-        let vars = vs.variables();
         tch::no_grad(|| {
-            for (k, s) in &mut self.shadow {
-                if let Some(v) = vars.get(k) {
-                    let _ = s.g_mul_scalar_(d);
-                    let _ = s.g_add_(&(v.detach() * (1.0 - d)));
-                }
+            for (v, s) in &mut self.pairs {
+                let _ = s.g_mul_scalar_(d);
+                let _ = s.g_add_(&(v.detach() * (1.0 - d)));
             }
         });
     }
 
-    /// Exchanges the average and the store's values.
-    fn swap(&mut self, vs: &nn::VarStore) {
-        let vars = vs.variables();
+    /// Exchanges the average and the variables' values.
+    fn swap(&mut self) {
         tch::no_grad(|| {
-            for (k, s) in &mut self.shadow {
-                if let Some(v) = vars.get(k) {
-                    let live = v.detach().copy();
-                    v.shallow_clone().copy_(s);
-                    s.copy_(&live);
-                }
+            for (v, s) in &mut self.pairs {
+                let live = v.detach().copy();
+                v.copy_(s);
+                s.copy_(&live);
             }
         });
     }
@@ -279,9 +275,9 @@ fn checkpoint(det: &Detector, dir: &Path, ema: Option<&mut Ema>) -> Result<()> {
     let (tmp, raw) = (dir.join("train-state.tmp.safetensors"), dir.join(RAW_WEIGHTS));
     Tensor::write_safetensors(&named, &tmp)?;
     std::fs::rename(&tmp, &raw).map_err(|e| Error::io(&raw, e))?;
-    ema.swap(&det.vs);
+    ema.swap();
     let saved = det.save(dir);
-    ema.swap(&det.vs);
+    ema.swap();
     saved
 }
 
@@ -546,7 +542,7 @@ pub fn train(
         }
         opt.backward_step(&l.total);
         if let Some(e) = ema.as_mut() {
-            e.update(&det.vs);
+            e.update();
         }
         det.meta.iterations += 1;
         let wl = &mut window.0;
@@ -578,7 +574,7 @@ pub fn train(
     checkpoint(&det, dir, ema.as_mut())?;
     if let Some(e) = ema.as_mut() {
         // The detector returned is the average, as saved.
-        e.swap(&det.vs);
+        e.swap();
     }
     Ok(det)
 }
@@ -636,15 +632,15 @@ mod tests {
         let mut w = vs.root().zeros("w", &[2]);
         let mut ema = Ema::new(&vs, 0.9, 1999);
         tch::no_grad(|| w.copy_(&Tensor::from_slice(&[1.0f32, 2.0])));
-        ema.update(&vs);
+        ema.update();
         // Update 2000: d = 0.9 (1 - 1/e) = 0.5689; average = (1 - d) w.
         let d = 0.9 * (1.0 - (-1.0f64).exp());
-        let avg = Vec::<f32>::try_from(&ema.shadow[0].1).expect("floats");
+        let avg = Vec::<f32>::try_from(&ema.pairs[0].1).expect("floats");
         assert!((avg[0] as f64 - (1.0 - d)).abs() < 1e-6 && (avg[1] as f64 - 2.0 * (1.0 - d)).abs() < 1e-6, "{avg:?}");
-        ema.swap(&vs);
+        ema.swap();
         let live = Vec::<f32>::try_from(&w).expect("floats");
         assert_eq!(live, avg, "the store now holds the average");
-        assert_eq!(Vec::<f32>::try_from(&ema.shadow[0].1).expect("floats"), vec![1.0, 2.0]);
+        assert_eq!(Vec::<f32>::try_from(&ema.pairs[0].1).expect("floats"), vec![1.0, 2.0]);
     }
 
     #[test]
