@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 use slamdoom_core::Precision;
-use slamdoom_detect::{Dataset, DetectorMeta, GenConfig, LabelRule, Split, TrainConfig};
+use slamdoom_detect::{Dataset, DetectorMeta, GenConfig, LabelRule, Split, Suppression, TrainConfig};
 
 use crate::play::parse_resolution;
 
@@ -74,10 +74,14 @@ pub enum DetectCmd {
         /// error analysis.
         #[arg(long)]
         dump: Option<PathBuf>,
-        /// Decoding: per-class box NMS at this IoU, or 0 for CenterNet's
-        /// 3x3 heatmap peaks only.
-        #[arg(long, default_value_t = slamdoom_detect::DEFAULT_NMS_IOU)]
-        nms: f32,
+        /// Decoding: greedy per-class box NMS at this IoU (0.5 was the
+        /// default before Soft-NMS), or 0 for CenterNet's 3x3 heatmap peaks
+        /// only (default: Gaussian Soft-NMS, see --soft-nms).
+        #[arg(long, conflicts_with = "soft_nms")]
+        nms: Option<f32>,
+        /// Decoding: Gaussian Soft-NMS of this sigma (the default, at 0.5).
+        #[arg(long)]
+        soft_nms: Option<f32>,
         /// Detect at this input size WxH (frames area-resampled to it)
         /// instead of the one the detector was trained for.
         #[arg(long, value_parser = parse_size)]
@@ -132,6 +136,10 @@ pub struct TrainArgs {
     /// No dilated context block at stride 16 (on by default).
     #[arg(long)]
     no_context: bool,
+    /// Output stride of the heatmaps: 4, or 2 for a finer grid that keeps
+    /// apart objects of one class whose centres lie a few pixels apart.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(2..=4))]
+    stride: u8,
     /// Feed whole frames folded into channels (space-to-depth) instead of
     /// averaging them down by --factor (slower: 9.9 vs 7.3 ms per frame).
     #[arg(long)]
@@ -225,6 +233,7 @@ impl TrainArgs {
                 None => d.scales.clone(),
             },
             context: !self.no_context,
+            stride: self.stride as usize,
             width: self.width,
             log_size: self.log_size,
             seg_weight: self.seg_weight,
@@ -325,17 +334,38 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             );
             Ok(())
         }
-        DetectCmd::Eval { data, model, all, threads, json, vis, dump, nms, input, no_flip_test, precision } => {
+        DetectCmd::Eval {
+            data,
+            model,
+            all,
+            threads,
+            json,
+            vis,
+            dump,
+            nms,
+            soft_nms,
+            input,
+            no_flip_test,
+            precision,
+        } => {
             tch::set_num_threads(threads.max(1) as i32);
             let ds = Dataset::open(&data)?;
             let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
             det.set_precision(precision);
             det.set_input(input)?;
-            if !(0.0..=1.0).contains(&nms) {
-                anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {nms}");
-            }
-            det.set_nms((nms > 0.0).then_some(nms));
+            det.set_nms(match (nms, soft_nms) {
+                (Some(iou), _) if !(0.0..=1.0).contains(&iou) => {
+                    anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {iou}")
+                }
+                (Some(0.0), _) => Suppression::Peaks,
+                (Some(iou), _) => Suppression::Greedy { iou },
+                (None, Some(sigma)) if !(sigma > 0.0 && sigma.is_finite()) => {
+                    anyhow::bail!("--soft-nms wants a Gaussian sigma above 0, not {sigma}")
+                }
+                (None, Some(sigma)) => Suppression::Soft { sigma },
+                (None, None) => slamdoom_detect::DEFAULT_DECODING,
+            });
             if no_flip_test {
                 det.set_flip_test(false);
             }
@@ -357,7 +387,12 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["precision"] = if det.is_bf16() { "bf16" } else { "f32" }.into();
                 j["flip_test"] = det.flip_test().into();
                 j["input"] = serde_json::json!([det.meta.input_width(), det.meta.input_height()]);
-                j["nms"] = det.nms().map_or(serde_json::Value::from("peaks"), serde_json::Value::from);
+                j["stride"] = det.meta.stride.into();
+                j["nms"] = match det.nms() {
+                    Suppression::Peaks => "peaks".into(),
+                    Suppression::Greedy { iou } => iou.into(),
+                    Suppression::Soft { sigma } => serde_json::json!({ "soft_sigma": sigma }),
+                };
                 println!("{}", serde_json::to_string_pretty(&j)?);
             } else {
                 println!("map50 {:.4} on {} frames ({})", rep.map50, rep.images, rep.split);

@@ -14,7 +14,7 @@ use crate::ap::Detection;
 use crate::dataset::{AreaResize, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{CenterNet, STRIDE, weights_channels_last};
-use crate::target::decode;
+use crate::target::{Suppression, decode};
 
 /// Where `train` writes and `eval` looks by default.
 pub const DEFAULT_DIR: &str = "runs/detector";
@@ -53,6 +53,10 @@ pub struct DetectorMeta {
     /// A dilated context block at stride 16 (see `CenterNet::with_options`).
     #[serde(default)]
     pub context: bool,
+    /// Output stride of the network, 4 or 2 (see `CenterNet::with_options`;
+    /// checkpoints from before it existed are 4).
+    #[serde(default = "default_stride")]
+    pub stride: usize,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -69,6 +73,10 @@ pub struct DetectorMeta {
 
 fn one() -> f64 {
     1.0
+}
+
+fn default_stride() -> usize {
+    STRIDE as usize
 }
 
 impl DetectorMeta {
@@ -90,6 +98,10 @@ impl DetectorMeta {
     pub fn scale(&self) -> f32 {
         self.frame_width as f32 / self.input_width() as f32
     }
+    /// Frame pixels per output cell.
+    pub fn cell(&self) -> f32 {
+        self.scale() * self.stride as f32
+    }
     /// The factor frames are averaged down by before the network (1 with
     /// space-to-depth: the network takes them whole).
     pub fn reduce(&self) -> usize {
@@ -105,6 +117,9 @@ impl DetectorMeta {
     pub fn validate(&self) -> Result<()> {
         if !(0.25..=4.0).contains(&self.width) {
             return Err(Error::Config(format!("network width {} is outside 0.25-4", self.width)));
+        }
+        if self.stride != 2 && self.stride != 4 {
+            return Err(Error::Config(format!("output stride {} (2 or 4)", self.stride)));
         }
         if self.stem && !self.space_to_depth {
             return Err(Error::Config("the full-resolution stem needs space-to-depth input".into()));
@@ -152,9 +167,8 @@ pub struct Detector {
     pub net: CenterNet,
     /// Its geometry and history.
     pub meta: DetectorMeta,
-    /// Decoding: box NMS at this IoU, or (`None`) 3x3 heatmap peaks only
-    /// (see [`decode`]).
-    nms: Option<f32>,
+    /// Decoding (see [`decode`]).
+    nms: Suppression,
     /// Flip test: the frame and its mirror image in one batch of two,
     /// merged by [`crate::model::Outputs::merge_flipped`]. On by default
     /// (not with space-to-depth): measured with the 160-episode model on
@@ -165,13 +179,20 @@ pub struct Detector {
     resize: Option<AreaResize>,
 }
 
-/// Default decoding: per-class box NMS at IoU 0.5. Measured on 4,887
-/// held-out frames with the 80-episode model (`detect eval --nms`): map50
-/// 0.620 with 3x3 peaks (CenterNet's decoding, which drops one of two
-/// objects in neighbouring cells: a quarter of the objects have a
-/// same-class neighbour within one cell), 0.683 / 0.710 / 0.713 / 0.711
-/// with box NMS at IoU 0.3 / 0.5 / 0.6 / 0.7.
+/// Greedy box NMS's IoU (`detect eval --nms`). Measured on 4,887 held-out
+/// frames with the 80-episode model: map50 0.620 with 3x3 peaks
+/// (CenterNet's decoding, which drops one of two objects in neighbouring
+/// cells: a quarter of the objects have a same-class neighbour within one
+/// cell), 0.683 / 0.710 / 0.713 / 0.711 with box NMS at IoU 0.3 / 0.5 /
+/// 0.6 / 0.7.
 pub const DEFAULT_NMS_IOU: f32 = 0.5;
+
+/// Default decoding: Gaussian Soft-NMS at the paper's σ = 0.5. Half of
+/// the held-out objects overlap another of their class (piles of pickups,
+/// monsters in a crowd), and greedy NMS removes the weaker of two boxes
+/// that overlap by more than its IoU. Measured with the default detector
+/// on 4,887 held-out frames (`results/detect-eval-soft.json`).
+pub const DEFAULT_DECODING: Suppression = Suppression::Soft { sigma: 0.5 };
 
 impl Detector {
     /// A freshly initialised detector.
@@ -185,12 +206,13 @@ impl Detector {
             meta.width,
             meta.stem,
             meta.context,
+            meta.stride as i64,
         );
         net.set_log_size(meta.log_size);
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;
         let resize = meta.resizer();
-        Ok(Self { vs, net, meta, nms: Some(DEFAULT_NMS_IOU), flip_test, chw: Vec::new(), s2d: Vec::new(), resize })
+        Ok(Self { vs, net, meta, nms: DEFAULT_DECODING, flip_test, chw: Vec::new(), s2d: Vec::new(), resize })
     }
 
     /// Loads a checkpoint directory, batch norms folded for inference.
@@ -223,10 +245,9 @@ impl Detector {
         self.net.fuse();
     }
 
-    /// Chooses the decoding: box NMS at IoU `iou`, or `None` for 3x3
-    /// heatmap peaks only.
-    pub fn set_nms(&mut self, iou: Option<f32>) {
-        self.nms = iou;
+    /// Chooses the decoding.
+    pub fn set_nms(&mut self, how: Suppression) {
+        self.nms = how;
     }
 
     /// Turns the flip test on or off (it needs the averaged input, not
@@ -254,7 +275,7 @@ impl Detector {
     }
 
     /// The decoding in use (see [`Detector::set_nms`]).
-    pub fn nms(&self) -> Option<f32> {
+    pub fn nms(&self) -> Suppression {
         self.nms
     }
 
@@ -317,6 +338,6 @@ impl Detector {
                 self.net.forward(&x, false)
             }
         });
-        Ok(decode(&out, 0, k, min_score, self.meta.scale(), self.nms))
+        Ok(decode(&out, 0, k, min_score, self.meta.cell(), self.nms))
     }
 }

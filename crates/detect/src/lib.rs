@@ -76,11 +76,27 @@
 //!   0.836 → 0.859 at 192x144) for 14% of the training speed, paid by
 //!   19,500 instead of 22,000 iterations (without it, 22,000 iterations
 //!   in the same time made 0.837: `results/detect-eval-noctx.json`). All
-//!   together, same data and training time: map50 **0.846** (0.815 before), 6.0 ms per frame with
+//!   together, same data and training time: map50 0.846 (0.815 before), 6.0 ms per frame with
 //!   the flip test (`results/detect-eval-ms.json`; 224x168 was chosen on
 //!   these val frames over 192x144, 0.840 at 5.3 ms). An exponential
 //!   moving average of the weights (`--ema`) added nothing on top (0.8457
 //!   vs 0.8464), so it is off.
+//! - Decoding in clutter: half of the held-out objects overlap another of
+//!   their class (piles of pickups, monsters in a crowd), and greedy box
+//!   NMS removes the weaker of two boxes that overlap by more than its
+//!   IoU. Gaussian Soft-NMS (Bodla et al. 2017, the paper's σ = 0.5;
+//!   [`target::Suppression`]) lowers their scores instead: map50 0.846 →
+//!   **0.859** with the same weights (`results/detect-eval-soft.json`),
+//!   6.1-6.3 ms per frame. An error breakdown of those detections
+//!   (`scripts/detect_errors.py`, `results/detect-errors-soft.json`):
+//!   with every detection that overlaps an object of its class by IoU
+//!   0.1-0.5 given that object's box, map50 would be 0.954; with every
+//!   class confusion fixed, 0.871; without background detections, 0.864.
+//!   Box placement is the limit, and most of the badly placed boxes span
+//!   two objects of one class (654 of 1,212 such misses at score 0.3).
+//!   An output stride of 2 (`--stride 2`, a P2 level feeding the head) to
+//!   keep such pairs apart did not help at 4,000 iterations (map50 0.620
+//!   vs 0.666, 29% slower training: `results/detect-ablation-4k.json`).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
@@ -101,8 +117,9 @@ pub mod vis;
 pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
-pub use detector::{DEFAULT_DIR, DEFAULT_NMS_IOU, Detector, DetectorMeta};
+pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, DEFAULT_NMS_IOU, Detector, DetectorMeta};
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};
+pub use target::Suppression;
 pub use train::{TrainConfig, train};

@@ -13,6 +13,9 @@
 //! P8  = conv3x3 64 (up(1x1 C16) + 1x1 C8)
 //! P4  = conv3x3 48 (up(1x1 P8) + 1x1 C4)
 //! head conv3x3 48 -> 1x1: 5 class heatmaps, 2 sizes, 2 centre offsets (H/4)
+//!   or, at output stride 2 (`stride = 2`):
+//! P2  = conv3x3 16 (up(1x1 P4) + 1x1 C2)
+//! head conv3x3 16 -> 1x1: the same outputs at H/2
 //!      (training only: 1x1 -> 6 per-cell class logits, an auxiliary
 //!      segmentation loss on the labels-buffer masks)
 //! ```
@@ -24,7 +27,8 @@
 use tch::nn::{self, ModuleT};
 use tch::{Kind, Tensor};
 
-/// Output stride of the heatmaps relative to the input.
+/// Default output stride of the heatmaps relative to the input (2 is the
+/// other choice, see [`CenterNet::with_options`]).
 pub const STRIDE: i64 = 4;
 
 /// Heatmap logit bias at initialisation: sigmoid = 0.1, CenterNet's prior,
@@ -131,30 +135,41 @@ pub struct CenterNet {
     lat8p: nn::Conv2D,
     lat4: nn::Conv2D,
     p4: ConvBn,
+    /// At output stride 2: the stride-2 level (laterals from P4 and C2).
+    fine: Option<Fine>,
     head: ConvBn,
     hm: nn::Conv2D,
     reg: nn::Conv2D,
     seg: nn::Conv2D,
     classes: i64,
+    stride: i64,
     /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
     bf16: bool,
     /// Sizes regressed as ln(cells) (see [`CenterNet::set_log_size`]).
     log_size: bool,
 }
 
+/// The stride-2 level of a network with output stride 2.
+#[derive(Debug)]
+struct Fine {
+    lat4p: nn::Conv2D,
+    lat2: nn::Conv2D,
+    p2: ConvBn,
+}
+
 /// The network's raw outputs.
 #[derive(Debug)]
 pub struct Outputs {
-    /// Class heatmap logits `[B, classes, H/4, W/4]`.
+    /// Class heatmap logits `[B, classes, H/s, W/s]` (s: the output stride).
     pub heatmap: Tensor,
-    /// Box width and height in output cells `[B, 2, H/4, W/4]`.
+    /// Box width and height in output cells `[B, 2, H/s, W/s]`.
     pub size: Tensor,
     /// A log-size network's raw size outputs, ln(cells) (what its loss
     /// compares); `None` for a network regressing cells directly.
     pub size_log: Option<Tensor>,
-    /// Sub-cell offset of the centre `[B, 2, H/4, W/4]`.
+    /// Sub-cell offset of the centre `[B, 2, H/s, W/s]`.
     pub offset: Tensor,
-    /// Training only: per-cell class logits `[B, classes + 1, H/4, W/4]`
+    /// Training only: per-cell class logits `[B, classes + 1, H/s, W/s]`
     /// (0 = background) of the auxiliary segmentation head.
     pub segment: Option<Tensor>,
 }
@@ -191,7 +206,7 @@ impl CenterNet {
     /// The same network with every layer's channels scaled by `width`
     /// (rounded to multiples of 8; compute grows with its square).
     pub fn with_width(p: &nn::Path, classes: i64, in_channels: i64, width: f64) -> Self {
-        Self::with_options(p, classes, in_channels, width, false, false)
+        Self::with_options(p, classes, in_channels, width, false, false, STRIDE)
     }
 
     /// [`CenterNet::with_width`], with `stem` a stride-1 3x3 convolution
@@ -202,9 +217,32 @@ impl CenterNet {
     /// residual 3x3 convolution of dilation 2 at stride 16 widens the
     /// receptive field (~87 to ~150 input pixels) for objects that fill
     /// a large part of a larger input.
-    pub fn with_options(p: &nn::Path, classes: i64, in_channels: i64, width: f64, stem: bool, context: bool) -> Self {
+    ///
+    /// `stride` is the output stride, 4 or 2 (panics otherwise; checkpoints
+    /// are validated before, see `DetectorMeta::validate`). At 2 a P2 level
+    /// (up(1x1 P4) + 1x1 C2, a 3x3 convolution) feeds a narrower head at
+    /// twice the resolution, for objects of one class whose centres fall
+    /// in the same or neighbouring stride-4 cells (a row of pickups, one
+    /// monster behind another), which a stride-4 grid tends to merge into
+    /// one box.
+    pub fn with_options(
+        p: &nn::Path,
+        classes: i64,
+        in_channels: i64,
+        width: f64,
+        stem: bool,
+        context: bool,
+        stride: i64,
+    ) -> Self {
+        assert!(stride == 2 || stride == 4, "output stride {stride} (2 or 4)");
         let ch = |c: i64| (((c as f64 * width) / 8.0).round() as i64).max(1) * 8;
-        let (c2, c4, c8, c16, f8, f4) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48));
+        let (c2, c4, c8, c16, f8, f4, f2) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48), ch(16));
+        let fine = (stride == 2).then(|| Fine {
+            lat4p: nn::conv2d(p / "lat4p", f4, f2, 1, Default::default()),
+            lat2: nn::conv2d(p / "lat2", c2, f2, 1, Default::default()),
+            p2: ConvBn::new(&(p / "p2"), f2, f2, 1),
+        });
+        let fh = if fine.is_some() { f2 } else { f4 };
         let one = |name: &str, i, o| nn::conv2d(p / name, i, o, 1, Default::default());
         let hm_cfg = nn::ConvConfig {
             bs_init: nn::Init::Const(PRIOR_BIAS),
@@ -229,11 +267,13 @@ impl CenterNet {
             lat8p: one("lat8p", f8, f4),
             lat4: one("lat4", c4, f4),
             p4: ConvBn::new(&(p / "p4"), f4, f4, 1),
-            head: ConvBn::new(&(p / "head"), f4, f4, 1),
-            hm: nn::conv2d(p / "hm", f4, classes, 1, hm_cfg),
-            reg: one("reg", f4, 4),
-            seg: one("seg", f4, classes + 1),
+            fine,
+            head: ConvBn::new(&(p / "head"), fh, fh, 1),
+            hm: nn::conv2d(p / "hm", fh, classes, 1, hm_cfg),
+            reg: one("reg", fh, 4),
+            seg: one("seg", fh, classes + 1),
             classes,
+            stride,
             bf16: false,
             log_size: false,
         }
@@ -253,6 +293,7 @@ impl CenterNet {
             &mut self.p4,
             &mut self.head,
         ]);
+        v.extend(self.fine.iter_mut().map(|f| &mut f.p2));
         v.extend(self.ctx.iter_mut());
         v
     }
@@ -302,6 +343,11 @@ impl CenterNet {
         self.classes
     }
 
+    /// Output stride: input pixels per output cell (4 or 2).
+    pub fn stride(&self) -> i64 {
+        self.stride
+    }
+
     /// Forward pass on a u8 (or float in [0, 255]) batch `[B, C, H, W]`.
     pub fn forward(&self, x: &Tensor, train: bool) -> Outputs {
         let x = (x.to_kind(Kind::Float) / 255.0 - 0.5).to_kind(self.kind());
@@ -329,7 +375,11 @@ impl CenterNet {
         };
         let p8 = self.p8.forward(&(up(&one(&self.lat16, &c16), &c8) + one(&self.lat8, &c8)), train);
         let p4 = self.p4.forward(&(up(&one(&self.lat8p, &p8), &c4) + one(&self.lat4, &c4)), train);
-        let h = self.head.forward(&p4, train);
+        let top = match &self.fine {
+            Some(f) => f.p2.forward(&(up(&one(&f.lat4p, &p4), &c2) + one(&f.lat2, &c2)), train),
+            None => p4,
+        };
+        let h = self.head.forward(&top, train);
         let f32 = |t: Tensor| t.to_kind(Kind::Float);
         let reg = f32(one(&self.reg, &h));
         let raw = reg.narrow(1, 0, 2);
@@ -398,7 +448,7 @@ mod tests {
         assert_eq!(net2.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
         // The stem: one more 3x3 layer at full grid resolution, same outputs.
         let vs3 = nn::VarStore::new(Device::Cpu);
-        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, 1.0, true, false);
+        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, 1.0, true, false, STRIDE);
         assert_eq!(net3.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
         let extra: i64 = vs3.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>()
             - vs2.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
@@ -409,8 +459,8 @@ mod tests {
     #[test]
     fn context_block_keeps_the_grid_and_folds_like_the_rest() {
         let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
-        let mut net = CenterNet::with_options(&vs.root(), 5, 3, 1.0, false, true);
-        let _plain = CenterNet::with_options(&vs0.root(), 5, 3, 1.0, false, false);
+        let mut net = CenterNet::with_options(&vs.root(), 5, 3, 1.0, false, true, STRIDE);
+        let _plain = CenterNet::with_options(&vs0.root(), 5, 3, 1.0, false, false, STRIDE);
         let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
         // One 3x3 128 -> 128 convolution (no bias) and its batch norm.
         assert_eq!(count(&vs) - count(&vs0), 128 * 128 * 9 + 2 * 128);
@@ -426,6 +476,32 @@ mod tests {
         let diff = (&a.heatmap - &b.heatmap).abs().max().double_value(&[]);
         let scale = a.heatmap.abs().max().double_value(&[]);
         assert!(diff < 1e-4 * scale.max(1.0), "the folded dilated block differs by {diff}");
+    }
+
+    #[test]
+    fn stride_two_doubles_the_grid_and_folds_like_the_rest() {
+        let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let mut net = CenterNet::with_options(&vs.root(), 5, 3, 1.0, false, true, 2);
+        let _coarse = CenterNet::with_options(&vs0.root(), 5, 3, 1.0, false, true, 4);
+        assert_eq!(net.stride(), 2);
+        let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
+        // P2: 1x1 48 -> 16 and 16 -> 16 laterals with biases, a 3x3 16 -> 16
+        // with batch norm; the head and the outputs read 16 channels, not 48.
+        let fine = (48 * 16 + 16) + (16 * 16 + 16) + (16 * 16 * 9 + 2 * 16);
+        let head = |c: i64| c * c * 9 + 2 * c + (c * 5 + 5) + (c * 4 + 4) + (c * 6 + 6);
+        assert_eq!(count(&vs) - count(&vs0), fine + head(16) - head(48));
+        let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
+        for _ in 0..3 {
+            let _ = net.forward(&x, true);
+        }
+        let a = tch::no_grad(|| net.forward(&x, false));
+        assert_eq!(a.heatmap.size(), vec![2, 5, 60, 80]);
+        assert_eq!(a.size.size(), vec![2, 2, 60, 80]);
+        net.fuse();
+        let b = tch::no_grad(|| net.forward(&x, false));
+        let diff = (&a.heatmap - &b.heatmap).abs().max().double_value(&[]);
+        let scale = a.heatmap.abs().max().double_value(&[]);
+        assert!(diff < 1e-4 * scale.max(1.0), "the folded P2 level differs by {diff}");
     }
 
     #[test]

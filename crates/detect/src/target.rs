@@ -13,7 +13,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::ap::Detection;
 use crate::boxes::{BBox, GtBox};
-use crate::model::{Outputs, STRIDE};
+use crate::model::Outputs;
 
 /// Gaussian spread relative to the box (TTFNet's α).
 const ALPHA: f32 = 0.54;
@@ -47,8 +47,9 @@ pub struct Targets {
 }
 
 impl Targets {
-    /// Encodes boxes given in input pixels, one list per image.
-    pub fn encode(boxes: &[Vec<GtBox>], classes: usize, h: usize, w: usize) -> Self {
+    /// Encodes boxes given in input pixels, one list per image, on an
+    /// `h x w` output grid of `stride` input pixels per cell.
+    pub fn encode(boxes: &[Vec<GtBox>], classes: usize, h: usize, w: usize, stride: usize) -> Self {
         let b = boxes.len();
         let plane = h * w;
         let mut t = Targets {
@@ -64,7 +65,7 @@ impl Targets {
             objects: 0,
             segment: None,
         };
-        let s = STRIDE as f32;
+        let s = stride as f32;
         for (i, list) in boxes.iter().enumerate() {
             for g in list {
                 let hm = (i * classes + g.class) * plane;
@@ -238,26 +239,45 @@ pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64, giou_weight: f64) -> Lo
     }
 }
 
+/// How decoding removes the many cells that fire around one object.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Suppression {
+    /// Cells that are local maxima of their class heatmap over 3x3
+    /// (CenterNet's NMS-free decoding; it drops one of two objects in
+    /// neighbouring cells).
+    Peaks,
+    /// Greedy per-class box NMS: the best-scoring cells, whether or not a
+    /// neighbour scores higher, each dropped when it overlaps a better box
+    /// of its class by IoU above `iou`.
+    Greedy {
+        /// IoU above which the worse box goes.
+        iou: f32,
+    },
+    /// Soft-NMS (Bodla et al. 2017, Gaussian): each kept box scales the
+    /// scores of the other boxes of its class by exp(-IoU² / `sigma`)
+    /// instead of removing them, so that one of two heavily overlapping
+    /// objects (a pile of pickups, one monster behind another) stays in
+    /// the ranking, lower.
+    Soft {
+        /// Gaussian width (the paper's 0.5 is the default).
+        sigma: f32,
+    },
+}
+
 /// Decodes image `i` of a batch into at most `k` detections scoring at
-/// least `min_score`, in input pixels times `scale` (the frame/input
-/// factor, to land in frame pixels).
-///
-/// `nms`: `None` keeps the cells that are local maxima of their class
-/// heatmap over 3x3 (CenterNet's NMS-free decoding); `Some(t)` takes the
-/// best-scoring cells whether or not a neighbour scores higher and removes,
-/// per class, boxes overlapping a better one by IoU above `t` (greedy box
-/// NMS), so that two objects in neighbouring cells (a row of ammo) both
-/// survive.
-pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, scale: f32, nms: Option<f32>) -> Vec<Detection> {
+/// least `min_score`, best first, in output cells times `cell` (frame
+/// pixels per output cell: the network's stride times the frame/input
+/// factor), suppressed as `how` says.
+pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, cell: f32, how: Suppression) -> Vec<Detection> {
     let heat = out.heatmap.get(i).sigmoid();
     let s = heat.size();
     let (c, h, w) = (s[0], s[1], s[2]);
-    let (peaks, take) = match nms {
-        None => {
+    let (peaks, take) = match how {
+        Suppression::Peaks => {
             let pooled = heat.unsqueeze(0).max_pool2d([3, 3], [1, 1], [1, 1], [1, 1], false).squeeze_dim(0);
             (&heat * heat.eq_tensor(&pooled).to_kind(Kind::Float), k)
         }
-        Some(_) => (heat, k * NMS_CANDIDATES),
+        Suppression::Greedy { .. } | Suppression::Soft { .. } => (heat, k * NMS_CANDIDATES),
     };
     let kk = (take as i64).min(c * h * w);
     let (scores, idx) = peaks.flatten(0, -1).topk(kk, 0, true, true);
@@ -266,34 +286,67 @@ pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, scale: f32, nms: 
     let size = Vec::<f32>::try_from(&out.size.get(i).flatten(0, -1)).unwrap_or_default();
     let off = Vec::<f32>::try_from(&out.offset.get(i).flatten(0, -1)).unwrap_or_default();
     let plane = (h * w) as usize;
-    let st = STRIDE as f32 * scale;
-    let mut dets: Vec<Detection> = Vec::new();
+    // The candidates, best first.
+    let mut cands: Vec<Detection> = Vec::with_capacity(scores.len());
     for (&sc, &ix) in scores.iter().zip(&idx) {
-        if sc < min_score || dets.len() >= k {
+        if sc < min_score {
             break;
         }
         let ix = ix as usize;
-        let (class, cell) = (ix / plane, ix % plane);
-        let (y, x) = ((cell / w as usize) as f32, (cell % w as usize) as f32);
+        let (class, at) = (ix / plane, ix % plane);
+        let (y, x) = ((at / w as usize) as f32, (at % w as usize) as f32);
         let (Some(&bw), Some(&bh), Some(&ox), Some(&oy)) =
-            (size.get(cell), size.get(plane + cell), off.get(cell), off.get(plane + cell))
+            (size.get(at), size.get(plane + at), off.get(at), off.get(plane + at))
         else {
             continue;
         };
         let (cx, cy) = (x + ox, y + oy);
         let (bw, bh) = (bw.max(0.0), bh.max(0.0));
         let bbox = BBox {
-            x0: (cx - bw / 2.0) * st,
-            y0: (cy - bh / 2.0) * st,
-            x1: (cx + bw / 2.0) * st,
-            y1: (cy + bh / 2.0) * st,
+            x0: (cx - bw / 2.0) * cell,
+            y0: (cy - bh / 2.0) * cell,
+            x1: (cx + bw / 2.0) * cell,
+            y1: (cy + bh / 2.0) * cell,
         };
-        if let Some(t) = nms
-            && dets.iter().any(|d| d.class == class && d.bbox.iou(&bbox) > t)
-        {
-            continue;
+        cands.push(Detection { class, score: sc, bbox });
+    }
+    match how {
+        Suppression::Peaks => {
+            cands.truncate(k);
+            cands
         }
-        dets.push(Detection { class, score: sc, bbox });
+        Suppression::Greedy { iou } => {
+            let mut dets: Vec<Detection> = Vec::new();
+            for d in cands {
+                if dets.len() >= k {
+                    break;
+                }
+                if !dets.iter().any(|o| o.class == d.class && o.bbox.iou(&d.bbox) > iou) {
+                    dets.push(d);
+                }
+            }
+            dets
+        }
+        Suppression::Soft { sigma } => soft_nms(cands, k, min_score, sigma),
+    }
+}
+
+/// Gaussian Soft-NMS over `cands`: repeatedly keeps the best remaining
+/// box and decays the others of its class; stops at `k` boxes or when the
+/// best falls under `min_score`.
+fn soft_nms(mut cands: Vec<Detection>, k: usize, min_score: f32, sigma: f32) -> Vec<Detection> {
+    let mut dets = Vec::new();
+    while dets.len() < k && !cands.is_empty() {
+        let best = (0..cands.len()).fold(0, |b, j| if cands[j].score > cands[b].score { j } else { b });
+        let m = cands.swap_remove(best);
+        if m.score < min_score {
+            break;
+        }
+        for d in cands.iter_mut().filter(|d| d.class == m.class) {
+            let o = m.bbox.iou(&d.bbox);
+            d.score *= (-o * o / sigma).exp();
+        }
+        dets.push(m);
     }
     dets
 }
@@ -314,7 +367,7 @@ mod tests {
     fn encode_puts_one_peak_with_size_and_offset() {
         // Box 16..48 x 8..24 in input pixels -> cells 4..12 x 2..6, centre
         // (8, 4): peak at cell (8, 4), size 8 x 4, offset 0.
-        let t = Targets::encode(&[vec![gt(1, 16.0, 8.0, 48.0, 24.0, false)]], 2, 10, 16);
+        let t = Targets::encode(&[vec![gt(1, 16.0, 8.0, 48.0, 24.0, false)]], 2, 10, 16, 4);
         let plane = 160;
         let hm1 = &t.heatmap[plane..2 * plane];
         assert_eq!(hm1[4 * 16 + 8], 1.0);
@@ -324,6 +377,13 @@ mod tests {
         assert_eq!((t.size[4 * 16 + 8], t.size[plane + 4 * 16 + 8]), (8.0, 4.0));
         assert_eq!((t.offset[4 * 16 + 8], t.offset[plane + 4 * 16 + 8]), (0.0, 0.0));
         assert_eq!(t.objects, 1);
+        // At output stride 2 the same box lands at cell (16, 8), 16 x 8
+        // cells, with the same Gaussian in input pixels (twice the cells).
+        let t2 = Targets::encode(&[vec![gt(1, 16.0, 8.0, 48.0, 24.0, false)]], 2, 20, 32, 2);
+        let (plane2, c2) = (640, 8 * 32 + 16);
+        assert_eq!(t2.heatmap[plane2 + c2], 1.0);
+        assert_eq!((t2.size[c2], t2.size[plane2 + c2]), (16.0, 8.0));
+        assert!((t2.heatmap[plane2 + c2 + 2] - hm1[4 * 16 + 9]).abs() < 1e-6, "two fine cells = one coarse cell");
     }
 
     #[test]
@@ -340,7 +400,7 @@ mod tests {
 
     #[test]
     fn difficult_boxes_only_mask_the_loss() {
-        let t = Targets::encode(&[vec![gt(0, 0.0, 0.0, 8.0, 8.0, true)]], 1, 10, 16);
+        let t = Targets::encode(&[vec![gt(0, 0.0, 0.0, 8.0, 8.0, true)]], 1, 10, 16, 4);
         assert!(t.heatmap.iter().all(|&v| v == 0.0));
         assert_eq!(t.objects, 0);
         // Cells 0..2 x 0..2 are switched off.
@@ -366,7 +426,7 @@ mod tests {
         // pixels -> cells 5 and 6 of row 3, IoU 3/13 with each other.
         let boxes = vec![gt(0, 16.0, 8.0, 24.0, 16.0, false), gt(0, 21.0, 8.0, 29.0, 16.0, false)];
         let (h, w) = (30usize, 40usize);
-        let t = Targets::encode(std::slice::from_ref(&boxes), 1, h, w);
+        let t = Targets::encode(std::slice::from_ref(&boxes), 1, h, w, 4);
         let mut heat = t.heatmap.clone();
         heat[3 * w + 6] = 0.8;
         let p = Tensor::from_slice(&heat).view([1, 1, h as i64, w as i64]).clamp(1e-6, 1.0 - 1e-6);
@@ -377,9 +437,9 @@ mod tests {
             offset: Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]),
             segment: None,
         };
-        let peaks = decode(&out, 0, 10, 0.7, 1.0, None);
+        let peaks = decode(&out, 0, 10, 0.7, 4.0, Suppression::Peaks);
         assert_eq!(peaks.len(), 1, "the 3x3 maximum hides the weaker neighbour: {peaks:?}");
-        let nms = decode(&out, 0, 10, 0.7, 1.0, Some(0.5));
+        let nms = decode(&out, 0, 10, 0.7, 4.0, Suppression::Greedy { iou: 0.5 });
         assert_eq!(nms.len(), 2, "{nms:?}");
         for g in &boxes {
             assert!(nms.iter().any(|d| d.bbox.iou(&g.bbox) > 0.99), "{g:?} not in {nms:?}");
@@ -397,29 +457,57 @@ mod tests {
             offset: Tensor::from_slice(&off).view([1, 2, h as i64, w as i64]),
             ..out
         };
-        let one = decode(&dup, 0, 10, 0.7, 1.0, Some(0.5));
+        let one = decode(&dup, 0, 10, 0.7, 4.0, Suppression::Greedy { iou: 0.5 });
         assert_eq!(one.len(), 1, "{one:?}");
         assert!((one[0].score - 1.0).abs() < 1e-3, "the better box stays: {one:?}");
+        // Soft-NMS decays the duplicate (IoU 1: by e^-2) under the floor.
+        let soft = decode(&dup, 0, 10, 0.7, 4.0, Suppression::Soft { sigma: 0.5 });
+        assert_eq!(soft.len(), 1, "{soft:?}");
+    }
+
+    #[test]
+    fn soft_nms_decays_overlapping_boxes_of_a_class_by_a_gaussian() {
+        let det =
+            |class, score, x0: f32| Detection { class, score, bbox: BBox { x0, y0: 0.0, x1: x0 + 10.0, y1: 10.0 } };
+        // B overlaps A by IoU 80/120; C is B's box in another class; D is
+        // far away under the floor.
+        let cands = vec![det(0, 0.9, 0.0), det(0, 0.8, 2.0), det(1, 0.7, 2.0), det(0, 0.05, 50.0)];
+        let kept = soft_nms(cands.clone(), 10, 0.1, 0.5);
+        let got: Vec<(usize, f32)> = kept.iter().map(|d| (d.class, d.score)).collect();
+        let b = 0.8 * (-(2.0f32 / 3.0).powi(2) / 0.5).exp();
+        assert_eq!(got.len(), 3, "{got:?}");
+        assert_eq!((got[0], got[1]), ((0, 0.9), (1, 0.7)), "{got:?}");
+        assert!(got[2].0 == 0 && (got[2].1 - b).abs() < 1e-6 && (b - 0.3289).abs() < 1e-3, "{got:?}");
+        // At most k boxes.
+        assert_eq!(soft_nms(cands, 1, 0.1, 0.5).len(), 1);
     }
 
     #[test]
     fn decoding_perfect_outputs_gives_the_boxes_back() {
         let boxes = vec![gt(0, 16.0, 8.0, 48.0, 24.0, false), gt(1, 100.0, 50.0, 110.0, 71.0, false)];
-        let (h, w) = (30usize, 40usize);
-        let t = Targets::encode(std::slice::from_ref(&boxes), 2, h, w);
-        // Logits that make the targets' probabilities (peaks 1 -> large).
-        let p = Tensor::from_slice(&t.heatmap).view([1, 2, h as i64, w as i64]).clamp(1e-6, 1.0 - 1e-6);
-        let logits = (&p / (p.ones_like() - &p)).log();
-        let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
-        let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
-        let out = Outputs { heatmap: logits, size: sz, size_log: None, offset: off, segment: None };
-        let d = decode(&out, 0, 10, 0.5, 2.0, None);
-        assert_eq!(d.len(), 2, "{d:?}");
-        for g in &boxes {
-            let m = d.iter().find(|x| x.class == g.class).expect("class found");
-            let want = g.bbox.scaled(2.0);
-            assert!(m.bbox.iou(&want) > 0.99, "{:?} vs {want:?}", m.bbox);
+        // Targets and outputs that match them exactly on an h x w grid.
+        let perfect = |stride: usize, h: usize, w: usize| {
+            let t = Targets::encode(std::slice::from_ref(&boxes), 2, h, w, stride);
+            // Logits that make the targets' probabilities (peaks 1 -> large).
+            let p = Tensor::from_slice(&t.heatmap).view([1, 2, h as i64, w as i64]).clamp(1e-6, 1.0 - 1e-6);
+            let logits = (&p / (p.ones_like() - &p)).log();
+            let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
+            let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
+            (t, Outputs { heatmap: logits, size: sz, size_log: None, offset: off, segment: None })
+        };
+        // A 160x120 input of a 320x240 frame, at output stride 4 and 2.
+        for (stride, h, w) in [(4usize, 30usize, 40usize), (2, 60, 80)] {
+            let (_, out) = perfect(stride, h, w);
+            let d = decode(&out, 0, 10, 0.5, 2.0 * stride as f32, Suppression::Peaks);
+            assert_eq!(d.len(), 2, "stride {stride}: {d:?}");
+            for g in &boxes {
+                let m = d.iter().find(|x| x.class == g.class).expect("class found");
+                let want = g.bbox.scaled(2.0);
+                assert!(m.bbox.iou(&want) > 0.99, "stride {stride}: {:?} vs {want:?}", m.bbox);
+            }
         }
+        let (h, w) = (30usize, 40usize);
+        let (t, out) = perfect(4, h, w);
         // And the loss of perfect outputs is small next to a blank network's.
         let l = loss(&out, &t, 1.0, 0.0);
         let blank = Outputs {

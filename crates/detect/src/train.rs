@@ -48,6 +48,8 @@ pub struct TrainConfig {
     pub scales: Vec<[usize; 2]>,
     /// A dilated context block at stride 16 in a new network (default on).
     pub context: bool,
+    /// Output stride of a new network: 4 (the default) or 2.
+    pub stride: usize,
     /// Channel width multiplier of a new network (default 1.5).
     pub width: f64,
     /// A new network regresses ln(size) (default false).
@@ -103,6 +105,7 @@ impl Default for TrainConfig {
             crop: Some([160, 120]),
             scales: vec![[160, 120], [192, 144], [224, 168]],
             context: true,
+            stride: STRIDE as usize,
             width: 1.5,
             log_size: false,
             batch: 16,
@@ -165,15 +168,15 @@ pub struct InMemory {
 impl InMemory {
     /// Loads the frames of a split: for each entry of `sizes`, averaged
     /// down by `reduce` (`None`; boxes at `1 / factor`) or area-resampled
-    /// to that size; with `masks`, the class of each output cell (whole
-    /// factors only).
+    /// to that size; with `masks` (the network's output stride), the class
+    /// of each output cell (whole factors only).
     pub fn load(
         ds: &Dataset,
         split: Option<Split>,
         factor: usize,
         reduce: usize,
         sizes: &[Option<[usize; 2]>],
-        masks: bool,
+        masks: Option<usize>,
         mut tick: impl FnMut(usize, usize),
     ) -> Result<Self> {
         let recs = ds.split(split);
@@ -192,7 +195,7 @@ impl InMemory {
             .collect();
         let mut boxes = Vec::with_capacity(recs.len());
         let mut grids = Vec::new();
-        let cell = factor * STRIDE as usize;
+        let cell = factor * masks.unwrap_or(1);
         let mut chw = Vec::new();
         for (i, r) in recs.iter().enumerate() {
             let rgb = ds.load_rgb(r)?;
@@ -204,7 +207,7 @@ impl InMemory {
                 level.images.extend_from_slice(&chw);
             }
             boxes.push(r.boxes.clone());
-            if masks {
+            if masks.is_some() {
                 let m = ds.load_mask(r)?;
                 grids.push(mask_to_grid(&m, frame.0, frame.1, cell, ds.meta.classes.len()));
             }
@@ -365,12 +368,16 @@ pub fn train(
             "a resampled input size or crops work with neither space-to-depth nor the segmentation loss".into(),
         ));
     }
+    if cfg.stride != 2 && cfg.stride != 4 {
+        return Err(Error::Config(format!("output stride {} (2 or 4)", cfg.stride)));
+    }
     if !cfg.scales.is_empty() && cfg.crop.is_none() {
         return Err(Error::Config("training at several scales needs a crop size (--crop)".into()));
     }
     let sizes: Vec<Option<[usize; 2]>> =
         if cfg.scales.is_empty() { vec![cfg.input] } else { cfg.scales.iter().copied().map(Some).collect() };
-    let data = InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg, |_, _| {})?;
+    let data =
+        InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg.then_some(cfg.stride), |_, _| {})?;
     let cells = 2 * STRIDE as usize;
     if let Some([cw, ch]) = cfg.crop {
         for l in &data.levels {
@@ -395,6 +402,7 @@ pub fn train(
             || d.meta.log_size != cfg.log_size
             || d.meta.input != cfg.input
             || d.meta.context != cfg.context
+            || d.meta.stride != cfg.stride
             || d.meta.frame_width != ds.meta.width
         {
             return Err(Error::Checkpoint(
@@ -420,6 +428,7 @@ pub fn train(
             log_size: cfg.log_size,
             input: cfg.input,
             context: cfg.context,
+            stride: cfg.stride,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),
@@ -436,7 +445,8 @@ pub fn train(
     let b = cfg.batch;
     // The network's training input: the whole input grid, or the crop.
     let (gw, gh) = cfg.crop.map_or((det.meta.input_width(), det.meta.input_height()), |[cw, ch]| (cw, ch));
-    let (oh, ow) = (gh / STRIDE as usize, gw / STRIDE as usize);
+    let stride = det.meta.stride;
+    let (oh, ow) = (gh / stride, gw / stride);
     let classes = det.meta.classes.len();
     let c_in = det.meta.in_channels();
     let grid = gh * gw;
@@ -524,7 +534,7 @@ pub fn train(
             }
             gains[j] = 1.0 + cfg.jitter * (2.0 * rng.unit() as f32 - 1.0);
         }
-        let mut t = Targets::encode(&boxes, classes, oh, ow);
+        let mut t = Targets::encode(&boxes, classes, oh, ow, stride);
         if seg {
             let g: Vec<&[u8]> = grids.iter().map(|g| g.as_slice()).collect();
             t = t.with_segment(&g);
