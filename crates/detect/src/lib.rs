@@ -86,17 +86,20 @@
 //!   NMS removes the weaker of two boxes that overlap by more than its
 //!   IoU. Gaussian Soft-NMS (Bodla et al. 2017, the paper's σ = 0.5;
 //!   [`target::Suppression`]) lowers their scores instead: map50 0.846 →
-//!   **0.859** with the same weights (`results/detect-eval-soft.json`),
-//!   6.1-6.3 ms per frame. An error breakdown of those detections
-//!   (`scripts/detect_errors.py`, `results/detect-errors-soft.json`):
-//!   with every detection that overlaps an object of its class by IoU
-//!   0.1-0.5 given that object's box, map50 would be 0.954; with every
-//!   class confusion fixed, 0.871; without background detections, 0.864.
-//!   Box placement is the limit, and most of the badly placed boxes span
-//!   two objects of one class (654 of 1,212 such misses at score 0.3).
+//!   0.859 with the same weights, and the flip test averaging the centre
+//!   offsets as well ([`model::Outputs::merge_flipped`]) **0.862**
+//!   (`results/detect-eval-soft.json`), 6.0 ms per frame. An error
+//!   breakdown of those detections (`scripts/detect_errors.py`,
+//!   `results/detect-errors-soft.json`): with every detection that
+//!   overlaps an object of its class by IoU 0.1-0.5 given that object's
+//!   box, map50 would be 0.955; with every class confusion fixed, 0.874;
+//!   without background detections, 0.867. Box placement is the limit,
+//!   and most of the badly placed boxes span two objects of one class
+//!   (637 of 1,179 such misses at score 0.3).
 //!   An output stride of 2 (`--stride 2`, a P2 level feeding the head) to
 //!   keep such pairs apart did not help at 4,000 iterations (map50 0.620
-//!   vs 0.666, 29% slower training: `results/detect-ablation-4k.json`).
+//!   vs 0.666, 29% slower training: `results/detect-ablation-4k.json`),
+//!   nor did a GIoU weight of 4 instead of 2 (0.637 vs 0.677).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -176,18 +176,25 @@ pub struct Outputs {
 
 impl Outputs {
     /// Merges the outputs of a batch of two, an image and its mirror image
-    /// (flip test): the heatmap probabilities and box sizes averaged with
-    /// the mirror's, mirrored back; the offsets the original's (a mirrored
-    /// offset lands in another cell). One image out, as logits again.
+    /// (flip test): the heatmap probabilities, box sizes and centre offsets
+    /// averaged with the mirror's, mirrored back. One image out, as logits
+    /// again.
+    ///
+    /// A centre at `j + o` cells in the mirror (width `w` cells) lies at
+    /// `w - j - o = (w - 1 - j) + (1 - o)` in the image: the mirrored
+    /// column's offset is `1 - o` from the same cell.
     pub fn merge_flipped(&self) -> Outputs {
         let mirror = |t: &Tensor| t.get(1).flip([2]).unsqueeze(0);
         let first = |t: &Tensor| t.get(0).unsqueeze(0);
         let p = (first(&self.heatmap).sigmoid() + mirror(&self.heatmap).sigmoid()) * 0.5;
+        let (off, moff) = (first(&self.offset), mirror(&self.offset));
+        let ox = (off.narrow(1, 0, 1) + moff.narrow(1, 0, 1).ones_like() - moff.narrow(1, 0, 1)) * 0.5;
+        let oy = (off.narrow(1, 1, 1) + moff.narrow(1, 1, 1)) * 0.5;
         Outputs {
             heatmap: p.logit(1e-6),
             size: (first(&self.size) + mirror(&self.size)) * 0.5,
             size_log: None,
-            offset: first(&self.offset),
+            offset: Tensor::cat(&[ox, oy], 1),
             segment: None,
         }
     }
@@ -412,7 +419,10 @@ mod tests {
         let sz = Tensor::rand([1, 2, 6, 8], (Kind::Float, Device::Cpu)) * 5.0;
         let off = Tensor::rand([1, 2, 6, 8], (Kind::Float, Device::Cpu));
         let pair = |t: &Tensor| Tensor::cat(&[t.shallow_clone(), t.flip([3])], 0);
-        let o = Outputs { heatmap: pair(&h), size: pair(&sz), size_log: None, offset: pair(&off), segment: None };
+        // The mirror's x offsets are 1 - x from the mirrored cell.
+        let moff = Tensor::cat(&[off.narrow(1, 0, 1).ones_like() - off.narrow(1, 0, 1), off.narrow(1, 1, 1)], 1);
+        let offsets = Tensor::cat(&[off.shallow_clone(), moff.flip([3])], 0);
+        let o = Outputs { heatmap: pair(&h), size: pair(&sz), size_log: None, offset: offsets, segment: None };
         let m = o.merge_flipped();
         assert_eq!(m.heatmap.size(), vec![1, 5, 6, 8]);
         let close = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]) < 1e-4;
