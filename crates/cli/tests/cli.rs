@@ -229,3 +229,47 @@ fn detect_dataset_train_eval() {
     assert!(png.starts_with(b"\x89PNG"), "not a PNG");
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// `scripts/detect_errors.py` on one hand-made frame with known answers:
+/// two objects of class 0 and one of class 1; detections: one exact, one
+/// misplaced (IoU 0.4), one of the wrong class, one on the background.
+#[test]
+fn detect_errors_script_gives_known_answers() {
+    let d = tmp("errors");
+    let b = |x0: f64, y0: f64, x1: f64, y1: f64| serde_json::json!({"x0": x0, "y0": y0, "x1": x1, "y1": y1});
+    let obj = |class: u32, bbox| serde_json::json!({"class": class, "bbox": bbox, "pixels": 100, "difficult": false});
+    let frame = serde_json::json!({"split": "val", "seed": 1, "step": 0, "frame": "frames/f0.png", "mask": "masks/f0.png",
+        "boxes": [obj(0, b(0.0, 0.0, 10.0, 10.0)), obj(0, b(20.0, 0.0, 30.0, 10.0)), obj(1, b(50.0, 0.0, 60.0, 10.0))]});
+    std::fs::write(d.join("index.jsonl"), format!("{frame}\n")).expect("index written");
+    let det = |class: u32, score: f64, bbox| serde_json::json!({"class": class, "score": score, "bbox": bbox});
+    let dump = serde_json::json!({"frame": "frames/f0.png", "detections": [
+        det(0, 0.9, b(0.0, 0.0, 10.0, 10.0)),
+        det(0, 0.8, b(20.0, 0.0, 45.0, 10.0)),
+        det(0, 0.7, b(50.0, 0.0, 60.0, 10.0)),
+        det(1, 0.6, b(100.0, 100.0, 110.0, 110.0)),
+    ]});
+    std::fs::write(d.join("dump.jsonl"), format!("{dump}\n")).expect("dump written");
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/detect_errors.py");
+    let out = Command::new("python3").arg(&script).arg(d.join("dump.jsonl")).arg(&d).output().expect("python3 runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    // Class 0: one of two found (AP 0.5); class 1: none (AP 0); the other
+    // classes have no objects and do not count.
+    let map = |k: &str| r[k]["map50"].as_f64().expect("map50");
+    assert_eq!(map("as_is"), 0.25, "{r}");
+    assert_eq!((r["as_is"]["ap50"]["monster"].as_f64(), r["as_is"]["ap50"]["other"].as_f64()), (Some(0.5), None));
+    // The misplaced box put right: class 0 complete.
+    assert_eq!(map("fix_localisation"), 0.5, "{r}");
+    // The wrong class put right: class 1's object found first, class 0 as is.
+    assert_eq!(map("fix_classification"), 0.75, "{r}");
+    // Without the background box class 1 has no detection at all.
+    assert_eq!(map("remove_background"), 0.25, "{r}");
+    assert_eq!(map("fix_both"), 1.0, "{r}");
+    // The misplaced box spans its object and the class-1 object beside it.
+    let m = &r["localisation_misses_at_0.3"];
+    assert_eq!(
+        (m["merge_other"].as_u64(), m["merge_same"].as_u64(), m["shifted"].as_u64()),
+        (Some(1), Some(0), Some(0))
+    );
+    let _ = std::fs::remove_dir_all(d);
+}
