@@ -79,6 +79,11 @@ fn default_stride() -> usize {
     STRIDE as usize
 }
 
+/// The output strides the network has: 4 and 2.
+pub(crate) fn check_stride(stride: usize) -> Result<()> {
+    if stride == 2 || stride == 4 { Ok(()) } else { Err(Error::Config(format!("output stride {stride} (2 or 4)"))) }
+}
+
 impl DetectorMeta {
     /// Width of the network's input grid (frame width / factor, or the
     /// resampled `input` size).
@@ -118,9 +123,7 @@ impl DetectorMeta {
         if !(0.25..=4.0).contains(&self.width) {
             return Err(Error::Config(format!("network width {} is outside 0.25-4", self.width)));
         }
-        if self.stride != 2 && self.stride != 4 {
-            return Err(Error::Config(format!("output stride {} (2 or 4)", self.stride)));
-        }
+        check_stride(self.stride)?;
         if self.stem && !self.space_to_depth {
             return Err(Error::Config("the full-resolution stem needs space-to-depth input".into()));
         }
@@ -179,19 +182,18 @@ pub struct Detector {
     resize: Option<AreaResize>,
 }
 
-/// Greedy box NMS's IoU (`detect eval --nms`). Measured on 4,887 held-out
-/// frames with the 80-episode model: map50 0.620 with 3x3 peaks
-/// (CenterNet's decoding, which drops one of two objects in neighbouring
-/// cells: a quarter of the objects have a same-class neighbour within one
-/// cell), 0.683 / 0.710 / 0.713 / 0.711 with box NMS at IoU 0.3 / 0.5 /
-/// 0.6 / 0.7.
-pub const DEFAULT_NMS_IOU: f32 = 0.5;
-
-/// Default decoding: Gaussian Soft-NMS at the paper's σ = 0.5. Half of
-/// the held-out objects overlap another of their class (piles of pickups,
-/// monsters in a crowd), and greedy NMS removes the weaker of two boxes
-/// that overlap by more than its IoU. Measured with the default detector
-/// on 4,887 held-out frames (`results/detect-eval-soft.json`).
+/// Default decoding: Gaussian Soft-NMS at the paper's σ = 0.5.
+///
+/// Measured on 4,887 held-out frames. With the 80-episode model: map50
+/// 0.620 with 3x3 peaks (CenterNet's decoding, which drops one of two
+/// objects in neighbouring cells: a quarter of the objects have a
+/// same-class neighbour within one cell), 0.683 / 0.710 / 0.713 / 0.711
+/// with greedy box NMS at IoU 0.3 / 0.5 / 0.6 / 0.7 (`detect eval --nms`),
+/// so greedy NMS at 0.5 was the default. Half of the held-out objects
+/// overlap another of their class (piles of pickups, monsters in a crowd),
+/// and greedy NMS removes the weaker of two boxes that overlap by more
+/// than its IoU; with the current default detector Soft-NMS makes 0.862
+/// of greedy NMS's 0.850 (`results/detect-soft-sigma.json`).
 pub const DEFAULT_DECODING: Suppression = Suppression::Soft { sigma: 0.5 };
 
 impl Detector {

@@ -16,7 +16,7 @@
 //!   a 3x3 max filter instead of NMS, but Doom's pickups lie in rows: a
 //!   quarter of the objects have a same-class neighbour within one output
 //!   cell, and the max filter keeps one of the two. Per-class box NMS on
-//!   the best cells (IoU 0.5, [`DEFAULT_NMS_IOU`]) raised map50 from 0.620
+//!   the best cells (IoU 0.5, [`Suppression::Greedy`]) raised map50 from 0.620
 //!   to 0.710 with the same weights.
 //! - Segmentation + connected components was the alternative (the masks
 //!   are in the dataset too), but pickups of one class lie side by side on
@@ -120,7 +120,7 @@ pub mod vis;
 pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
-pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, DEFAULT_NMS_IOU, Detector, DetectorMeta};
+pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, Detector, DetectorMeta};
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};

@@ -15,7 +15,7 @@ use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
 use crate::boxes::{BBox, GtBox};
 use crate::dataset::{AreaResize, Dataset, Split, downsample_chw, space_to_depth};
-use crate::detector::{Detector, DetectorMeta};
+use crate::detector::{Detector, DetectorMeta, check_stride};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
 use crate::target::{Targets, loss, mask_to_grid};
@@ -368,9 +368,8 @@ pub fn train(
             "a resampled input size or crops work with neither space-to-depth nor the segmentation loss".into(),
         ));
     }
-    if cfg.stride != 2 && cfg.stride != 4 {
-        return Err(Error::Config(format!("output stride {} (2 or 4)", cfg.stride)));
-    }
+    // Before the frames load: a wrong stride would only show in `Detector::new`.
+    check_stride(cfg.stride)?;
     if !cfg.scales.is_empty() && cfg.crop.is_none() {
         return Err(Error::Config("training at several scales needs a crop size (--crop)".into()));
     }
