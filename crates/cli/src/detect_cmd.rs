@@ -129,7 +129,7 @@ pub struct TrainArgs {
     #[arg(long, value_parser = parse_opt_size)]
     crop: Option<MaybeSize>,
     /// Scale augmentation: sizes WxH, each training image resampled to one
-    /// of them, then cropped to --crop (default 160x120,192x144,224x168;
+    /// of them, then cropped to --crop (default 160x120,192x144,224x168,256x192;
     /// `none`: the --input size only).
     #[arg(long, value_parser = parse_opt_size, value_delimiter = ',')]
     scales: Option<Vec<MaybeSize>>,

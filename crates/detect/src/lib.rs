@@ -96,6 +96,11 @@
 //!   without background detections, 0.867. Box placement is the limit,
 //!   and most of the badly placed boxes span two objects of one class
 //!   (637 of 1,179 such misses at score 0.3).
+//! - A fourth training scale above the detection size (256x192, so that
+//!   objects are also seen larger than at detection; training images
+//!   drawn from 160x120 to 256x192, detection still at 224x168): map50
+//!   0.862 → **0.870** at the same training time
+//!   (`results/detect-eval-s256.json`; chosen on the same val frames).
 //!   An output stride of 2 (`--stride 2`, a P2 level feeding the head) to
 //!   keep such pairs apart did not help at 4,000 iterations (map50 0.620
 //!   vs 0.666, 29% slower training: `results/detect-ablation-4k.json`),

@@ -44,7 +44,10 @@ pub struct TrainConfig {
     pub crop: Option<[usize; 2]>,
     /// Scale augmentation: sizes the training images are resampled to, one
     /// drawn per image, each cropped to `crop` (empty: the input size
-    /// only). Default 160x120, 192x144 and 224x168 with 160x120 crops.
+    /// only). Default 160x120, 192x144, 224x168 and 256x192 with 160x120
+    /// crops, detection at 224x168: the largest scale above the detection
+    /// size made map50 0.870 against 0.862 without it
+    /// (`results/detect-eval-s256.json`).
     pub scales: Vec<[usize; 2]>,
     /// A dilated context block at stride 16 in a new network (default on).
     pub context: bool,
@@ -103,7 +106,7 @@ impl Default for TrainConfig {
             stem: false,
             input: Some([224, 168]),
             crop: Some([160, 120]),
-            scales: vec![[160, 120], [192, 144], [224, 168]],
+            scales: vec![[160, 120], [192, 144], [224, 168], [256, 192]],
             context: true,
             stride: STRIDE as usize,
             width: 1.5,
