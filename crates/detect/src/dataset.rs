@@ -287,7 +287,10 @@ pub struct AreaResize {
     pub to: (usize, usize),
     taps_x: Vec<Vec<(usize, f32)>>,
     taps_y: Vec<Vec<(usize, f32)>>,
+    /// Horizontally resampled rows, `from.1 x to.0 x 3`.
     rows: Vec<f32>,
+    /// One output row being summed, `to.0 x 3`.
+    acc: Vec<f32>,
 }
 
 impl AreaResize {
@@ -299,6 +302,7 @@ impl AreaResize {
             taps_x: area_taps(from.0, to.0),
             taps_y: area_taps(from.1, to.1),
             rows: vec![0.0; from.1 * to.0 * 3],
+            acc: vec![0.0; to.0 * 3],
         }
     }
 
@@ -321,7 +325,7 @@ impl AreaResize {
         }
         out.clear();
         out.resize(3 * ow * oh, 0);
-        let mut acc = vec![0f32; ow * 3];
+        let acc = &mut self.acc;
         for (oy, taps) in self.taps_y.iter().enumerate() {
             acc.iter_mut().for_each(|a| *a = 0.0);
             for &(y, wt) in taps {
