@@ -86,6 +86,11 @@ pub enum DetectCmd {
         /// instead of the one the detector was trained for.
         #[arg(long, value_parser = parse_size)]
         input: Option<[usize; 2]>,
+        /// Exponent of the box quality in the detection score, for a
+        /// detector trained with the quality head (score = heatmap x
+        /// quality^P; 0: the heatmap alone).
+        #[arg(long, default_value_t = slamdoom_detect::DEFAULT_QUALITY_POWER)]
+        quality_power: f64,
         /// No flip test (on by default: the frame and its mirror image are
         /// detected together, their heatmaps and box sizes averaged).
         #[arg(long)]
@@ -162,6 +167,11 @@ pub struct TrainArgs {
     /// Weight of a GIoU loss on the regressed boxes (0: off).
     #[arg(long, default_value_t = TrainConfig::default().giou_weight)]
     giou_weight: f64,
+    /// Weight of the box-quality loss: above 0 the network gets a head
+    /// that predicts each cell's box IoU, used to rescore detections (0: no
+    /// head, the detectors before it).
+    #[arg(long, default_value_t = TrainConfig::default().quality_weight)]
+    quality_weight: f64,
     /// Repeat-factor sampling threshold t: images of classes shown in
     /// fewer than a share t of the training images are drawn more often
     /// (0: uniform).
@@ -238,6 +248,7 @@ impl TrainArgs {
             log_size: self.log_size,
             seg_weight: self.seg_weight,
             giou_weight: self.giou_weight,
+            quality_weight: self.quality_weight,
             repeat_threshold: self.repeat_threshold,
             seed: self.seed,
             ema: self.ema,
@@ -311,9 +322,10 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             let pb = bar(iterations, "iterations");
             let det = slamdoom_detect::train(&ds, &cfg, out, resume, dev, stop, |p| {
                 pb.set_position(p.iter);
-                let [t, h, s, o, g, iou] = p.loss;
+                let [t, h, s, o, g, iou, q] = p.loss;
                 let line = format!(
-                    "loss {t:.3} (heat {h:.3} size {s:.3} off {o:.3} seg {g:.3} giou {iou:.3}) {:.0} img/s lr {:.1e}",
+                    "loss {t:.3} (heat {h:.3} size {s:.3} off {o:.3} seg {g:.3} giou {iou:.3} quality {q:.3}) {:.0} \
+                     img/s lr {:.1e}",
                     p.images_per_s, p.lr
                 );
                 if pb.is_hidden() && p.iter % 500 == 0 {
@@ -345,6 +357,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             nms,
             soft_nms,
             input,
+            quality_power,
             no_flip_test,
             precision,
         } => {
@@ -366,6 +379,10 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 (None, Some(sigma)) => Suppression::Soft { sigma },
                 (None, None) => slamdoom_detect::DEFAULT_DECODING,
             });
+            if !(quality_power >= 0.0 && quality_power.is_finite()) {
+                anyhow::bail!("--quality-power wants a finite exponent of at least 0, not {quality_power}");
+            }
+            det.set_quality_power(quality_power);
             if no_flip_test {
                 det.set_flip_test(false);
             }
@@ -388,6 +405,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["flip_test"] = det.flip_test().into();
                 j["input"] = serde_json::json!([det.meta.input_width(), det.meta.input_height()]);
                 j["stride"] = det.meta.stride.into();
+                j["quality_power"] = det.quality_power().into();
                 j["nms"] = match det.nms() {
                     Suppression::Peaks => "peaks".into(),
                     Suppression::Greedy { iou } => iou.into(),

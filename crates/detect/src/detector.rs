@@ -57,6 +57,10 @@ pub struct DetectorMeta {
     /// checkpoints from before it existed are 4).
     #[serde(default = "default_stride")]
     pub stride: usize,
+    /// A box-quality head (see `CenterNet::with_quality`; checkpoints from
+    /// before it existed have none).
+    #[serde(default)]
+    pub quality: bool,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -172,6 +176,9 @@ pub struct Detector {
     pub meta: DetectorMeta,
     /// Decoding (see [`decode`]).
     nms: Suppression,
+    /// Exponent of the box quality in the detection score (see
+    /// [`crate::model::Outputs::rescored`]; unused without the head).
+    quality_power: f64,
     /// Flip test: the frame and its mirror image in one batch of two,
     /// merged by [`crate::model::Outputs::merge_flipped`]. On by default
     /// (not with space-to-depth): measured with the 160-episode model on
@@ -196,6 +203,13 @@ pub struct Detector {
 /// of greedy NMS's 0.850 (`results/detect-soft-sigma.json`).
 pub const DEFAULT_DECODING: Suppression = Suppression::Soft { sigma: 0.5 };
 
+/// Default exponent of the box quality in the score of a detector with the
+/// quality head (score = heatmap × quality^power). Measured with the
+/// default detector on 4,887 held-out frames: map50 0.867 / 0.881 /
+/// **0.886** / 0.884 at powers 0 / 0.5 / 1 / 2
+/// (`results/detect-quality-power.json`).
+pub const DEFAULT_QUALITY_POWER: f64 = 1.0;
+
 impl Detector {
     /// A freshly initialised detector.
     pub fn new(meta: DetectorMeta, dev: Device) -> Result<Self> {
@@ -211,10 +225,23 @@ impl Detector {
             meta.stride as i64,
         );
         net.set_log_size(meta.log_size);
+        if meta.quality {
+            net = net.with_quality(&vs.root());
+        }
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;
         let resize = meta.resizer();
-        Ok(Self { vs, net, meta, nms: DEFAULT_DECODING, flip_test, chw: Vec::new(), s2d: Vec::new(), resize })
+        Ok(Self {
+            vs,
+            net,
+            meta,
+            nms: DEFAULT_DECODING,
+            quality_power: DEFAULT_QUALITY_POWER,
+            flip_test,
+            chw: Vec::new(),
+            s2d: Vec::new(),
+            resize,
+        })
     }
 
     /// Loads a checkpoint directory, batch norms folded for inference.
@@ -250,6 +277,18 @@ impl Detector {
     /// Chooses the decoding.
     pub fn set_nms(&mut self, how: Suppression) {
         self.nms = how;
+    }
+
+    /// Sets the exponent of the box quality in the detection score (0: the
+    /// heatmap alone; no effect on a detector without the quality head).
+    pub fn set_quality_power(&mut self, power: f64) {
+        self.quality_power = power;
+    }
+
+    /// The exponent of the box quality in the score, `None` for a detector
+    /// without the quality head.
+    pub fn quality_power(&self) -> Option<f64> {
+        self.net.has_quality().then_some(self.quality_power)
     }
 
     /// Turns the flip test on or off (it needs the averaged input, not
@@ -340,6 +379,6 @@ impl Detector {
                 self.net.forward(&x, false)
             }
         });
-        Ok(decode(&out, 0, k, min_score, self.meta.cell(), self.nms))
+        Ok(decode(&out.rescored(self.quality_power), 0, k, min_score, self.meta.cell(), self.nms))
     }
 }

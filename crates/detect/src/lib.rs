@@ -105,6 +105,24 @@
 //!   keep such pairs apart did not help at 4,000 iterations (map50 0.620
 //!   vs 0.666, 29% slower training: `results/detect-ablation-4k.json`),
 //!   nor did a GIoU weight of 4 instead of 2 (0.637 vs 0.677).
+//! - Scoring boxes by their quality: with Soft-NMS, 75% of the objects
+//!   whose best box was misplaced had a correct box too, ranked lower
+//!   (median score 0.19): the heatmap says how close a cell is to *a*
+//!   centre, not how good the box it regresses is, and a cell between two
+//!   neighbours of one class regresses a box spanning both. A box-quality
+//!   head (one 1x1 convolution, a logit per class and cell,
+//!   [`model::CenterNet::with_quality`]) learns, at every cell inside an
+//!   object's box, the IoU of that cell's regressed box with the object
+//!   (cross-entropy to the IoU, as IoU-aware RetinaNet, Wu et al. 2020;
+//!   see [`target`]); a detection scores heatmap × quality
+//!   ([`model::Outputs::rescored`]). Same data and schedule: map50 0.870
+//!   → **0.886**, every class up (`results/detect-eval-quality.json`); the
+//!   same weights scored by the heatmap alone make 0.867, so the gain is
+//!   the rescoring (quality² 0.884, quality^0.5 0.881). Training costs ~2%
+//!   more per image. Scores are lower than before (a box's score now
+//!   includes its expected IoU): at 0.3, precision 0.94 and recall 0.76-0.82
+//!   instead of 0.84 and 0.87-0.90, so a consumer's threshold wants
+//!   choosing again.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
@@ -125,7 +143,7 @@ pub mod vis;
 pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
-pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, Detector, DetectorMeta};
+pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, DEFAULT_QUALITY_POWER, Detector, DetectorMeta};
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};

@@ -141,6 +141,8 @@ pub struct CenterNet {
     hm: nn::Conv2D,
     reg: nn::Conv2D,
     seg: nn::Conv2D,
+    /// Optional box-quality head (see [`CenterNet::with_quality`]).
+    quality: Option<nn::Conv2D>,
     classes: i64,
     stride: i64,
     /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
@@ -172,6 +174,10 @@ pub struct Outputs {
     /// Training only: per-cell class logits `[B, classes + 1, H/s, W/s]`
     /// (0 = background) of the auxiliary segmentation head.
     pub segment: Option<Tensor>,
+    /// Box-quality logits `[B, classes, H/s, W/s]`: the IoU the network
+    /// expects between the box it regresses at a cell and the object of
+    /// that class the cell belongs to (`None` without the quality head).
+    pub quality: Option<Tensor>,
 }
 
 impl Outputs {
@@ -190,12 +196,29 @@ impl Outputs {
         let (off, moff) = (first(&self.offset), mirror(&self.offset));
         let ox = (off.narrow(1, 0, 1) + moff.narrow(1, 0, 1).ones_like() - moff.narrow(1, 0, 1)) * 0.5;
         let oy = (off.narrow(1, 1, 1) + moff.narrow(1, 1, 1)) * 0.5;
+        let quality = self.quality.as_ref().map(|q| ((first(q).sigmoid() + mirror(q).sigmoid()) * 0.5).logit(1e-6));
         Outputs {
             heatmap: p.logit(1e-6),
             size: (first(&self.size) + mirror(&self.size)) * 0.5,
             size_log: None,
             offset: Tensor::cat(&[ox, oy], 1),
             segment: None,
+            quality,
+        }
+    }
+
+    /// The same outputs with each cell's class score multiplied by its
+    /// expected box quality to the power `power` (IoU-aware scoring, as
+    /// Wu et al. 2020's IoU-aware RetinaNet: a cell whose box is poor, say
+    /// one spanning two neighbouring objects, ranks below a cell with a
+    /// good box). Without a quality head, or at power 0, the scores stay.
+    pub fn rescored(self, power: f64) -> Outputs {
+        match &self.quality {
+            Some(q) if power > 0.0 => {
+                let p = self.heatmap.sigmoid() * q.sigmoid().pow_tensor_scalar(power);
+                Outputs { heatmap: p.logit(1e-6), ..self }
+            }
+            _ => self,
         }
     }
 }
@@ -279,11 +302,28 @@ impl CenterNet {
             hm: nn::conv2d(p / "hm", fh, classes, 1, hm_cfg),
             reg: one("reg", fh, 4),
             seg: one("seg", fh, classes + 1),
+            quality: None,
             classes,
             stride,
             bf16: false,
             log_size: false,
         }
+    }
+
+    /// Adds a box-quality head under `p`: a 1x1 convolution from the head's
+    /// features to one logit per class and cell, trained to predict the
+    /// IoU of the cell's regressed box with its object (see
+    /// `target::loss`) and used to rescore detections
+    /// ([`Outputs::rescored`]).
+    pub fn with_quality(mut self, p: &nn::Path) -> Self {
+        let fh = self.reg.ws.size()[1];
+        self.quality = Some(nn::conv2d(p / "quality", fh, self.classes, 1, Default::default()));
+        self
+    }
+
+    /// Whether the network has a box-quality head.
+    pub fn has_quality(&self) -> bool {
+        self.quality.is_some()
     }
 
     fn blocks(&mut self) -> Vec<&mut ConvBn> {
@@ -397,6 +437,7 @@ impl CenterNet {
             size_log,
             offset: reg.narrow(1, 2, 2),
             segment: train.then(|| f32(one(&self.seg, &h))),
+            quality: self.quality.as_ref().map(|q| f32(one(q, &h))),
         }
     }
 }
@@ -422,7 +463,14 @@ mod tests {
         // The mirror's x offsets are 1 - x from the mirrored cell.
         let moff = Tensor::cat(&[off.narrow(1, 0, 1).ones_like() - off.narrow(1, 0, 1), off.narrow(1, 1, 1)], 1);
         let offsets = Tensor::cat(&[off.shallow_clone(), moff.flip([3])], 0);
-        let o = Outputs { heatmap: pair(&h), size: pair(&sz), size_log: None, offset: offsets, segment: None };
+        let o = Outputs {
+            heatmap: pair(&h),
+            size: pair(&sz),
+            size_log: None,
+            offset: offsets,
+            segment: None,
+            quality: None,
+        };
         let m = o.merge_flipped();
         assert_eq!(m.heatmap.size(), vec![1, 5, 6, 8]);
         let close = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]) < 1e-4;
@@ -432,9 +480,67 @@ mod tests {
         let one = Tensor::full([2, 1, 1, 4], -20.0, (Kind::Float, Device::Cpu));
         let _ = one.get(1).get(0).get(0).get(0).fill_(20.0);
         let z = Tensor::zeros([2, 2, 1, 4], (Kind::Float, Device::Cpu));
-        let o = Outputs { heatmap: one, size: z.shallow_clone(), size_log: None, offset: z, segment: None };
+        let o =
+            Outputs { heatmap: one, size: z.shallow_clone(), size_log: None, offset: z, segment: None, quality: None };
         let p = o.merge_flipped().heatmap.sigmoid();
         assert!((p.double_value(&[0, 0, 0, 3]) - 0.5).abs() < 1e-4 && p.double_value(&[0, 0, 0, 0]) < 1e-4);
+    }
+
+    #[test]
+    fn rescoring_multiplies_the_score_by_the_quality_and_flips_average_it() {
+        let logit = |p: f32| (p / (1.0 - p)).ln();
+        let cell = |v: f32| Tensor::from_slice(&[logit(v)]).view([1, 1, 1, 1]);
+        let z = Tensor::zeros([1, 2, 1, 1], (Kind::Float, Device::Cpu));
+        let o = |q: Option<Tensor>| Outputs {
+            heatmap: cell(0.8),
+            size: z.shallow_clone(),
+            size_log: None,
+            offset: z.shallow_clone(),
+            segment: None,
+            quality: q,
+        };
+        let score = |o: Outputs| o.heatmap.sigmoid().double_value(&[0, 0, 0, 0]);
+        assert!((score(o(Some(cell(0.5))).rescored(1.0)) - 0.4).abs() < 1e-5);
+        assert!((score(o(Some(cell(0.25))).rescored(0.5)) - 0.4).abs() < 1e-5);
+        assert!((score(o(Some(cell(0.5))).rescored(0.0)) - 0.8).abs() < 1e-5);
+        assert!((score(o(None).rescored(1.0)) - 0.8).abs() < 1e-5);
+        // The flip test averages the quality probabilities, mirrored back.
+        let q = Tensor::from_slice(&[logit(0.2), logit(0.9), logit(0.6), logit(0.4)]).view([2, 1, 1, 2]);
+        let zz = Tensor::zeros([2, 2, 1, 2], (Kind::Float, Device::Cpu));
+        let pair = Outputs {
+            heatmap: Tensor::zeros([2, 1, 1, 2], (Kind::Float, Device::Cpu)),
+            size: zz.shallow_clone(),
+            size_log: None,
+            offset: zz,
+            segment: None,
+            quality: Some(q),
+        };
+        let m = pair.merge_flipped().quality.expect("quality kept").sigmoid();
+        // Column 0: (0.2 + 0.4) / 2; column 1: (0.9 + 0.6) / 2.
+        assert!(
+            (m.double_value(&[0, 0, 0, 0]) - 0.3).abs() < 1e-5 && (m.double_value(&[0, 0, 0, 1]) - 0.75).abs() < 1e-5
+        );
+    }
+
+    #[test]
+    fn the_quality_head_adds_one_output_per_class_and_folds() {
+        let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let mut net = CenterNet::new(&vs.root(), 5, 3).with_quality(&vs.root());
+        let _plain = CenterNet::new(&vs0.root(), 5, 3);
+        assert!(net.has_quality());
+        let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
+        assert_eq!(count(&vs) - count(&vs0), 48 * 5 + 5);
+        let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
+        for _ in 0..3 {
+            let _ = net.forward(&x, true);
+        }
+        let a = tch::no_grad(|| net.forward(&x, false));
+        net.fuse();
+        let b = tch::no_grad(|| net.forward(&x, false));
+        let (qa, qb) = (a.quality.expect("quality"), b.quality.expect("quality"));
+        assert_eq!(qa.size(), vec![2, 5, 30, 40]);
+        let diff = (&qa - &qb).abs().max().double_value(&[]);
+        assert!(diff < 1e-4 * qa.abs().max().double_value(&[]).max(1.0), "{diff}");
     }
 
     #[test]

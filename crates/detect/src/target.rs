@@ -8,6 +8,14 @@
 //! on the heatmaps, L1 on sizes (weight 0.1; or on log sizes, weight 1, for
 //! a network that regresses those) and offsets (weight 1), all normalised by
 //! the number of objects.
+//!
+//! With a box-quality head, every cell whose centre lies inside an object's
+//! box (the centre cell always) also learns, for that object's class, the
+//! IoU between the box the network regresses at that cell and the object's
+//! box (binary cross-entropy to the IoU, the boxes detached; a cell inside
+//! several boxes of a class belongs to the one whose centre is nearest
+//! relative to its size). Decoding can then rank a cell's box by how good
+//! the box is, not only by how close the cell is to a centre.
 
 use tch::{Device, Kind, Tensor};
 
@@ -44,6 +52,11 @@ pub struct Targets {
     /// Per-cell class `[B, H, W]` (0 background, 1 + class) for the
     /// auxiliary segmentation loss, when masks are given.
     pub segment: Option<Vec<i64>>,
+    /// The box each cell belongs to for the quality loss, per class, as
+    /// edges x0, y0, x1, y1 in cells `[B, C, 4, H, W]`.
+    pub quality_box: Vec<f32>,
+    /// 1 where a cell belongs to an object of that class `[B, C, H, W]`.
+    pub quality_mask: Vec<f32>,
 }
 
 impl Targets {
@@ -64,7 +77,11 @@ impl Targets {
             centres: vec![0.0; b * plane],
             objects: 0,
             segment: None,
+            quality_box: vec![0.0; b * classes * 4 * plane],
+            quality_mask: vec![0.0; b * classes * plane],
         };
+        // Per class cell: the assigned object's normalised squared distance.
+        let mut nearest = vec![f32::INFINITY; b * classes * plane];
         let s = stride as f32;
         for (i, list) in boxes.iter().enumerate() {
             for g in list {
@@ -92,6 +109,26 @@ impl Targets {
                     }
                 }
                 let c = iy as usize * w + ix as usize;
+                // Quality cells: centres inside the box, and the centre cell.
+                let (qx0, qx1) =
+                    ((bb.x0 - 0.5).ceil().max(0.0) as usize, ((bb.x1 - 0.5).floor() + 1.0).max(0.0) as usize);
+                let (qy0, qy1) =
+                    ((bb.y0 - 0.5).ceil().max(0.0) as usize, ((bb.y1 - 0.5).floor() + 1.0).max(0.0) as usize);
+                let cells = (qy0..qy1.min(h)).flat_map(|y| (qx0..qx1.min(w)).map(move |x| (x, y)));
+                let qb = (i * classes + g.class) * 4 * plane;
+                for (x, y) in cells.chain(std::iter::once((ix as usize, iy as usize))) {
+                    let (dx, dy) =
+                        ((x as f32 + 0.5 - cx) / bb.width().max(1e-3), (y as f32 + 0.5 - cy) / bb.height().max(1e-3));
+                    let k = y * w + x;
+                    let d = if k == c { -1.0 } else { dx * dx + dy * dy };
+                    if d < nearest[hm + k] {
+                        nearest[hm + k] = d;
+                        t.quality_mask[hm + k] = 1.0;
+                        for (e, v) in [bb.x0, bb.y0, bb.x1, bb.y1].into_iter().enumerate() {
+                            t.quality_box[qb + e * plane + k] = v;
+                        }
+                    }
+                }
                 t.heatmap[hm + c] = 1.0;
                 t.weight[hm + c] = 1.0;
                 let r = i * 2 * plane;
@@ -161,6 +198,33 @@ pub struct Loss {
     pub segment: f64,
     /// 1 - GIoU of the regressed boxes (0 when its weight is 0).
     pub giou: f64,
+    /// Box-quality cross-entropy (0 without the quality head or weight).
+    pub quality: f64,
+}
+
+/// Binary cross-entropy, averaged over the cells that belong to an object,
+/// of the quality logits `q` `[B, C, H, W]` against the IoU between the
+/// box regressed at each cell (sizes and offsets `[B, 2, H, W]` in cells,
+/// detached) and the cell's object box (`t.quality_box`).
+fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets) -> Tensor {
+    let dev = q.device();
+    let (b, c, h, w) = (t.batch as i64, t.classes as i64, t.h as i64, t.w as i64);
+    let gx = Tensor::arange(w, (Kind::Float, dev)).view([1, 1, 1, w]);
+    let gy = Tensor::arange(h, (Kind::Float, dev)).view([1, 1, h, 1]);
+    let (size, offset) = (size.detach().clamp_min(0.0), offset.detach());
+    let (cx, cy) = (gx + offset.narrow(1, 0, 1), gy + offset.narrow(1, 1, 1));
+    let (hw, hh) = (size.narrow(1, 0, 1) * 0.5, size.narrow(1, 1, 1) * 0.5);
+    let (px0, py0, px1, py1) = (&cx - &hw, &cy - &hh, &cx + &hw, &cy + &hh);
+    let tb = Tensor::from_slice(&t.quality_box).view([b, c, 4, h, w]).to_device(dev);
+    let (tx0, ty0, tx1, ty1) = (tb.select(2, 0), tb.select(2, 1), tb.select(2, 2), tb.select(2, 3));
+    let iw = (px1.minimum(&tx1) - px0.maximum(&tx0)).clamp_min(0.0);
+    let ih = (py1.minimum(&ty1) - py0.maximum(&ty0)).clamp_min(0.0);
+    let inter = iw * ih;
+    let union = (&px1 - &px0) * (&py1 - &py0) + (&tx1 - &tx0) * (&ty1 - &ty0) - &inter + 1e-6;
+    let iou = (inter / union).clamp(0.0, 1.0);
+    let mask = t.tensor(&t.quality_mask, t.classes, dev);
+    let bce = q.binary_cross_entropy_with_logits::<Tensor>(&iou, None, None, tch::Reduction::None);
+    (bce * &mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
 }
 
 /// 1 - GIoU (Rezatofighi et al. 2019) per cell of the boxes that sizes
@@ -184,10 +248,20 @@ fn giou_loss(size: &Tensor, offset: &Tensor, t_size: &Tensor, t_offset: &Tensor)
     giou.ones_like() - giou
 }
 
-/// The training loss of `out` against `t`; the segmentation term, when
-/// both sides have it, weighs `seg_weight`, and a GIoU term on the
-/// regressed boxes `giou_weight` (0: none).
-pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64, giou_weight: f64) -> Loss {
+/// The loss weights beyond the heatmap, size and offset terms.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct LossWeights {
+    /// Auxiliary segmentation term, when both sides have it.
+    pub segment: f64,
+    /// GIoU term on the regressed boxes (0: none).
+    pub giou: f64,
+    /// Box-quality term, when the network has the head (0: none).
+    pub quality: f64,
+}
+
+/// The training loss of `out` against `t`, weighted by `wt`.
+pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
+    let (seg_weight, giou_weight) = (wt.segment, wt.giou);
     let dev = out.heatmap.device();
     let gt = t.tensor(&t.heatmap, t.classes, dev);
     let weight = t.tensor(&t.weight, t.classes, dev);
@@ -220,6 +294,14 @@ pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64, giou_weight: f64) -> Lo
         giou = g.double_value(&[]);
         total += giou_weight * g;
     }
+    let mut quality = 0.0;
+    if let Some(q) = &out.quality
+        && wt.quality > 0.0
+    {
+        let ql = quality_loss(q, &out.size, &out.offset, t);
+        quality = ql.double_value(&[]);
+        total += wt.quality * ql;
+    }
     let mut segment = 0.0;
     if let (Some(logits), Some(labels)) = (&out.segment, &t.segment)
         && seg_weight > 0.0
@@ -235,6 +317,7 @@ pub fn loss(out: &Outputs, t: &Targets, seg_weight: f64, giou_weight: f64) -> Lo
         offset: offset.double_value(&[]),
         segment,
         giou,
+        quality,
         total,
     }
 }
@@ -387,6 +470,72 @@ mod tests {
     }
 
     #[test]
+    fn quality_cells_are_the_box_cells_each_given_its_nearest_object() {
+        // Box 4..12 x 4..8 input pixels at stride 4 -> cells 1..3 x 1..2:
+        // cell centres inside it are x 1, 2 and y 1.
+        let t = Targets::encode(&[vec![gt(0, 4.0, 4.0, 12.0, 8.0, false)]], 2, 4, 6, 4);
+        let plane = 24;
+        let on: Vec<usize> = (0..2 * plane).filter(|&k| t.quality_mask[k] == 1.0).collect();
+        assert_eq!(on, vec![7, 8], "cells (1, 1) and (2, 1) of class 0");
+        for k in [7, 8] {
+            let edges: Vec<f32> = (0..4).map(|e| t.quality_box[e * plane + k]).collect();
+            assert_eq!(edges, vec![1.0, 1.0, 3.0, 2.0]);
+        }
+        // Two overlapping boxes of a class, cells 0..4 and 2..6 of row 0
+        // (centres 2 and 4): cells 0-2 are nearer the first centre, 3-5
+        // the second; cell 2 is nearer the first (0.5 vs 1.5 cells).
+        let pair = vec![gt(0, 0.0, 0.0, 16.0, 4.0, false), gt(0, 8.0, 0.0, 24.0, 4.0, false)];
+        let t = Targets::encode(&[pair], 1, 1, 8, 4);
+        let x0: Vec<f32> = (0..8).map(|k| t.quality_box[k]).collect();
+        let mask: Vec<f32> = t.quality_mask.clone();
+        assert_eq!(mask, vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 0.0]);
+        assert_eq!(x0, vec![0.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0, 0.0]);
+        // An object's centre cell is its own even where a larger box's
+        // centre is nearer relative to its size: a sliver at cells
+        // 4.0..4.2 (its centre cell 4, whose middle is 2 sliver widths off)
+        // inside 0..7 (centre cell 3, cell 4 one seventh of it off).
+        let nested = vec![gt(0, 0.0, 0.0, 28.0, 4.0, false), gt(0, 16.0, 0.0, 16.8, 4.0, false)];
+        let t = Targets::encode(&[nested], 1, 1, 8, 4);
+        assert_eq!(t.quality_box[4], 4.0, "cell 4 belongs to the sliver");
+        assert_eq!((t.quality_box[3], t.quality_box[5]), (0.0, 0.0), "cells 3 and 5 to the large box");
+        // Difficult objects set no quality cells.
+        let t = Targets::encode(&[vec![gt(0, 4.0, 4.0, 12.0, 8.0, true)]], 1, 4, 6, 4);
+        assert!(t.quality_mask.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn quality_loss_is_the_cross_entropy_to_the_regressed_boxes_iou() {
+        // One object, cells 1..3 of a 1x4 row (centre 2): at cell 1 the
+        // network regresses a box twice its width (IoU 1/2), at cell 2 its
+        // exact box; cells 0 and 3 are outside it and do not count.
+        let t = Targets::encode(&[vec![gt(0, 4.0, 0.0, 12.0, 4.0, false)]], 1, 1, 4, 4);
+        assert_eq!(t.quality_mask, vec![0.0, 1.0, 1.0, 0.0]);
+        let size = Tensor::from_slice(&[4.0f32, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0]).view([1, 2, 1, 4]);
+        let offset = Tensor::from_slice(&[0.0f32, 1.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5]).view([1, 2, 1, 4]);
+        // Cell 1: centre 2, width 4 -> IoU 2/4; cell 2: centre 2, width 2
+        // -> IoU 1. Logits 0 (p = 1/2) and 20 (p ~ 1).
+        let q = Tensor::from_slice(&[0.0f32, 0.0, 20.0, 0.0]).view([1, 1, 1, 4]);
+        let l = quality_loss(&q, &size, &offset, &t).double_value(&[]);
+        // (ln 2 + ~0) / 2 cells.
+        assert!((l - std::f64::consts::LN_2 / 2.0).abs() < 1e-4, "{l}");
+        // Through `loss`: weighted in, and 0 with weight 0 or no head.
+        let out = |quality| Outputs {
+            heatmap: Tensor::zeros([1, 1, 1, 4], (Kind::Float, Device::Cpu)),
+            size: size.shallow_clone(),
+            size_log: None,
+            offset: offset.shallow_clone(),
+            segment: None,
+            quality,
+        };
+        let with = loss(&out(Some(q.shallow_clone())), &t, LossWeights { quality: 2.0, ..LossWeights::default() });
+        let without = loss(&out(None), &t, LossWeights { quality: 2.0, ..LossWeights::default() });
+        assert!((with.quality - l).abs() < 1e-6);
+        let gap = with.total.double_value(&[]) - without.total.double_value(&[]);
+        assert!((gap - 2.0 * l).abs() < 1e-4, "{gap}");
+        assert_eq!(loss(&out(Some(q)), &t, LossWeights::default()).quality, 0.0);
+    }
+
+    #[test]
     fn mask_cells_take_their_main_class_above_an_eighth() {
         // 16x8 mask, cells of 8: left cell 8 px of class 2 and 4 of class
         // 1 -> 2; right cell 2 px of class 2 and 7 of class 1 (under 8 of
@@ -436,6 +585,7 @@ mod tests {
             size_log: None,
             offset: Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]),
             segment: None,
+            quality: None,
         };
         let peaks = decode(&out, 0, 10, 0.7, 4.0, Suppression::Peaks);
         assert_eq!(peaks.len(), 1, "the 3x3 maximum hides the weaker neighbour: {peaks:?}");
@@ -493,7 +643,7 @@ mod tests {
             let logits = (&p / (p.ones_like() - &p)).log();
             let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
             let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
-            (t, Outputs { heatmap: logits, size: sz, size_log: None, offset: off, segment: None })
+            (t, Outputs { heatmap: logits, size: sz, size_log: None, offset: off, segment: None, quality: None })
         };
         // A 160x120 input of a 320x240 frame, at output stride 4 and 2.
         for (stride, h, w) in [(4usize, 30usize, 40usize), (2, 60, 80)] {
@@ -509,23 +659,24 @@ mod tests {
         let (h, w) = (30usize, 40usize);
         let (t, out) = perfect(4, h, w);
         // And the loss of perfect outputs is small next to a blank network's.
-        let l = loss(&out, &t, 1.0, 0.0);
+        let l = loss(&out, &t, LossWeights { segment: 1.0, ..LossWeights::default() });
         let blank = Outputs {
             heatmap: Tensor::full([1, 2, h as i64, w as i64], -2.19, (Kind::Float, Device::Cpu)),
             size: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
             size_log: None,
             offset: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
             segment: None,
+            quality: None,
         };
-        let lb = loss(&blank, &t, 1.0, 0.0);
+        let lb = loss(&blank, &t, LossWeights { segment: 1.0, ..LossWeights::default() });
         assert!(l.total.double_value(&[]) < 0.05 * lb.total.double_value(&[]), "{l:?} vs {lb:?}");
         // A log-size network with exact log sizes: no size loss; 10% too
         // large everywhere: ln 1.1 per coordinate, 2 coordinates an object.
         let exact = out.size.clamp_min(1e-2).log();
         let log_out = Outputs { size_log: Some(exact.shallow_clone()), ..out };
-        assert!(loss(&log_out, &t, 1.0, 0.0).size < 1e-6);
+        assert!(loss(&log_out, &t, LossWeights { segment: 1.0, ..LossWeights::default() }).size < 1e-6);
         let off_by = Outputs { size_log: Some(exact + 1.1f64.ln()), ..log_out };
-        let ls = loss(&off_by, &t, 1.0, 0.0).size;
+        let ls = loss(&off_by, &t, LossWeights { segment: 1.0, ..LossWeights::default() }).size;
         assert!((ls - 2.0 * 1.1f64.ln()).abs() < 1e-4, "{ls}");
         assert!(l.size < 1e-6 && l.offset < 1e-6);
     }

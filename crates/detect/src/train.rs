@@ -18,7 +18,7 @@ use crate::dataset::{AreaResize, Dataset, Split, downsample_chw, space_to_depth}
 use crate::detector::{Detector, DetectorMeta, check_stride};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
-use crate::target::{Targets, loss, mask_to_grid};
+use crate::target::{LossWeights, Targets, loss, mask_to_grid};
 
 /// Training settings.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -78,6 +78,11 @@ pub struct TrainConfig {
     /// Weight of a GIoU loss (1 - GIoU) on the boxes regressed at the
     /// cells that regress boxes (0: off).
     pub giou_weight: f64,
+    /// Weight of the box-quality loss; above 0 a new network gets the
+    /// quality head (see `CenterNet::with_quality`), 0: no head. Default
+    /// 1: map50 0.886 against 0.870 without the head; weight 2 made 0.884
+    /// (`results/detect-quality-power.json`).
+    pub quality_weight: f64,
     /// Repeat-factor sampling (Gupta et al. 2019, LVIS): an image is drawn
     /// in proportion to max over its classes of max(1, sqrt(t / f)), f the
     /// share of training images showing that class (0: uniform).
@@ -120,6 +125,7 @@ impl Default for TrainConfig {
             jitter: 0.3,
             seg_weight: 0.0,
             giou_weight: 2.0,
+            quality_weight: 1.0,
             repeat_threshold: 0.3,
             ema: 0.0,
             checkpoint_every: 500,
@@ -137,8 +143,8 @@ pub struct TrainProgress {
     /// Iterations planned.
     pub of: u64,
     /// Mean losses over the window: total, heatmap, size, offset,
-    /// segmentation, GIoU.
-    pub loss: [f64; 6],
+    /// segmentation, GIoU, box quality.
+    pub loss: [f64; 7],
     /// Images per second over the window.
     pub images_per_s: f64,
     /// Learning rate now.
@@ -405,10 +411,13 @@ pub fn train(
             || d.meta.input != cfg.input
             || d.meta.context != cfg.context
             || d.meta.stride != cfg.stride
+            || d.meta.quality != (cfg.quality_weight > 0.0)
             || d.meta.frame_width != ds.meta.width
         {
             return Err(Error::Checkpoint(
-                "the checkpoint was trained at another input size, network width or size encoding".into(),
+                "the checkpoint was trained at another input size, network width, size encoding or without \
+                 the quality head"
+                    .into(),
             ));
         }
         d
@@ -431,6 +440,7 @@ pub fn train(
             input: cfg.input,
             context: cfg.context,
             stride: cfg.stride,
+            quality: cfg.quality_weight > 0.0,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),
@@ -471,7 +481,7 @@ pub fn train(
         .open(&csv_path)
         .map_err(|e| Error::io(&csv_path, e))?;
     if fresh {
-        writeln!(csv, "iter,loss,heatmap,size,offset,segment,giou,images_per_s,lr")
+        writeln!(csv, "iter,loss,heatmap,size,offset,segment,giou,quality,images_per_s,lr")
             .map_err(|e| Error::io(&csv_path, e))?;
     }
     // The EMA starts from the loaded weights (the average, on resume),
@@ -483,7 +493,7 @@ pub fn train(
             det.vs.load_partial(&raw).map_err(|e| Error::Checkpoint(format!("{}: {e}", raw.display())))?;
         }
     }
-    let mut window = ([0f64; 6], 0u32, Instant::now());
+    let mut window = ([0f64; 7], 0u32, Instant::now());
     let t_start = Instant::now();
     let seconds_before = det.meta.train_seconds;
     while det.meta.iterations < cfg.iterations {
@@ -547,7 +557,8 @@ pub fn train(
         let lr = lr_at(cfg, det.meta.iterations);
         opt.set_lr(lr);
         let out = det.net.forward(&x, true);
-        let l = loss(&out, &t, cfg.seg_weight, cfg.giou_weight);
+        let weights = LossWeights { segment: cfg.seg_weight, giou: cfg.giou_weight, quality: cfg.quality_weight };
+        let l = loss(&out, &t, weights);
         let total = l.total.double_value(&[]);
         if !total.is_finite() {
             return Err(Error::NonFinite { iter: det.meta.iterations, loss: total });
@@ -564,6 +575,7 @@ pub fn train(
         wl[3] += l.offset;
         wl[4] += l.segment;
         wl[5] += l.giou;
+        wl[6] += l.quality;
         window.1 += 1;
         let it = det.meta.iterations;
         if it % log_every == 0 || it == cfg.iterations {
@@ -572,10 +584,10 @@ pub fn train(
             let ips = n * b as f64 / window.2.elapsed().as_secs_f64();
             report(&TrainProgress { iter: it, of: cfg.iterations, loss: mean, images_per_s: ips, lr });
             det.meta.last_loss = mean[0];
-            let [lt, lh, ls, lo, lg, li] = mean;
-            writeln!(csv, "{it},{lt:.5},{lh:.5},{ls:.5},{lo:.5},{lg:.5},{li:.5},{ips:.1},{lr:.3e}")
+            let [lt, lh, ls, lo, lg, li, lq] = mean;
+            writeln!(csv, "{it},{lt:.5},{lh:.5},{ls:.5},{lo:.5},{lg:.5},{li:.5},{lq:.5},{ips:.1},{lr:.3e}")
                 .map_err(|e| Error::io(&csv_path, e))?;
-            window = ([0f64; 6], 0, Instant::now());
+            window = ([0f64; 7], 0, Instant::now());
         }
         if it % cfg.checkpoint_every.max(1) == 0 {
             det.meta.train_seconds = seconds_before + t_start.elapsed().as_secs_f64();

@@ -95,6 +95,13 @@ fn the_detector_learns_and_round_trips() {
     let mut back = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
     assert_eq!(back.meta.iterations, 100);
     assert_eq!((back.meta.input, back.meta.context), (Some([224, 168]), true));
+    // The box-quality head is on by default, trained and used in scoring.
+    assert!(back.meta.quality && back.quality_power() == Some(slamdoom_detect::DEFAULT_QUALITY_POWER));
+    let q: f64 = csv.lines().nth(1).and_then(|l| l.split(',').nth(7)).and_then(|v| v.parse().ok()).expect("quality");
+    assert!(q > 0.0, "the quality loss ran: {csv}");
+    let no_head = TrainConfig { iterations: 110, quality_weight: 0.0, ..cfg.clone() };
+    let refused = slamdoom_detect::train(&ds, &no_head, &dir, true, tch::Device::Cpu, &AtomicBool::new(false), |_| {});
+    assert!(refused.is_err(), "resuming a quality-head checkpoint without the head is refused");
     let rep = slamdoom_detect::evaluate(&mut back, &ds, Some(Split::Val), |_, _| {}).expect("eval");
     assert!(rep.images > 0 && rep.infer_ms > 0.0);
     assert!(rep.map50.is_nan() || (0.0..=1.0).contains(&rep.map50));
