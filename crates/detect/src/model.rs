@@ -531,12 +531,7 @@ mod tests {
         let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
         assert_eq!(count(&vs) - count(&vs0), 48 * 5 + 5);
         let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
-        for _ in 0..3 {
-            let _ = net.forward(&x, true);
-        }
-        let a = tch::no_grad(|| net.forward(&x, false));
-        net.fuse();
-        let b = tch::no_grad(|| net.forward(&x, false));
+        let (a, b, _) = folding_difference(&mut net, &x);
         let (qa, qb) = (a.quality.expect("quality"), b.quality.expect("quality"));
         assert_eq!(qa.size(), vec![2, 5, 30, 40]);
         let diff = (&qa - &qb).abs().max().double_value(&[]);
@@ -582,15 +577,15 @@ mod tests {
         assert_eq!(count(&vs) - count(&vs0), 128 * 128 * 9 + 2 * 128);
         // A 192x144 input (the resampled size): a 48x36 output grid.
         let x = Tensor::rand([2, 3, 144, 192], (Kind::Float, Device::Cpu)) * 255.0;
-        let (a, diff) = folding_difference(&mut net, &x);
+        let (a, _, diff) = folding_difference(&mut net, &x);
         assert_eq!(a.heatmap.size(), vec![2, 5, 36, 48]);
         assert!(diff < 1e-4, "the folded dilated block differs by {diff} of the largest logit");
     }
 
     /// A few training forwards (moving the batch-norm statistics off 0 / 1),
-    /// then the unfolded inference outputs and the largest heatmap
-    /// difference folding makes, relative to the largest logit (or 1).
-    fn folding_difference(net: &mut CenterNet, x: &Tensor) -> (Outputs, f64) {
+    /// then the unfolded and the folded inference outputs and the largest
+    /// heatmap difference folding makes, relative to the largest logit (or 1).
+    fn folding_difference(net: &mut CenterNet, x: &Tensor) -> (Outputs, Outputs, f64) {
         for _ in 0..3 {
             let _ = net.forward(x, true);
         }
@@ -599,7 +594,7 @@ mod tests {
         let b = tch::no_grad(|| net.forward(x, false));
         let diff = (&a.heatmap - &b.heatmap).abs().max().double_value(&[]);
         let scale = a.heatmap.abs().max().double_value(&[]).max(1.0);
-        (a, diff / scale)
+        (a, b, diff / scale)
     }
 
     #[test]
@@ -615,7 +610,7 @@ mod tests {
         let head = |c: i64| c * c * 9 + 2 * c + (c * 5 + 5) + (c * 4 + 4) + (c * 6 + 6);
         assert_eq!(count(&vs) - count(&vs0), fine + head(16) - head(48));
         let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
-        let (a, diff) = folding_difference(&mut net, &x);
+        let (a, _, diff) = folding_difference(&mut net, &x);
         assert_eq!(a.heatmap.size(), vec![2, 5, 60, 80]);
         assert_eq!(a.size.size(), vec![2, 2, 60, 80]);
         assert!(diff < 1e-4, "the folded P2 level differs by {diff} of the largest logit");
