@@ -217,14 +217,20 @@ fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets) -> Tens
     let (px0, py0, px1, py1) = (&cx - &hw, &cy - &hh, &cx + &hw, &cy + &hh);
     let tb = Tensor::from_slice(&t.quality_box).view([b, c, 4, h, w]).to_device(dev);
     let (tx0, ty0, tx1, ty1) = (tb.select(2, 0), tb.select(2, 1), tb.select(2, 2), tb.select(2, 3));
-    let iw = (px1.minimum(&tx1) - px0.maximum(&tx0)).clamp_min(0.0);
-    let ih = (py1.minimum(&ty1) - py0.maximum(&ty0)).clamp_min(0.0);
-    let inter = iw * ih;
+    let inter = intersection([&px0, &py0, &px1, &py1], [&tx0, &ty0, &tx1, &ty1]);
     let union = (&px1 - &px0) * (&py1 - &py0) + (&tx1 - &tx0) * (&ty1 - &ty0) - &inter + 1e-6;
     let iou = (inter / union).clamp(0.0, 1.0);
     let mask = t.tensor(&t.quality_mask, t.classes, dev);
     let bce = q.binary_cross_entropy_with_logits::<Tensor>(&iou, None, None, tch::Reduction::None);
     (bce * &mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
+}
+
+/// Intersection areas of two sets of boxes given by their edges x0, y0,
+/// x1, y1 (broadcasting tensors).
+fn intersection(p: [&Tensor; 4], t: [&Tensor; 4]) -> Tensor {
+    let iw = (p[2].minimum(t[2]) - p[0].maximum(t[0])).clamp_min(0.0);
+    let ih = (p[3].minimum(t[3]) - p[1].maximum(t[1])).clamp_min(0.0);
+    iw * ih
 }
 
 /// 1 - GIoU (Rezatofighi et al. 2019) per cell of the boxes that sizes
@@ -239,9 +245,7 @@ fn giou_loss(size: &Tensor, offset: &Tensor, t_size: &Tensor, t_offset: &Tensor)
     };
     let (px0, py0, px1, py1, pa) = edges(size, offset);
     let (tx0, ty0, tx1, ty1, ta) = edges(t_size, t_offset);
-    let iw = (px1.minimum(&tx1) - px0.maximum(&tx0)).clamp_min(0.0);
-    let ih = (py1.minimum(&ty1) - py0.maximum(&ty0)).clamp_min(0.0);
-    let inter = iw * ih;
+    let inter = intersection([&px0, &py0, &px1, &py1], [&tx0, &ty0, &tx1, &ty1]);
     let union = pa + ta - &inter + 1e-6;
     let hull = (px1.maximum(&tx1) - px0.minimum(&tx0)) * (py1.maximum(&ty1) - py0.minimum(&ty0)) + 1e-6;
     let giou = &inter / &union - (&hull - &union) / &hull;
@@ -261,7 +265,6 @@ pub struct LossWeights {
 
 /// The training loss of `out` against `t`, weighted by `wt`.
 pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
-    let (seg_weight, giou_weight) = (wt.segment, wt.giou);
     let dev = out.heatmap.device();
     let gt = t.tensor(&t.heatmap, t.classes, dev);
     let weight = t.tensor(&t.weight, t.classes, dev);
@@ -288,11 +291,11 @@ pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
     };
     let mut total = &focal + size_w * &size + &offset;
     let mut giou = 0.0;
-    if giou_weight > 0.0 {
+    if wt.giou > 0.0 {
         let (ts, to) = (t.tensor(&t.size, 2, dev), t.tensor(&t.offset, 2, dev));
         let g = (giou_loss(&out.size, &out.offset, &ts, &to) * &centres).sum(Kind::Float) / n;
         giou = g.double_value(&[]);
-        total += giou_weight * g;
+        total += wt.giou * g;
     }
     let mut quality = 0.0;
     if let Some(q) = &out.quality
@@ -304,12 +307,12 @@ pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
     }
     let mut segment = 0.0;
     if let (Some(logits), Some(labels)) = (&out.segment, &t.segment)
-        && seg_weight > 0.0
+        && wt.segment > 0.0
     {
         let y = Tensor::from_slice(labels).view([t.batch as i64, t.h as i64, t.w as i64]).to_device(dev);
         let ce = logits.cross_entropy_loss::<Tensor>(&y, None, tch::Reduction::Mean, -100, 0.0);
         segment = ce.double_value(&[]);
-        total += seg_weight * ce;
+        total += wt.segment * ce;
     }
     Loss {
         heatmap: focal.double_value(&[]),
