@@ -172,6 +172,10 @@ pub struct TrainArgs {
     /// head, the detectors before it).
     #[arg(long, default_value_t = TrainConfig::default().quality_weight)]
     quality_weight: f64,
+    /// Weigh the quality loss at each cell by the cell's class score (the
+    /// cells decoding ranks), not every cell of a box alike.
+    #[arg(long)]
+    quality_by_score: bool,
     /// Repeat-factor sampling threshold t: images of classes shown in
     /// fewer than a share t of the training images are drawn more often
     /// (0: uniform).
@@ -249,6 +253,7 @@ impl TrainArgs {
             seg_weight: self.seg_weight,
             giou_weight: self.giou_weight,
             quality_weight: self.quality_weight,
+            quality_by_score: self.quality_by_score,
             repeat_threshold: self.repeat_threshold,
             seed: self.seed,
             ema: self.ema,

@@ -205,8 +205,11 @@ pub struct Loss {
 /// Binary cross-entropy, averaged over the cells that belong to an object,
 /// of the quality logits `q` `[B, C, H, W]` against the IoU between the
 /// box regressed at each cell (sizes and offsets `[B, 2, H, W]` in cells,
-/// detached) and the cell's object box (`t.quality_box`).
-fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets) -> Tensor {
+/// detached) and the cell's object box (`t.quality_box`). With `focus`
+/// (the heatmap probabilities `[B, C, H, W]`, detached), each cell weighs
+/// its class score: the cells decoding will rank count, the far corners of
+/// a box hardly.
+fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets, focus: Option<&Tensor>) -> Tensor {
     let dev = q.device();
     let (b, c, h, w) = (t.batch as i64, t.classes as i64, t.h as i64, t.w as i64);
     let gx = Tensor::arange(w, (Kind::Float, dev)).view([1, 1, 1, w]);
@@ -221,8 +224,13 @@ fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets) -> Tens
     let union = (&px1 - &px0) * (&py1 - &py0) + (&tx1 - &tx0) * (&ty1 - &ty0) - &inter + 1e-6;
     let iou = (inter / union).clamp(0.0, 1.0);
     let mask = t.tensor(&t.quality_mask, t.classes, dev);
+    let mask = match focus {
+        Some(p) => mask * p.detach(),
+        None => mask,
+    };
     let bce = q.binary_cross_entropy_with_logits::<Tensor>(&iou, None, None, tch::Reduction::None);
-    (bce * &mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
+    let floor = if focus.is_some() { 1e-6 } else { 1.0 };
+    (bce * &mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(floor)
 }
 
 /// Intersection areas of two sets of boxes given by their edges x0, y0,
@@ -261,6 +269,9 @@ pub struct LossWeights {
     pub giou: f64,
     /// Box-quality term, when the network has the head (0: none).
     pub quality: f64,
+    /// Weigh each cell of the quality term by its class score (see
+    /// `quality_loss`) instead of alike.
+    pub quality_by_score: bool,
 }
 
 /// The training loss of `out` against `t`, weighted by `wt`.
@@ -301,7 +312,8 @@ pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
     if let Some(q) = &out.quality
         && wt.quality > 0.0
     {
-        let ql = quality_loss(q, &out.size, &out.offset, t);
+        let p = wt.quality_by_score.then(|| out.heatmap.sigmoid());
+        let ql = quality_loss(q, &out.size, &out.offset, t, p.as_ref());
         quality = ql.double_value(&[]);
         total += wt.quality * ql;
     }
@@ -518,9 +530,16 @@ mod tests {
         // Cell 1: centre 2, width 4 -> IoU 2/4; cell 2: centre 2, width 2
         // -> IoU 1. Logits 0 (p = 1/2) and 20 (p ~ 1).
         let q = Tensor::from_slice(&[0.0f32, 0.0, 20.0, 0.0]).view([1, 1, 1, 4]);
-        let l = quality_loss(&q, &size, &offset, &t).double_value(&[]);
+        let l = quality_loss(&q, &size, &offset, &t, None).double_value(&[]);
         // (ln 2 + ~0) / 2 cells.
         assert!((l - std::f64::consts::LN_2 / 2.0).abs() < 1e-4, "{l}");
+        // Weighted by class scores: cell 1 alone (score 1 vs 0) gives ln 2;
+        // scores 0.9 and 0.3 give 0.9 ln 2 / 1.2; cells outside the box
+        // stay out whatever their score.
+        let focus = |v: [f32; 4]| Tensor::from_slice(&v).view([1, 1, 1, 4]);
+        let f = |v| quality_loss(&q, &size, &offset, &t, Some(&focus(v))).double_value(&[]);
+        assert!((f([1.0, 1.0, 0.0, 1.0]) - std::f64::consts::LN_2).abs() < 1e-4);
+        assert!((f([0.0, 0.9, 0.3, 0.0]) - 0.9 * std::f64::consts::LN_2 / 1.2).abs() < 1e-4);
         // Through `loss`: weighted in, and 0 with weight 0 or no head.
         let out = |quality| Outputs {
             heatmap: Tensor::zeros([1, 1, 1, 4], (Kind::Float, Device::Cpu)),

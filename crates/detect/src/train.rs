@@ -83,6 +83,11 @@ pub struct TrainConfig {
     /// 1: map50 0.886 against 0.870 without the head; weight 2 made 0.884
     /// (`results/detect-quality-power.json`).
     pub quality_weight: f64,
+    /// Weigh the quality loss at each cell by the cell's class score
+    /// (default false: every cell of a box alike). Measured with the
+    /// defaults otherwise: map50 0.888 against 0.886, within the 0.002
+    /// between two trainings (`results/detect-quality-power.json`).
+    pub quality_by_score: bool,
     /// Repeat-factor sampling (Gupta et al. 2019, LVIS): an image is drawn
     /// in proportion to max over its classes of max(1, sqrt(t / f)), f the
     /// share of training images showing that class (0: uniform).
@@ -126,6 +131,7 @@ impl Default for TrainConfig {
             seg_weight: 0.0,
             giou_weight: 2.0,
             quality_weight: 1.0,
+            quality_by_score: false,
             repeat_threshold: 0.3,
             ema: 0.0,
             checkpoint_every: 500,
@@ -557,7 +563,12 @@ pub fn train(
         let lr = lr_at(cfg, det.meta.iterations);
         opt.set_lr(lr);
         let out = det.net.forward(&x, true);
-        let weights = LossWeights { segment: cfg.seg_weight, giou: cfg.giou_weight, quality: cfg.quality_weight };
+        let weights = LossWeights {
+            segment: cfg.seg_weight,
+            giou: cfg.giou_weight,
+            quality: cfg.quality_weight,
+            quality_by_score: cfg.quality_by_score,
+        };
         let l = loss(&out, &t, weights);
         let total = l.total.double_value(&[]);
         if !total.is_finite() {
