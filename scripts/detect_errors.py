@@ -21,7 +21,9 @@ objects that have no detection of their class at IoU 0.5 (score >= 0.3) but
 one at 0.1-0.5 by what that detection covers: `merge_same` (the union of the
 object and another of its class, better than the object alone), `merge_other`
 (the same with another class's object), `bigger` (contains the object),
-`inside` (lies within it) or `shifted`.
+`inside` (lies within it) or `shifted`; of the `merge_same` objects,
+`merge_same_overlapping` counts those whose partner's box overlaps or touches
+theirs.
 """
 
 import itertools
@@ -101,8 +103,13 @@ def remove_background(objects, dets):
     return [d for d in dets if best_match(d["bbox"], objects, lambda o: True)[0] >= 0.1]
 
 
+def gap(a, b):
+    """Pixels between two boxes along the axis that separates them most (<= 0: they overlap or touch)."""
+    return max(b["x0"] - a["x1"], a["x0"] - b["x1"], b["y0"] - a["y1"], a["y0"] - b["y1"])
+
+
 def localisation_misses(pairs):
-    kinds = dict.fromkeys(["merge_same", "merge_other", "bigger", "inside", "shifted"], 0)
+    kinds = dict.fromkeys(["merge_same", "merge_same_overlapping", "merge_other", "bigger", "inside", "shifted"], 0)
     for objects, dets in pairs:
         dets = [d for d in dets if d["score"] >= 0.3]
         for gi, g in enumerate(objects):
@@ -113,11 +120,17 @@ def localisation_misses(pairs):
                 continue
             b, gb = d["bbox"], g["bbox"]
             merged = max(
-                ((iou(b, union_box(gb, o["bbox"])), o["class"] == g["class"]) for j, o in enumerate(objects) if j != gi),
-                default=(0.0, False),
+                (
+                    (iou(b, union_box(gb, o["bbox"])), o["class"] == g["class"], gap(gb, o["bbox"]))
+                    for j, o in enumerate(objects)
+                    if j != gi
+                ),
+                default=(0.0, False, 0.0),
             )
             if merged[0] > max(v, 0.5):
                 kinds["merge_same" if merged[1] else "merge_other"] += 1
+                if merged[1] and merged[2] <= 0:
+                    kinds["merge_same_overlapping"] += 1
             elif b["x0"] <= gb["x0"] + 1 and b["y0"] <= gb["y0"] + 1 and b["x1"] >= gb["x1"] - 1 and b["y1"] >= gb["y1"] - 1:
                 kinds["bigger"] += 1
             elif b["x0"] >= gb["x0"] - 1 and b["y0"] >= gb["y0"] - 1 and b["x1"] <= gb["x1"] + 1 and b["y1"] <= gb["y1"] + 1:

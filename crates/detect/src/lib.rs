@@ -123,8 +123,9 @@
 //!   includes its expected IoU): at 0.3, precision 0.94 and recall 0.76-0.82
 //!   instead of 0.84 and 0.87-0.90, so a consumer's threshold wants
 //!   choosing again. Of the objects still lost to a box spanning two of a
-//!   class, 400 of 430 overlap their partner (21 lie within one cell of
-//!   it), so every cell of such a pair is already inside a supervised box.
+//!   class (score ≥ 0.3), 1,069 of 1,100 overlap or touch their partner
+//!   (`results/detect-errors-quality.json`), so the cells between such a
+//!   pair already lie inside a supervised box.
 //!   Weighting each cell's quality loss by its class score
 //!   (`--quality-by-score`) made 0.888, within the 0.002 between two
 //!   trainings, so it is off.
