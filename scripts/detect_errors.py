@@ -120,16 +120,13 @@ def localisation_misses(pairs):
                 continue
             b, gb = d["bbox"], g["bbox"]
             merged = max(
-                (
-                    (iou(b, union_box(gb, o["bbox"])), o["class"] == g["class"], gap(gb, o["bbox"]))
-                    for j, o in enumerate(objects)
-                    if j != gi
-                ),
-                default=(0.0, False, 0.0),
+                ((iou(b, union_box(gb, o["bbox"])), o["class"] == g["class"], o) for j, o in enumerate(objects) if j != gi),
+                default=(0.0, False, None),
+                key=lambda m: m[:2],
             )
             if merged[0] > max(v, 0.5):
                 kinds["merge_same" if merged[1] else "merge_other"] += 1
-                if merged[1] and merged[2] <= 0:
+                if merged[1] and gap(gb, merged[2]["bbox"]) <= 0:
                     kinds["merge_same_overlapping"] += 1
             elif b["x0"] <= gb["x0"] + 1 and b["y0"] <= gb["y0"] + 1 and b["x1"] >= gb["x1"] - 1 and b["y1"] >= gb["y1"] - 1:
                 kinds["bigger"] += 1
