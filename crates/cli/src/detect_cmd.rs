@@ -141,6 +141,10 @@ pub struct TrainArgs {
     /// No dilated context block at stride 16 (on by default).
     #[arg(long)]
     no_context: bool,
+    /// Give the box outputs (sizes, offsets, box quality) their own 3x3
+    /// layer beside the heatmap's (a decoupled head).
+    #[arg(long)]
+    box_head: bool,
     /// Output stride of the heatmaps: 4, or 2 for a finer grid that keeps
     /// apart objects of one class whose centres lie a few pixels apart.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(2..=4))]
@@ -254,6 +258,7 @@ impl TrainArgs {
             giou_weight: self.giou_weight,
             quality_weight: self.quality_weight,
             quality_by_score: self.quality_by_score,
+            box_head: self.box_head,
             repeat_threshold: self.repeat_threshold,
             seed: self.seed,
             ema: self.ema,

@@ -61,6 +61,11 @@ pub struct DetectorMeta {
     /// before it existed have none).
     #[serde(default)]
     pub quality: bool,
+    /// The box outputs have their own 3x3 layer (see
+    /// `CenterNet::with_box_head`; checkpoints from before it existed have
+    /// none).
+    #[serde(default)]
+    pub box_head: bool,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -227,6 +232,9 @@ impl Detector {
         net.set_log_size(meta.log_size);
         if meta.quality {
             net = net.with_quality(&vs.root());
+        }
+        if meta.box_head {
+            net = net.with_box_head(&vs.root());
         }
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;

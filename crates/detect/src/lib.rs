@@ -129,6 +129,17 @@
 //!   Weighting each cell's quality loss by its class score
 //!   (`--quality-by-score`) made 0.888, within the 0.002 between two
 //!   trainings, so it is off.
+//! - Tried at 4,000 iterations against these defaults
+//!   (`results/detect-ablation-4k.json`, `runs_heads`): a decoupled head
+//!   (`--box-head`: sizes, offsets and quality read their own 3x3 layer)
+//!   moved the four common classes by -0.002 on average and the rare
+//!   hg_weapon, which swings by as much between runs at that budget, by
+//!   +0.15, for 17-20% more inference time (it would take the default
+//!   detector past 8 ms): kept as an option, off. Boxes
+//!   regressed at the 8 cells around each centre too (FCOS-style centre
+//!   sampling, weight 0.5) lowered every class (map50 0.726 → 0.632), and
+//!   box voting after Soft-NMS lowered monsters (0.806 → 0.780): both
+//!   removed.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

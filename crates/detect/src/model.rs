@@ -13,6 +13,9 @@
 //! P8  = conv3x3 64 (up(1x1 C16) + 1x1 C8)
 //! P4  = conv3x3 48 (up(1x1 P8) + 1x1 C4)
 //! head conv3x3 48 -> 1x1: 5 class heatmaps, 2 sizes, 2 centre offsets (H/4)
+//!      (+ 1x1: 5 box-quality logits, the quality head, on by default)
+//!      (option `box_head`: a second conv3x3 48 on P4 feeds the sizes,
+//!      offsets and quality, the first one the heatmaps alone)
 //!   or, at output stride 2 (`stride = 2`):
 //! P2  = conv3x3 16 (up(1x1 P4) + 1x1 C2)
 //! head conv3x3 16 -> 1x1: the same outputs at H/2
@@ -143,6 +146,9 @@ pub struct CenterNet {
     seg: nn::Conv2D,
     /// Optional box-quality head (see [`CenterNet::with_quality`]).
     quality: Option<nn::Conv2D>,
+    /// Optional separate 3x3 layer feeding the box outputs (see
+    /// [`CenterNet::with_box_head`]); without it `head` feeds all outputs.
+    box_head: Option<ConvBn>,
     classes: i64,
     stride: i64,
     /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
@@ -303,6 +309,7 @@ impl CenterNet {
             reg: one("reg", fh, 4),
             seg: one("seg", fh, classes + 1),
             quality: None,
+            box_head: None,
             classes,
             stride,
             bf16: false,
@@ -326,6 +333,21 @@ impl CenterNet {
         self.quality.is_some()
     }
 
+    /// Gives the box outputs (sizes, offsets and the quality head) their
+    /// own 3x3 layer under `p`, beside the one feeding the class heatmap: a
+    /// decoupled head (as YOLOX's), so that the features saying where an
+    /// object's edges lie need not also say which class it is.
+    pub fn with_box_head(mut self, p: &nn::Path) -> Self {
+        let fh = self.reg.ws.size()[1];
+        self.box_head = Some(ConvBn::new(&(p / "box_head"), fh, fh, 1));
+        self
+    }
+
+    /// Whether the box outputs have their own 3x3 layer.
+    pub fn has_box_head(&self) -> bool {
+        self.box_head.is_some()
+    }
+
     fn blocks(&mut self) -> Vec<&mut ConvBn> {
         let mut v: Vec<&mut ConvBn> = self.stem.iter_mut().collect();
         v.extend([
@@ -342,6 +364,7 @@ impl CenterNet {
         ]);
         v.extend(self.fine.iter_mut().map(|f| &mut f.p2));
         v.extend(self.ctx.iter_mut());
+        v.extend(self.box_head.iter_mut());
         v
     }
 
@@ -427,8 +450,10 @@ impl CenterNet {
             None => p4,
         };
         let h = self.head.forward(&top, train);
+        let hb = self.box_head.as_ref().map(|b| b.forward(&top, train));
+        let hb = hb.as_ref().unwrap_or(&h);
         let f32 = |t: Tensor| t.to_kind(Kind::Float);
-        let reg = f32(one(&self.reg, &h));
+        let reg = f32(one(&self.reg, hb));
         let raw = reg.narrow(1, 0, 2);
         let (size, size_log) = if self.log_size { (raw.clamp_max(8.0).exp(), Some(raw)) } else { (raw, None) };
         Outputs {
@@ -437,7 +462,7 @@ impl CenterNet {
             size_log,
             offset: reg.narrow(1, 2, 2),
             segment: train.then(|| f32(one(&self.seg, &h))),
-            quality: self.quality.as_ref().map(|q| f32(one(q, &h))),
+            quality: self.quality.as_ref().map(|q| f32(one(q, hb))),
         }
     }
 }
@@ -536,6 +561,36 @@ mod tests {
         assert_eq!(qa.size(), vec![2, 5, 30, 40]);
         let diff = (&qa - &qb).abs().max().double_value(&[]);
         assert!(diff < 1e-4 * qa.abs().max().double_value(&[]).max(1.0), "{diff}");
+    }
+
+    #[test]
+    fn the_box_head_feeds_the_box_outputs_alone_and_folds() {
+        let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let mut net = CenterNet::new(&vs.root(), 5, 3).with_quality(&vs.root()).with_box_head(&vs.root());
+        let plain = CenterNet::new(&vs0.root(), 5, 3).with_quality(&vs0.root());
+        assert!(net.has_box_head() && !plain.has_box_head());
+        let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
+        // One 3x3 48 -> 48 convolution (no bias) and its batch norm.
+        assert_eq!(count(&vs) - count(&vs0), 48 * 48 * 9 + 2 * 48);
+        let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
+        // Zeroing the box head's weights leaves the heatmap as it was and
+        // changes the sizes and the quality: they read the box head alone.
+        let before = tch::no_grad(|| net.forward(&x, false));
+        tch::no_grad(|| {
+            for (name, mut t) in vs.variables() {
+                if name.starts_with("box_head") && name.ends_with("weight") && t.dim() == 4 {
+                    let _ = t.zero_();
+                }
+            }
+        });
+        let after = tch::no_grad(|| net.forward(&x, false));
+        assert!(before.heatmap.allclose(&after.heatmap, 0.0, 0.0, false));
+        let moved = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+        assert!(moved(&before.size, &after.size) > 1e-4);
+        assert!(moved(before.quality.as_ref().expect("q"), after.quality.as_ref().expect("q")) > 1e-4);
+        let (a, b, _) = folding_difference(&mut net, &x);
+        let diff = (&a.size - &b.size).abs().max().double_value(&[]);
+        assert!(diff < 1e-4 * a.size.abs().max().double_value(&[]).max(1.0), "{diff}");
     }
 
     #[test]

@@ -88,9 +88,15 @@ pub struct TrainConfig {
     /// defaults otherwise: map50 0.888 against 0.886, within the 0.002
     /// between two trainings (`results/detect-quality-power.json`).
     pub quality_by_score: bool,
+    /// A new network's box outputs get their own 3x3 layer (see
+    /// `CenterNet::with_box_head`; default false).
+    pub box_head: bool,
     /// Repeat-factor sampling (Gupta et al. 2019, LVIS): an image is drawn
     /// in proportion to max over its classes of max(1, sqrt(t / f)), f the
-    /// share of training images showing that class (0: uniform).
+    /// share of training images showing that class (0: uniform). Default
+    /// 0.3 (hg_weapon images, 10% of the training frames, drawn 1.7 times
+    /// as often); 0.5 (2.2 times) made map50 0.887 against 0.886 with the
+    /// defaults otherwise (`results/detect-eval-repeat05.json`).
     pub repeat_threshold: f64,
     /// Decay of an exponential moving average of the weights and
     /// batch-norm statistics (ramped in as d (1 - e^(-i/2000)), as in
@@ -132,6 +138,7 @@ impl Default for TrainConfig {
             giou_weight: 2.0,
             quality_weight: 1.0,
             quality_by_score: false,
+            box_head: false,
             repeat_threshold: 0.3,
             ema: 0.0,
             checkpoint_every: 500,
@@ -418,11 +425,12 @@ pub fn train(
             || d.meta.context != cfg.context
             || d.meta.stride != cfg.stride
             || d.meta.quality != (cfg.quality_weight > 0.0)
+            || d.meta.box_head != cfg.box_head
             || d.meta.frame_width != ds.meta.width
         {
             return Err(Error::Checkpoint(
-                "the checkpoint was trained at another input size, network width, size encoding or without \
-                 the quality head"
+                "the checkpoint was trained at another input size, network width, size encoding or head \
+                 (quality head, box head)"
                     .into(),
             ));
         }
@@ -447,6 +455,7 @@ pub fn train(
             context: cfg.context,
             stride: cfg.stride,
             quality: cfg.quality_weight > 0.0,
+            box_head: cfg.box_head,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),
