@@ -96,7 +96,9 @@ pub struct TrainConfig {
     /// share of training images showing that class (0: uniform). Default
     /// 0.3 (hg_weapon images, 10% of the training frames, drawn 1.7 times
     /// as often); 0.5 (2.2 times) made map50 0.887 against 0.886 with the
-    /// defaults otherwise (`results/detect-eval-repeat05.json`).
+    /// defaults otherwise (`results/detect-eval-repeat05.json`), within
+    /// the 0.0014 by which two seeds of the defaults differ
+    /// (`results/detect-eval-seed2.json`).
     pub repeat_threshold: f64,
     /// Decay of an exponential moving average of the weights and
     /// batch-norm statistics (ramped in as d (1 - e^(-i/2000)), as in
