@@ -145,6 +145,12 @@ pub struct TrainArgs {
     /// layer beside the heatmap's (a decoupled head).
     #[arg(long)]
     box_head: bool,
+    /// RGB only: no depth-buffer input plane (by default the network reads
+    /// the depth buffer as a fourth plane, which needs a dataset written
+    /// with depth and the depth buffer at detection; space-to-depth, the
+    /// stem and the segmentation loss are RGB only).
+    #[arg(long)]
+    no_depth: bool,
     /// Output stride of the heatmaps: 4, or 2 for a finer grid that keeps
     /// apart objects of one class whose centres lie a few pixels apart.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u8).range(2..=4))]
@@ -259,6 +265,7 @@ impl TrainArgs {
             quality_weight: self.quality_weight,
             quality_by_score: self.quality_by_score,
             box_head: self.box_head,
+            depth: !self.no_depth && !plain,
             repeat_threshold: self.repeat_threshold,
             seed: self.seed,
             ema: self.ema,
@@ -415,6 +422,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["flip_test"] = det.flip_test().into();
                 j["input"] = serde_json::json!([det.meta.input_width(), det.meta.input_height()]);
                 j["stride"] = det.meta.stride.into();
+                j["depth"] = det.meta.depth.into();
                 j["quality_power"] = det.quality_power().into();
                 j["nms"] = match det.nms() {
                     Suppression::Peaks => "peaks".into(),

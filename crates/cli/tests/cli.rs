@@ -186,6 +186,8 @@ fn detect_dataset_train_eval() {
     }
     assert_eq!(rep["split"], "all");
     assert_eq!((rep["nms"]["soft_sigma"].as_f64(), rep["flip_test"].as_bool()), (Some(0.5), Some(true)), "{rep}");
+    // The default network reads the depth buffer (the dataset stores it).
+    assert_eq!(rep["depth"].as_bool(), Some(true), "{rep}");
     let lines = std::fs::read_to_string(&dump).expect("dump written");
     assert_eq!(Some(lines.lines().count() as u64), rep["images"].as_u64());
     for l in lines.lines() {
@@ -212,16 +214,16 @@ fn detect_dataset_train_eval() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
     assert_eq!(rep["nms"].as_f64(), Some(0.5), "greedy NMS on request: {rep}");
-    // Output stride 2: trains, evaluates and says so; another stride is
-    // refused with a clear error.
+    // Output stride 2, RGB only: trains, evaluates and says so; another
+    // stride is refused with a clear error.
     let model2 = d.join("model2");
-    let args = ["detect", "train", "--data", &s(&data), "--iterations", "10", "--batch", "4", "--stride"];
+    let args = ["detect", "train", "--data", &s(&data), "--iterations", "10", "--batch", "4", "--no-depth", "--stride"];
     let out = run(&[&args[..], &["2", "--out", &s(&model2)]].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model2), "--json", "--all"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
-    assert_eq!(rep["stride"], 2, "{rep}");
+    assert_eq!((rep["stride"].as_u64(), rep["depth"].as_bool()), (Some(2), Some(false)), "{rep}");
     let out = run(&[&args[..], &["3", "--out", &s(&d.join("model3"))]].concat());
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("output stride"), "{}", String::from_utf8_lossy(&out.stderr));

@@ -83,6 +83,11 @@ pub struct Record {
     pub frame: String,
     /// Class mask, relative to the dataset directory.
     pub mask: String,
+    /// Depth buffer (the engine's u8 z-depth, see `vizdoom-facts.md`),
+    /// relative to the dataset directory; `None` in datasets written
+    /// before depth was stored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<String>,
     /// Ground-truth boxes in frame pixels.
     pub boxes: Vec<GtBox>,
 }
@@ -107,7 +112,7 @@ impl Writer {
                 dir.display()
             )));
         }
-        for sub in ["frames", "masks"] {
+        for sub in ["frames", "masks", "depth"] {
             let d = dir.join(sub);
             std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
         }
@@ -130,7 +135,16 @@ impl Writer {
         let mp = self.dir.join(&mask);
         image::save_buffer(&mp, &class_mask(obs), w, h, image::ExtendedColorType::L8)
             .map_err(|e| Error::image(&mp, e))?;
-        let rec = Record { split, seed, step, frame, mask, boxes: boxes.clone() };
+        let depth = match obs.depth.as_deref() {
+            Some(d) if d.len() == obs.width * obs.height => {
+                let name = format!("depth/{name}");
+                let dp = self.dir.join(&name);
+                image::save_buffer(&dp, d, w, h, image::ExtendedColorType::L8).map_err(|e| Error::image(&dp, e))?;
+                Some(name)
+            }
+            _ => None,
+        };
+        let rec = Record { split, seed, step, frame, mask, depth, boxes: boxes.clone() };
         let line = serde_json::to_string(&rec).map_err(|e| Error::Dataset(e.to_string()))?;
         writeln!(self.index, "{line}").map_err(|e| Error::io(&self.dir, e))?;
         self.frames += 1;
@@ -229,6 +243,25 @@ impl Dataset {
                 self.meta.width,
                 self.meta.height
             )));
+        }
+        Ok(img.into_raw())
+    }
+
+    /// Loads a record's depth buffer (`width * height` bytes); an error for
+    /// a record stored without one.
+    pub fn load_depth(&self, r: &Record) -> Result<Vec<u8>> {
+        let Some(name) = &r.depth else {
+            return Err(Error::Dataset(format!(
+                "{} has no depth for {} (written before depth was stored): make the dataset again \
+                 with `slamdoom detect dataset`",
+                self.dir.display(),
+                r.frame
+            )));
+        };
+        let p = self.dir.join(name);
+        let img = image::open(&p).map_err(|e| Error::image(&p, e))?.into_luma8();
+        if (img.width() as usize, img.height() as usize) != (self.meta.width, self.meta.height) {
+            return Err(Error::Dataset(format!("{} does not match the frame size", p.display())));
         }
         Ok(img.into_raw())
     }
@@ -342,6 +375,32 @@ impl AreaResize {
     }
 }
 
+impl AreaResize {
+    /// Resamples one single-plane frame of size `from` (a depth buffer)
+    /// with the same taps and appends the plane of size `to` to `out`
+    /// (after [`AreaResize::apply`]'s three colour planes, say).
+    pub fn append_plane(&mut self, plane: &[u8], out: &mut Vec<u8>) {
+        let ((w, h), (ow, _)) = (self.from, self.to);
+        for y in 0..h {
+            let src = &plane[y * w..(y + 1) * w];
+            let row = &mut self.rows[y * ow..(y + 1) * ow];
+            for (r, taps) in row.iter_mut().zip(&self.taps_x) {
+                *r = taps.iter().map(|&(x, wt)| wt * src[x] as f32).sum();
+            }
+        }
+        for taps in &self.taps_y {
+            let acc = &mut self.acc[..ow];
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            for &(y, wt) in taps {
+                for (a, v) in acc.iter_mut().zip(&self.rows[y * ow..(y + 1) * ow]) {
+                    *a += wt * v;
+                }
+            }
+            out.extend(acc.iter().map(|a| (a + 0.5).clamp(0.0, 255.0) as u8));
+        }
+    }
+}
+
 /// Folds each `f x f` block of a planar CHW image into channels: plane
 /// `c f² + dy f + dx` of the output holds pixel (f x + dx, f y + dy) of
 /// plane `c` (PyTorch's `pixel_unshuffle` order). Lossless, unlike
@@ -402,6 +461,24 @@ mod tests {
         let row: Vec<u8> = [0u8, 30, 60].iter().flat_map(|&v| [v, v, v]).collect();
         AreaResize::new((3, 1), (2, 1)).apply(&row, &mut b);
         assert_eq!(b, vec![10, 50, 10, 50, 10, 50]);
+    }
+
+    #[test]
+    fn a_plane_resamples_as_a_grey_colour_channel() {
+        let plane: Vec<u8> = (0..6 * 4).map(|i| ((i * 53) % 241) as u8).collect();
+        let grey: Vec<u8> = plane.iter().flat_map(|&v| [v, v, v]).collect();
+        let mut z = AreaResize::new((6, 4), (4, 3));
+        let mut rgb = Vec::new();
+        z.apply(&grey, &mut rgb);
+        // Appended after the colour planes, equal to each of them.
+        let mut out = rgb.clone();
+        z.append_plane(&plane, &mut out);
+        assert_eq!(out.len(), 4 * 12);
+        assert_eq!(&out[36..], &rgb[..12]);
+        // One row 0, 30, 60, 3 -> 2 pixels: 10, 50 (as the colour case).
+        let mut one = Vec::new();
+        AreaResize::new((3, 1), (2, 1)).append_plane(&[0, 30, 60], &mut one);
+        assert_eq!(one, vec![10, 50]);
     }
 
     #[test]

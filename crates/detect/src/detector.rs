@@ -13,7 +13,7 @@ use tch::{Device, Tensor, nn};
 use crate::ap::Detection;
 use crate::dataset::{AreaResize, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
-use crate::model::{CenterNet, STRIDE, weights_channels_last};
+use crate::model::{CenterNet, Outputs, STRIDE, weights_channels_last};
 use crate::target::{Suppression, decode};
 
 /// Where `train` writes and `eval` looks by default.
@@ -66,6 +66,11 @@ pub struct DetectorMeta {
     /// none).
     #[serde(default)]
     pub box_head: bool,
+    /// The network reads the depth buffer as a fourth input plane (RGB-D:
+    /// depth steps part objects that overlap in the image; checkpoints
+    /// from before it existed read RGB only).
+    #[serde(default)]
+    pub depth: bool,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -122,9 +127,10 @@ impl DetectorMeta {
         if self.space_to_depth { 1 } else { self.factor }
     }
 
-    /// Input planes of the network (3, or 3 factor² with space-to-depth).
+    /// Input planes of the network (3, 4 with depth, or 3 factor² with
+    /// space-to-depth).
     pub fn in_channels(&self) -> usize {
-        if self.space_to_depth { 3 * self.factor * self.factor } else { 3 }
+        if self.space_to_depth { 3 * self.factor * self.factor } else { 3 + usize::from(self.depth) }
     }
 
     /// Checks that the input is a whole number of output cells.
@@ -133,6 +139,11 @@ impl DetectorMeta {
             return Err(Error::Config(format!("network width {} is outside 0.25-4", self.width)));
         }
         check_stride(self.stride)?;
+        if self.depth && (self.space_to_depth || self.input.is_none()) {
+            return Err(Error::Config(
+                "a depth input plane needs an area-resampled input size (--input), not space-to-depth".into(),
+            ));
+        }
         if self.stem && !self.space_to_depth {
             return Err(Error::Config("the full-resolution stem needs space-to-depth input".into()));
         }
@@ -350,15 +361,28 @@ impl Detector {
     }
 
     /// Detects objects in an RGB24 engine frame; boxes in frame pixels,
-    /// best first, at most `k`, scoring at least `min_score`.
+    /// best first, at most `k`, scoring at least `min_score`. `depth` is
+    /// the frame's depth buffer (`width * height` bytes), needed by a
+    /// detector trained with depth ([`DetectorMeta::depth`]) and unused by
+    /// others.
     pub fn detect(
         &mut self,
         rgb: &[u8],
+        depth: Option<&[u8]>,
         width: usize,
         height: usize,
         k: usize,
         min_score: f32,
     ) -> Result<Vec<Detection>> {
+        let out = self.outputs(rgb, depth, width, height)?;
+        Ok(decode(&out, 0, k, min_score, self.meta.cell(), self.nms))
+    }
+
+    /// The dense outputs [`Detector::detect`] decodes, for one RGB24 engine
+    /// frame (and its depth buffer, for a detector trained with depth): a
+    /// batch of one, flip test merged, scores rescored by the box quality.
+    /// One output cell spans [`DetectorMeta::cell`] frame pixels.
+    pub fn outputs(&mut self, rgb: &[u8], depth: Option<&[u8]>, width: usize, height: usize) -> Result<Outputs> {
         if (width, height) != (self.meta.frame_width, self.meta.frame_height) || rgb.len() != width * height * 3 {
             return Err(Error::Config(format!(
                 "the detector takes {}x{} RGB frames, got {width}x{height} ({} bytes)",
@@ -367,8 +391,27 @@ impl Detector {
                 rgb.len()
             )));
         }
+        let depth = match (self.meta.depth, depth) {
+            (false, _) => None,
+            (true, Some(d)) if d.len() == width * height => Some(d),
+            (true, Some(d)) => {
+                return Err(Error::Config(format!(
+                    "the depth buffer has {} bytes, the {width}x{height} frame needs {}",
+                    d.len(),
+                    width * height
+                )));
+            }
+            (true, None) => {
+                return Err(Error::Config("this detector was trained with depth: give it the depth buffer".into()));
+            }
+        };
         match &mut self.resize {
-            Some(r) => r.apply(rgb, &mut self.chw),
+            Some(r) => {
+                r.apply(rgb, &mut self.chw);
+                if let Some(d) = depth {
+                    r.append_plane(d, &mut self.chw);
+                }
+            }
             None => downsample_chw(rgb, width, height, self.meta.reduce(), &mut self.chw),
         }
         let input = if self.meta.space_to_depth {
@@ -387,6 +430,6 @@ impl Detector {
                 self.net.forward(&x, false)
             }
         });
-        Ok(decode(&out.rescored(self.quality_power), 0, k, min_score, self.meta.cell(), self.nms))
+        Ok(out.rescored(self.quality_power))
     }
 }

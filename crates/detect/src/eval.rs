@@ -151,8 +151,9 @@ pub fn evaluate_detections(
     let mut times = Vec::with_capacity(recs.len());
     for (i, r) in recs.iter().enumerate() {
         let rgb = ds.load_rgb(r)?;
+        let depth = if det.meta.depth { Some(ds.load_depth(r)?) } else { None };
         let t0 = Instant::now();
-        let d = det.detect(&rgb, ds.meta.width, ds.meta.height, EVAL_TOP_K, EVAL_MIN_SCORE)?;
+        let d = det.detect(&rgb, depth.as_deref(), ds.meta.width, ds.meta.height, EVAL_TOP_K, EVAL_MIN_SCORE)?;
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         dets.push(d);
         tick(i + 1, recs.len());

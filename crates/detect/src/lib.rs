@@ -140,6 +140,39 @@
 //!   sampling, weight 0.5) lowered every class (map50 0.726 → 0.632), and
 //!   box voting after Soft-NMS lowered monsters (0.806 → 0.780): both
 //!   removed.
+//! - Where the boxes go wrong (`examples/centre_boxes.rs`,
+//!   `results/detect-centre-boxes.json`, the RGB network): the box
+//!   regressed at an object's own centre cell overlaps it by IoU ≥ 0.5 for
+//!   96% of the objects alone and 93% of those whose box meets another of
+//!   their class; most objects missed at score 0.3 had a right box at
+//!   their centre, scored low (mean 0.16-0.21 against 0.52-0.54 for the
+//!   found ones). Of the 1,377 false positives at score ≥ 0.3, 894 are
+//!   merges (the union of two objects of their class fits them better
+//!   than either) and 1,061 sit within half a cell of an object's centre,
+//!   at IoU 0.3-0.5 with it: the centre cell itself regresses a box that
+//!   reaches over a same-class neighbour. What colour alone cannot tell
+//!   apart, one sprite of a class in front of another, the depth buffer
+//!   does: the two stand at different depths. (With the depth plane
+//!   below: 712 merges instead of 894, 1,235 false positives instead of
+//!   1,377, 3,310 objects missed at score 0.3 instead of 3,592.)
+//! - Depth (RGB-D, on by default; `--no-depth` for RGB only): the engine's
+//!   depth buffer, stored by `slamdoom detect dataset` beside each frame,
+//!   is area-resampled with the frame and read as a fourth input plane
+//!   (the brightness jitter leaves it alone); only the first convolution
+//!   grows, so training and detection cost what they did (500-iteration
+//!   A/B: 47.2 vs 48.2 s; detection 6.5-7.0 against 6.4-6.5 ms, timed
+//!   alternately: `results/detect-infer-ab.json`). At 4,000 iterations
+//!   every class rose (the four common ones +0.017 on average, monsters
+//!   0.806 → 0.836); the full schedule made map50 **0.896** against 0.886
+//!   / 0.885 for two seeds of the RGB network
+//!   (`results/detect-eval-depth.json`; monster 0.895 → 0.914, hg_ammo
+//!   0.878 → 0.888, other 0.912 → 0.922, hg_weapon 0.801 → 0.815, health
+//!   0.945 → 0.942), at 17,500 iterations instead of 19,500 too (0.896,
+//!   `results/detect-eval-depth-17500.json`: now the default, 24.7 min of
+//!   training). Error breakdown (`results/detect-errors-depth.json`):
+//!   boxes put right 0.954, classes fixed 0.904, background removed
+//!   0.898. The SLAM pipeline has the depth buffer anyway; a detector for
+//!   RGB frames alone is `--no-depth`.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

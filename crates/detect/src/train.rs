@@ -59,7 +59,11 @@ pub struct TrainConfig {
     pub log_size: bool,
     /// Images per batch.
     pub batch: usize,
-    /// Iterations (batches) in the schedule.
+    /// Iterations (batches) in the schedule. Default 17,500: the RGB-D
+    /// network made map50 0.896 at both 17,500 and 19,500 (the previous
+    /// default), and 17,500 trains in 24.7 min (26.2 min with loading) on
+    /// a day this machine ran 19,500 in 29.8 (31.8) min
+    /// (`results/detect-eval-depth-17500.json`, `detect-eval-depth.json`).
     pub iterations: u64,
     /// Peak learning rate.
     pub lr: f64,
@@ -91,6 +95,13 @@ pub struct TrainConfig {
     /// A new network's box outputs get their own 3x3 layer (see
     /// `CenterNet::with_box_head`; default false).
     pub box_head: bool,
+    /// A new network reads the depth buffer as a fourth input plane (RGB-D;
+    /// needs a dataset with depth and a resampled input; default true).
+    /// Brightness jitter leaves it alone. Measured with the defaults
+    /// otherwise: map50 0.896 against 0.886 / 0.885 for two seeds of the
+    /// RGB network (`results/detect-eval-depth.json`), every class but
+    /// health up; depth steps part objects that overlap in the image.
+    pub depth: bool,
     /// Repeat-factor sampling (Gupta et al. 2019, LVIS): an image is drawn
     /// in proportion to max over its classes of max(1, sqrt(t / f)), f the
     /// share of training images showing that class (0: uniform). Default
@@ -130,7 +141,7 @@ impl Default for TrainConfig {
             width: 1.5,
             log_size: false,
             batch: 16,
-            iterations: 19500,
+            iterations: 17500,
             lr: 2e-3,
             warmup: 300,
             weight_decay: 1e-4,
@@ -141,6 +152,7 @@ impl Default for TrainConfig {
             quality_weight: 1.0,
             quality_by_score: false,
             box_head: false,
+            depth: true,
             repeat_threshold: 0.3,
             ema: 0.0,
             checkpoint_every: 500,
@@ -168,8 +180,10 @@ pub struct TrainProgress {
 
 /// The training images at one input size.
 pub struct Level {
-    /// `[N, 3, H, W]` bytes.
+    /// `[N, planes, H, W]` bytes.
     pub images: Vec<u8>,
+    /// Planes per image: 3 (RGB) or 4 (RGB + depth).
+    pub planes: usize,
     /// Image width.
     pub w: usize,
     /// Image height.
@@ -193,7 +207,9 @@ impl InMemory {
     /// Loads the frames of a split: for each entry of `sizes`, averaged
     /// down by `reduce` (`None`; boxes at `1 / factor`) or area-resampled
     /// to that size; with `masks` (the network's output stride), the class
-    /// of each output cell (whole factors only).
+    /// of each output cell (whole factors only); with `depth`, each image's
+    /// depth buffer resampled as a fourth plane (resampled sizes only).
+    #[allow(clippy::too_many_arguments)]
     pub fn load(
         ds: &Dataset,
         split: Option<Split>,
@@ -201,8 +217,13 @@ impl InMemory {
         reduce: usize,
         sizes: &[Option<[usize; 2]>],
         masks: Option<usize>,
+        depth: bool,
         mut tick: impl FnMut(usize, usize),
     ) -> Result<Self> {
+        if depth && sizes.iter().any(Option::is_none) {
+            return Err(Error::Config("a depth input plane needs area-resampled sizes".into()));
+        }
+        let planes = 3 + usize::from(depth);
         let recs = ds.split(split);
         let frame = (ds.meta.width, ds.meta.height);
         let mut resizers: Vec<Option<AreaResize>> =
@@ -214,7 +235,7 @@ impl InMemory {
                     Some([w, h]) => (*w, *h, *w as f32 / frame.0 as f32),
                     None => (frame.0 / reduce, frame.1 / reduce, 1.0 / factor as f32),
                 };
-                Level { images: Vec::with_capacity(recs.len() * 3 * w * h), w, h, box_scale }
+                Level { images: Vec::with_capacity(recs.len() * planes * w * h), w, h, box_scale, planes }
             })
             .collect();
         let mut boxes = Vec::with_capacity(recs.len());
@@ -223,9 +244,15 @@ impl InMemory {
         let mut chw = Vec::new();
         for (i, r) in recs.iter().enumerate() {
             let rgb = ds.load_rgb(r)?;
+            let d = if depth { Some(ds.load_depth(r)?) } else { None };
             for (level, resize) in levels.iter_mut().zip(&mut resizers) {
                 match resize {
-                    Some(z) => z.apply(&rgb, &mut chw),
+                    Some(z) => {
+                        z.apply(&rgb, &mut chw);
+                        if let Some(d) = &d {
+                            z.append_plane(d, &mut chw);
+                        }
+                    }
                     None => downsample_chw(&rgb, frame.0, frame.1, reduce, &mut chw),
                 }
                 level.images.extend_from_slice(&chw);
@@ -399,8 +426,16 @@ pub fn train(
     }
     let sizes: Vec<Option<[usize; 2]>> =
         if cfg.scales.is_empty() { vec![cfg.input] } else { cfg.scales.iter().copied().map(Some).collect() };
-    let data =
-        InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg.then_some(cfg.stride), |_, _| {})?;
+    let data = InMemory::load(
+        ds,
+        Some(Split::Train),
+        cfg.factor,
+        reduce,
+        &sizes,
+        seg.then_some(cfg.stride),
+        cfg.depth,
+        |_, _| {},
+    )?;
     let cells = 2 * STRIDE as usize;
     if let Some([cw, ch]) = cfg.crop {
         for l in &data.levels {
@@ -428,11 +463,12 @@ pub fn train(
             || d.meta.stride != cfg.stride
             || d.meta.quality != (cfg.quality_weight > 0.0)
             || d.meta.box_head != cfg.box_head
+            || d.meta.depth != cfg.depth
             || d.meta.frame_width != ds.meta.width
         {
             return Err(Error::Checkpoint(
                 "the checkpoint was trained at another input size, network width, size encoding or head \
-                 (quality head, box head)"
+                 (quality head, box head, depth plane)"
                     .into(),
             ));
         }
@@ -458,6 +494,7 @@ pub fn train(
             stride: cfg.stride,
             quality: cfg.quality_weight > 0.0,
             box_head: cfg.box_head,
+            depth: cfg.depth,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),
@@ -521,7 +558,7 @@ pub fn train(
             let k = draw(&mut rng, data.len(), cum.as_deref());
             let level = &data.levels[if data.levels.len() > 1 { rng.below(data.levels.len()) } else { 0 }];
             let (w, h, bs) = (level.w, level.h, level.box_scale);
-            let img = 3 * w * h;
+            let img = level.planes * w * h;
             let mut src = &level.images[k * img..(k + 1) * img];
             let scaled = data.boxes[k].iter().map(|g| GtBox { bbox: g.bbox.scaled(bs), ..g.clone() });
             let flip = cfg.flip && rng.unit() < 0.5;
@@ -548,7 +585,7 @@ pub fn train(
             let dst = &mut batch[j * c_in * grid..(j + 1) * c_in * grid];
             if cfg.crop.is_some() {
                 let (x0, y0) = (rng.below(w - gw + 1), rng.below(h - gh + 1));
-                for c in 0..3 {
+                for c in 0..level.planes {
                     for y in 0..gh {
                         let s0 = (c * h + y0 + y) * w + x0;
                         dst[(c * gh + y) * gw..(c * gh + y + 1) * gw].copy_from_slice(&src[s0..s0 + gw]);
@@ -569,7 +606,11 @@ pub fn train(
             t = t.with_segment(&g);
         }
         let x = Tensor::from_slice(&batch).view([b as i64, c_in as i64, gh as i64, gw as i64]).to_device(dev);
-        let g = Tensor::from_slice(&gains).view([b as i64, 1, 1, 1]).to_device(dev);
+        // Brightness jitter: colour planes only (a depth plane keeps its
+        // values).
+        let g = Tensor::from_slice(&gains).view([b as i64, 1, 1, 1]);
+        let g = if c_in == 4 { Tensor::cat(&[g.repeat([1, 3, 1, 1]), g.ones_like()], 1) } else { g };
+        let g = g.to_device(dev);
         let x = (x.to_kind(Kind::Float) * g).clamp(0.0, 255.0);
         let lr = lr_at(cfg, det.meta.iterations);
         opt.set_lr(lr);

@@ -34,6 +34,13 @@ fn dataset_boxes_agree_with_their_masks() {
         assert_eq!(r.split, ds.meta.episodes.iter().find(|e| e.seed == r.seed).expect("episode").split);
         let mask = image::open(ds.dir.join(&r.mask)).expect("mask png").into_luma8().into_raw();
         assert_eq!(mask.len(), w * h);
+        // The depth buffer is stored beside the frame: a full plane whose
+        // values vary over the scene (floors recede, walls stand at many
+        // distances).
+        let depth = ds.load_depth(r).expect("depth png");
+        assert_eq!(depth.len(), w * h);
+        let (lo, hi) = (depth.iter().min().copied().unwrap_or(0), depth.iter().max().copied().unwrap_or(0));
+        assert!(hi - lo > 10, "depth of {} spans {lo}..{hi}", r.frame);
         for b in &r.boxes {
             boxes += 1;
             let (x0, y0, x1, y1) = (b.bbox.x0 as usize, b.bbox.y0 as usize, b.bbox.x1 as usize, b.bbox.y1 as usize);
@@ -105,13 +112,18 @@ fn the_detector_learns_and_round_trips() {
     let rep = slamdoom_detect::evaluate(&mut back, &ds, Some(Split::Val), |_, _| {}).expect("eval");
     assert!(rep.images > 0 && rep.infer_ms > 0.0);
     assert!(rep.map50.is_nan() || (0.0..=1.0).contains(&rep.map50));
-    // Same weights, same frame, same detections.
+    // Same weights, same frame, same detections. The default network reads
+    // the depth buffer as a fourth plane: detection without it is refused.
+    assert!(back.meta.depth && back.meta.in_channels() == 4);
     let r = &ds.records[0];
     let rgb = ds.load_rgb(r).expect("frame");
+    let depth = ds.load_depth(r).expect("depth");
     let mut again = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
-    let a = back.detect(&rgb, ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
-    let b = again.detect(&rgb, ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
+    let a = back.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
+    let b = again.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
     assert_eq!(a, b);
+    assert!(back.detect(&rgb, None, ds.meta.width, ds.meta.height, 20, 0.0).is_err());
+    assert!(back.detect(&rgb, Some(&depth[1..]), ds.meta.width, ds.meta.height, 20, 0.0).is_err());
     // A second training into the same directory is refused without --resume.
     assert!(slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
     // The auxiliary segmentation loss needs whole frames at a whole factor:
@@ -119,11 +131,22 @@ fn the_detector_learns_and_round_trips() {
     let seg = TrainConfig { iterations: 50, seg_weight: 1.0, ..cfg.clone() };
     let seg_dir = out.join("seg");
     assert!(slamdoom_detect::train(&ds, &seg, &seg_dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
-    let seg = TrainConfig { input: None, crop: None, scales: Vec::new(), ..seg };
+    let seg = TrainConfig { input: None, crop: None, scales: Vec::new(), depth: false, ..seg };
     slamdoom_detect::train(&ds, &seg, &seg_dir, false, tch::Device::Cpu, &stop, |_| {}).expect("train with masks");
     let csv = std::fs::read_to_string(seg_dir.join("train.csv")).expect("train.csv");
     let l: f64 = csv.lines().nth(1).and_then(|l| l.split(',').nth(5)).and_then(|v| v.parse().ok()).expect("segment");
     assert!(l > 0.0, "the segmentation loss ran: {csv}");
+    // RGB only: three input planes, detection without the depth buffer
+    // (a depth buffer given is unused); resuming it with depth is refused.
+    let rgb_dir = out.join("rgb");
+    let rgb_only = TrainConfig { iterations: 10, depth: false, ..cfg.clone() };
+    slamdoom_detect::train(&ds, &rgb_only, &rgb_dir, false, tch::Device::Cpu, &stop, |_| {}).expect("train RGB only");
+    let mut d = slamdoom_detect::Detector::load(&rgb_dir, tch::Device::Cpu).expect("load");
+    assert!(!d.meta.depth && d.meta.in_channels() == 3);
+    let plain = d.detect(&rgb, None, ds.meta.width, ds.meta.height, 20, 0.0).expect("detect RGB only");
+    assert_eq!(plain, d.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"));
+    let with_depth = TrainConfig { iterations: 12, ..cfg.clone() };
+    assert!(slamdoom_detect::train(&ds, &with_depth, &rgb_dir, true, tch::Device::Cpu, &stop, |_| {}).is_err());
     // A weight average: the model is the average, the raw weights resume.
     let ema_dir = out.join("ema");
     let ema = TrainConfig { iterations: 10, ema: 0.9, ..cfg.clone() };
