@@ -3,7 +3,8 @@
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
 //! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
-//! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]`
+//! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]
+//! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -46,6 +47,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = flag("--alias-min-step") {
             ac.min_step = v;
+        }
+    }
+    if args.iter().any(|a| a == "--recall") {
+        cfg.tracker.recall = Some(slamdoom_slam::track::RecallConfig::default());
+    }
+    if let Some(rc) = cfg.tracker.recall.as_mut() {
+        if let Some(v) = flag("--recall-dist") {
+            rc.max_distance = v;
+        }
+        if let Some(v) = flag("--recall-turn") {
+            rc.max_turn_deg = v;
+        }
+        if let Some(v) = flag("--recall-gap") {
+            rc.min_node_gap = v as usize;
         }
     }
     if args.iter().any(|a| a == "--no-loops") {

@@ -140,6 +140,15 @@ pub struct TrackerConfig {
     /// Loop closing against the keyframe database with a pose graph
     /// ([`crate::loop_closing`]); needs `reloc` (the database). `None`: off.
     pub loops: Option<LoopConfig>,
+    /// Map reuse: keyframes far back along the path whose stored pose lies
+    /// near a new keyframe's lend their points to the local map (ORB-SLAM2
+    /// tracks against every keyframe that shares its view, not only the
+    /// last few); needs `reloc` (the database). `None`, the default: off.
+    /// Measured (`results/slam-recall-seeds1-40.json`): radii of 50-120
+    /// units lowered the seeds-1-20 mean ATE (79.4 → 56.7-68.2), but 50
+    /// units raised it on seeds 21-40 (92.0 → 131.5): no gain over 40
+    /// seeds (94.1 vs 85.7).
+    pub recall: Option<RecallConfig>,
     /// Predict translation with Doom's player physics from the action's
     /// thrust ([`crate::hint::simulate`]) instead of a constant velocity.
     /// Default off: measured on deathmatch seeds 1-5 (2,000 steps) the ATE
@@ -188,10 +197,30 @@ impl Default for TrackerConfig {
             reloc: Some(RelocConfig::default()),
             reloc_lost: None,
             loops: Some(LoopConfig::default()),
+            recall: None,
             doom_physics: false,
             alias_check: None,
             scan_momentum_share: 0.5,
         }
+    }
+}
+
+/// Which stored keyframes lend their points to the local map
+/// ([`TrackerConfig::recall`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RecallConfig {
+    /// Largest distance between the new keyframe and a stored one, units.
+    pub max_distance: f64,
+    /// Largest heading difference, degrees.
+    pub max_turn_deg: f64,
+    /// Only keyframes at least this many keyframes back (the local map
+    /// already holds the recent ones).
+    pub min_node_gap: usize,
+}
+
+impl Default for RecallConfig {
+    fn default() -> Self {
+        Self { max_distance: 120.0, max_turn_deg: 45.0, min_node_gap: 12 }
     }
 }
 
@@ -371,6 +400,9 @@ pub struct Tracker {
     /// Loop queries draw from their own generator, so that a run whose
     /// loops are all rejected tracks exactly as one without loop closing.
     loop_rng: Rng,
+    /// Stored keyframes whose points are in the local map (map reuse), with
+    /// the keyframe that recalled them.
+    recalled: Vec<(usize, KeyFrameId)>,
 }
 
 /// Side of the grid cells used to find keypoints near a projection.
@@ -405,6 +437,7 @@ impl Tracker {
             since_loop_query: 0,
             pending_loop: None,
             loop_rng: Rng::new(cfg.seed ^ 0x100F),
+            recalled: Vec::new(),
         }
     }
 
@@ -424,6 +457,7 @@ impl Tracker {
         self.scans.clear();
         self.chain_broken = true;
         self.pending_loop = None;
+        self.recalled.clear();
     }
 
     /// The next frame is somewhere unknown (a new episode at another spot,
@@ -440,6 +474,7 @@ impl Tracker {
         self.keyframes.clear();
         self.chain_broken = true;
         self.pending_loop = None;
+        self.recalled.clear();
     }
 
     /// The next frame is at the known `pose` (a new episode anchored to
@@ -997,7 +1032,8 @@ impl Tracker {
         self.chain_broken = false;
         if store && self.cfg.reloc.is_some() {
             let pts: Vec<([f64; 3], Descriptor)> = cur.iter().map(|c| (c.body, c.desc)).collect();
-            self.db.offer(&self.pose, node, &pts);
+            let levels: Vec<u8> = cur.iter().map(|c| c.level).collect();
+            self.db.offer(&self.pose, node, &pts, &levels);
         }
         let id = KeyFrameId(self.next_kf);
         self.next_kf += 1;
@@ -1022,6 +1058,33 @@ impl Tracker {
         if self.keyframes.len() > self.cfg.keyframe_window {
             let drop = self.keyframes.len() - self.cfg.keyframe_window;
             self.keyframes.drain(..drop);
+        }
+        let oldest = self.keyframes.first().map_or(id, |k| k.id);
+        self.recalled.retain(|r| r.1 >= oldest);
+        if let Some(rc) = self.cfg.recall
+            && store
+        {
+            let near = self
+                .db
+                .near(&self.pose, rc.max_distance, rc.max_turn_deg.to_radians(), |n| n + rc.min_node_gap <= node);
+            for i in near {
+                if self.recalled.iter().any(|r| r.0 == i) {
+                    continue;
+                }
+                self.recalled.push((i, id));
+                for sp in self.db.points_of(i) {
+                    self.points.push(MapPoint {
+                        pos: sp.world,
+                        desc: sp.desc,
+                        desc_last: sp.desc,
+                        level: sp.level,
+                        dist: sp.dist,
+                        keyframe: id,
+                        visible: 1,
+                        found: 1,
+                    });
+                }
+            }
         }
     }
 
