@@ -31,7 +31,6 @@ struct Tally {
     missed: usize,
     missed_centre_iou50: usize,
     missed_centre_score_sum: f64,
-    missed_centre_score_n: usize,
     detected_centre_score_sum: f64,
 }
 
@@ -65,16 +64,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let s = out.heatmap.size();
         let (h, w) = (s[2] as usize, s[3] as usize);
         let plane = h * w;
+        // The box regressed at a cell, as `decode` reads it.
         let box_at = |x: usize, y: usize| {
             let at = y * w + x;
-            let (cx, cy) = (x as f32 + off[at], y as f32 + off[plane + at]);
-            let (bw, bh) = (size[at].max(0.0), size[plane + at].max(0.0));
-            BBox {
-                x0: (cx - bw / 2.0) * cell,
-                y0: (cy - bh / 2.0) * cell,
-                x1: (cx + bw / 2.0) * cell,
-                y1: (cy + bh / 2.0) * cell,
-            }
+            let centre = (x as f32 + off[at], y as f32 + off[plane + at]);
+            BBox::around(centre, (size[at].max(0.0), size[plane + at].max(0.0)), cell)
         };
         let mut taken = vec![false; r.boxes.len()];
         for d in dets.iter().filter(|d| d.score >= 0.3) {
@@ -94,12 +88,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             } else {
                 fp_iou_bins[((best.0 * 10.0) as usize).min(4)] += 1;
             }
-            let (dx, dy) = ((d.bbox.x0 + d.bbox.x1) / 2.0 / cell, (d.bbox.y0 + d.bbox.y1) / 2.0 / cell);
+            let (dx, dy) = d.bbox.centre();
             let near = r
                 .boxes
                 .iter()
                 .filter(|g| g.class == d.class)
-                .map(|g| ((g.bbox.x0 + g.bbox.x1) / 2.0 / cell - dx).hypot((g.bbox.y0 + g.bbox.y1) / 2.0 / cell - dy))
+                .map(|g| {
+                    let (gx, gy) = g.bbox.centre();
+                    (gx - dx).hypot(gy - dy) / cell
+                })
                 .fold(f32::INFINITY, f32::min);
             let bin = if near < 0.5 {
                 0
@@ -132,8 +129,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .enumerate()
                 .any(|(k, o)| k != j && o.class == g.class && !o.difficult && o.bbox.iou(&g.bbox) > 0.0);
             let t = if crowded { &mut clutter } else { &mut alone };
-            let cx = ((g.bbox.x0 + g.bbox.x1) / 2.0 / cell).floor().clamp(0.0, w as f32 - 1.0) as usize;
-            let cy = ((g.bbox.y0 + g.bbox.y1) / 2.0 / cell).floor().clamp(0.0, h as f32 - 1.0) as usize;
+            let (gx, gy) = g.bbox.centre();
+            let cx = (gx / cell).floor().clamp(0.0, w as f32 - 1.0) as usize;
+            let cy = (gy / cell).floor().clamp(0.0, h as f32 - 1.0) as usize;
             let centre = box_at(cx, cy).iou(&g.bbox);
             let mut best = 0.0f32;
             for y in cy.saturating_sub(1)..(cy + 2).min(h) {
@@ -153,7 +151,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 t.missed += 1;
                 t.missed_centre_iou50 += usize::from(centre >= 0.5);
                 t.missed_centre_score_sum += score;
-                t.missed_centre_score_n += 1;
             }
         }
     }

@@ -30,6 +30,23 @@ impl BBox {
         (self.y1 - self.y0).max(0.0)
     }
 
+    /// Centre (x, y).
+    pub fn centre(&self) -> (f32, f32) {
+        ((self.x0 + self.x1) / 2.0, (self.y0 + self.y1) / 2.0)
+    }
+
+    /// The box of width and height `size` centred at `centre`, every
+    /// coordinate times `scale` (output cells to frame pixels, say).
+    pub fn around(centre: (f32, f32), size: (f32, f32), scale: f32) -> BBox {
+        let ((cx, cy), (w, h)) = (centre, size);
+        BBox {
+            x0: (cx - w / 2.0) * scale,
+            y0: (cy - h / 2.0) * scale,
+            x1: (cx + w / 2.0) * scale,
+            y1: (cy + h / 2.0) * scale,
+        }
+    }
+
     /// Area.
     pub fn area(&self) -> f32 {
         self.width() * self.height()
@@ -221,6 +238,15 @@ mod tests {
         assert_eq!(b[1].pixels, 10);
         // 10 visible pixels < 20: difficult.
         assert!(b[1].difficult);
+    }
+
+    #[test]
+    fn a_box_around_a_centre_has_that_centre_and_size() {
+        // Centre (3, 2) cells, 4 x 2 cells, 5 pixels a cell.
+        let b = BBox::around((3.0, 2.0), (4.0, 2.0), 5.0);
+        assert_eq!(b, BBox { x0: 5.0, y0: 5.0, x1: 25.0, y1: 15.0 });
+        assert_eq!(b.centre(), (15.0, 10.0));
+        assert_eq!((b.width(), b.height()), (20.0, 10.0));
     }
 
     #[test]

@@ -95,7 +95,7 @@ impl Targets {
                     }
                     continue;
                 }
-                let (cx, cy) = ((bb.x0 + bb.x1) / 2.0, (bb.y0 + bb.y1) / 2.0);
+                let (cx, cy) = bb.centre();
                 let (ix, iy) =
                     ((cx.floor() as isize).clamp(0, w as isize - 1), (cy.floor() as isize).clamp(0, h as isize - 1));
                 let (sx, sy) = ((ALPHA * bb.width() / 6.0).max(0.05), (ALPHA * bb.height() / 6.0).max(0.05));
@@ -398,14 +398,7 @@ pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, cell: f32, how: S
         else {
             continue;
         };
-        let (cx, cy) = (x + ox, y + oy);
-        let (bw, bh) = (bw.max(0.0), bh.max(0.0));
-        let bbox = BBox {
-            x0: (cx - bw / 2.0) * cell,
-            y0: (cy - bh / 2.0) * cell,
-            x1: (cx + bw / 2.0) * cell,
-            y1: (cy + bh / 2.0) * cell,
-        };
+        let bbox = BBox::around((x + ox, y + oy), (bw.max(0.0), bh.max(0.0)), cell);
         cands.push(Detection { class, score: sc, bbox });
     }
     match how {

@@ -609,7 +609,7 @@ pub fn train(
         // Brightness jitter: colour planes only (a depth plane keeps its
         // values).
         let g = Tensor::from_slice(&gains).view([b as i64, 1, 1, 1]);
-        let g = if c_in == 4 { Tensor::cat(&[g.repeat([1, 3, 1, 1]), g.ones_like()], 1) } else { g };
+        let g = if det.meta.depth { Tensor::cat(&[g.repeat([1, 3, 1, 1]), g.ones_like()], 1) } else { g };
         let g = g.to_device(dev);
         let x = (x.to_kind(Kind::Float) * g).clamp(0.0, 255.0);
         let lr = lr_at(cfg, det.meta.iterations);
