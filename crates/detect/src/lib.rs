@@ -169,7 +169,9 @@
 //!   0.878 → 0.888, other 0.912 → 0.922, hg_weapon 0.801 → 0.815, health
 //!   0.945 → 0.942), at 17,500 iterations instead of 19,500 too (0.896,
 //!   `results/detect-eval-depth-17500.json`: now the default, 24.7 min of
-//!   training). Error breakdown (`results/detect-errors-depth.json`):
+//!   training); a second seed made 0.891 (`detect-eval-depth-seed2.json`;
+//!   hg_weapon, the rarest class, 0.789), so +0.008 over two seeds each.
+//!   Error breakdown (`results/detect-errors-depth.json`):
 //!   boxes put right 0.954, classes fixed 0.904, background removed
 //!   0.898. The SLAM pipeline has the depth buffer anyway; a detector for
 //!   RGB frames alone is `--no-depth`.

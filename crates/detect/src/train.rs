@@ -98,9 +98,10 @@ pub struct TrainConfig {
     /// A new network reads the depth buffer as a fourth input plane (RGB-D;
     /// needs a dataset with depth and a resampled input; default true).
     /// Brightness jitter leaves it alone. Measured with the defaults
-    /// otherwise: map50 0.896 against 0.886 / 0.885 for two seeds of the
-    /// RGB network (`results/detect-eval-depth.json`), every class but
-    /// health up; depth steps part objects that overlap in the image.
+    /// otherwise: map50 0.896 / 0.891 for two seeds against 0.886 / 0.885
+    /// for the RGB network (`results/detect-eval-depth-17500.json`,
+    /// `detect-eval-depth-seed2.json`); depth steps part objects that
+    /// overlap in the image.
     pub depth: bool,
     /// Repeat-factor sampling (Gupta et al. 2019, LVIS): an image is drawn
     /// in proportion to max over its classes of max(1, sqrt(t / f)), f the
