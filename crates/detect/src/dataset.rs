@@ -258,17 +258,18 @@ impl Dataset {
                 r.frame
             )));
         };
-        let p = self.dir.join(name);
-        let img = image::open(&p).map_err(|e| Error::image(&p, e))?.into_luma8();
-        if (img.width() as usize, img.height() as usize) != (self.meta.width, self.meta.height) {
-            return Err(Error::Dataset(format!("{} does not match the frame size", p.display())));
-        }
-        Ok(img.into_raw())
+        self.load_plane(name)
     }
 
     /// Loads a record's class mask (`width * height` bytes).
     pub fn load_mask(&self, r: &Record) -> Result<Vec<u8>> {
-        let p = self.dir.join(&r.mask);
+        self.load_plane(&r.mask)
+    }
+
+    /// Loads a one-plane PNG of the frame size (a mask or a depth buffer),
+    /// relative to the dataset directory.
+    fn load_plane(&self, name: &str) -> Result<Vec<u8>> {
+        let p = self.dir.join(name);
         let img = image::open(&p).map_err(|e| Error::image(&p, e))?.into_luma8();
         if (img.width() as usize, img.height() as usize) != (self.meta.width, self.meta.height) {
             return Err(Error::Dataset(format!("{} does not match the frame size", p.display())));
