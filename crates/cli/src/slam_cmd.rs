@@ -43,13 +43,33 @@ pub enum SlamCmd {
         /// No loop closing (an ablation).
         #[arg(long)]
         no_loops: bool,
+        /// Each wall keypoint's own depth byte instead of the sub-byte
+        /// depth of a line fitted along its row (an ablation).
+        #[arg(long)]
+        byte_depth: bool,
+        /// Run loop queries on the tracking thread instead of a thread of
+        /// their own (same poses; for timing).
+        #[arg(long)]
+        inline_loops: bool,
     },
 }
 
 /// Runs a `slam` subcommand.
 pub fn run(cmd: SlamCmd) -> Result<()> {
     match cmd {
-        SlamCmd::Eval { scenario, steps, seed, seeds, json, png, no_hint, no_scan, no_loops } => {
+        SlamCmd::Eval {
+            scenario,
+            steps,
+            seed,
+            seeds,
+            json,
+            png,
+            no_hint,
+            no_scan,
+            no_loops,
+            byte_depth,
+            inline_loops,
+        } => {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
             if no_scan {
@@ -58,6 +78,8 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             if no_loops {
                 cfg.tracker.loops = None;
             }
+            cfg.tracker.plane_depth = !byte_depth;
+            cfg.tracker.loop_thread = !inline_loops;
             if let Some(list) = seeds {
                 return run_seeds(&cfg, &parse_seeds(&list)?, json);
             }

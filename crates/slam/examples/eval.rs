@@ -4,7 +4,7 @@
 //! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
 //! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]
-//! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]]`
+//! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -28,6 +28,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = flag("--min-th") {
         cfg.tracker.orb.min_threshold = v as u8;
+    }
+    if args.iter().any(|a| a == "--inline-loops") {
+        cfg.tracker.loop_thread = false;
+    }
+    if args.iter().any(|a| a == "--byte-depth") {
+        cfg.tracker.plane_depth = false;
     }
     if args.iter().any(|a| a == "--no-physics") {
         cfg.tracker.doom_physics = false;

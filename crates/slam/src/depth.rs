@@ -7,7 +7,12 @@
 //! itself: on a vertical wall every pixel of an image column has the same
 //! z-depth, on a floor or ceiling it changes from row to row. Pixels on
 //! objects (labels buffer != 0: sprites, and the weapon, label 255 with
-//! depth 0), saturated walls and depth edges are rejected.
+//! depth 0), saturated walls and depth edges are rejected. A wall pixel
+//! can read a depth between the bytes from its neighbours along the row
+//! ([`wall_plane_depth`]): measured against the level's walls at the
+//! engine's pose (`examples/depth_check.rs`, `results/slam-depth-check.json`),
+//! the p90 distance of back-projected wall pixels fell from 5.8-6.3 to
+//! 4.6-5.1 units on three seeds.
 
 /// Which surface a depth pixel lies on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -74,6 +79,98 @@ impl KeypointDepth for DepthModel {
     }
 }
 
+/// Pixels on each side of a keypoint that [`wall_plane_depth`] fits.
+pub const PLANE_RADIUS: usize = 8;
+
+/// Sub-byte z-depth of a wall pixel at sub-pixel column `x` of row `v`.
+///
+/// The buffer quantises wall depth to 7.2 units a byte at 240 rows. On a
+/// vertical wall seen by a pinhole camera, inverse z-depth is affine in the
+/// image column (a plane n·X = c through X = z (x_n, y_n, 1) with no
+/// vertical normal component gives 1/z = (n_x x_n + n_z) / c), so a line
+/// fitted to 1/z over the wall's pixels of the row on each side of the
+/// keypoint (up to [`PLANE_RADIUS`]) runs through the middle of the
+/// staircase the quantisation makes of it, and read at `x` gives the depth
+/// to a fraction of a byte wherever the wall is slanted. The run stops at
+/// an object or weapon pixel, a saturated or zero byte, a non-wall column
+/// (depth differs between rows `v - 1` and `v + 1`) or a step of more than
+/// one byte (a depth edge). A wall facing the camera has one byte over the
+/// whole run and gets that byte's depth, as without the fit; so does a run
+/// of under 5 pixels. The result is kept within the centre byte's bin
+/// (±0.6 byte), so a bad fit cannot move a point further than the
+/// quantisation does.
+pub fn wall_plane_depth(
+    model: &DepthModel,
+    depth: &[u8],
+    labels: Option<&[u8]>,
+    w: usize,
+    x: f64,
+    v: usize,
+) -> Option<f64> {
+    let h = depth.len() / w.max(1);
+    let u = x.round();
+    if u < 0.0 || v < 1 || v + 1 >= h {
+        return None;
+    }
+    let u = u as usize;
+    if u >= w {
+        return None;
+    }
+    let usable = |i: usize| {
+        let d = depth[v * w + i];
+        d != 0
+            && d < SATURATED
+            && depth[(v - 1) * w + i] == depth[(v + 1) * w + i]
+            && labels.is_none_or(|l| l[v * w + i] == 0)
+    };
+    if !usable(u) {
+        return None;
+    }
+    let centre = depth[v * w + u];
+    // Walk out from the centre on each side while the wall goes on.
+    let (mut lo, mut hi) = (u, u);
+    while lo > 0
+        && u - (lo - 1) <= PLANE_RADIUS
+        && usable(lo - 1)
+        && depth[v * w + lo - 1].abs_diff(depth[v * w + lo]) <= 1
+    {
+        lo -= 1;
+    }
+    while hi + 1 < w
+        && hi + 1 - u <= PLANE_RADIUS
+        && usable(hi + 1)
+        && depth[v * w + hi + 1].abs_diff(depth[v * w + hi]) <= 1
+    {
+        hi += 1;
+    }
+    let raw = model.wall(centre);
+    let row = &depth[v * w + lo..=v * w + hi];
+    if row.len() < 5 || row.iter().all(|&d| d == centre) {
+        return Some(raw);
+    }
+    // Least squares of 1/z on (column - x).
+    let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (i, &d) in (lo..=hi).zip(row) {
+        let t = i as f64 - x;
+        let y = 1.0 / model.wall(d);
+        n += 1.0;
+        sx += t;
+        sy += y;
+        sxx += t * t;
+        sxy += t * y;
+    }
+    let det = n * sxx - sx * sx;
+    if det <= 0.0 {
+        return Some(raw);
+    }
+    let a = (sxx * sy - sx * sxy) / det;
+    if a <= 0.0 {
+        return Some(raw);
+    }
+    let half = 0.6 * (model.wall(1) - model.wall(0));
+    Some((1.0 / a).clamp(raw - half, raw + half))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -84,6 +181,44 @@ mod tests {
         assert!((m.wall(27) - 199.4).abs() < 1e-9);
         assert!((m.flat(0) - 716000.0 / 65536.0).abs() < 1e-9);
         assert!((DepthModel::for_rows(480).wall(27) - 99.7).abs() < 1e-9);
+    }
+
+    #[test]
+    fn plane_fit_recovers_a_slanted_wall_below_one_byte() {
+        // A slanted wall: 1/z affine in the column, from ~200 to ~330 units
+        // over 64 columns, quantised to the nearest byte of the wall model.
+        let (w, h) = (64, 3);
+        let m = DepthModel::for_rows(240);
+        let truth = |u: f64| 1.0 / (1.0 / 200.0 - u * (1.0 / 200.0 - 1.0 / 330.0) / 63.0);
+        let mut depth = vec![0u8; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                depth[v * w + u] = ((truth(u as f64) - 5.0) / 7.2).round() as u8;
+            }
+        }
+        let (mut raw_err, mut fit_err) = (0.0f64, 0.0f64);
+        for u in 10..54 {
+            let x = u as f64 + 0.3;
+            let raw = m.wall(depth[w + u]);
+            let fit = wall_plane_depth(&m, &depth, None, w, x, 1).expect("a wall pixel");
+            raw_err = raw_err.max((raw - truth(x)).abs());
+            fit_err = fit_err.max((fit - truth(x)).abs());
+        }
+        // Rounding to bytes errs by up to half a byte (3.6 units, plus the
+        // 0.3-column offset); the fit by a fraction of that.
+        assert!(raw_err > 3.0, "raw {raw_err}");
+        assert!(fit_err < 1.0, "fit {fit_err}");
+        // A wall facing the camera (one byte) keeps that byte's depth.
+        let flat = vec![30u8; w * h];
+        assert_eq!(wall_plane_depth(&m, &flat, None, w, 20.0, 1), Some(m.wall(30)));
+        // A labelled centre pixel, a non-wall column and the border rows are refused.
+        let mut labels = vec![0u8; w * h];
+        labels[w + 20] = 3;
+        assert_eq!(wall_plane_depth(&m, &flat, Some(&labels), w, 20.0, 1), None);
+        assert_eq!(wall_plane_depth(&m, &flat, None, w, 20.0, 0), None);
+        let mut floor = flat.clone();
+        floor[2 * w + 20] = 31;
+        assert_eq!(wall_plane_depth(&m, &floor, None, w, 20.0, 1), None);
     }
 
     #[test]

@@ -109,8 +109,11 @@ pub struct EvalReport {
     pub loop_closing: bool,
     /// Loop queries run (a keyframe every few frames).
     pub loop_queries: usize,
+    /// Whether loop queries ran on a thread of their own
+    /// (`TrackerConfig::loop_thread`; otherwise inside `track`).
+    pub loop_thread: bool,
     /// Median ms of a loop query (database search, RANSAC, and the graph
-    /// optimisation when it closed a loop), inside `track`.
+    /// optimisation when it closed a loop), on whichever thread it ran.
     pub loop_ms_median: f64,
     /// Longest loop query or closure, ms.
     pub loop_ms_max: f64,
@@ -120,6 +123,11 @@ pub struct EvalReport {
     pub track_ms_median: f64,
     /// 95th percentile ms of one `track` call.
     pub track_ms_p95: f64,
+    /// Longest `track` call, ms.
+    pub track_ms_max: f64,
+    /// Whether wall keypoints took the sub-byte depth of a line fitted
+    /// along their row (`TrackerConfig::plane_depth`).
+    pub plane_depth: bool,
     /// Median ms of ORB extraction inside the loop.
     pub extract_ms_median: f64,
     /// Median ms of ORB extraction re-run back to back on every 10th frame
@@ -235,6 +243,11 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         on_frame(step, &rec, &out);
         records.push(rec);
     }
+    // A loop query the last frame started on its thread.
+    if let Some(event) = tracker.settle_loop() {
+        loop_corrections.extend(event.closed);
+        loop_ms.push(event.ms);
+    }
     let (w, h) = (obs.width, obs.height);
     env.close();
     let mut bench = Vec::new();
@@ -267,11 +280,14 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         loop_correction_mean: loop_corrections.iter().sum::<f64>() / loop_corrections.len().max(1) as f64,
         loop_closing: cfg.tracker.loops.is_some(),
         loop_queries: loop_ms.len(),
+        loop_thread: cfg.tracker.loop_thread,
         loop_ms_max: loop_ms.iter().copied().fold(0.0, f64::max),
         loop_ms_median: percentile(&mut loop_ms, 0.5),
         keyframes,
         track_ms_median: percentile(&mut track_ms, 0.5),
         track_ms_p95: percentile(&mut track_ms, 0.95),
+        track_ms_max: track_ms.iter().copied().fold(0.0, f64::max),
+        plane_depth: cfg.tracker.plane_depth,
         extract_ms_median: percentile(&mut extract_ms, 0.5),
         extract_bench_ms_median: percentile(&mut bench, 0.5),
         features_median: percentile(&mut feats, 0.5),

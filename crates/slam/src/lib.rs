@@ -53,10 +53,18 @@
 //! plausible drift adds a loop edge, and the optimised graph moves the
 //! pose, the local map, the database and the wall map.
 //!
+//! Loop queries run on a thread of their own (`TrackerConfig::loop_thread`,
+//! ORB-SLAM2's loop-closing thread), overlapping the caller's engine step
+//! and the next frame's feature extraction; the next frame applies the
+//! result at a fixed point, so a run gives the same poses as one with the
+//! queries inline. Mapping is inline and small.
+//!
+//! Wall keypoints read a sub-byte depth ([`depth::wall_plane_depth`]):
+//! the buffer steps 7.2 units a byte, and inverse depth along a row of a
+//! vertical wall is a line.
+//!
 //! Not in this slice: local bundle adjustment, a bag-of-words index, and
-//! the threads of ORB-SLAM2 (tracking, mapping and loop closing all run on
-//! the caller's thread; mapping is inline and small, a loop query takes
-//! 0.9 ms median and a closure with its optimisation up to ~30 ms).
+//! a local-mapping thread.
 #![deny(missing_docs)]
 
 pub mod depth;
@@ -72,4 +80,4 @@ pub mod track;
 
 pub use error::{Error, Result};
 pub use hint::{MotionHint, TurnModel};
-pub use track::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig};
+pub use track::{Frame, LoopEvent, TrackOutput, TrackState, Tracker, TrackerConfig};

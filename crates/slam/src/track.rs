@@ -33,19 +33,24 @@
 //!    against database keyframes far back along the path, and a match
 //!    within a plausible drift adds a loop edge, optimises the graph and
 //!    moves the pose, the local map, the database and the wall map with
-//!    it.
+//!    it. The query runs on a thread of its own by default
+//!    ([`TrackerConfig::loop_thread`]), while the caller steps the engine
+//!    and the next frame's features are extracted; the next frame applies
+//!    its result before it is tracked, so runs are the same as inline.
 
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::Instant;
 
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Observation, Pose};
 
-use crate::depth::{DepthModel, KeypointDepth};
+use crate::depth::{DepthModel, KeypointDepth, Surface, wall_plane_depth};
 use crate::hint::MotionHint;
 use crate::loop_closing::{LoopConfig, PoseGraph, compose, move_point, relative};
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
-use crate::reloc::{KeyFrameDb, QueryPoint, RelocConfig};
+use crate::reloc::{KeyFrameDb, QueryPoint, RelocConfig, Relocalised};
 use crate::scan::{ScanConfig, ScanMap};
 use crate::solve::{
     Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, camera_to_body, chi2, ransac, refine,
@@ -168,6 +173,24 @@ pub struct TrackerConfig {
     /// walking forwards), and the runs being chaotic, other seeds lose as
     /// much (seed 19: 113 → 387).
     pub alias_check: Option<AliasCheck>,
+    /// Run each loop query on a thread of its own while the caller steps
+    /// the engine and the next frame's features are extracted (ORB-SLAM2's
+    /// loop-closing thread). Its result is applied at a fixed point of the
+    /// next [`Tracker::track`] call, before anything reads the pose or the
+    /// map, so a run gives the same poses as with the query inline
+    /// (`false`); only the frame whose output reports the loop moves one
+    /// later.
+    pub loop_thread: bool,
+    /// Read a wall keypoint's depth from a line fitted to the inverse
+    /// depth of its row's wall pixels around it
+    /// ([`crate::depth::wall_plane_depth`]: sub-byte depth on slanted
+    /// walls) instead of its own byte. Default on: wall pixels
+    /// back-projected at the engine's pose land a median 1.87 units from
+    /// the level's walls instead of 2.21 (p90 5.10 instead of 6.16;
+    /// `examples/depth_check.rs`), and on deathmatch seeds 1-40 (2,000
+    /// steps) bad steps fell from 2,239 to 2,072 and the mean ATE from
+    /// 85.7 to 76.7 (`results/slam-plane-depth-seeds1-40.json`).
+    pub plane_depth: bool,
     /// Share of the momentum correction ([`crate::hint::momentum_gain`])
     /// taken from a frame the scan alone placed (its pose is noisier than
     /// a feature pose).
@@ -200,6 +223,8 @@ impl Default for TrackerConfig {
             recall: None,
             doom_physics: false,
             alias_check: None,
+            loop_thread: true,
+            plane_depth: true,
             scan_momentum_share: 0.5,
         }
     }
@@ -293,15 +318,19 @@ pub struct TrackOutput {
     /// Whether the pose came from relocalisation against the keyframe
     /// database.
     pub relocalised: bool,
-    /// Whether this frame closed a loop (and moved the map).
+    /// Whether a loop closed in this call (and moved the map). With
+    /// [`TrackerConfig::loop_thread`] the loop is the one the previous
+    /// frame's query found, applied before this frame was tracked.
     pub loop_closed: bool,
     /// The position correction of that loop, map units (0 without one).
     pub loop_correction: f64,
     /// A loop detection within the gates, waiting for its confirmation:
     /// its position correction, map units.
     pub loop_pending: Option<f64>,
-    /// Milliseconds of loop closing in this call (query, and optimisation
-    /// when a loop closed); `None` when no loop query ran.
+    /// Milliseconds of the loop query applied in this call (on its thread
+    /// or inline) and of applying it (the optimisation when a loop
+    /// closed); `None` when none was applied. Only the applying and any
+    /// wait for the thread count in `total_ms`.
     pub loop_ms: Option<f64>,
     /// The physics cross-check ([`AliasCheck`]) ran: whether the physics'
     /// solution replaced the constant-velocity one.
@@ -358,6 +387,101 @@ struct Cur {
     desc: Descriptor,
 }
 
+/// A loop query with everything it reads: it runs inline or on a thread
+/// of its own ([`TrackerConfig::loop_thread`]).
+struct LoopQuery {
+    db: Arc<KeyFrameDb>,
+    k: Intrinsics,
+    noise: NoiseModel,
+    chi2: f64,
+    points: Vec<QueryPoint>,
+    /// The tracker's loop generator, handed back with the result.
+    rng: Rng,
+    min_inliers: usize,
+    prior: YawPrior,
+    /// Which pose-graph nodes may close a loop (by node index).
+    allowed: Vec<bool>,
+    /// The pose the frame was tracked at.
+    here: Pose,
+    /// The frame's node.
+    node: usize,
+}
+
+impl LoopQuery {
+    /// Runs the query: what it found, the generator, milliseconds taken.
+    fn run(mut self) -> LoopResult {
+        let t = Instant::now();
+        let allowed = &self.allowed;
+        let found = self.db.query_where(
+            &self.k,
+            &self.noise,
+            self.chi2,
+            &self.points,
+            &mut self.rng,
+            self.min_inliers,
+            Some(self.prior),
+            |n| allowed.get(n).copied().unwrap_or(false),
+        );
+        (found, self.rng, t.elapsed().as_secs_f64() * 1e3)
+    }
+
+    /// Starts the query on a thread of its own (or runs it here when no
+    /// thread can be started).
+    fn spawn(self) -> LoopJob {
+        let (here, node) = (self.here, self.node);
+        let slot = Arc::new(Mutex::new(Some(self)));
+        let theirs = Arc::clone(&slot);
+        let run = move || theirs.lock().ok().and_then(|mut q| q.take()).map(LoopQuery::run);
+        let handle = match std::thread::Builder::new().name("slam-loop".into()).spawn(run) {
+            Ok(h) => LoopHandle::Thread(h),
+            Err(_) => LoopHandle::Done(slot.lock().ok().and_then(|mut q| q.take()).map(LoopQuery::run)),
+        };
+        LoopJob { handle, here, node }
+    }
+}
+
+/// What a loop query returns: what it found, the loop generator, and the
+/// milliseconds it took.
+type LoopResult = (Option<Relocalised>, Rng, f64);
+
+/// Where a started loop query runs.
+enum LoopHandle {
+    /// On its thread.
+    Thread(JoinHandle<Option<LoopResult>>),
+    /// It ran inline (no thread could be started); `None` if it could not.
+    Done(Option<LoopResult>),
+}
+
+/// A loop query started at one frame and applied at the next.
+struct LoopJob {
+    handle: LoopHandle,
+    here: Pose,
+    node: usize,
+}
+
+/// A loop query once applied.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoopEvent {
+    /// The position correction of the loop it closed (map units).
+    pub closed: Option<f64>,
+    /// The correction of a detection waiting for its confirmation.
+    pub pending: Option<f64>,
+    /// Milliseconds of the query (on its thread or inline) and of applying
+    /// it.
+    pub ms: f64,
+    /// Milliseconds the tracker waited for the query's thread.
+    pub waited_ms: f64,
+}
+
+impl TrackOutput {
+    fn report_loop(&mut self, o: &LoopEvent) {
+        self.loop_closed = o.closed.is_some();
+        self.loop_correction = o.closed.unwrap_or(0.0);
+        self.loop_pending = o.pending;
+        self.loop_ms = Some(o.ms);
+    }
+}
+
 /// The RGB-D tracker. See the module documentation for the steps.
 pub struct Tracker {
     cfg: TrackerConfig,
@@ -378,7 +502,10 @@ pub struct Tracker {
     gray: Vec<u8>,
     grid: Vec<Vec<u32>>,
     walls: ScanMap,
-    db: KeyFrameDb,
+    /// Shared with a loop query in flight ([`TrackerConfig::loop_thread`]),
+    /// which holds it only until the next frame joins the query, so that
+    /// changes ([`Arc::make_mut`]) never copy it.
+    db: Arc<KeyFrameDb>,
     /// The level's Manhattan direction in the world (mod 90°), from the
     /// first frame that showed one clearly.
     manhattan: Option<f64>,
@@ -400,6 +527,8 @@ pub struct Tracker {
     /// Loop queries draw from their own generator, so that a run whose
     /// loops are all rejected tracks exactly as one without loop closing.
     loop_rng: Rng,
+    /// The loop query running on its thread, if one was started.
+    loop_job: Option<LoopJob>,
     /// Stored keyframes whose points are in the local map (map reuse), with
     /// the keyframe that recalled them.
     recalled: Vec<(usize, KeyFrameId)>,
@@ -428,7 +557,7 @@ impl Tracker {
             gray: Vec::new(),
             grid: Vec::new(),
             walls: ScanMap::new(cfg.scan.unwrap_or_default()),
-            db: KeyFrameDb::new(cfg.reloc.unwrap_or_default()),
+            db: Arc::new(KeyFrameDb::new(cfg.reloc.unwrap_or_default())),
             manhattan: None,
             graph: PoseGraph::new(),
             node_base: 0,
@@ -437,12 +566,14 @@ impl Tracker {
             since_loop_query: 0,
             pending_loop: None,
             loop_rng: Rng::new(cfg.seed ^ 0x100F),
+            loop_job: None,
             recalled: Vec::new(),
         }
     }
 
     /// Starts over at `pose` (a new episode): the map is dropped.
     pub fn reset(&mut self, pose: Pose) {
+        self.join_loop();
         self.state = TrackState::NotInitialised;
         self.pose = pose;
         self.velocity = [0.0; 4];
@@ -450,7 +581,7 @@ impl Tracker {
         self.points.clear();
         self.keyframes.clear();
         self.walls.clear();
-        self.db.clear();
+        Arc::make_mut(&mut self.db).clear();
         self.manhattan = None;
         self.graph.clear();
         self.node_base = self.next_kf;
@@ -467,6 +598,9 @@ impl Tracker {
     /// relocalisation the state stays [`TrackState::Unknown`]: the caller
     /// anchors with [`Tracker::reset`].
     pub fn kidnapped(&mut self) {
+        // A loop query in flight is applied first, as it would have been
+        // inline at the frame that started it.
+        self.join_loop();
         self.state = TrackState::Unknown;
         self.velocity = [0.0; 4];
         self.momentum = [0.0; 2];
@@ -550,7 +684,14 @@ impl Tracker {
         let mut cur = Vec::with_capacity(feats.keypoints.len());
         for (kp, d) in feats.keypoints.iter().zip(&feats.descriptors) {
             let (u, v) = (kp.x.round() as usize, kp.y.round() as usize);
-            if let Some((z, _)) = self.depth.at(frame.depth, frame.labels, frame.width, u, v) {
+            if let Some((z, surface)) = self.depth.at(frame.depth, frame.labels, frame.width, u, v) {
+                let z = match surface {
+                    Surface::Wall if self.cfg.plane_depth => {
+                        wall_plane_depth(&self.depth, frame.depth, frame.labels, frame.width, kp.x as f64, v)
+                            .unwrap_or(z)
+                    }
+                    _ => z,
+                };
                 let body = camera_to_body(self.k.back_project(kp.x as f64, kp.y as f64, z));
                 cur.push(Cur { body, pixel: [kp.x as f64, kp.y as f64], level: kp.level, desc: *d });
             }
@@ -577,6 +718,11 @@ impl Tracker {
             extract_ms,
             total_ms: 0.0,
         };
+        // The last frame's loop query, before anything reads the pose or
+        // the map (the features above need neither).
+        if let Some(outcome) = self.join_loop() {
+            out.report_loop(&outcome);
+        }
         let scan = self.cfg.scan.map(|sc| crate::scan::extract(frame, &self.k, &self.depth, &sc)).unwrap_or_default();
         out.scan_points = scan.len();
         if self.state == TrackState::NotInitialised {
@@ -812,14 +958,16 @@ impl Tracker {
             && self.since_loop_query >= lc.every_frames
         {
             self.since_loop_query = 0;
-            let t_loop = Instant::now();
-            let closed = self.close_loop(&cur, &lc);
-            out.loop_ms = Some(t_loop.elapsed().as_secs_f64() * 1e3);
-            if let Some(c) = closed {
-                out.loop_closed = true;
-                out.loop_correction = c;
+            if let Some(query) = self.loop_query(&cur, &lc) {
+                if self.cfg.loop_thread {
+                    self.loop_job = Some(query.spawn());
+                } else {
+                    let (here, node) = (query.here, query.node);
+                    let (found, rng, ms) = query.run();
+                    self.loop_rng = rng;
+                    out.report_loop(&self.close_loop(found, here, node, &lc, ms));
+                }
             }
-            out.loop_pending = self.pending_loop.filter(|p| p.1 == 0).map(|(d, _)| d[0].hypot(d[1]));
         }
         out.pose = self.pose;
         out.state = self.state;
@@ -854,37 +1002,96 @@ impl Tracker {
         }
     }
 
-    /// Tries to close a loop from the current frame (the newest node):
-    /// solves it against database keyframes far back along the path and,
-    /// when the pose found lies within a plausible drift of the tracked
-    /// one, adds the loop edge and moves everything with the optimised
-    /// graph. Returns the position correction.
-    fn close_loop(&mut self, cur: &[Cur], lc: &LoopConfig) -> Option<f64> {
+    /// The loop query of the current frame (the newest node): the frame's
+    /// points against the database keyframes far back along the path.
+    /// `None` without a database or a node.
+    fn loop_query(&mut self, cur: &[Cur], lc: &LoopConfig) -> Option<LoopQuery> {
         self.cfg.reloc?;
         let c = self.graph.nodes().len().checked_sub(1)?;
         let (nodes, path_c) = (self.graph.nodes(), self.graph.nodes()[c].path);
         let here = self.pose;
-        let candidate = |n: usize| {
-            let p = &nodes[n].pose;
-            n + lc.min_gap_nodes <= c
-                && path_c - nodes[n].path >= lc.min_path
-                && (p.x - here.x).hypot(p.y - here.y) <= lc.search_radius
-                && wrap_angle(p.yaw - here.yaw).abs() <= lc.search_turn_deg.to_radians()
+        let allowed = nodes
+            .iter()
+            .enumerate()
+            .map(|(n, node)| {
+                let p = &node.pose;
+                n + lc.min_gap_nodes <= c
+                    && path_c - node.path >= lc.min_path
+                    && (p.x - here.x).hypot(p.y - here.y) <= lc.search_radius
+                    && wrap_angle(p.yaw - here.yaw).abs() <= lc.search_turn_deg.to_radians()
+            })
+            .collect();
+        Some(LoopQuery {
+            db: Arc::clone(&self.db),
+            k: self.k,
+            noise: self.cfg.noise,
+            chi2: self.cfg.ransac.chi2,
+            points: self.query_points(cur),
+            rng: std::mem::replace(&mut self.loop_rng, Rng::new(0)),
+            min_inliers: lc.min_inliers,
+            prior: YawPrior { yaw: here.yaw, sigma: lc.yaw_sigma_deg.to_radians() },
+            allowed,
+            here,
+            node: c,
+        })
+    }
+
+    /// Applies a loop query still on its thread (the one the last
+    /// [`Tracker::track`] call started), waiting for it; call it after a
+    /// run's last frame. The next `track` call does the same on its own.
+    pub fn settle_loop(&mut self) -> Option<LoopEvent> {
+        self.join_loop()
+    }
+
+    /// Applies the loop query started at the last frame on its thread
+    /// ([`TrackerConfig::loop_thread`]), waiting for it if it is still
+    /// running; `None` when none was started.
+    fn join_loop(&mut self) -> Option<LoopEvent> {
+        let job = self.loop_job.take()?;
+        let lc = self.cfg.loops?;
+        let t = Instant::now();
+        let result = match job.handle {
+            LoopHandle::Thread(h) => h.join().ok().flatten(),
+            LoopHandle::Done(r) => r,
         };
-        let q = self.query_points(cur);
+        // A query that panicked found nothing; its generator is seeded afresh.
+        let (found, rng, ms) = result.unwrap_or_else(|| (None, Rng::new(self.cfg.seed ^ 0x100F), 0.0));
+        self.loop_rng = rng;
+        let waited_ms = t.elapsed().as_secs_f64() * 1e3;
+        let mut outcome = self.close_loop(found, job.here, job.node, &lc, ms);
+        outcome.waited_ms = waited_ms;
+        Some(outcome)
+    }
+
+    /// Closes a loop from what the query of node `c` (tracked at `here`)
+    /// found: when the pose found lies within a plausible drift of the
+    /// tracked one and the previous detection agrees, adds the loop edge
+    /// and moves everything with the optimised graph. `query_ms` is what
+    /// the query took; the outcome adds the time taken here.
+    fn close_loop(
+        &mut self,
+        found: Option<Relocalised>,
+        here: Pose,
+        c: usize,
+        lc: &LoopConfig,
+        query_ms: f64,
+    ) -> LoopEvent {
+        let t = Instant::now();
         let waited = self.pending_loop.map(|(d, n)| (d, n + 1)).filter(|&(_, n)| n <= lc.confirm_within);
         self.pending_loop = waited;
-        let r = self.db.query_where(
-            &self.k,
-            &self.cfg.noise,
-            self.cfg.ransac.chi2,
-            &q,
-            &mut self.loop_rng,
-            lc.min_inliers,
-            Some(YawPrior { yaw: here.yaw, sigma: lc.yaw_sigma_deg.to_radians() }),
-            candidate,
-        )?;
-        let delta = [r.pose.x - self.pose.x, r.pose.y - self.pose.y, wrap_angle(r.pose.yaw - self.pose.yaw)];
+        let closed = found.and_then(|r| self.accept_loop(&r, here, c, lc));
+        LoopEvent {
+            closed,
+            pending: self.pending_loop.filter(|p| p.1 == 0).map(|(d, _)| d[0].hypot(d[1])),
+            ms: query_ms + t.elapsed().as_secs_f64() * 1e3,
+            waited_ms: 0.0,
+        }
+    }
+
+    /// The gates and the confirmation of a loop found from node `c`
+    /// (tracked at `here`); the position correction when it closed.
+    fn accept_loop(&mut self, r: &Relocalised, here: Pose, c: usize, lc: &LoopConfig) -> Option<f64> {
+        let delta = [r.pose.x - here.x, r.pose.y - here.y, wrap_angle(r.pose.yaw - here.yaw)];
         let correction = delta[0].hypot(delta[1]);
         if correction > lc.max_correction || delta[2].abs() > lc.max_yaw_deg.to_radians() {
             return None;
@@ -931,7 +1138,7 @@ impl Tracker {
                 p.pos = move_point(&before[n], &after[n], p.pos);
             }
         }
-        self.db.move_nodes(before, after);
+        Arc::make_mut(&mut self.db).move_nodes(before, after);
         self.walls.clear();
         for (n, rel, scan) in &self.scans {
             self.walls.insert(scan, &compose(&after[*n], rel));
@@ -1033,7 +1240,7 @@ impl Tracker {
         if store && self.cfg.reloc.is_some() {
             let pts: Vec<([f64; 3], Descriptor)> = cur.iter().map(|c| (c.body, c.desc)).collect();
             let levels: Vec<u8> = cur.iter().map(|c| c.level).collect();
-            self.db.offer(&self.pose, node, &pts, &levels);
+            Arc::make_mut(&mut self.db).offer(&self.pose, node, &pts, &levels);
         }
         let id = KeyFrameId(self.next_kf);
         self.next_kf += 1;
