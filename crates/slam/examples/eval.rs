@@ -4,7 +4,7 @@
 //! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
 //! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]
-//! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops]`
+//! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -28,6 +28,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = flag("--min-th") {
         cfg.tracker.orb.min_threshold = v as u8;
+    }
+    if let Some(v) = flag("--manhattan-streak")
+        && let Some(sc) = cfg.tracker.scan.as_mut()
+    {
+        sc.manhattan_streak = v as u32;
     }
     if args.iter().any(|a| a == "--inline-loops") {
         cfg.tracker.loop_thread = false;

@@ -105,6 +105,9 @@ pub struct EvalReport {
     pub loop_closures: usize,
     /// Mean position correction of those loops, map units.
     pub loop_correction_mean: f64,
+    /// Frames whose yaw a streak of Manhattan readings set right
+    /// (`ScanConfig::manhattan_streak`).
+    pub yaw_resets: usize,
     /// Whether loop closing was on.
     pub loop_closing: bool,
     /// Loop queries run (a keyframe every few frames).
@@ -187,7 +190,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let (mut track_ms, mut extract_ms, mut feats, mut depths, mut inliers) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut reinit, mut keyframes, mut episode, mut scan_ok) = (0, 0, 0, 0usize);
-    let (mut relocs, mut anchored) = (0usize, 0usize);
+    let (mut relocs, mut anchored, mut yaw_resets) = (0usize, 0usize, 0usize);
     let mut loop_corrections = Vec::new();
     let mut loop_ms = Vec::new();
     let mut scan_pts = Vec::new();
@@ -232,6 +235,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
             inliers.push(out.inliers as f64);
         }
         reinit += usize::from(out.reinitialised);
+        yaw_resets += usize::from(out.yaw_reset);
         scan_ok += usize::from(out.scan_accepted);
         scan_pts.push(out.scan_points as f64);
         keyframes += usize::from(out.keyframe);
@@ -278,6 +282,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         anchored_episodes: anchored,
         loop_closures: loop_corrections.len(),
         loop_correction_mean: loop_corrections.iter().sum::<f64>() / loop_corrections.len().max(1) as f64,
+        yaw_resets,
         loop_closing: cfg.tracker.loops.is_some(),
         loop_queries: loop_ms.len(),
         loop_thread: cfg.tracker.loop_thread,

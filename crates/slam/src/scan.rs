@@ -71,8 +71,21 @@ pub struct ScanConfig {
     pub manhattan: bool,
     /// Fraction of the Manhattan yaw error corrected per frame.
     pub manhattan_gain: f64,
-    /// Larger errors (degrees) are taken as a non-Manhattan view and ignored.
+    /// Larger errors (degrees) are taken as a non-Manhattan view and ignored
+    /// (but see `manhattan_streak`).
     pub manhattan_max_deg: f64,
+    /// A larger error that this many scans in a row show alike (within
+    /// `manhattan_streak_tol_deg`) is the yaw's, not the walls': the yaw is
+    /// set right at once and the local map, built at the wrong yaw, turns
+    /// with it about the current position. 0: off (a yaw more than
+    /// `manhattan_max_deg` off stays off). Default 8: on deathmatch seeds
+    /// 1-40 it fired in 7 runs and lowered the ATE in 6 (seed 4: 166 → 72,
+    /// seed 33: 169 → 35; seed 6: 439 → 466), mean 76.7 → 71.1
+    /// (`results/slam-manhattan-streak-seeds1-40.json`); runs where the
+    /// yaw never went more than 10° off are unchanged.
+    pub manhattan_streak: u32,
+    /// How closely the errors of such a streak must agree, degrees.
+    pub manhattan_streak_tol_deg: f64,
     /// Least agreement of the wall directions with one Manhattan frame
     /// (1: every wall on it).
     pub manhattan_min_strength: f64,
@@ -104,6 +117,8 @@ impl Default for ScanConfig {
             manhattan: true,
             manhattan_gain: 0.3,
             manhattan_max_deg: 10.0,
+            manhattan_streak: 8,
+            manhattan_streak_tol_deg: 3.0,
             manhattan_min_strength: 0.8,
             manhattan_min_length: 100.0,
             tracked_prior: (8.0, 2.0),

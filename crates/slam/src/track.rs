@@ -315,6 +315,10 @@ pub struct TrackOutput {
     pub scan_accepted: bool,
     /// The Manhattan yaw error measured and partly corrected, degrees.
     pub manhattan_deg: Option<f64>,
+    /// A streak of scans showed the yaw off by more than the Manhattan
+    /// prior's gate, and the yaw was set right (`manhattan_deg` says by how
+    /// much) and the local map turned with it.
+    pub yaw_reset: bool,
     /// Whether the pose came from relocalisation against the keyframe
     /// database.
     pub relocalised: bool,
@@ -509,6 +513,9 @@ pub struct Tracker {
     /// The level's Manhattan direction in the world (mod 90°), from the
     /// first frame that showed one clearly.
     manhattan: Option<f64>,
+    /// Scans in a row whose walls read a yaw error above
+    /// `ScanConfig::manhattan_max_deg`: their mean error and count.
+    manhattan_streak: Option<(f64, u32)>,
     /// Pose graph of the keyframes (one node per keyframe).
     graph: PoseGraph,
     /// The keyframe id of node 0 (every keyframe since the last reset is a
@@ -559,6 +566,7 @@ impl Tracker {
             walls: ScanMap::new(cfg.scan.unwrap_or_default()),
             db: Arc::new(KeyFrameDb::new(cfg.reloc.unwrap_or_default())),
             manhattan: None,
+            manhattan_streak: None,
             graph: PoseGraph::new(),
             node_base: 0,
             chain_broken: true,
@@ -583,6 +591,7 @@ impl Tracker {
         self.walls.clear();
         Arc::make_mut(&mut self.db).clear();
         self.manhattan = None;
+        self.manhattan_streak = None;
         self.graph.clear();
         self.node_base = self.next_kf;
         self.scans.clear();
@@ -709,6 +718,7 @@ impl Tracker {
             scan_matches: 0,
             scan_accepted: false,
             manhattan_deg: None,
+            yaw_reset: false,
             relocalised: false,
             loop_closed: false,
             loop_correction: 0.0,
@@ -861,6 +871,7 @@ impl Tracker {
             out.inliers = r.inliers;
         }
         // Manhattan yaw prior.
+        let mut yaw_reset = None;
         if let (Some(sc), Some(pose)) = (self.cfg.scan, tracked.as_mut())
             && sc.manhattan
             && let Some(d) = crate::scan::wall_direction(&scan)
@@ -875,6 +886,23 @@ impl Tracker {
                     if err.abs() <= sc.manhattan_max_deg.to_radians() {
                         pose.yaw = wrap_angle(pose.yaw - sc.manhattan_gain * err);
                         out.manhattan_deg = Some(err.to_degrees());
+                        self.manhattan_streak = None;
+                    } else if sc.manhattan_streak > 0 {
+                        let tol = sc.manhattan_streak_tol_deg.to_radians();
+                        let (mean, n) = match self.manhattan_streak {
+                            Some((mean, n)) if crate::scan::wrap_quarter(err - mean).abs() <= tol => {
+                                ((mean * n as f64 + err) / (n + 1) as f64, n + 1)
+                            }
+                            _ => (err, 1),
+                        };
+                        self.manhattan_streak = Some((mean, n));
+                        if n >= sc.manhattan_streak {
+                            pose.yaw = wrap_angle(pose.yaw - mean);
+                            out.manhattan_deg = Some(mean.to_degrees());
+                            out.yaw_reset = true;
+                            self.manhattan_streak = None;
+                            yaw_reset = Some(mean);
+                        }
                     }
                 }
             }
@@ -948,6 +976,28 @@ impl Tracker {
                     self.state = TrackState::Lost { frames };
                 }
             }
+        }
+        if let Some(err) = yaw_reset {
+            // The local map was built at the wrong yaw, consistently with
+            // itself: turn it with the pose, about the current position, and
+            // take the correction out of the motion.
+            let (c, s) = ((-err).cos(), (-err).sin());
+            let turn = |v: [f64; 2]| [v[0] * c - v[1] * s, v[0] * s + v[1] * c];
+            let (cx, cy) = (self.pose.x, self.pose.y);
+            let about = |x: f64, y: f64| {
+                let [dx, dy] = turn([x - cx, y - cy]);
+                [cx + dx, cy + dy]
+            };
+            for p in &mut self.points {
+                [p.pos[0], p.pos[1]] = about(p.pos[0], p.pos[1]);
+            }
+            for kf in &mut self.keyframes {
+                [kf.pose.x, kf.pose.y] = about(kf.pose.x, kf.pose.y);
+                kf.pose.yaw = wrap_angle(kf.pose.yaw - err);
+            }
+            let [vx, vy] = turn([self.velocity[0], self.velocity[1]]);
+            self.velocity = [vx, vy, self.velocity[2], wrap_angle(self.velocity[3] + err)];
+            self.momentum = turn(self.momentum);
         }
         self.cull();
         self.since_loop_query = self.since_loop_query.saturating_add(1);

@@ -319,3 +319,48 @@ fn loop_thread_tracks_exactly_as_inline() {
         "poses differ at {differ:?}, loops closed at {inline_closed:?}"
     );
 }
+
+/// A yaw knocked 20° off (the tracker re-anchored with a wrong heading,
+/// as a stretch of scan-only frames among monsters does in long runs):
+/// the Manhattan prior alone ignores errors over its 10° gate, a streak of
+/// scans that all read the same error sets it right.
+#[test]
+fn manhattan_streak_sets_a_wrong_yaw_right() {
+    use slamdoom_core::Pose;
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    let run = |streak: u32| {
+        let mut env = env();
+        let set = env.action_set().clone();
+        let mut policy = ExplorePolicy::new(&set, 3).expect("explore actions");
+        let mut turns = TurnModel::new(env.config().frame_skip);
+        let mut obs = env.reset(3).expect("reset");
+        let mut cfg = TrackerConfig::default();
+        if let Some(sc) = cfg.scan.as_mut() {
+            sc.manhattan_streak = streak;
+        }
+        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
+        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let (mut resets, mut errors) = (0, Vec::new());
+        for step in 0..300 {
+            if step == 100 {
+                let p = obs.pose;
+                t.anchor(Pose { yaw: wrap_angle(p.yaw + 20f64.to_radians()), ..p });
+            }
+            let a = policy.act(&obs);
+            let hint = turns.hint(&set.actions[a].name);
+            obs = env.step(a).expect("step").obs;
+            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            resets += usize::from(out.yaw_reset);
+            errors.push(wrap_angle(out.pose.yaw - obs.pose.yaw).to_degrees().abs());
+        }
+        let late = errors[250..].iter().sum::<f64>() / 50.0;
+        eprintln!("streak {streak}: {resets} yaw resets, mean yaw error over the last 50 steps {late:.2} deg");
+        (resets, late)
+    };
+    let (resets_off, late_off) = run(0);
+    let (resets_on, late_on) = run(8);
+    assert_eq!(resets_off, 0);
+    assert!(late_off > 10.0, "without the streak the yaw came back by itself ({late_off:.2} deg)");
+    assert!(resets_on >= 1, "no yaw reset");
+    assert!(late_on < 3.0, "yaw still {late_on:.2} deg off after the reset");
+}
