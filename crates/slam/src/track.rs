@@ -473,8 +473,6 @@ pub struct LoopEvent {
     /// Milliseconds of the query (on its thread or inline) and of applying
     /// it.
     pub ms: f64,
-    /// Milliseconds the tracker waited for the query's thread.
-    pub waited_ms: f64,
 }
 
 impl TrackOutput {
@@ -979,25 +977,17 @@ impl Tracker {
         }
         if let Some(err) = yaw_reset {
             // The local map was built at the wrong yaw, consistently with
-            // itself: turn it with the pose, about the current position, and
-            // take the correction out of the motion.
-            let (c, s) = ((-err).cos(), (-err).sin());
-            let turn = |v: [f64; 2]| [v[0] * c - v[1] * s, v[0] * s + v[1] * c];
-            let (cx, cy) = (self.pose.x, self.pose.y);
-            let about = |x: f64, y: f64| {
-                let [dx, dy] = turn([x - cx, y - cy]);
-                [cx + dx, cy + dy]
-            };
+            // itself: it moves with the pose, from the yaw it had to the one
+            // set right, and the correction is taken out of the motion.
+            let before = Pose { yaw: wrap_angle(self.pose.yaw + err), ..self.pose };
             for p in &mut self.points {
-                [p.pos[0], p.pos[1]] = about(p.pos[0], p.pos[1]);
+                p.pos = move_point(&before, &self.pose, p.pos);
             }
             for kf in &mut self.keyframes {
-                [kf.pose.x, kf.pose.y] = about(kf.pose.x, kf.pose.y);
-                kf.pose.yaw = wrap_angle(kf.pose.yaw - err);
+                kf.pose = compose(&self.pose, &relative(&before, &kf.pose));
             }
-            let [vx, vy] = turn([self.velocity[0], self.velocity[1]]);
-            self.velocity = [vx, vy, self.velocity[2], wrap_angle(self.velocity[3] + err)];
-            self.momentum = turn(self.momentum);
+            self.turn_motion(-err);
+            self.velocity[3] = wrap_angle(self.velocity[3] + err);
         }
         self.cull();
         self.since_loop_query = self.since_loop_query.saturating_add(1);
@@ -1099,7 +1089,6 @@ impl Tracker {
     fn join_loop(&mut self) -> Option<LoopEvent> {
         let job = self.loop_job.take()?;
         let lc = self.cfg.loops?;
-        let t = Instant::now();
         let result = match job.handle {
             LoopHandle::Thread(h) => h.join().ok().flatten(),
             LoopHandle::Done(r) => r,
@@ -1107,10 +1096,7 @@ impl Tracker {
         // A query that panicked found nothing; its generator is seeded afresh.
         let (found, rng, ms) = result.unwrap_or_else(|| (None, Rng::new(self.cfg.seed ^ 0x100F), 0.0));
         self.loop_rng = rng;
-        let waited_ms = t.elapsed().as_secs_f64() * 1e3;
-        let mut outcome = self.close_loop(found, job.here, job.node, &lc, ms);
-        outcome.waited_ms = waited_ms;
-        Some(outcome)
+        Some(self.close_loop(found, job.here, job.node, &lc, ms))
     }
 
     /// Closes a loop from what the query of node `c` (tracked at `here`)
@@ -1134,7 +1120,6 @@ impl Tracker {
             closed,
             pending: self.pending_loop.filter(|p| p.1 == 0).map(|(d, _)| d[0].hypot(d[1])),
             ms: query_ms + t.elapsed().as_secs_f64() * 1e3,
-            waited_ms: 0.0,
         }
     }
 
@@ -1165,6 +1150,15 @@ impl Tracker {
         Some(correction)
     }
 
+    /// Turns the world-frame motion estimates (velocity, momentum) by
+    /// `dyaw`, as the frame they were measured in was turned.
+    fn turn_motion(&mut self, dyaw: f64) {
+        let (c, s) = (dyaw.cos(), dyaw.sin());
+        let turn = |v: [f64; 2]| [v[0] * c - v[1] * s, v[0] * s + v[1] * c];
+        [self.velocity[0], self.velocity[1]] = turn([self.velocity[0], self.velocity[1]]);
+        self.momentum = turn(self.momentum);
+    }
+
     /// Moves what hangs off the graph's nodes from `before` to `after`:
     /// the pose (the frame is node `current`), the keyframes, the local
     /// map's points, the database and the wall map.
@@ -1172,11 +1166,7 @@ impl Tracker {
         let moved = |n: usize, p: &Pose| compose(&after[n], &relative(&before[n], p));
         let dyaw = wrap_angle(after[current].yaw - before[current].yaw);
         self.pose = moved(current, &self.pose);
-        let (c, s) = (dyaw.cos(), dyaw.sin());
-        let turn = |x: f64, y: f64| [x * c - y * s, x * s + y * c];
-        let [vx, vy] = turn(self.velocity[0], self.velocity[1]);
-        (self.velocity[0], self.velocity[1]) = (vx, vy);
-        self.momentum = turn(self.momentum[0], self.momentum[1]);
+        self.turn_motion(dyaw);
         let node = |id: KeyFrameId| id.0.checked_sub(self.node_base).map(|n| n as usize).filter(|&n| n < after.len());
         for kf in &mut self.keyframes {
             if let Some(n) = node(kf.id) {
