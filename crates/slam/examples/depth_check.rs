@@ -11,13 +11,13 @@ use slamdoom_doom::policy::{ExplorePolicy, Policy};
 use slamdoom_doom::{Buffers, Env, EnvConfig};
 use slamdoom_semmap::{Segment, walls_from_sectors};
 use slamdoom_slam::depth::{DepthModel, KeypointDepth, Surface, wall_plane_depth};
+use slamdoom_slam::eval::percentile;
 use slamdoom_slam::solve::{body_to_world, camera_to_body};
 
 fn stats(mut d: Vec<f64>) -> serde_json::Value {
-    d.sort_by(f64::total_cmp);
-    let at = |q: f64| d.get(((d.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(f64::NAN);
     let mean = d.iter().sum::<f64>() / d.len().max(1) as f64;
-    serde_json::json!({ "n": d.len(), "median": at(0.5), "p90": at(0.9), "mean": mean })
+    let (median, p90) = (percentile(&mut d, 0.5), percentile(&mut d, 0.9));
+    serde_json::json!({ "n": d.len(), "median": median, "p90": p90, "mean": mean })
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
