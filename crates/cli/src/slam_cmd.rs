@@ -51,6 +51,11 @@ pub enum SlamCmd {
         /// their own (same poses; for timing).
         #[arg(long)]
         inline_loops: bool,
+        /// Also close loops by the walls: the recent horizon-row scans
+        /// matched against an earlier visit's (`TrackerConfig::wall_loops`,
+        /// off by default).
+        #[arg(long)]
+        wall_loops: bool,
     },
 }
 
@@ -69,6 +74,7 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             no_loops,
             byte_depth,
             inline_loops,
+            wall_loops,
         } => {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
@@ -80,6 +86,9 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             }
             cfg.tracker.plane_depth = !byte_depth;
             cfg.tracker.loop_thread = !inline_loops;
+            if wall_loops {
+                cfg.tracker.wall_loops = Some(slamdoom_slam::wall_loop::WallLoopConfig::default());
+            }
             if let Some(list) = seeds {
                 return run_seeds(&cfg, &parse_seeds(&list)?, json);
             }

@@ -4,7 +4,8 @@
 //! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
 //! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]
-//! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]`
+//! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
+//! [--wall-loops [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -72,6 +73,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = flag("--recall-gap") {
             rc.min_node_gap = v as usize;
+        }
+    }
+    if args.iter().any(|a| a == "--wall-loops") {
+        cfg.tracker.wall_loops = Some(slamdoom_slam::wall_loop::WallLoopConfig::default());
+    }
+    if let Some(wc) = cfg.tracker.wall_loops.as_mut() {
+        if let Some(v) = flag("--wall-min-path") {
+            wc.min_path = v;
+        }
+        if let Some(v) = flag("--wall-window") {
+            wc.window_path = v;
+        }
+        if let Some(v) = flag("--wall-search") {
+            wc.search = v;
+        }
+        if let Some(v) = flag("--wall-ratio") {
+            wc.min_peak_ratio = v;
+        }
+        if let Some(v) = flag("--wall-overlap") {
+            wc.min_overlap = v;
+        }
+        if let Some(v) = flag("--wall-every") {
+            wc.every_frames = v as u32;
         }
     }
     if args.iter().any(|a| a == "--no-loops") {

@@ -105,6 +105,16 @@ pub struct EvalReport {
     pub loop_closures: usize,
     /// Mean position correction of those loops, map units.
     pub loop_correction_mean: f64,
+    /// Loops closed by the walls (`TrackerConfig::wall_loops`).
+    pub wall_loops: usize,
+    /// Mean position correction of those, map units.
+    pub wall_loop_correction_mean: f64,
+    /// Wall-loop tries made (a keyframe every few frames).
+    pub wall_loop_tries: usize,
+    /// Median and longest milliseconds of a try.
+    pub wall_loop_ms_median: f64,
+    /// See `wall_loop_ms_median`.
+    pub wall_loop_ms_max: f64,
     /// Frames whose yaw a streak of Manhattan readings set right
     /// (`ScanConfig::manhattan_streak`).
     pub yaw_resets: usize,
@@ -192,6 +202,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let (mut reinit, mut keyframes, mut episode, mut scan_ok) = (0, 0, 0, 0usize);
     let (mut relocs, mut anchored, mut yaw_resets) = (0usize, 0usize, 0usize);
     let mut loop_corrections = Vec::new();
+    let mut wall_corrections = Vec::new();
+    let mut wall_ms = Vec::new();
     let mut loop_ms = Vec::new();
     let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
@@ -226,6 +238,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         if out.loop_closed {
             loop_corrections.push(out.loop_correction);
         }
+        wall_corrections.extend(out.wall_loop);
+        wall_ms.extend(out.wall_loop_ms);
         loop_ms.extend(out.loop_ms);
         track_ms.push(out.total_ms);
         extract_ms.push(out.extract_ms);
@@ -282,6 +296,11 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         anchored_episodes: anchored,
         loop_closures: loop_corrections.len(),
         loop_correction_mean: loop_corrections.iter().sum::<f64>() / loop_corrections.len().max(1) as f64,
+        wall_loops: wall_corrections.len(),
+        wall_loop_correction_mean: wall_corrections.iter().sum::<f64>() / wall_corrections.len().max(1) as f64,
+        wall_loop_tries: wall_ms.len(),
+        wall_loop_ms_max: wall_ms.iter().copied().fold(0.0, f64::max),
+        wall_loop_ms_median: percentile(&mut wall_ms, 0.5),
         yaw_resets,
         loop_closing: cfg.tracker.loops.is_some(),
         loop_queries: loop_ms.len(),

@@ -5,7 +5,8 @@
 //! points ([`track`]), relocalisation ([`reloc`]), action priors
 //! ([`hint`]), loop closing ([`loop_closing`]), 2-D scan matching of the
 //! depth buffer's horizon rows against a wall map with a Manhattan-world yaw
-//! prior ([`scan`]) and the evaluation ([`eval`]).
+//! prior ([`scan`]), loop detection by the walls ([`wall_loop`]) and the
+//! evaluation ([`eval`]).
 //!
 //! ```
 //! use slamdoom_core::Pose;
@@ -59,6 +60,10 @@
 //! result at a fixed point, so a run gives the same poses as one with the
 //! queries inline. Mapping is inline and small.
 //!
+//! Loops can also be closed by the walls ([`wall_loop`], an option, off
+//! by default): the recent horizon-row scans matched against an earlier
+//! visit's by an exhaustive correlative search.
+//!
 //! Wall keypoints read a sub-byte depth ([`depth::wall_plane_depth`]):
 //! the buffer steps 7.2 units a byte, and inverse depth along a row of a
 //! vertical wall is a line.
@@ -77,6 +82,7 @@ pub mod reloc;
 pub mod scan;
 pub mod solve;
 pub mod track;
+pub mod wall_loop;
 
 pub use error::{Error, Result};
 pub use hint::{MotionHint, TurnModel};

@@ -319,6 +319,17 @@ impl ScanMap {
         self.cells.clear();
     }
 
+    /// Cell side, map units.
+    pub fn cell(&self) -> f64 {
+        self.cfg.cell
+    }
+
+    /// The cells holding points, as (column, row) indices (a point `p` is
+    /// in cell (⌊p.x / cell⌋, ⌊p.y / cell⌋)), in no particular order.
+    pub fn cells(&self) -> impl Iterator<Item = (i32, i32)> + '_ {
+        self.cells.keys().copied()
+    }
+
     fn key(&self, p: [f64; 2]) -> (i32, i32) {
         ((p[0] / self.cfg.cell).floor() as i32, (p[1] / self.cfg.cell).floor() as i32)
     }

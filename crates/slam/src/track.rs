@@ -56,6 +56,7 @@ use crate::solve::{
     Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, camera_to_body, chi2, ransac, refine,
     world_to_body,
 };
+use crate::wall_loop::WallLoopConfig;
 use crate::{Error, Result};
 
 /// One frame as the tracker reads it: borrowed engine buffers.
@@ -145,6 +146,17 @@ pub struct TrackerConfig {
     /// Loop closing against the keyframe database with a pose graph
     /// ([`crate::loop_closing`]); needs `reloc` (the database). `None`: off.
     pub loops: Option<LoopConfig>,
+    /// Loop detection by the walls ([`crate::wall_loop`]): the recent
+    /// scans matched against an earlier visit's, a match adding a loop edge
+    /// to the same pose graph; needs `scan` and `loops`. Default `None`
+    /// (off): on deathmatch (2,000 steps) it closes 0-38 loops a run
+    /// against the features' 0-5, and the runs it changes are chaotic:
+    /// seeds 1-20 mean / median ATE 61.2 / 30.0 → 82.7 / 42.7 (better in
+    /// 5), seeds 21-40 81.0 / 54.1 → 62.0 / 26.6 (better in 15); the
+    /// failures it does not mend (aliased corridors, runaway dead
+    /// reckoning) are more than its 64-unit search reaches
+    /// (`results/slam-wall-loops-seeds1-60.json`).
+    pub wall_loops: Option<WallLoopConfig>,
     /// Map reuse: keyframes far back along the path whose stored pose lies
     /// near a new keyframe's lend their points to the local map (ORB-SLAM2
     /// tracks against every keyframe that shares its view, not only the
@@ -220,6 +232,7 @@ impl Default for TrackerConfig {
             reloc: Some(RelocConfig::default()),
             reloc_lost: None,
             loops: Some(LoopConfig::default()),
+            wall_loops: None,
             recall: None,
             doom_physics: false,
             alias_check: None,
@@ -331,6 +344,15 @@ pub struct TrackOutput {
     /// A loop detection within the gates, waiting for its confirmation:
     /// its position correction, map units.
     pub loop_pending: Option<f64>,
+    /// A loop found by the walls ([`TrackerConfig::wall_loops`]) closed in
+    /// this call: its position correction, map units.
+    pub wall_loop: Option<f64>,
+    /// A wall-loop detection waiting for its confirmation: its position
+    /// correction, map units.
+    pub wall_loop_pending: Option<f64>,
+    /// Milliseconds of the wall-loop try made in this call (inside
+    /// `total_ms`); `None` when none was made.
+    pub wall_loop_ms: Option<f64>,
     /// Milliseconds of the loop query applied in this call (on its thread
     /// or inline) and of applying it (the optimisation when a loop
     /// closed); `None` when none was applied. Only the applying and any
@@ -526,6 +548,11 @@ pub struct Tracker {
     scans: Vec<(usize, Pose, Vec<[f64; 2]>)>,
     /// Frames since the last loop query.
     since_loop_query: u32,
+    /// Frames since the last wall-loop try.
+    since_wall_loop: u32,
+    /// A wall-loop detection waiting for its confirmation: its correction
+    /// (dx, dy, dyaw) and the tries since.
+    pending_wall_loop: Option<([f64; 3], u32)>,
     /// A loop detection waiting for its confirmation: its correction
     /// (dx, dy, dyaw) and the queries since.
     pending_loop: Option<([f64; 3], u32)>,
@@ -570,6 +597,8 @@ impl Tracker {
             chain_broken: true,
             scans: Vec::new(),
             since_loop_query: 0,
+            since_wall_loop: 0,
+            pending_wall_loop: None,
             pending_loop: None,
             loop_rng: Rng::new(cfg.seed ^ 0x100F),
             loop_job: None,
@@ -593,6 +622,7 @@ impl Tracker {
         self.graph.clear();
         self.node_base = self.next_kf;
         self.scans.clear();
+        self.pending_wall_loop = None;
         self.chain_broken = true;
         self.pending_loop = None;
         self.recalled.clear();
@@ -615,6 +645,7 @@ impl Tracker {
         self.keyframes.clear();
         self.chain_broken = true;
         self.pending_loop = None;
+        self.pending_wall_loop = None;
         self.recalled.clear();
     }
 
@@ -722,6 +753,9 @@ impl Tracker {
             loop_correction: 0.0,
             loop_pending: None,
             loop_ms: None,
+            wall_loop: None,
+            wall_loop_pending: None,
+            wall_loop_ms: None,
             alias: None,
             extract_ms,
             total_ms: 0.0,
@@ -1009,10 +1043,105 @@ impl Tracker {
                 }
             }
         }
+        self.since_wall_loop = self.since_wall_loop.saturating_add(1);
+        if out.keyframe
+            && self.state == TrackState::Ok
+            && !out.relocalised
+            && let Some(wc) = self.cfg.wall_loops
+            && self.since_wall_loop >= wc.every_frames
+        {
+            self.since_wall_loop = 0;
+            let t = Instant::now();
+            self.wall_loop(&wc, &mut out);
+            out.wall_loop_ms = Some(t.elapsed().as_secs_f64() * 1e3);
+        }
         out.pose = self.pose;
         out.state = self.state;
         out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
         Ok(out)
+    }
+
+    /// Tries to close a loop by the walls at the current frame, the newest
+    /// node ([`crate::wall_loop`]): the scans of the last stretch of path
+    /// against those of an earlier visit to the place.
+    fn wall_loop(&mut self, wc: &WallLoopConfig, out: &mut TrackOutput) {
+        let Some(c) = self.graph.nodes().len().checked_sub(1) else { return };
+        let Some(sc) = self.cfg.scan else { return };
+        let nodes = self.graph.nodes();
+        let path_c = nodes[c].path;
+        let here = self.pose;
+        self.pending_wall_loop =
+            self.pending_wall_loop.map(|(d, k)| (d, k + 1)).filter(|&(_, k)| k <= wc.confirm_within);
+        // Earlier visits: the old nodes near the pose, nearest first, one
+        // per stretch of path.
+        let mut near: Vec<(usize, f64)> = (0..c)
+            .filter(|&n| path_c - nodes[n].path >= wc.min_path)
+            .map(|n| (n, (nodes[n].pose.x - here.x).hypot(nodes[n].pose.y - here.y)))
+            .filter(|&(_, d)| d <= wc.candidate_radius)
+            .collect();
+        near.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        let mut visits: Vec<usize> = Vec::new();
+        for (n, _) in near {
+            if visits.len() < wc.max_visits
+                && visits.iter().all(|&v| (nodes[v].path - nodes[n].path).abs() > 2.0 * wc.visit_path)
+            {
+                visits.push(n);
+            }
+        }
+        if visits.is_empty() {
+            return;
+        }
+        let recent = self
+            .scans
+            .iter()
+            .rev()
+            .take(wc.window_scans)
+            .take_while(|(n, _, _)| path_c - nodes[*n].path <= wc.window_path)
+            .flat_map(|(n, rel, scan)| {
+                let at = compose(&nodes[*n].pose, rel);
+                scan.iter().map(move |&b| crate::scan::to_world(&at, b))
+            });
+        let q = crate::wall_loop::query_points(recent, &here, sc.cell);
+        // Each visit's walls, in the frame of its node: the stretch of path
+        // around it is consistent with the node, whatever the drift between
+        // visits.
+        let mut found: Option<(usize, Pose, crate::wall_loop::WallMatch)> = None;
+        for &v in &visits {
+            let mut map = ScanMap::new(sc);
+            for (n, rel, scan) in &self.scans {
+                if (nodes[*n].path - nodes[v].path).abs() <= wc.visit_path && path_c - nodes[*n].path >= wc.min_path {
+                    map.insert(scan, &relative(&nodes[v].pose, &compose(&nodes[*n].pose, rel)));
+                }
+            }
+            let here_v = relative(&nodes[v].pose, &here);
+            if let Some(m) = crate::wall_loop::search(&map, &q, &here_v, wc)
+                && found.as_ref().is_none_or(|f| m.overlap > f.2.overlap)
+            {
+                found = Some((v, compose(&nodes[v].pose, &m.pose), m));
+            }
+        }
+        let Some((v, world, m)) = found else { return };
+        let delta = [world.x - here.x, world.y - here.y, wrap_angle(world.yaw - here.yaw)];
+        let correction = delta[0].hypot(delta[1]);
+        let agrees = |p: &[f64; 3]| {
+            (p[0] - delta[0]).hypot(p[1] - delta[1]) <= wc.confirm_distance
+                && wrap_angle(p[2] - delta[2]).abs() <= wc.confirm_yaw_deg.to_radians()
+        };
+        if !self.pending_wall_loop.is_some_and(|(p, _)| agrees(&p)) {
+            self.pending_wall_loop = Some((delta, 0));
+            out.wall_loop_pending = Some(correction);
+            return;
+        }
+        self.pending_wall_loop = None;
+        if correction < wc.min_correction {
+            return;
+        }
+        let rel = Pose { z: here.z - nodes[v].pose.z, ..m.pose };
+        self.graph.add_loop(v, c, rel, wc.weight);
+        let before = self.graph.optimise();
+        let after: Vec<Pose> = self.graph.nodes().iter().map(|n| n.pose).collect();
+        self.move_nodes(&before, &after, c);
+        out.wall_loop = Some(correction);
     }
 
     /// Searches the local map around the projections at `pred` (the normal

@@ -364,3 +364,47 @@ fn manhattan_streak_sets_a_wrong_yaw_right() {
     assert!(resets_on >= 1, "no yaw reset");
     assert!(late_on < 3.0, "yaw still {late_on:.2} deg off after the reset");
 }
+
+/// Loops closed by the walls take out a position error: the pose is
+/// re-anchored 30 units off at step 120 of an explore run that comes back
+/// to places seen before; without wall loops the offset stays, with them
+/// the revisits pull it back.
+#[test]
+fn wall_loops_take_out_an_injected_offset() {
+    use slamdoom_core::Pose;
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    use slamdoom_slam::wall_loop::WallLoopConfig;
+    let run = |walls: bool| {
+        let mut env = env();
+        let set = env.action_set().clone();
+        let mut policy = ExplorePolicy::new(&set, 1).expect("explore actions");
+        let mut turns = TurnModel::new(env.config().frame_skip);
+        let mut obs = env.reset(1).expect("reset");
+        let cfg = TrackerConfig { wall_loops: walls.then(WallLoopConfig::default), ..TrackerConfig::default() };
+        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
+        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let (mut loops, mut errors) = (0, Vec::new());
+        for step in 0..STEPS {
+            if step == 120 {
+                let p = obs.pose;
+                t.anchor(Pose { x: p.x + 30.0, ..p });
+            }
+            let a = policy.act(&obs);
+            let hint = turns.hint(&set.actions[a].name);
+            obs = env.step(a).expect("step").obs;
+            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            loops += usize::from(out.wall_loop.is_some());
+            errors.push((out.pose.x - obs.pose.x).hypot(out.pose.y - obs.pose.y));
+        }
+        let late = errors[STEPS - 50..].iter().sum::<f64>() / 50.0;
+        eprintln!("wall loops {walls}: {loops} closed, mean error over the last 50 steps {late:.1}");
+        (loops, late)
+    };
+    const STEPS: usize = 400;
+    let (loops_off, late_off) = run(false);
+    let (loops_on, late_on) = run(true);
+    assert_eq!(loops_off, 0);
+    assert!(late_off > 20.0, "without wall loops the offset went away by itself ({late_off:.1})");
+    assert!(loops_on >= 1, "no wall loop closed");
+    assert!(late_on < late_off - 10.0, "wall loops left {late_on:.1} units against {late_off:.1}");
+}
