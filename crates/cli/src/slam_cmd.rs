@@ -51,11 +51,10 @@ pub enum SlamCmd {
         /// their own (same poses; for timing).
         #[arg(long)]
         inline_loops: bool,
-        /// Also close loops by the walls: the recent horizon-row scans
-        /// matched against an earlier visit's (`TrackerConfig::wall_loops`,
-        /// off by default).
+        /// No loops closed by the walls (the recent horizon-row scans
+        /// matched against an earlier visit's; an ablation).
         #[arg(long)]
-        wall_loops: bool,
+        no_wall_loops: bool,
     },
 }
 
@@ -74,7 +73,7 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             no_loops,
             byte_depth,
             inline_loops,
-            wall_loops,
+            no_wall_loops,
         } => {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
@@ -86,8 +85,8 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             }
             cfg.tracker.plane_depth = !byte_depth;
             cfg.tracker.loop_thread = !inline_loops;
-            if wall_loops {
-                cfg.tracker.wall_loops = Some(slamdoom_slam::wall_loop::WallLoopConfig::default());
+            if no_wall_loops {
+                cfg.tracker.wall_loops = None;
             }
             if let Some(list) = seeds {
                 return run_seeds(&cfg, &parse_seeds(&list)?, json);

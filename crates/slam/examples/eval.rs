@@ -5,7 +5,8 @@
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
 //! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
-//! [--wall-loops [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]]`
+//! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
+//! [--still [--still-same F]]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -75,8 +76,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             rc.min_node_gap = v as usize;
         }
     }
-    if args.iter().any(|a| a == "--wall-loops") {
-        cfg.tracker.wall_loops = Some(slamdoom_slam::wall_loop::WallLoopConfig::default());
+    if args.iter().any(|a| a == "--still") {
+        cfg.tracker.still = Some(slamdoom_slam::track::StillCheck::default());
+    }
+    if let Some(sc) = cfg.tracker.still.as_mut()
+        && let Some(v) = flag("--still-same")
+    {
+        sc.min_same = v;
+    }
+    if args.iter().any(|a| a == "--no-wall-loops") {
+        cfg.tracker.wall_loops = None;
     }
     if let Some(wc) = cfg.tracker.wall_loops.as_mut() {
         if let Some(v) = flag("--wall-min-path") {
@@ -136,7 +145,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} alias {:?} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} alias {:?} still {} ms {:.1}",
                 r.truth.x,
                 r.truth.y,
                 r.estimate.x,
@@ -154,6 +163,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o.loop_correction,
                 o.loop_pending,
                 o.alias,
+                o.still,
                 o.total_ms
             );
         }

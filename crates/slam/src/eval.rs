@@ -109,6 +109,8 @@ pub struct EvalReport {
     pub wall_loops: usize,
     /// Mean position correction of those, map units.
     pub wall_loop_correction_mean: f64,
+    /// Frames counted as not moved (`TrackerConfig::still`).
+    pub still_frames: usize,
     /// Wall-loop tries made (a keyframe every few frames).
     pub wall_loop_tries: usize,
     /// Median and longest milliseconds of a try.
@@ -204,6 +206,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let mut loop_corrections = Vec::new();
     let mut wall_corrections = Vec::new();
     let mut wall_ms = Vec::new();
+    let mut still_frames = 0usize;
     let mut loop_ms = Vec::new();
     let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
@@ -240,6 +243,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         }
         wall_corrections.extend(out.wall_loop);
         wall_ms.extend(out.wall_loop_ms);
+        still_frames += usize::from(out.still);
         loop_ms.extend(out.loop_ms);
         track_ms.push(out.total_ms);
         extract_ms.push(out.extract_ms);
@@ -298,6 +302,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         loop_correction_mean: loop_corrections.iter().sum::<f64>() / loop_corrections.len().max(1) as f64,
         wall_loops: wall_corrections.len(),
         wall_loop_correction_mean: wall_corrections.iter().sum::<f64>() / wall_corrections.len().max(1) as f64,
+        still_frames,
         wall_loop_tries: wall_ms.len(),
         wall_loop_ms_max: wall_ms.iter().copied().fold(0.0, f64::max),
         wall_loop_ms_median: percentile(&mut wall_ms, 0.5),

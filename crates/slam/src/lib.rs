@@ -60,9 +60,9 @@
 //! result at a fixed point, so a run gives the same poses as one with the
 //! queries inline. Mapping is inline and small.
 //!
-//! Loops can also be closed by the walls ([`wall_loop`], an option, off
-//! by default): the recent horizon-row scans matched against an earlier
-//! visit's by an exhaustive correlative search.
+//! Loops are also closed by the walls ([`wall_loop`], on by default): the
+//! recent horizon-row scans matched against an earlier visit's by an
+//! exhaustive correlative search.
 //!
 //! Wall keypoints read a sub-byte depth ([`depth::wall_plane_depth`]):
 //! the buffer steps 7.2 units a byte, and inverse depth along a row of a

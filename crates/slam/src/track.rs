@@ -148,14 +148,16 @@ pub struct TrackerConfig {
     pub loops: Option<LoopConfig>,
     /// Loop detection by the walls ([`crate::wall_loop`]): the recent
     /// scans matched against an earlier visit's, a match adding a loop edge
-    /// to the same pose graph; needs `scan` and `loops`. Default `None`
-    /// (off): on deathmatch (2,000 steps) it closes 0-38 loops a run
-    /// against the features' 0-5, and the runs it changes are chaotic:
-    /// seeds 1-20 mean / median ATE 61.2 / 30.0 → 82.7 / 42.7 (better in
-    /// 5), seeds 21-40 81.0 / 54.1 → 62.0 / 26.6 (better in 15); the
-    /// failures it does not mend (aliased corridors, runaway dead
-    /// reckoning) are more than its 64-unit search reaches
-    /// (`results/slam-wall-loops-seeds1-60.json`).
+    /// to the same pose graph; needs `scan` and `loops`. `None`: off.
+    /// Default on: on deathmatch (2,000 steps) it closes 0-39 loops a run
+    /// (the features close 0-5), and over seeds 1-60 the mean ATE went
+    /// from 61.5 to 57.8 and the median from 34.3 to 24.8, better in 32
+    /// runs and worse in 19 (`results/slam-wall-loops-seeds1-60.json`).
+    /// Not on every set: seeds 1-20 (on which earlier changes were tuned)
+    /// went 61.2 / 30.0 → 82.7 / 42.7, seeds 21-40 81.0 / 54.1 → 62.0 /
+    /// 26.6, seeds 41-60 42.3 / 21.7 → 28.6 / 16.1. The failures it does
+    /// not mend (aliased corridors, runaway dead reckoning) jump further
+    /// than its 64-unit search reaches.
     pub wall_loops: Option<WallLoopConfig>,
     /// Map reuse: keyframes far back along the path whose stored pose lies
     /// near a new keyframe's lend their points to the local map (ORB-SLAM2
@@ -185,6 +187,10 @@ pub struct TrackerConfig {
     /// walking forwards), and the runs being chaotic, other seeds lose as
     /// much (seed 19: 113 → 387).
     pub alias_check: Option<AliasCheck>,
+    /// Zero-velocity updates (see [`StillCheck`]): a frame whose walls read
+    /// the same depth as the last frame's, with no turn key held, is where
+    /// the last one was. `None`: off.
+    pub still: Option<StillCheck>,
     /// Run each loop query on a thread of its own while the caller steps
     /// the engine and the next frame's features are extracted (ORB-SLAM2's
     /// loop-closing thread). Its result is applied at a fixed point of the
@@ -232,10 +238,11 @@ impl Default for TrackerConfig {
             reloc: Some(RelocConfig::default()),
             reloc_lost: None,
             loops: Some(LoopConfig::default()),
-            wall_loops: None,
+            wall_loops: Some(WallLoopConfig::default()),
             recall: None,
             doom_physics: false,
             alias_check: None,
+            still: None,
             loop_thread: true,
             plane_depth: true,
             scan_momentum_share: 0.5,
@@ -281,6 +288,36 @@ pub struct AliasCheck {
 impl Default for AliasCheck {
     fn default() -> Self {
         Self { min_step: 12.0, min_gap: 10.0, gap_fraction: 0.5, keep_ratio: 0.9 }
+    }
+}
+
+/// When a frame counts as not moved (a zero-velocity update, as pedestrian
+/// dead reckoning takes one at each footfall): with no turn key held, the
+/// background pixels of the rows around the horizon (walls at eye height,
+/// whose z-depth view bob does not change) keep their depth byte from the
+/// last frame, and their texture has not shifted: each pixel keeps its
+/// order against its right-hand neighbour (a census bit, blind to the
+/// muzzle flash's change of light). Depth alone is blind to a player
+/// sliding along the wall it faces (the engine test saw 3.6 units a step).
+/// A player held by a wall or by monsters keeps pressing its move keys, and
+/// constant velocity or a feature solution among monsters walks it on;
+/// here it stays put and its velocity is zeroed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StillCheck {
+    /// Rows above and below the horizon row compared.
+    pub half_band: usize,
+    /// Background pixels (no object, unsaturated in both frames) needed.
+    pub min_pixels: usize,
+    /// Fraction of them that must keep their byte. A byte is 7.2 units: a
+    /// step of 1 unit towards a wall changes about one byte in seven.
+    pub min_same: f64,
+    /// Fraction of them that must keep their census bit.
+    pub min_same_texture: f64,
+}
+
+impl Default for StillCheck {
+    fn default() -> Self {
+        Self { half_band: 16, min_pixels: 2000, min_same: 0.97, min_same_texture: 0.95 }
     }
 }
 
@@ -361,6 +398,9 @@ pub struct TrackOutput {
     /// The physics cross-check ([`AliasCheck`]) ran: whether the physics'
     /// solution replaced the constant-velocity one.
     pub alias: Option<bool>,
+    /// The frame counted as not moved ([`StillCheck`]): the pose was kept
+    /// and the velocity zeroed.
+    pub still: bool,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -548,6 +588,11 @@ pub struct Tracker {
     scans: Vec<(usize, Pose, Vec<[f64; 2]>)>,
     /// Frames since the last loop query.
     since_loop_query: u32,
+    /// The last frame's depth, labels (empty: none yet, or no labels) and
+    /// grey image, for [`StillCheck`].
+    last_depth: Vec<u8>,
+    last_labels: Vec<u8>,
+    last_gray: Vec<u8>,
     /// Frames since the last wall-loop try.
     since_wall_loop: u32,
     /// A wall-loop detection waiting for its confirmation: its correction
@@ -598,6 +643,9 @@ impl Tracker {
             scans: Vec::new(),
             since_loop_query: 0,
             since_wall_loop: 0,
+            last_depth: Vec::new(),
+            last_labels: Vec::new(),
+            last_gray: Vec::new(),
             pending_wall_loop: None,
             pending_loop: None,
             loop_rng: Rng::new(cfg.seed ^ 0x100F),
@@ -659,6 +707,39 @@ impl Tracker {
         self.pose = pose;
     }
 
+    /// Whether the frame's walls around the horizon keep the last frame's
+    /// depth bytes and texture ([`StillCheck`]); needs the frame's grey
+    /// image in `self.gray`.
+    fn is_still(&self, frame: &Frame<'_>, sc: &StillCheck) -> bool {
+        let (w, h) = (frame.width, frame.height);
+        if self.last_depth.len() != frame.depth.len()
+            || self.last_gray.len() != self.gray.len()
+            || frame.labels.is_some() == self.last_labels.is_empty()
+        {
+            return false;
+        }
+        let cy = (self.k.cy.round().max(0.0) as usize).min(h.saturating_sub(1));
+        let (v0, v1) = (cy.saturating_sub(sc.half_band), (cy + sc.half_band).min(h.saturating_sub(1)));
+        let (mut n, mut same, mut same_texture) = (0usize, 0usize, 0usize);
+        for i in v0 * w..(v1 + 1) * w {
+            if i % w == w - 1 {
+                continue;
+            }
+            let (a, b) = (self.last_depth[i], frame.depth[i]);
+            let object = frame.labels.is_some_and(|l| l[i] != 0) || self.last_labels.get(i).is_some_and(|&l| l != 0);
+            if object || a == 0 || b == 0 || a >= crate::depth::SATURATED || b >= crate::depth::SATURATED {
+                continue;
+            }
+            n += 1;
+            same += usize::from(a == b);
+            let census = |g: &[u8]| g[i] < g[i + 1];
+            same_texture += usize::from(census(&self.last_gray) == census(&self.gray));
+        }
+        n >= sc.min_pixels
+            && same as f64 >= sc.min_same * n as f64
+            && same_texture as f64 >= sc.min_same_texture * n as f64
+    }
+
     /// Keyframes in the relocalisation database.
     pub fn database_len(&self) -> usize {
         self.db.len()
@@ -717,6 +798,18 @@ impl Tracker {
         }
         let t0 = Instant::now();
         slamdoom_core::image::rgb_to_gray(frame.rgb, &mut self.gray);
+        let still = match (self.cfg.still, hint) {
+            (Some(sc), Some(h)) if h.dyaw.abs() < 1e-9 => self.is_still(frame, &sc),
+            _ => false,
+        };
+        if self.cfg.still.is_some() {
+            self.last_depth.clear();
+            self.last_depth.extend_from_slice(frame.depth);
+            self.last_labels.clear();
+            self.last_labels.extend_from_slice(frame.labels.unwrap_or(&[]));
+            self.last_gray.clear();
+            self.last_gray.extend_from_slice(&self.gray);
+        }
         let feats = self.orb.extract(&self.gray, frame.width, frame.height);
         let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
         let mut cur = Vec::with_capacity(feats.keypoints.len());
@@ -757,6 +850,7 @@ impl Tracker {
             wall_loop_pending: None,
             wall_loop_ms: None,
             alias: None,
+            still: false,
             extract_ms,
             total_ms: 0.0,
         };
@@ -785,6 +879,16 @@ impl Tracker {
                 out.relocalised = true;
                 out.inliers = r.inliers;
             }
+            out.pose = self.pose;
+            out.state = self.state;
+            out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
+            return Ok(out);
+        }
+        if still {
+            // Where the last frame was: the map needs nothing from it.
+            self.velocity = [0.0; 4];
+            self.momentum = [0.0; 2];
+            out.still = true;
             out.pose = self.pose;
             out.state = self.state;
             out.total_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -1138,9 +1242,7 @@ impl Tracker {
         }
         let rel = Pose { z: here.z - nodes[v].pose.z, ..m.pose };
         self.graph.add_loop(v, c, rel, wc.weight);
-        let before = self.graph.optimise();
-        let after: Vec<Pose> = self.graph.nodes().iter().map(|n| n.pose).collect();
-        self.move_nodes(&before, &after, c);
+        self.optimise_and_move(c);
         out.wall_loop = Some(correction);
     }
 
@@ -1272,11 +1374,17 @@ impl Tracker {
         self.pending_loop = None;
         self.graph.add_loop(r.node, c, relative(&r.keyframe_pose, &r.pose), lc.loop_weight);
         if correction >= lc.min_correction {
-            let before = self.graph.optimise();
-            let after: Vec<Pose> = self.graph.nodes().iter().map(|n| n.pose).collect();
-            self.move_nodes(&before, &after, c);
+            self.optimise_and_move(c);
         }
         Some(correction)
+    }
+
+    /// Optimises the pose graph and moves everything with its nodes; the
+    /// frame is node `current`.
+    fn optimise_and_move(&mut self, current: usize) {
+        let before = self.graph.optimise();
+        let after: Vec<Pose> = self.graph.nodes().iter().map(|n| n.pose).collect();
+        self.move_nodes(&before, &after, current);
     }
 
     /// Turns the world-frame motion estimates (velocity, momentum) by

@@ -408,3 +408,46 @@ fn wall_loops_take_out_an_injected_offset() {
     assert!(loops_on >= 1, "no wall loop closed");
     assert!(late_on < late_off - 10.0, "wall loops left {late_on:.1} units against {late_off:.1}");
 }
+
+/// The still check ([`slamdoom_slam::track::StillCheck`]) fires while the
+/// player stands (attacking: no move key) and keeps the pose, and never
+/// while the player moves: not while it walks, nor once a wall stops it and
+/// it slides along the wall at 2.5-3.7 units a step (the wall's depth does
+/// not change then, its texture does).
+#[test]
+fn still_check_tells_standing_from_walking() {
+    use slamdoom_slam::track::StillCheck;
+    let mut env = env();
+    let set = env.action_set().clone();
+    let (fwd, attack) = (set.index_of("forward").expect("forward"), set.index_of("attack").expect("attack"));
+    let mut obs = env.reset(2).expect("reset");
+    let cfg = TrackerConfig { still: Some(StillCheck::default()), ..TrackerConfig::default() };
+    let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
+    t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+    let mut turns = TurnModel::new(env.config().frame_skip);
+    let plan: Vec<usize> = [vec![attack; 12], vec![fwd; 24]].concat();
+    let mut rows = Vec::new();
+    for &a in &plan {
+        let hint = turns.hint(&set.actions[a].name);
+        let before = (obs.pose, t.pose());
+        obs = env.step(a).expect("step").obs;
+        let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+        let moved = (obs.pose.x - before.0.x).hypot(obs.pose.y - before.0.y);
+        let kept = (out.pose.x - before.1.x).hypot(out.pose.y - before.1.y);
+        rows.push((out.still, moved, kept));
+    }
+    eprintln!("(still, engine step, tracked step): {rows:?}");
+    let standing = rows[2..12].iter().filter(|r| r.0).count();
+    assert!(standing >= 8, "only {standing} of 10 standing frames counted still");
+    let sliding = rows[12..].iter().filter(|r| r.1 > 2.0 && r.1 < 5.0).count();
+    assert!(sliding >= 5, "the walk did not end sliding along a wall ({sliding} frames)");
+    for (i, &(still, moved, kept)) in rows.iter().enumerate() {
+        if still {
+            assert!(moved < 0.5, "step {i} counted still while the player moved {moved:.2}");
+            assert!(kept < 1e-9, "step {i} counted still but the pose moved {kept:.2}");
+        }
+        if moved > 2.0 {
+            assert!(!still, "step {i}: moved {moved:.2} but counted still");
+        }
+    }
+}
