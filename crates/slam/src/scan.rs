@@ -20,7 +20,7 @@
 //! steps are independent from wall to wall and mostly average out in the
 //! least squares.
 
-use std::collections::HashMap;
+use rustc_hash::FxHashMap;
 
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::{Intrinsics, Pose};
@@ -295,13 +295,17 @@ impl Cell {
 #[derive(Clone, Debug, Default)]
 pub struct ScanMap {
     cfg: ScanConfig,
-    cells: HashMap<(i32, i32), Cell>,
+    /// Hashed with rustc-hash's Fx hasher rather than the standard
+    /// SipHash: the scan matcher and the wall-loop refinement make ~100
+    /// lookups per scan point per iteration, and those lookups dominated a
+    /// wall-loop try. No result depends on the iteration order.
+    cells: FxHashMap<(i32, i32), Cell>,
 }
 
 impl ScanMap {
     /// An empty map.
     pub fn new(cfg: ScanConfig) -> Self {
-        Self { cfg, cells: HashMap::new() }
+        Self { cfg, cells: FxHashMap::default() }
     }
 
     /// Cells holding points.

@@ -157,7 +157,10 @@ pub struct TrackerConfig {
     /// went 61.2 / 30.0 → 82.7 / 42.7, seeds 21-40 81.0 / 54.1 → 62.0 /
     /// 26.6, seeds 41-60 42.3 / 21.7 → 28.6 / 16.1. The failures it does
     /// not mend (aliased corridors, runaway dead reckoning) jump further
-    /// than its 64-unit search reaches.
+    /// than its 64-unit search reaches. Cost: a try (one call in ten) took
+    /// 12.8 / 15.0 ms median and 99 / 110 ms at most on seed 1, on a machine
+    /// whose ORB extraction ran 8-11 ms; track p95 20.4 / 26.0 ms against
+    /// 16.5 / 19.9 without (`results/slam-wall-loops-timing.json`).
     pub wall_loops: Option<WallLoopConfig>,
     /// Map reuse: keyframes far back along the path whose stored pose lies
     /// near a new keyframe's lend their points to the local map (ORB-SLAM2
@@ -188,8 +191,12 @@ pub struct TrackerConfig {
     /// much (seed 19: 113 → 387).
     pub alias_check: Option<AliasCheck>,
     /// Zero-velocity updates (see [`StillCheck`]): a frame whose walls read
-    /// the same depth as the last frame's, with no turn key held, is where
-    /// the last one was. `None`: off.
+    /// the same depth and texture as the last frame's, with no turn key
+    /// held, is where the last one was. Default `None` (off): it is right
+    /// when it fires (engine test), but fires 0-19 times in 2,000 steps and
+    /// on deathmatch seeds 1-20 (wall loops on) the mean ATE went 82.7 →
+    /// 102.4, median 42.7 → 32.5, better in 7 runs and worse in 11: one
+    /// changed frame reshuffles a whole run.
     pub still: Option<StillCheck>,
     /// Run each loop query on a thread of its own while the caller steps
     /// the engine and the next frame's features are extracted (ORB-SLAM2's

@@ -27,7 +27,10 @@
 //! Design decision: the search is brute force over a dense grid (one byte
 //! per 4-unit cell, built for each visit from its hash cells) instead of
 //! branch and bound: ±64 units and ±3° by 4 units and 1° is 7,623 poses of
-//! a few hundred points, a few million byte reads.
+//! a few hundred points, a few million byte reads. The point-to-line
+//! refinement of the best pose costs more than the search (a try, up to
+//! three visits, took 13-15 ms median on a slow machine:
+//! `results/slam-wall-loops-timing.json`).
 
 use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
@@ -128,7 +131,7 @@ pub struct WallMatch {
 /// The query points: world wall points (the recent scans at their poses)
 /// merged per map cell and expressed in the body frame at `here`.
 pub fn query_points(world: impl IntoIterator<Item = [f64; 2]>, here: &Pose, cell: f64) -> Vec<[f64; 2]> {
-    let mut cells: std::collections::HashMap<(i32, i32), ([f64; 2], u32)> = std::collections::HashMap::new();
+    let mut cells: rustc_hash::FxHashMap<(i32, i32), ([f64; 2], u32)> = rustc_hash::FxHashMap::default();
     for p in world {
         let e = cells.entry(((p[0] / cell).floor() as i32, (p[1] / cell).floor() as i32)).or_insert(([0.0; 2], 0));
         e.0[0] += p[0];
@@ -162,10 +165,20 @@ pub fn search(map: &ScanMap, points: &[[f64; 2]], here: &Pose, cfg: &WallLoopCon
     let ny = (cfg.search_yaw_deg / cfg.yaw_step_deg).round() as i64;
     let yaws: Vec<f64> = (-ny..=ny).map(|k| here.yaw + (k as f64 * cfg.yaw_step_deg).to_radians()).collect();
     // Bounding box of the query at every yaw, widened by the search.
-    let reach = points.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f64::max);
     let key = |v: f64| (v / cell).floor() as i64;
-    let (x0, y0) = (key(here.x - reach) - n - 2, key(here.y - reach) - n - 2);
-    let (x1, y1) = (key(here.x + reach) + n + 2, key(here.y + reach) + n + 2);
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for &yaw in &yaws {
+        let at = Pose { yaw, ..*here };
+        for &p in points {
+            let q = to_world(&at, p);
+            for a in 0..2 {
+                lo[a] = lo[a].min(q[a]);
+                hi[a] = hi[a].max(q[a]);
+            }
+        }
+    }
+    let (x0, y0) = (key(lo[0]) - n - 2, key(lo[1]) - n - 2);
+    let (x1, y1) = (key(hi[0]) + n + 2, key(hi[1]) + n + 2);
     let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
     // 2 on a wall cell, 1 next to one.
     let mut grid = vec![0u8; w * h];
