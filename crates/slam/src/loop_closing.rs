@@ -96,6 +96,23 @@ impl Default for LoopConfig {
     }
 }
 
+/// A loop detection waiting for its confirmation: its correction
+/// (dx, dy, dyaw) and the tries since.
+pub type Pending = Option<([f64; 3], u32)>;
+
+/// `pending` one try older, dropped once older than `within` tries.
+pub fn age(pending: Pending, within: u32) -> Pending {
+    pending.map(|(d, n)| (d, n + 1)).filter(|&(_, n)| n <= within)
+}
+
+/// Whether `pending` confirms the correction `delta`: within `distance`
+/// map units and `yaw` radians of it.
+pub fn confirms(pending: Pending, delta: &[f64; 3], distance: f64, yaw: f64) -> bool {
+    pending.is_some_and(|(p, _)| {
+        (p[0] - delta[0]).hypot(p[1] - delta[1]) <= distance && wrap_angle(p[2] - delta[2]).abs() <= yaw
+    })
+}
+
 /// The pose of `b` in the frame of `a` (a⁻¹ ∘ b), 4-DoF.
 pub fn relative(a: &Pose, b: &Pose) -> Pose {
     let (x, y) = a.to_local(b.x, b.y);

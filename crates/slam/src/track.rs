@@ -604,10 +604,10 @@ pub struct Tracker {
     since_wall_loop: u32,
     /// A wall-loop detection waiting for its confirmation: its correction
     /// (dx, dy, dyaw) and the tries since.
-    pending_wall_loop: Option<([f64; 3], u32)>,
+    pending_wall_loop: crate::loop_closing::Pending,
     /// A loop detection waiting for its confirmation: its correction
     /// (dx, dy, dyaw) and the queries since.
-    pending_loop: Option<([f64; 3], u32)>,
+    pending_loop: crate::loop_closing::Pending,
     /// Loop queries draw from their own generator, so that a run whose
     /// loops are all rejected tracks exactly as one without loop closing.
     loop_rng: Rng,
@@ -1181,8 +1181,7 @@ impl Tracker {
         let nodes = self.graph.nodes();
         let path_c = nodes[c].path;
         let here = self.pose;
-        self.pending_wall_loop =
-            self.pending_wall_loop.map(|(d, k)| (d, k + 1)).filter(|&(_, k)| k <= wc.confirm_within);
+        self.pending_wall_loop = crate::loop_closing::age(self.pending_wall_loop, wc.confirm_within);
         // Earlier visits: the old nodes near the pose, nearest first, one
         // per stretch of path.
         let mut near: Vec<(usize, f64)> = (0..c)
@@ -1234,11 +1233,12 @@ impl Tracker {
         let Some((v, world, m)) = found else { return };
         let delta = [world.x - here.x, world.y - here.y, wrap_angle(world.yaw - here.yaw)];
         let correction = delta[0].hypot(delta[1]);
-        let agrees = |p: &[f64; 3]| {
-            (p[0] - delta[0]).hypot(p[1] - delta[1]) <= wc.confirm_distance
-                && wrap_angle(p[2] - delta[2]).abs() <= wc.confirm_yaw_deg.to_radians()
-        };
-        if !self.pending_wall_loop.is_some_and(|(p, _)| agrees(&p)) {
+        if !crate::loop_closing::confirms(
+            self.pending_wall_loop,
+            &delta,
+            wc.confirm_distance,
+            wc.confirm_yaw_deg.to_radians(),
+        ) {
             self.pending_wall_loop = Some((delta, 0));
             out.wall_loop_pending = Some(correction);
             return;
@@ -1351,8 +1351,7 @@ impl Tracker {
         query_ms: f64,
     ) -> LoopEvent {
         let t = Instant::now();
-        let waited = self.pending_loop.map(|(d, n)| (d, n + 1)).filter(|&(_, n)| n <= lc.confirm_within);
-        self.pending_loop = waited;
+        self.pending_loop = crate::loop_closing::age(self.pending_loop, lc.confirm_within);
         let closed = found.and_then(|r| self.accept_loop(&r, here, c, lc));
         LoopEvent {
             closed,
@@ -1370,11 +1369,12 @@ impl Tracker {
             return None;
         }
         // Confirmation: the previous detection saw the same drift.
-        let agrees = |p: &[f64; 3]| {
-            (p[0] - delta[0]).hypot(p[1] - delta[1]) <= lc.confirm_distance
-                && (p[2] - delta[2]).abs() <= lc.confirm_yaw_deg.to_radians()
-        };
-        if !self.pending_loop.is_some_and(|(p, _)| agrees(&p)) {
+        if !crate::loop_closing::confirms(
+            self.pending_loop,
+            &delta,
+            lc.confirm_distance,
+            lc.confirm_yaw_deg.to_radians(),
+        ) {
             self.pending_loop = Some((delta, 0));
             return None;
         }
