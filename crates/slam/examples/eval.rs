@@ -6,7 +6,7 @@
 //! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
-//! [--still [--still-same F]]`
+//! [--still [--still-same F]] [--scan-retry]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -135,6 +135,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(sc) = cfg.tracker.scan.as_mut() {
         sc.manhattan = !args.iter().any(|a| a == "--no-manhattan");
         sc.refine_tracked = args.iter().any(|a| a == "--refine-tracked");
+        sc.retry_from_last = args.iter().any(|a| a == "--scan-retry");
         if let Some(g) = flag("--tracked-gain") {
             sc.tracked_gain = g;
         }

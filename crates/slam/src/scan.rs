@@ -91,6 +91,16 @@ pub struct ScanConfig {
     pub manhattan_min_strength: f64,
     /// Least length of fitted walls in the scan, map units.
     pub manhattan_min_length: f64,
+    /// A frame neither the features nor the scan from the prediction could
+    /// place is aligned again from the last frame's position (a velocity
+    /// gone wrong walks the prediction through walls). Default off: it
+    /// mends the runaway it targets (engine test: a player sliding along
+    /// the wall it walked into ends 499.9 units off without, 1.9 with) and
+    /// over deathmatch seeds 1-40 the mean ATE went 72.4 → 67.4 and the
+    /// median 34.5 → 30.2, but of the 13 runs it changed 7 got better and
+    /// 6 worse (seed 1: 16.5 → 34.2; seed 24: 86.8 → 18.9;
+    /// `results/slam-scan-retry-seeds1-40.json`): not yet clear enough.
+    pub retry_from_last: bool,
     /// Prior towards the start pose when the feature tracker solved it:
     /// position and yaw standard deviations (units, degrees).
     pub tracked_prior: (f64, f64),
@@ -121,6 +131,7 @@ impl Default for ScanConfig {
             manhattan_streak_tol_deg: 3.0,
             manhattan_min_strength: 0.8,
             manhattan_min_length: 100.0,
+            retry_from_last: false,
             tracked_prior: (8.0, 2.0),
             predicted_prior: (40.0, 4.0),
         }

@@ -989,7 +989,15 @@ impl Tracker {
         {
             let start = tracked.unwrap_or(pred);
             let prior = if orb_tracked { sc.tracked_prior } else { sc.predicted_prior };
-            let al = self.walls.align(&scan, &start, prior);
+            let mut al = self.walls.align(&scan, &start, prior);
+            if !al.accepted && !orb_tracked && sc.retry_from_last {
+                // The velocity may have run away: try the last position too.
+                let last = Pose { x: prev.x, y: prev.y, ..start };
+                let again = self.walls.align(&scan, &last, prior);
+                if again.accepted {
+                    al = again;
+                }
+            }
             out.scan_matches = al.matches;
             out.scan_accepted = al.accepted;
             if al.accepted {

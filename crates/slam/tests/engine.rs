@@ -451,3 +451,40 @@ fn still_check_tells_standing_from_walking() {
         }
     }
 }
+
+/// A velocity gone wrong walks the prediction through a wall: the player
+/// walks into the wall ahead (seed 2: 24 steps forward) and slides along
+/// it at 2.5-3.7 units a step, one frame's scan jumps the pose and the
+/// lost frames after it are dead-reckoned at ~37 units a step, too far for
+/// the features or the scan from the prediction to find anything. Aligning
+/// the scan again from the last position ([`slamdoom_slam::scan::ScanConfig::retry_from_last`])
+/// places the frame, and the features take over.
+#[test]
+fn scan_retry_from_the_last_position_stops_a_runaway() {
+    let run = |retry: bool| {
+        let mut env = env();
+        let set = env.action_set().clone();
+        let (fwd, attack) = (set.index_of("forward").expect("forward"), set.index_of("attack").expect("attack"));
+        let mut obs = env.reset(2).expect("reset");
+        let mut cfg = TrackerConfig::default();
+        if let Some(sc) = cfg.scan.as_mut() {
+            sc.retry_from_last = retry;
+        }
+        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
+        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let mut turns = TurnModel::new(env.config().frame_skip);
+        let plan: Vec<usize> = [vec![attack; 12], vec![fwd; 24]].concat();
+        let mut errors = Vec::new();
+        for &a in &plan {
+            let hint = turns.hint(&set.actions[a].name);
+            obs = env.step(a).expect("step").obs;
+            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            errors.push((out.pose.x - obs.pose.x).hypot(out.pose.y - obs.pose.y));
+        }
+        eprintln!("retry {retry}: errors {errors:.1?}");
+        errors[errors.len() - 1]
+    };
+    let (off, on) = (run(false), run(true));
+    assert!(off > 100.0, "without the retry the run did not run away ({off:.1})");
+    assert!(on < 10.0, "with the retry the pose ends {on:.1} units off");
+}
