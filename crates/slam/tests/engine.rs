@@ -1,8 +1,9 @@
 //! Tests against the real engine (ViZDoom in a worker process).
 
+use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_doom::{Buffers, Env, EnvConfig};
-use slamdoom_slam::{Frame, TrackState, Tracker, TrackerConfig, TurnModel};
+use slamdoom_slam::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig, TurnModel};
 
 fn env() -> Env {
     let cfg = EnvConfig {
@@ -326,7 +327,6 @@ fn loop_thread_tracks_exactly_as_inline() {
 /// scans that all read the same error sets it right.
 #[test]
 fn manhattan_streak_sets_a_wrong_yaw_right() {
-    use slamdoom_core::Pose;
     use slamdoom_doom::policy::{ExplorePolicy, Policy};
     let run = |streak: u32| {
         let mut env = env();
@@ -371,7 +371,6 @@ fn manhattan_streak_sets_a_wrong_yaw_right() {
 /// the revisits pull it back.
 #[test]
 fn wall_loops_take_out_an_injected_offset() {
-    use slamdoom_core::Pose;
     use slamdoom_doom::policy::{ExplorePolicy, Policy};
     use slamdoom_slam::wall_loop::WallLoopConfig;
     let run = |walls: bool| {
@@ -409,6 +408,30 @@ fn wall_loops_take_out_an_injected_offset() {
     assert!(late_on < late_off - 10.0, "wall loops left {late_on:.1} units against {late_off:.1}");
 }
 
+/// Seed 2: 12 steps standing (attacking: no move key), then 24 forward
+/// into the wall ahead, along which the player ends sliding. Per step: the
+/// tracker's output, the engine pose before and after, and the tracked
+/// pose before.
+fn stand_then_walk_into_a_wall(cfg: TrackerConfig) -> Vec<(TrackOutput, Pose, Pose, Pose)> {
+    let mut env = env();
+    let set = env.action_set().clone();
+    let (fwd, attack) = (set.index_of("forward").expect("forward"), set.index_of("attack").expect("attack"));
+    let mut obs = env.reset(2).expect("reset");
+    let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
+    t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+    let mut turns = TurnModel::new(env.config().frame_skip);
+    let plan: Vec<usize> = [vec![attack; 12], vec![fwd; 24]].concat();
+    let mut steps = Vec::new();
+    for &a in &plan {
+        let hint = turns.hint(&set.actions[a].name);
+        let before = (obs.pose, t.pose());
+        obs = env.step(a).expect("step").obs;
+        let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+        steps.push((out, before.0, obs.pose, before.1));
+    }
+    steps
+}
+
 /// The still check ([`slamdoom_slam::track::StillCheck`]) fires while the
 /// player stands (attacking: no move key) and keeps the pose, and never
 /// while the player moves: not while it walks, nor once a wall stops it and
@@ -417,25 +440,15 @@ fn wall_loops_take_out_an_injected_offset() {
 #[test]
 fn still_check_tells_standing_from_walking() {
     use slamdoom_slam::track::StillCheck;
-    let mut env = env();
-    let set = env.action_set().clone();
-    let (fwd, attack) = (set.index_of("forward").expect("forward"), set.index_of("attack").expect("attack"));
-    let mut obs = env.reset(2).expect("reset");
     let cfg = TrackerConfig { still: Some(StillCheck::default()), ..TrackerConfig::default() };
-    let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
-    t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
-    let mut turns = TurnModel::new(env.config().frame_skip);
-    let plan: Vec<usize> = [vec![attack; 12], vec![fwd; 24]].concat();
-    let mut rows = Vec::new();
-    for &a in &plan {
-        let hint = turns.hint(&set.actions[a].name);
-        let before = (obs.pose, t.pose());
-        obs = env.step(a).expect("step").obs;
-        let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
-        let moved = (obs.pose.x - before.0.x).hypot(obs.pose.y - before.0.y);
-        let kept = (out.pose.x - before.1.x).hypot(out.pose.y - before.1.y);
-        rows.push((out.still, moved, kept));
-    }
+    let rows: Vec<(bool, f64, f64)> = stand_then_walk_into_a_wall(cfg)
+        .iter()
+        .map(|(out, truth0, truth1, est0)| {
+            let moved = (truth1.x - truth0.x).hypot(truth1.y - truth0.y);
+            let kept = (out.pose.x - est0.x).hypot(out.pose.y - est0.y);
+            (out.still, moved, kept)
+        })
+        .collect();
     eprintln!("(still, engine step, tracked step): {rows:?}");
     let standing = rows[2..12].iter().filter(|r| r.0).count();
     assert!(standing >= 8, "only {standing} of 10 standing frames counted still");
@@ -462,25 +475,14 @@ fn still_check_tells_standing_from_walking() {
 #[test]
 fn scan_retry_from_the_last_position_stops_a_runaway() {
     let run = |retry: bool| {
-        let mut env = env();
-        let set = env.action_set().clone();
-        let (fwd, attack) = (set.index_of("forward").expect("forward"), set.index_of("attack").expect("attack"));
-        let mut obs = env.reset(2).expect("reset");
         let mut cfg = TrackerConfig::default();
         if let Some(sc) = cfg.scan.as_mut() {
             sc.retry_from_last = retry;
         }
-        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
-        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
-        let mut turns = TurnModel::new(env.config().frame_skip);
-        let plan: Vec<usize> = [vec![attack; 12], vec![fwd; 24]].concat();
-        let mut errors = Vec::new();
-        for &a in &plan {
-            let hint = turns.hint(&set.actions[a].name);
-            obs = env.step(a).expect("step").obs;
-            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
-            errors.push((out.pose.x - obs.pose.x).hypot(out.pose.y - obs.pose.y));
-        }
+        let errors: Vec<f64> = stand_then_walk_into_a_wall(cfg)
+            .iter()
+            .map(|(out, _, truth, _)| (out.pose.x - truth.x).hypot(out.pose.y - truth.y))
+            .collect();
         eprintln!("retry {retry}: errors {errors:.1?}");
         errors[errors.len() - 1]
     };
