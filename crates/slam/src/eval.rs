@@ -111,9 +111,11 @@ pub struct EvalReport {
     pub wall_loop_correction_mean: f64,
     /// Frames counted as not moved (`TrackerConfig::still`).
     pub still_frames: usize,
-    /// Wall-loop tries made (a keyframe every few frames).
+    /// Wall-loop tries made (a keyframe every few frames with an earlier
+    /// visit near it).
     pub wall_loop_tries: usize,
-    /// Median and longest milliseconds of a try.
+    /// Median and longest milliseconds of a try (on whichever thread it
+    /// ran) and of applying it.
     pub wall_loop_ms_median: f64,
     /// See `wall_loop_ms_median`.
     pub wall_loop_ms_max: f64,
@@ -265,10 +267,15 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         on_frame(step, &rec, &out);
         records.push(rec);
     }
-    // A loop query the last frame started on its thread.
-    if let Some(event) = tracker.settle_loop() {
+    // A loop query or wall-loop try the last frame started on its thread.
+    let settled = tracker.settle_loop();
+    if let Some(event) = settled.features {
         loop_corrections.extend(event.closed);
         loop_ms.push(event.ms);
+    }
+    if let Some(event) = settled.walls {
+        wall_corrections.extend(event.closed);
+        wall_ms.push(event.ms);
     }
     let (w, h) = (obs.width, obs.height);
     env.close();

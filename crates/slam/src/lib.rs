@@ -54,15 +54,16 @@
 //! plausible drift adds a loop edge, and the optimised graph moves the
 //! pose, the local map, the database and the wall map.
 //!
-//! Loop queries run on a thread of their own (`TrackerConfig::loop_thread`,
-//! ORB-SLAM2's loop-closing thread), overlapping the caller's engine step
-//! and the next frame's feature extraction; the next frame applies the
-//! result at a fixed point, so a run gives the same poses as one with the
-//! queries inline. Mapping is inline and small.
-//!
 //! Loops are also closed by the walls ([`wall_loop`], on by default): the
 //! recent horizon-row scans matched against an earlier visit's by an
 //! exhaustive correlative search.
+//!
+//! Loop queries and wall-loop tries run on threads of their own
+//! (`TrackerConfig::loop_thread`, ORB-SLAM2's loop-closing thread),
+//! overlapping the caller's engine step and the next frame's feature
+//! extraction; the next frame applies the results at a fixed point, so a
+//! run gives the same poses as one with them inline. Mapping is inline and
+//! small.
 //!
 //! Wall keypoints read a sub-byte depth ([`depth::wall_plane_depth`]):
 //! the buffer steps 7.2 units a byte, and inverse depth along a row of a

@@ -96,10 +96,10 @@ pub struct ScanConfig {
     /// gone wrong walks the prediction through walls). Default off: it
     /// mends the runaway it targets (engine test: a player sliding along
     /// the wall it walked into ends 499.9 units off without, 1.9 with) and
-    /// over deathmatch seeds 1-40 the mean ATE went 72.4 → 67.4 and the
-    /// median 34.5 → 30.2, but of the 13 runs it changed 7 got better and
-    /// 6 worse (seed 1: 16.5 → 34.2; seed 24: 86.8 → 18.9;
-    /// `results/slam-scan-retry-seeds1-40.json`): not yet clear enough.
+    /// over deathmatch seeds 1-60 the mean ATE went 57.8 → 56.2 and the
+    /// median 24.8 → 26.2, better in 10 runs and worse in 11 (seed 1:
+    /// 16.5 → 34.2; seed 24: 86.8 → 18.9;
+    /// `results/slam-scan-retry-seeds1-60.json`): no gain.
     pub retry_from_last: bool,
     /// Prior towards the start pose when the feature tracker solved it:
     /// position and yaw standard deviations (units, degrees).

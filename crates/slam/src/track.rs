@@ -33,10 +33,11 @@
 //!    against database keyframes far back along the path, and a match
 //!    within a plausible drift adds a loop edge, optimises the graph and
 //!    moves the pose, the local map, the database and the wall map with
-//!    it. The query runs on a thread of its own by default
+//!    it. Loops are also found by the walls ([`crate::wall_loop`]). The
+//!    query and the wall-loop try run on threads of their own by default
 //!    ([`TrackerConfig::loop_thread`]), while the caller steps the engine
 //!    and the next frame's features are extracted; the next frame applies
-//!    its result before it is tracked, so runs are the same as inline.
+//!    their results before it is tracked, so runs are the same as inline.
 
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -56,7 +57,7 @@ use crate::solve::{
     Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, camera_to_body, chi2, ransac, refine,
     world_to_body,
 };
-use crate::wall_loop::WallLoopConfig;
+use crate::wall_loop::{Visit, WallLoopConfig, WallLoopFound, WallLoopTry};
 use crate::{Error, Result};
 
 /// One frame as the tracker reads it: borrowed engine buffers.
@@ -160,7 +161,10 @@ pub struct TrackerConfig {
     /// than its 64-unit search reaches. Cost: a try (one call in ten) took
     /// 12.8 / 15.0 ms median and 99 / 110 ms at most on seed 1, on a machine
     /// whose ORB extraction ran 8-11 ms; track p95 20.4 / 26.0 ms against
-    /// 16.5 / 19.9 without (`results/slam-wall-loops-timing.json`).
+    /// 16.5 / 19.9 without (`results/slam-wall-loops-timing.json`) when
+    /// the try ran inside `track`. With [`TrackerConfig::loop_thread`] it
+    /// runs on a thread of its own: track p95 19.1 / 18.1 against 27.4 /
+    /// 25.7 inline (`results/slam-wall-loop-thread-timing.json`).
     pub wall_loops: Option<WallLoopConfig>,
     /// Map reuse: keyframes far back along the path whose stored pose lies
     /// near a new keyframe's lend their points to the local map (ORB-SLAM2
@@ -198,12 +202,14 @@ pub struct TrackerConfig {
     /// 102.4, median 42.7 → 32.5, better in 7 runs and worse in 11: one
     /// changed frame reshuffles a whole run.
     pub still: Option<StillCheck>,
-    /// Run each loop query on a thread of its own while the caller steps
-    /// the engine and the next frame's features are extracted (ORB-SLAM2's
-    /// loop-closing thread). Its result is applied at a fixed point of the
-    /// next [`Tracker::track`] call, before anything reads the pose or the
-    /// map, so a run gives the same poses as with the query inline
-    /// (`false`); only the frame whose output reports the loop moves one
+    /// Run each loop query and each wall-loop try on a thread of its own
+    /// while the caller steps the engine and the next frame's features are
+    /// extracted (ORB-SLAM2's loop-closing thread). Their results are
+    /// applied at a fixed point of the next [`Tracker::track`] call, before
+    /// anything reads the pose or the map (the wall loop first), so a run
+    /// gives the same poses as with both inline (`false`: run at the end
+    /// of the call, on the state as it was, then applied in the same
+    /// order); only the frame whose output reports the loop moves one
     /// later.
     pub loop_thread: bool,
     /// Read a wall keypoint's depth from a line fitted to the inverse
@@ -389,13 +395,18 @@ pub struct TrackOutput {
     /// its position correction, map units.
     pub loop_pending: Option<f64>,
     /// A loop found by the walls ([`TrackerConfig::wall_loops`]) closed in
-    /// this call: its position correction, map units.
+    /// this call: its position correction, map units. With
+    /// [`TrackerConfig::loop_thread`] it is the one the previous frame's
+    /// try found, applied before this frame was tracked.
     pub wall_loop: Option<f64>,
     /// A wall-loop detection waiting for its confirmation: its position
     /// correction, map units.
     pub wall_loop_pending: Option<f64>,
-    /// Milliseconds of the wall-loop try made in this call (inside
-    /// `total_ms`); `None` when none was made.
+    /// Milliseconds of the wall-loop try applied in this call (on its
+    /// thread or inline) and of applying it (the optimisation when a loop
+    /// closed); `None` when none was applied. A try needs an earlier visit
+    /// near the pose. As for `loop_ms`, only the applying and any wait for
+    /// the thread count in `total_ms`.
     pub wall_loop_ms: Option<f64>,
     /// Milliseconds of the loop query applied in this call (on its thread
     /// or inline) and of applying it (the optimisation when a loop
@@ -498,18 +509,11 @@ impl LoopQuery {
         (found, self.rng, t.elapsed().as_secs_f64() * 1e3)
     }
 
-    /// Starts the query on a thread of its own (or runs it here when no
-    /// thread can be started).
-    fn spawn(self) -> LoopJob {
+    /// Starts the query on a thread of its own (`thread`; or runs it here
+    /// when no thread can be started) or runs it here.
+    fn start(self, thread: bool) -> LoopJob {
         let (here, node) = (self.here, self.node);
-        let slot = Arc::new(Mutex::new(Some(self)));
-        let theirs = Arc::clone(&slot);
-        let run = move || theirs.lock().ok().and_then(|mut q| q.take()).map(LoopQuery::run);
-        let handle = match std::thread::Builder::new().name("slam-loop".into()).spawn(run) {
-            Ok(h) => LoopHandle::Thread(h),
-            Err(_) => LoopHandle::Done(slot.lock().ok().and_then(|mut q| q.take()).map(LoopQuery::run)),
-        };
-        LoopJob { handle, here, node }
+        LoopJob { handle: Background::start("slam-loop", thread, self, LoopQuery::run), here, node }
     }
 }
 
@@ -517,19 +521,65 @@ impl LoopQuery {
 /// milliseconds it took.
 type LoopResult = (Option<Relocalised>, Rng, f64);
 
-/// Where a started loop query runs.
-enum LoopHandle {
+/// Work started at one frame and applied at the next: on a thread of its
+/// own, or done at once when no thread could be started.
+enum Background<R> {
     /// On its thread.
-    Thread(JoinHandle<Option<LoopResult>>),
-    /// It ran inline (no thread could be started); `None` if it could not.
-    Done(Option<LoopResult>),
+    Thread(JoinHandle<Option<R>>),
+    /// It ran inline; `None` if it could not.
+    Done(Option<R>),
+}
+
+impl<R: Send + 'static> Background<R> {
+    /// Runs `run(work)` on a thread named `name` (`thread`), or here:
+    /// without `thread`, or when no thread can be started (the work is
+    /// handed to the thread through a slot, so that a failed start still
+    /// has it).
+    fn start<W: Send + 'static>(name: &str, thread: bool, work: W, run: fn(W) -> R) -> Self {
+        if !thread {
+            return Background::Done(Some(run(work)));
+        }
+        let slot = Arc::new(Mutex::new(Some(work)));
+        let theirs = Arc::clone(&slot);
+        let job = move || theirs.lock().ok().and_then(|mut w| w.take()).map(run);
+        match std::thread::Builder::new().name(name.into()).spawn(job) {
+            Ok(h) => Background::Thread(h),
+            Err(_) => Background::Done(slot.lock().ok().and_then(|mut w| w.take()).map(run)),
+        }
+    }
+
+    /// Waits for the result; `None` if the work panicked or never ran.
+    fn join(self) -> Option<R> {
+        match self {
+            Background::Thread(h) => h.join().ok().flatten(),
+            Background::Done(r) => r,
+        }
+    }
 }
 
 /// A loop query started at one frame and applied at the next.
 struct LoopJob {
-    handle: LoopHandle,
+    handle: Background<LoopResult>,
     here: Pose,
     node: usize,
+}
+
+/// What a wall-loop try returns: its best match and the milliseconds it
+/// took.
+type WallLoopResult = (Option<WallLoopFound>, f64);
+
+/// A wall-loop try started at one frame and applied at the next.
+struct WallLoopJob {
+    handle: Background<WallLoopResult>,
+    here: Pose,
+    node: usize,
+}
+
+/// Runs a wall-loop try, timed.
+fn run_wall_loop(t: WallLoopTry) -> WallLoopResult {
+    let t0 = Instant::now();
+    let found = t.run();
+    (found, t0.elapsed().as_secs_f64() * 1e3)
 }
 
 /// A loop query once applied.
@@ -544,12 +594,28 @@ pub struct LoopEvent {
     pub ms: f64,
 }
 
+/// The loop query and the wall-loop try that were still on their threads,
+/// once applied ([`Tracker::settle_loop`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Settled {
+    /// The loop query's outcome, if one was in flight.
+    pub features: Option<LoopEvent>,
+    /// The wall-loop try's outcome, if one was in flight.
+    pub walls: Option<LoopEvent>,
+}
+
 impl TrackOutput {
     fn report_loop(&mut self, o: &LoopEvent) {
         self.loop_closed = o.closed.is_some();
         self.loop_correction = o.closed.unwrap_or(0.0);
         self.loop_pending = o.pending;
         self.loop_ms = Some(o.ms);
+    }
+
+    fn report_wall_loop(&mut self, o: &LoopEvent) {
+        self.wall_loop = o.closed;
+        self.wall_loop_pending = o.pending;
+        self.wall_loop_ms = Some(o.ms);
     }
 }
 
@@ -613,6 +679,8 @@ pub struct Tracker {
     loop_rng: Rng,
     /// The loop query running on its thread, if one was started.
     loop_job: Option<LoopJob>,
+    /// The wall-loop try running on its thread, if one was started.
+    wall_job: Option<WallLoopJob>,
     /// Stored keyframes whose points are in the local map (map reuse), with
     /// the keyframe that recalled them.
     recalled: Vec<(usize, KeyFrameId)>,
@@ -657,13 +725,14 @@ impl Tracker {
             pending_loop: None,
             loop_rng: Rng::new(cfg.seed ^ 0x100F),
             loop_job: None,
+            wall_job: None,
             recalled: Vec::new(),
         }
     }
 
     /// Starts over at `pose` (a new episode): the map is dropped.
     pub fn reset(&mut self, pose: Pose) {
-        self.join_loop();
+        self.join_background();
         self.state = TrackState::NotInitialised;
         self.pose = pose;
         self.velocity = [0.0; 4];
@@ -692,7 +761,7 @@ impl Tracker {
     pub fn kidnapped(&mut self) {
         // A loop query in flight is applied first, as it would have been
         // inline at the frame that started it.
-        self.join_loop();
+        self.join_background();
         self.state = TrackState::Unknown;
         self.velocity = [0.0; 4];
         self.momentum = [0.0; 2];
@@ -863,8 +932,12 @@ impl Tracker {
         };
         // The last frame's loop query, before anything reads the pose or
         // the map (the features above need neither).
-        if let Some(outcome) = self.join_loop() {
-            out.report_loop(&outcome);
+        let settled = self.join_background();
+        if let Some(w) = &settled.walls {
+            out.report_wall_loop(w);
+        }
+        if let Some(f) = &settled.features {
+            out.report_loop(f);
         }
         let scan = self.cfg.scan.map(|sc| crate::scan::extract(frame, &self.k, &self.depth, &sc)).unwrap_or_default();
         out.scan_points = scan.len();
@@ -1152,14 +1225,7 @@ impl Tracker {
         {
             self.since_loop_query = 0;
             if let Some(query) = self.loop_query(&cur, &lc) {
-                if self.cfg.loop_thread {
-                    self.loop_job = Some(query.spawn());
-                } else {
-                    let (here, node) = (query.here, query.node);
-                    let (found, rng, ms) = query.run();
-                    self.loop_rng = rng;
-                    out.report_loop(&self.close_loop(found, here, node, &lc, ms));
-                }
+                self.loop_job = Some(query.start(self.cfg.loop_thread));
             }
         }
         self.since_wall_loop = self.since_wall_loop.saturating_add(1);
@@ -1170,9 +1236,22 @@ impl Tracker {
             && self.since_wall_loop >= wc.every_frames
         {
             self.since_wall_loop = 0;
-            let t = Instant::now();
-            self.wall_loop(&wc, &mut out);
-            out.wall_loop_ms = Some(t.elapsed().as_secs_f64() * 1e3);
+            let (here, node) = (self.pose, self.graph.nodes().len().saturating_sub(1));
+            if let Some(t) = self.wall_loop_try(&wc) {
+                let handle = Background::start("slam-wall-loop", self.cfg.loop_thread, t, run_wall_loop);
+                self.wall_job = Some(WallLoopJob { handle, here, node });
+            }
+        }
+        if !self.cfg.loop_thread {
+            // Inline: both ran above on the state as it was; they are
+            // applied now, in the order the next frame applies threaded ones.
+            let settled = self.join_background();
+            if let Some(w) = &settled.walls {
+                out.report_wall_loop(w);
+            }
+            if let Some(f) = &settled.features {
+                out.report_loop(f);
+            }
         }
         out.pose = self.pose;
         out.state = self.state;
@@ -1180,16 +1259,17 @@ impl Tracker {
         Ok(out)
     }
 
-    /// Tries to close a loop by the walls at the current frame, the newest
-    /// node ([`crate::wall_loop`]): the scans of the last stretch of path
-    /// against those of an earlier visit to the place.
-    fn wall_loop(&mut self, wc: &WallLoopConfig, out: &mut TrackOutput) {
-        let Some(c) = self.graph.nodes().len().checked_sub(1) else { return };
-        let Some(sc) = self.cfg.scan else { return };
+    /// The wall-loop try of the current frame, the newest node
+    /// ([`crate::wall_loop`]): the scans of the last stretch of path and
+    /// those of the earlier visits to the place; `None` when there is no
+    /// earlier visit.
+    fn wall_loop_try(&mut self, wc: &WallLoopConfig) -> Option<WallLoopTry> {
+        let c = self.graph.nodes().len().checked_sub(1)?;
+        let sc = self.cfg.scan?;
+        self.pending_wall_loop = crate::loop_closing::age(self.pending_wall_loop, wc.confirm_within);
         let nodes = self.graph.nodes();
         let path_c = nodes[c].path;
         let here = self.pose;
-        self.pending_wall_loop = crate::loop_closing::age(self.pending_wall_loop, wc.confirm_within);
         // Earlier visits: the old nodes near the pose, nearest first, one
         // per stretch of path.
         let mut near: Vec<(usize, f64)> = (0..c)
@@ -1207,7 +1287,7 @@ impl Tracker {
             }
         }
         if visits.is_empty() {
-            return;
+            return None;
         }
         let recent = self
             .scans
@@ -1218,47 +1298,68 @@ impl Tracker {
             .flat_map(|(n, rel, scan)| {
                 let at = compose(&nodes[*n].pose, rel);
                 scan.iter().map(move |&b| crate::scan::to_world(&at, b))
-            });
-        let q = crate::wall_loop::query_points(recent, &here, sc.cell);
+            })
+            .collect();
         // Each visit's walls, in the frame of its node: the stretch of path
         // around it is consistent with the node, whatever the drift between
         // visits.
-        let mut found: Option<(usize, Pose, crate::wall_loop::WallMatch)> = None;
-        for &v in &visits {
-            let mut map = ScanMap::new(sc);
-            for (n, rel, scan) in &self.scans {
-                if (nodes[*n].path - nodes[v].path).abs() <= wc.visit_path && path_c - nodes[*n].path >= wc.min_path {
-                    map.insert(scan, &relative(&nodes[v].pose, &compose(&nodes[*n].pose, rel)));
+        let visits = visits
+            .iter()
+            .map(|&v| Visit {
+                node: v,
+                pose: nodes[v].pose,
+                scans: self
+                    .scans
+                    .iter()
+                    .filter(|(n, _, _)| {
+                        (nodes[*n].path - nodes[v].path).abs() <= wc.visit_path
+                            && path_c - nodes[*n].path >= wc.min_path
+                    })
+                    .map(|(n, rel, scan)| (relative(&nodes[v].pose, &compose(&nodes[*n].pose, rel)), scan.clone()))
+                    .collect(),
+            })
+            .collect();
+        Some(WallLoopTry { cfg: *wc, scan: sc, recent, here, visits })
+    }
+
+    /// Closes a loop from what the wall-loop try of node `c` (tracked at
+    /// `here`) found, once the next detection agrees: adds the loop edge
+    /// from the visit's node and moves everything with the optimised
+    /// graph. `try_ms` is what the try took; the outcome adds the time
+    /// taken here.
+    fn close_wall_loop(
+        &mut self,
+        found: Option<WallLoopFound>,
+        here: Pose,
+        c: usize,
+        wc: &WallLoopConfig,
+        try_ms: f64,
+    ) -> LoopEvent {
+        let t = Instant::now();
+        let mut event = LoopEvent { closed: None, pending: None, ms: 0.0 };
+        if let Some(f) = found {
+            let delta = [f.world.x - here.x, f.world.y - here.y, wrap_angle(f.world.yaw - here.yaw)];
+            let correction = delta[0].hypot(delta[1]);
+            if !crate::loop_closing::confirms(
+                self.pending_wall_loop,
+                &delta,
+                wc.confirm_distance,
+                wc.confirm_yaw_deg.to_radians(),
+            ) {
+                self.pending_wall_loop = Some((delta, 0));
+                event.pending = Some(correction);
+            } else {
+                self.pending_wall_loop = None;
+                if correction >= wc.min_correction {
+                    let rel = Pose { z: here.z - f.node_pose.z, ..f.found.pose };
+                    self.graph.add_loop(f.node, c, rel, wc.weight);
+                    self.optimise_and_move(c);
+                    event.closed = Some(correction);
                 }
             }
-            let here_v = relative(&nodes[v].pose, &here);
-            if let Some(m) = crate::wall_loop::search(&map, &q, &here_v, wc)
-                && found.as_ref().is_none_or(|f| m.overlap > f.2.overlap)
-            {
-                found = Some((v, compose(&nodes[v].pose, &m.pose), m));
-            }
         }
-        let Some((v, world, m)) = found else { return };
-        let delta = [world.x - here.x, world.y - here.y, wrap_angle(world.yaw - here.yaw)];
-        let correction = delta[0].hypot(delta[1]);
-        if !crate::loop_closing::confirms(
-            self.pending_wall_loop,
-            &delta,
-            wc.confirm_distance,
-            wc.confirm_yaw_deg.to_radians(),
-        ) {
-            self.pending_wall_loop = Some((delta, 0));
-            out.wall_loop_pending = Some(correction);
-            return;
-        }
-        self.pending_wall_loop = None;
-        if correction < wc.min_correction {
-            return;
-        }
-        let rel = Pose { z: here.z - nodes[v].pose.z, ..m.pose };
-        self.graph.add_loop(v, c, rel, wc.weight);
-        self.optimise_and_move(c);
-        out.wall_loop = Some(correction);
+        event.ms = try_ms + t.elapsed().as_secs_f64() * 1e3;
+        event
     }
 
     /// Searches the local map around the projections at `pred` (the normal
@@ -1322,27 +1423,33 @@ impl Tracker {
         })
     }
 
-    /// Applies a loop query still on its thread (the one the last
-    /// [`Tracker::track`] call started), waiting for it; call it after a
-    /// run's last frame. The next `track` call does the same on its own.
-    pub fn settle_loop(&mut self) -> Option<LoopEvent> {
-        self.join_loop()
+    /// Applies the loop query and the wall-loop try still on their threads
+    /// (the ones the last [`Tracker::track`] call started), waiting for
+    /// them; call it after a run's last frame. The next `track` call does
+    /// the same on its own.
+    pub fn settle_loop(&mut self) -> Settled {
+        self.join_background()
     }
 
-    /// Applies the loop query started at the last frame on its thread
-    /// ([`TrackerConfig::loop_thread`]), waiting for it if it is still
-    /// running; `None` when none was started.
-    fn join_loop(&mut self) -> Option<LoopEvent> {
-        let job = self.loop_job.take()?;
-        let lc = self.cfg.loops?;
-        let result = match job.handle {
-            LoopHandle::Thread(h) => h.join().ok().flatten(),
-            LoopHandle::Done(r) => r,
-        };
-        // A query that panicked found nothing; its generator is seeded afresh.
-        let (found, rng, ms) = result.unwrap_or_else(|| (None, Rng::new(self.cfg.seed ^ 0x100F), 0.0));
-        self.loop_rng = rng;
-        Some(self.close_loop(found, job.here, job.node, &lc, ms))
+    /// Applies the wall-loop try, then the loop query, started at the last
+    /// frame on their threads ([`TrackerConfig::loop_thread`]), waiting
+    /// for them if they are still running: the order in which they would
+    /// have been applied inline.
+    fn join_background(&mut self) -> Settled {
+        let walls = self.wall_job.take().and_then(|job| {
+            let wc = self.cfg.wall_loops?;
+            // A try that panicked found nothing.
+            let (found, ms) = job.handle.join().unwrap_or((None, 0.0));
+            Some(self.close_wall_loop(found, job.here, job.node, &wc, ms))
+        });
+        let features = self.loop_job.take().and_then(|job| {
+            let lc = self.cfg.loops?;
+            // A query that panicked found nothing; its generator is seeded afresh.
+            let (found, rng, ms) = job.handle.join().unwrap_or_else(|| (None, Rng::new(self.cfg.seed ^ 0x100F), 0.0));
+            self.loop_rng = rng;
+            Some(self.close_loop(found, job.here, job.node, &lc, ms))
+        });
+        Settled { features, walls }
     }
 
     /// Closes a loop from what the query of node `c` (tracked at `here`)

@@ -30,12 +30,15 @@
 //! a few hundred points, a few million byte reads. The point-to-line
 //! refinement of the best pose costs more than the search (a try, up to
 //! three visits, took 13-15 ms median on a slow machine:
-//! `results/slam-wall-loops-timing.json`).
+//! `results/slam-wall-loops-timing.json`); a try runs on a thread of its
+//! own ([`WallLoopTry`], `TrackerConfig::loop_thread`), so the tracking
+//! does not wait for it.
 
 use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
 
-use crate::scan::{ScanMap, to_world};
+use crate::loop_closing::{compose, relative};
+use crate::scan::{ScanConfig, ScanMap, to_world};
 
 /// Settings of loop detection by the walls.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -250,10 +253,75 @@ pub fn search(map: &ScanMap, points: &[[f64; 2]], here: &Pose, cfg: &WallLoopCon
     })
 }
 
+/// An earlier visit as a try reads it: its node, the node's pose, and
+/// the scans of its stretch of path, each at its pose in the node's frame.
+#[derive(Clone, Debug)]
+pub struct Visit {
+    /// The visit's pose-graph node.
+    pub node: usize,
+    /// The node's pose when the try was made.
+    pub pose: Pose,
+    /// The scans (body-frame points) and their poses relative to the node.
+    pub scans: Vec<(Pose, Vec<[f64; 2]>)>,
+}
+
+/// A wall-loop try with everything it reads, so that it can run on a
+/// thread of its own while the tracker goes on
+/// (`TrackerConfig::loop_thread`).
+#[derive(Clone, Debug)]
+pub struct WallLoopTry {
+    /// The settings.
+    pub cfg: WallLoopConfig,
+    /// The scan matcher's settings (the visits' maps are built with them).
+    pub scan: ScanConfig,
+    /// The recent scans' wall points in the world.
+    pub recent: Vec<[f64; 2]>,
+    /// The tracked pose of the current frame.
+    pub here: Pose,
+    /// The earlier visits, nearest first.
+    pub visits: Vec<Visit>,
+}
+
+/// The best match of a [`WallLoopTry`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WallLoopFound {
+    /// The visit's node.
+    pub node: usize,
+    /// The node's pose when the try was made.
+    pub node_pose: Pose,
+    /// The current frame's pose the match puts it at, in the world as the
+    /// node's pose places it.
+    pub world: Pose,
+    /// The match, in the node's frame.
+    pub found: WallMatch,
+}
+
+impl WallLoopTry {
+    /// Builds each visit's wall map in its node's frame and searches it;
+    /// the match covering most of the query wins.
+    pub fn run(&self) -> Option<WallLoopFound> {
+        let q = query_points(self.recent.iter().copied(), &self.here, self.scan.cell);
+        let mut best: Option<WallLoopFound> = None;
+        for v in &self.visits {
+            let mut map = ScanMap::new(self.scan);
+            for (rel, scan) in &v.scans {
+                map.insert(scan, rel);
+            }
+            let here_v = relative(&v.pose, &self.here);
+            if let Some(m) = search(&map, &q, &here_v, &self.cfg)
+                && best.as_ref().is_none_or(|b| m.overlap > b.found.overlap)
+            {
+                best =
+                    Some(WallLoopFound { node: v.node, node_pose: v.pose, world: compose(&v.pose, &m.pose), found: m });
+            }
+        }
+        best
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scan::ScanConfig;
 
     /// Wall points of an irregular room: an outer rectangle with a notch and
     /// a pillar, every 2 units.

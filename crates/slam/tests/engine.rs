@@ -273,51 +273,60 @@ fn kidnapped_tracker_relocalises_in_a_mapped_area() {
     assert!(err < 60.0 && yaw.abs() < 5.0, "relocalised {err} units / {yaw} deg off");
 }
 
-/// Loop queries on their own thread track exactly as inline: the query's
-/// result is applied at a fixed point of the next frame, before that frame
-/// is tracked, so every pose is identical except that of a frame whose
-/// query closed a loop, which inline reports corrected and threaded one
-/// frame later. Loose loop gates make the run query and close loops within
-/// a few hundred steps.
+/// Loop queries and wall-loop tries on their own threads track exactly as
+/// inline: their results are applied at a fixed point of the next frame,
+/// before that frame is tracked, so every pose is identical except that of
+/// a frame whose query or try closed a loop, which inline reports
+/// corrected and threaded one frame later. Loose loop gates make the run
+/// query and close loops of both kinds within a few hundred steps.
 #[test]
 fn loop_thread_tracks_exactly_as_inline() {
     use slamdoom_slam::eval::{EvalConfig, run_with};
     use slamdoom_slam::loop_closing::LoopConfig;
+    use slamdoom_slam::wall_loop::WallLoopConfig;
     let run = |thread: bool| {
         let mut cfg = EvalConfig { steps: 700, seed: 2, ..EvalConfig::default() };
         cfg.tracker.loop_thread = thread;
         cfg.tracker.loops =
             Some(LoopConfig { min_gap_nodes: 8, min_path: 200.0, every_frames: 1, ..LoopConfig::default() });
-        let (mut poses, mut closed_at) = (Vec::new(), Vec::new());
+        cfg.tracker.wall_loops = Some(WallLoopConfig { min_path: 300.0, every_frames: 2, ..WallLoopConfig::default() });
+        let (mut poses, mut closed_at, mut walls_at) = (Vec::new(), Vec::new(), Vec::new());
         let report = run_with(&cfg, |step, rec, out| {
             poses.push(rec.estimate);
             if out.loop_closed {
                 closed_at.push(step);
             }
+            if out.wall_loop.is_some() {
+                walls_at.push(step);
+            }
         })
         .expect("eval runs");
-        (report, poses, closed_at)
+        (report, poses, closed_at, walls_at)
     };
-    let (inline, inline_poses, inline_closed) = run(false);
-    let (threaded, threaded_poses, threaded_closed) = run(true);
+    let (inline, inline_poses, inline_closed, inline_walls) = run(false);
+    let (threaded, threaded_poses, threaded_closed, threaded_walls) = run(true);
     assert!(inline.loop_queries >= 20, "only {} loop queries", inline.loop_queries);
     assert!(!inline_closed.is_empty(), "no loop closed: the test would not see a correction applied");
+    assert!(!inline_walls.is_empty(), "no wall loop closed: the test would not see a correction applied");
     assert_eq!(threaded.loop_queries, inline.loop_queries);
     assert_eq!(threaded.loop_closures, inline.loop_closures);
+    assert_eq!(threaded.wall_loop_tries, inline.wall_loop_tries);
+    assert_eq!(threaded.wall_loops, inline.wall_loops);
     // Threaded reports each loop one frame after the frame whose query
     // found it (one found at the last frame is applied after the run, and
     // counted in the report).
     assert_eq!(threaded_poses.len(), inline_poses.len());
     let last = inline_poses.len() - 1;
-    let before_last: Vec<usize> = inline_closed.iter().copied().filter(|&s| s < last).collect();
-    assert_eq!(threaded_closed.iter().map(|s| s - 1).collect::<Vec<_>>(), before_last);
+    let one_later = |closed: &[usize]| closed.iter().copied().filter(|&s| s < last).map(|s| s + 1).collect::<Vec<_>>();
+    assert_eq!(threaded_closed, one_later(&inline_closed));
+    assert_eq!(threaded_walls, one_later(&inline_walls));
     let differ: Vec<usize> = (0..inline_poses.len()).filter(|&i| threaded_poses[i] != inline_poses[i]).collect();
     // Only a loop that moved the map (a correction of at least
     // `min_correction`) changes that frame's reported pose.
     assert!(!differ.is_empty(), "no loop moved the map: the test would not see a correction applied");
     assert!(
-        differ.iter().all(|s| inline_closed.contains(s)),
-        "poses differ at {differ:?}, loops closed at {inline_closed:?}"
+        differ.iter().all(|s| inline_closed.contains(s) || inline_walls.contains(s)),
+        "poses differ at {differ:?}, loops closed at {inline_closed:?}, wall loops at {inline_walls:?}"
     );
 }
 
