@@ -3,7 +3,7 @@
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
 //! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
-//! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U]]
+//! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-resolve (keep 0.9)] [--alias-no-veto]]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
 //! [--still [--still-same F]] [--scan-retry]`
@@ -52,6 +52,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cfg.tracker.alias_check = Some(slamdoom_slam::track::AliasCheck::default());
     }
     if let Some(ac) = cfg.tracker.alias_check.as_mut() {
+        if args.iter().any(|a| a == "--alias-resolve") {
+            // The first version: the physics' prediction solved afresh.
+            *ac = slamdoom_slam::track::AliasCheck { fixed: false, wall_veto: false, keep_ratio: 0.9, ..*ac };
+        }
         if let Some(v) = flag("--alias-keep") {
             ac.keep_ratio = v;
         }
@@ -60,6 +64,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = flag("--alias-min-step") {
             ac.min_step = v;
+        }
+        if args.iter().any(|a| a == "--alias-no-veto") {
+            ac.wall_veto = false;
         }
     }
     if args.iter().any(|a| a == "--recall") {

@@ -349,6 +349,17 @@ impl ScanMap {
         ((p[0] / self.cfg.cell).floor() as i32, (p[1] / self.cfg.cell).floor() as i32)
     }
 
+    /// The points of `scan` (body frame at `pose`) that fall in a wall
+    /// cell or next to one.
+    pub fn on_walls(&self, scan: &[[f64; 2]], pose: &Pose) -> usize {
+        scan.iter()
+            .filter(|&&b| {
+                let (cx, cy) = self.key(to_world(pose, b));
+                (-1..=1).any(|dy| (-1..=1).any(|dx| self.cells.contains_key(&(cx + dx, cy + dy))))
+            })
+            .count()
+    }
+
     /// Cell means, for pictures and tests.
     pub fn points(&self) -> Vec<[f64; 2]> {
         self.cells.values().map(Cell::mean).collect()
@@ -561,6 +572,21 @@ mod tests {
             m.insert(&room_scan(&p, a), &p);
         }
         m
+    }
+
+    #[test]
+    fn on_walls_counts_the_points_a_pose_lays_on_the_map() {
+        let map = dense_room_map(200.0);
+        let truth = Pose { x: 30.0, y: -20.0, z: 0.0, yaw: 0.4 };
+        let scan = room_scan(&truth, 200.0);
+        // At the true pose every point lies on a wall cell or next to one.
+        assert_eq!(map.on_walls(&scan, &truth), scan.len());
+        // 40 units back along the view the points facing the player are
+        // off the walls; only those on the side walls it walked along stay.
+        let behind = Pose { x: truth.x - 40.0 * truth.yaw.cos(), y: truth.y - 40.0 * truth.yaw.sin(), ..truth };
+        assert!(map.on_walls(&scan, &behind) < scan.len() / 2, "{}", map.on_walls(&scan, &behind));
+        // Far outside the room nothing does.
+        assert_eq!(map.on_walls(&scan, &Pose { x: 5000.0, ..truth }), 0);
     }
 
     #[test]

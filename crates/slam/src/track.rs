@@ -192,7 +192,18 @@ pub struct TrackerConfig {
     /// mean ATE over the 20 seeds went 79.4 → 76.6 (keep ratio 0.9) and
     /// 84.5 (1.0): it misjudges knockback (a player thrown backwards while
     /// walking forwards), and the runs being chaotic, other seeds lose as
-    /// much (seed 19: 113 → 387).
+    /// much (seed 19: 113 → 387). That version solved the physics' pose
+    /// afresh, and RANSAC slid it back to the aliased one; it now judges
+    /// both poses where they are ([`AliasCheck::fixed`]), which mends the
+    /// case (engine test: seed 40, a player walking one texture period a
+    /// step, 417 units off without, 22.5 with), but over seeds 1-60 (wall
+    /// loops on) the mean ATE went 57.8 → 50.7 and the median 24.8 → 28.5
+    /// (keep 0.6, better in 27 runs, worse in 28) or 46.8 / 27.6 (keep
+    /// 0.3 with the wall veto, better in 18, worse in 36). Scored per
+    /// decision against the engine's pose (seeds 1-12, 168 frames checked)
+    /// the physics' pose was the closer one in 21 of the 88 it took and
+    /// the solved one in 31: the inlier ratio does not tell them apart
+    /// (`results/slam-alias-fixed-seeds1-60.json`).
     pub alias_check: Option<AliasCheck>,
     /// Zero-velocity updates (see [`StillCheck`]): a frame whose walls read
     /// the same depth and texture as the last frame's, with no turn key
@@ -296,11 +307,20 @@ pub struct AliasCheck {
     /// The physics' solution is taken when its inliers reach this ratio of
     /// the constant-velocity solution's.
     pub keep_ratio: f64,
+    /// Judge both poses where they are, by the matches in the tight window
+    /// around each and one refinement ([`Tracker::fit_at`]), instead of
+    /// solving the physics' prediction afresh (RANSAC in the wide windows
+    /// slid it back to the aliased pose: deathmatch seed 40, step 1122).
+    pub fixed: bool,
+    /// With `fixed`, the physics' pose is taken only when the frame's
+    /// horizon-row scan lays at least as many points on the wall map there
+    /// as at the solved pose.
+    pub wall_veto: bool,
 }
 
 impl Default for AliasCheck {
     fn default() -> Self {
-        Self { min_step: 12.0, min_gap: 10.0, gap_fraction: 0.5, keep_ratio: 0.9 }
+        Self { min_step: 12.0, min_gap: 10.0, gap_fraction: 0.5, keep_ratio: 0.3, fixed: true, wall_veto: true }
     }
 }
 
@@ -1012,7 +1032,21 @@ impl Tracker {
             if step >= ac.min_step && ex.hypot(ey) >= ac.min_gap.max(ac.gap_fraction * step) {
                 let alt = Pose { x: prev.x + d[0], y: prev.y + d[1], ..pred };
                 out.alias = Some(false);
-                if let Some((ap, an)) = self.solve_from(&cur, &alt, prior)
+                if ac.fixed {
+                    // Both poses held where they are: matches in the tight
+                    // window only, so that neither slides to the other.
+                    let alt = Pose { yaw: sp.yaw, z: sp.z, ..alt };
+                    let (an, ap) = self.fit_at(&cur, &alt, prior);
+                    let (n, _) = self.fit_at(&cur, &sp, prior);
+                    // The walls veto a physics' pose they fit worse (a
+                    // player stopped by a wall, thrown back by a blast).
+                    let walls_agree =
+                        !ac.wall_veto || self.walls.on_walls(&scan, &ap) >= self.walls.on_walls(&scan, &sp);
+                    if an >= self.cfg.min_inliers && an as f64 >= ac.keep_ratio * n as f64 && walls_agree {
+                        solved = Some((ap, an));
+                        out.alias = Some(true);
+                    }
+                } else if let Some((ap, an)) = self.solve_from(&cur, &alt, prior)
                     && an as f64 >= ac.keep_ratio * sn as f64
                 {
                     solved = Some((ap, an));
@@ -1378,6 +1412,19 @@ impl Tracker {
         None
     }
 
+    /// How well `pose` explains the frame: the matches in the tight window
+    /// around its projections, the inliers after one refinement from it
+    /// and the refined pose. The map's visibility counts are left alone.
+    fn fit_at(&mut self, cur: &[Cur], pose: &Pose, prior: Option<YawPrior>) -> (usize, Pose) {
+        let m = self.search_with(cur, pose, self.cfg.local_radius, true, false);
+        let cs = self.correspondences(cur, &m);
+        let th = self.cfg.ransac.chi2;
+        let inl: Vec<bool> = cs.iter().map(|c| chi2(&self.k, &self.cfg.noise, pose, c) < th).collect();
+        let refined = refine(&self.k, &self.cfg.noise, &cs, &inl, *pose, prior, 5);
+        let n = cs.iter().filter(|c| chi2(&self.k, &self.cfg.noise, &refined, c) < th).count();
+        (n, refined)
+    }
+
     /// Adds a scan to the wall map at `pose` (and keeps it for rebuilds).
     fn insert_scan(&mut self, scan: Vec<[f64; 2]>, pose: Pose) {
         self.walls.insert(&scan, &pose);
@@ -1556,8 +1603,15 @@ impl Tracker {
     }
 
     /// Projection search: (current keypoint, map point) pairs, at most one
-    /// map point per keypoint. `count` updates the points' visibility.
+    /// map point per keypoint. `count` updates the points' visibility and
+    /// takes the tight depth gate of a refinement.
     fn search(&mut self, cur: &[Cur], pose: &Pose, radius: f64, count: bool) -> Vec<(usize, usize)> {
+        self.search_with(cur, pose, radius, count, count)
+    }
+
+    /// [`Tracker::search`] with the depth gate (`tight`: the refinement's)
+    /// and the visibility counting (`count`) chosen apart.
+    fn search_with(&mut self, cur: &[Cur], pose: &Pose, radius: f64, tight: bool, count: bool) -> Vec<(usize, usize)> {
         let (w, h) = (self.k.width as f64, self.k.height as f64);
         let (gw, gh) = (self.k.width.div_ceil(GRID), self.k.height.div_ceil(GRID));
         let ln_s = (self.cfg.orb.scale_factor as f64).ln();
@@ -1578,7 +1632,7 @@ impl Tracker {
             }
             let lvl = (mp.level as i32 + ((mp.dist / b[0]).ln() / ln_s).round() as i32).clamp(0, max_level);
             let r = radius * (self.cfg.orb.scale_factor as f64).powi(lvl);
-            let gate = if count { 25.0 + 0.05 * b[0] } else { 40.0 + 0.25 * b[0] };
+            let gate = if tight { 25.0 + 0.05 * b[0] } else { 40.0 + 0.25 * b[0] };
             let (x0, x1) = (((u - r).max(0.0) as usize / GRID), (((u + r).min(w - 1.0)) as usize / GRID).min(gw - 1));
             let (y0, y1) = (((v - r).max(0.0) as usize / GRID), (((v + r).min(h - 1.0)) as usize / GRID).min(gh - 1));
             let (mut d1, mut d2, mut i1) = (u32::MAX, u32::MAX, usize::MAX);

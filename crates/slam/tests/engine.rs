@@ -499,3 +499,62 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
     assert!(off > 100.0, "without the retry the run did not run away ({off:.1})");
     assert!(on < 10.0, "with the retry the pose ends {on:.1} units off");
 }
+
+/// Deathmatch seed 40, steps 1100-1140: the player walks down the long top
+/// room at 32-33 units a step, one period of its textures, so every frame
+/// looks like the last and the features fit a player standing still as
+/// well as the walking one. The tracker starts at the true pose at step
+/// 1100 (the engine is stepped untracked up to there). Without the
+/// physics cross-check the estimate stops while the player walks on; with
+/// it ([`AliasCheck`], the physics' pose judged where it is) it keeps up.
+#[test]
+fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    use slamdoom_slam::track::AliasCheck;
+    const SEED: u64 = 40;
+    let run = |check: Option<AliasCheck>| {
+        let mut env = Env::new(EnvConfig {
+            buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
+            god_mode: true,
+            episode_timeout: Some(2050 * 4 + 100),
+            ..EnvConfig::default()
+        })
+        .expect("engine starts");
+        let set = env.action_set().clone();
+        let mut policy = ExplorePolicy::new(&set, SEED).expect("explore actions");
+        let mut turns = TurnModel::new(env.config().frame_skip);
+        let mut obs = env.reset(SEED).expect("reset");
+        for _ in 0..1100 {
+            let a = policy.act(&obs);
+            turns.hint(&set.actions[a].name);
+            let s = env.step(a).expect("step");
+            assert!(!s.done, "the episode ended before the stretch");
+            obs = s.obs;
+        }
+        let cfg = TrackerConfig { alias_check: check, ..TrackerConfig::default() };
+        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
+        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let (mut worst, mut fired, mut walked) = (0.0f64, 0, 0.0);
+        for _ in 0..40 {
+            let a = policy.act(&obs);
+            let hint = turns.hint(&set.actions[a].name);
+            let before = obs.pose;
+            obs = env.step(a).expect("step").obs;
+            walked += (obs.pose.x - before.x).hypot(obs.pose.y - before.y);
+            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            fired += usize::from(out.alias == Some(true));
+            worst = worst.max((out.pose.x - obs.pose.x).hypot(out.pose.y - obs.pose.y));
+        }
+        eprintln!(
+            "alias check {}: walked {walked:.0}, worst error {worst:.1}, physics taken {fired} times",
+            check.is_some()
+        );
+        (worst, fired, walked)
+    };
+    let (worst_off, _, walked) = run(None);
+    let (worst_on, fired, _) = run(Some(AliasCheck::default()));
+    assert!(walked > 600.0, "the player walked only {walked:.0} units: not the stretch this test is about");
+    assert!(worst_off > 60.0, "without the check the tracker kept up ({worst_off:.1}): the alias did not show");
+    assert!(fired >= 1, "the check never took the physics' pose");
+    assert!(worst_on < 30.0, "with the check the error reached {worst_on:.1} units (without: {worst_off:.1})");
+}
