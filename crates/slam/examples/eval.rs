@@ -6,7 +6,7 @@
 //! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-resolve (keep 0.9)] [--alias-no-veto]]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
-//! [--still [--still-same F]] [--scan-retry]`
+//! [--still [--still-same F]] [--scan-retry] [--no-lost-physics]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -41,6 +41,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if args.iter().any(|a| a == "--byte-depth") {
         cfg.tracker.plane_depth = false;
+    }
+    if args.iter().any(|a| a == "--no-lost-physics") {
+        cfg.tracker.lost_physics = false;
     }
     if args.iter().any(|a| a == "--no-physics") {
         cfg.tracker.doom_physics = false;

@@ -183,6 +183,18 @@ pub struct TrackerConfig {
     /// explore policy keeps walking into walls and monsters that stop it,
     /// and a frame the scan places along a corridor keeps the overshoot.
     pub doom_physics: bool,
+    /// A frame neither the features nor the scan placed is dead-reckoned
+    /// by Doom's physics for the held keys ([`crate::hint::simulate`],
+    /// from the momentum the placed frames measured) instead of at the
+    /// last velocity, which a bad step or a stop keeps going (a player
+    /// standing still was dead-reckoned 20-40 units a frame on seed 21).
+    /// Default on: over the 884 lost frames of deathmatch seeds 1-10 the
+    /// physics' step was the closer to the engine's by over 2 units in 114
+    /// and the last velocity's in 33 (mean step error 3.05 → 2.28 units),
+    /// and over seeds 1-60 (2,000 steps) the mean ATE went 57.8 → 43.0 and
+    /// the median 24.8 → 17.9, better in 33 runs and worse in 21, lower on
+    /// each third (`results/slam-lost-physics-seeds1-60.json`).
+    pub lost_physics: bool,
     /// Cross-check a solved step against Doom's physics for the held keys
     /// and solve the physics' prediction too when they disagree (see
     /// [`AliasCheck`]). Default `None` (off): measured on deathmatch seeds
@@ -265,6 +277,7 @@ impl Default for TrackerConfig {
             wall_loops: Some(WallLoopConfig::default()),
             recall: None,
             doom_physics: false,
+            lost_physics: true,
             alias_check: None,
             still: None,
             loop_thread: true,
@@ -1216,8 +1229,14 @@ impl Tracker {
                 let decay = if hint.is_some() { speed } else { crate::hint::FRICTION.powi(4) };
                 self.pose = pred;
                 self.velocity = [decay * self.velocity[0], decay * self.velocity[1], 0.0, decay * dyaw];
-                if let Some((_, v)) = sim {
+                if let Some((d, v)) = sim {
                     self.momentum = v;
+                    if self.cfg.lost_physics {
+                        // Dead reckoning by the held keys: no move key,
+                        // and friction stops the player.
+                        self.pose = Pose { x: prev.x + d[0], y: prev.y + d[1], ..pred };
+                        self.velocity = [d[0], d[1], 0.0, dyaw];
+                    }
                 }
                 let frames = match self.state {
                     TrackState::Lost { frames } => frames + 1,

@@ -558,3 +558,58 @@ fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
     assert!(fired >= 1, "the check never took the physics' pose");
     assert!(worst_on < 30.0, "with the check the error reached {worst_on:.1} units (without: {worst_off:.1})");
 }
+
+/// Dead reckoning alone: features that never place a frame (an inlier
+/// count no frame reaches), no scan, no relocalisation, so every frame
+/// after the first is lost. At the last velocity (none was ever measured)
+/// the estimate stays at the start; by Doom's physics for the held keys
+/// ([`TrackerConfig::lost_physics`]) it follows the walking player, with
+/// the drift of dead reckoning.
+#[test]
+fn lost_frames_dead_reckoned_by_the_physics_follow_the_player() {
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    let run = |physics: bool| {
+        let mut env = env();
+        let set = env.action_set().clone();
+        let mut policy = ExplorePolicy::new(&set, 3).expect("explore actions");
+        let mut turns = TurnModel::new(env.config().frame_skip);
+        let mut obs = env.reset(3).expect("reset");
+        let cfg = TrackerConfig {
+            min_inliers: usize::MAX,
+            scan: None,
+            reloc: None,
+            loops: None,
+            wall_loops: None,
+            lost_physics: physics,
+            ..TrackerConfig::default()
+        };
+        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
+        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let (start, mut walked, mut lost) = (obs.pose, 0.0, 0);
+        for _ in 0..STEPS {
+            let a = policy.act(&obs);
+            let hint = turns.hint(&set.actions[a].name);
+            let before = obs.pose;
+            obs = env.step(a).expect("step").obs;
+            walked += (obs.pose.x - before.x).hypot(obs.pose.y - before.y);
+            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            lost += usize::from(matches!(out.state, TrackState::Lost { .. }));
+        }
+        let p = t.pose();
+        let err = (p.x - obs.pose.x).hypot(p.y - obs.pose.y);
+        let away = (obs.pose.x - start.x).hypot(obs.pose.y - start.y);
+        eprintln!(
+            "physics {physics}: {lost} of {STEPS} lost, walked {walked:.0}, {away:.0} from the start, error {err:.1}"
+        );
+        (lost, away, err)
+    };
+    const STEPS: usize = 30;
+    let (lost_cv, away, err_cv) = run(false);
+    let (lost_ph, _, err_ph) = run(true);
+    assert_eq!((lost_cv, lost_ph), (STEPS, STEPS), "a frame was placed: this test is about dead reckoning");
+    assert!(away > 150.0, "the player ended only {away:.0} units from the start");
+    assert!(err_cv > 0.9 * away, "at the last velocity the estimate moved ({err_cv:.1} off, {away:.0} away)");
+    // Seed 3: 149.5 units off after 543 away (the turns' yaw model and
+    // the walls the player brushes), against 542.7 standing still.
+    assert!(err_ph < 0.4 * away, "by the physics the estimate ended {err_ph:.1} off ({away:.0} away)");
+}
