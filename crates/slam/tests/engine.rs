@@ -14,6 +14,51 @@ fn env() -> Env {
     Env::new(cfg).expect("engine starts")
 }
 
+/// The explore policy driving the engine from the start of seed `seed`'s
+/// episode, one step at a time.
+struct Explorer {
+    env: Env,
+    set: slamdoom_doom::ActionSet,
+    policy: slamdoom_doom::policy::ExplorePolicy,
+    turns: TurnModel,
+    obs: slamdoom_core::Observation,
+}
+
+impl Explorer {
+    fn new(mut env: Env, seed: u64) -> Self {
+        let set = env.action_set().clone();
+        let policy = slamdoom_doom::policy::ExplorePolicy::new(&set, seed).expect("explore actions");
+        let turns = TurnModel::new(env.config().frame_skip);
+        let obs = env.reset(seed).expect("reset");
+        Self { env, set, policy, turns, obs }
+    }
+
+    /// Takes the policy's action: its motion hint and the engine's pose
+    /// before the step.
+    fn step(&mut self) -> (slamdoom_slam::MotionHint, Pose) {
+        use slamdoom_doom::policy::Policy;
+        let a = self.policy.act(&self.obs);
+        let hint = self.turns.hint(&self.set.actions[a].name);
+        let before = self.obs.pose;
+        let s = self.env.step(a).expect("step");
+        assert!(!s.done, "the episode ended");
+        self.obs = s.obs;
+        (hint, before)
+    }
+
+    /// The current frame.
+    fn frame(&self) -> Frame<'_> {
+        Frame::from_observation(&self.obs).expect("frame")
+    }
+
+    /// A tracker whose first frame is the current one.
+    fn tracker(&self, cfg: TrackerConfig) -> Tracker {
+        let mut t = Tracker::new(cfg, self.obs.width, self.obs.height, self.obs.pose);
+        t.track(&self.frame(), None).expect("track");
+        t
+    }
+}
+
 /// The engine's yaw change per held turn step follows the ramp of
 /// `TurnModel` (slow for the first 5 tics, then 14.0625° per step).
 #[test]
@@ -336,31 +381,23 @@ fn loop_thread_tracks_exactly_as_inline() {
 /// scans that all read the same error sets it right.
 #[test]
 fn manhattan_streak_sets_a_wrong_yaw_right() {
-    use slamdoom_doom::policy::{ExplorePolicy, Policy};
     let run = |streak: u32| {
-        let mut env = env();
-        let set = env.action_set().clone();
-        let mut policy = ExplorePolicy::new(&set, 3).expect("explore actions");
-        let mut turns = TurnModel::new(env.config().frame_skip);
-        let mut obs = env.reset(3).expect("reset");
+        let mut ex = Explorer::new(env(), 3);
         let mut cfg = TrackerConfig::default();
         if let Some(sc) = cfg.scan.as_mut() {
             sc.manhattan_streak = streak;
         }
-        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
-        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let mut t = ex.tracker(cfg);
         let (mut resets, mut errors) = (0, Vec::new());
         for step in 0..300 {
             if step == 100 {
-                let p = obs.pose;
+                let p = ex.obs.pose;
                 t.anchor(Pose { yaw: wrap_angle(p.yaw + 20f64.to_radians()), ..p });
             }
-            let a = policy.act(&obs);
-            let hint = turns.hint(&set.actions[a].name);
-            obs = env.step(a).expect("step").obs;
-            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            let (hint, _) = ex.step();
+            let out = t.track(&ex.frame(), Some(hint)).expect("track");
             resets += usize::from(out.yaw_reset);
-            errors.push(wrap_angle(out.pose.yaw - obs.pose.yaw).to_degrees().abs());
+            errors.push(wrap_angle(out.pose.yaw - ex.obs.pose.yaw).to_degrees().abs());
         }
         let late = errors[250..].iter().sum::<f64>() / 50.0;
         eprintln!("streak {streak}: {resets} yaw resets, mean yaw error over the last 50 steps {late:.2} deg");
@@ -380,29 +417,21 @@ fn manhattan_streak_sets_a_wrong_yaw_right() {
 /// the revisits pull it back.
 #[test]
 fn wall_loops_take_out_an_injected_offset() {
-    use slamdoom_doom::policy::{ExplorePolicy, Policy};
     use slamdoom_slam::wall_loop::WallLoopConfig;
     let run = |walls: bool| {
-        let mut env = env();
-        let set = env.action_set().clone();
-        let mut policy = ExplorePolicy::new(&set, 1).expect("explore actions");
-        let mut turns = TurnModel::new(env.config().frame_skip);
-        let mut obs = env.reset(1).expect("reset");
-        let cfg = TrackerConfig { wall_loops: walls.then(WallLoopConfig::default), ..TrackerConfig::default() };
-        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
-        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let mut ex = Explorer::new(env(), 1);
+        let mut t =
+            ex.tracker(TrackerConfig { wall_loops: walls.then(WallLoopConfig::default), ..TrackerConfig::default() });
         let (mut loops, mut errors) = (0, Vec::new());
         for step in 0..STEPS {
             if step == 120 {
-                let p = obs.pose;
+                let p = ex.obs.pose;
                 t.anchor(Pose { x: p.x + 30.0, ..p });
             }
-            let a = policy.act(&obs);
-            let hint = turns.hint(&set.actions[a].name);
-            obs = env.step(a).expect("step").obs;
-            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            let (hint, _) = ex.step();
+            let out = t.track(&ex.frame(), Some(hint)).expect("track");
             loops += usize::from(out.wall_loop.is_some());
-            errors.push((out.pose.x - obs.pose.x).hypot(out.pose.y - obs.pose.y));
+            errors.push((out.pose.x - ex.obs.pose.x).hypot(out.pose.y - ex.obs.pose.y));
         }
         let late = errors[STEPS - 50..].iter().sum::<f64>() / 50.0;
         eprintln!("wall loops {walls}: {loops} closed, mean error over the last 50 steps {late:.1}");
@@ -509,41 +538,29 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
 /// it ([`AliasCheck`], the physics' pose judged where it is) it keeps up.
 #[test]
 fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
-    use slamdoom_doom::policy::{ExplorePolicy, Policy};
     use slamdoom_slam::track::AliasCheck;
-    const SEED: u64 = 40;
     let run = |check: Option<AliasCheck>| {
-        let mut env = Env::new(EnvConfig {
+        let env = Env::new(EnvConfig {
             buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
             god_mode: true,
+            // As the evaluation's: the episode's timeout makes its seed's path.
             episode_timeout: Some(2050 * 4 + 100),
             ..EnvConfig::default()
         })
         .expect("engine starts");
-        let set = env.action_set().clone();
-        let mut policy = ExplorePolicy::new(&set, SEED).expect("explore actions");
-        let mut turns = TurnModel::new(env.config().frame_skip);
-        let mut obs = env.reset(SEED).expect("reset");
+        let mut ex = Explorer::new(env, 40);
         for _ in 0..1100 {
-            let a = policy.act(&obs);
-            turns.hint(&set.actions[a].name);
-            let s = env.step(a).expect("step");
-            assert!(!s.done, "the episode ended before the stretch");
-            obs = s.obs;
+            ex.step();
         }
-        let cfg = TrackerConfig { alias_check: check, ..TrackerConfig::default() };
-        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
-        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
+        let mut t = ex.tracker(TrackerConfig { alias_check: check, ..TrackerConfig::default() });
         let (mut worst, mut fired, mut walked) = (0.0f64, 0, 0.0);
         for _ in 0..40 {
-            let a = policy.act(&obs);
-            let hint = turns.hint(&set.actions[a].name);
-            let before = obs.pose;
-            obs = env.step(a).expect("step").obs;
-            walked += (obs.pose.x - before.x).hypot(obs.pose.y - before.y);
-            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            let (hint, before) = ex.step();
+            let now = ex.obs.pose;
+            walked += (now.x - before.x).hypot(now.y - before.y);
+            let out = t.track(&ex.frame(), Some(hint)).expect("track");
             fired += usize::from(out.alias == Some(true));
-            worst = worst.max((out.pose.x - obs.pose.x).hypot(out.pose.y - obs.pose.y));
+            worst = worst.max((out.pose.x - now.x).hypot(out.pose.y - now.y));
         }
         eprintln!(
             "alias check {}: walked {walked:.0}, worst error {worst:.1}, physics taken {fired} times",
@@ -567,14 +584,9 @@ fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
 /// the drift of dead reckoning.
 #[test]
 fn lost_frames_dead_reckoned_by_the_physics_follow_the_player() {
-    use slamdoom_doom::policy::{ExplorePolicy, Policy};
     let run = |physics: bool| {
-        let mut env = env();
-        let set = env.action_set().clone();
-        let mut policy = ExplorePolicy::new(&set, 3).expect("explore actions");
-        let mut turns = TurnModel::new(env.config().frame_skip);
-        let mut obs = env.reset(3).expect("reset");
-        let cfg = TrackerConfig {
+        let mut ex = Explorer::new(env(), 3);
+        let mut t = ex.tracker(TrackerConfig {
             min_inliers: usize::MAX,
             scan: None,
             reloc: None,
@@ -582,22 +594,18 @@ fn lost_frames_dead_reckoned_by_the_physics_follow_the_player() {
             wall_loops: None,
             lost_physics: physics,
             ..TrackerConfig::default()
-        };
-        let mut t = Tracker::new(cfg, obs.width, obs.height, obs.pose);
-        t.track(&Frame::from_observation(&obs).expect("frame"), None).expect("track");
-        let (start, mut walked, mut lost) = (obs.pose, 0.0, 0);
+        });
+        let (start, mut walked, mut lost) = (ex.obs.pose, 0.0, 0);
         for _ in 0..STEPS {
-            let a = policy.act(&obs);
-            let hint = turns.hint(&set.actions[a].name);
-            let before = obs.pose;
-            obs = env.step(a).expect("step").obs;
-            walked += (obs.pose.x - before.x).hypot(obs.pose.y - before.y);
-            let out = t.track(&Frame::from_observation(&obs).expect("frame"), Some(hint)).expect("track");
+            let (hint, before) = ex.step();
+            let now = ex.obs.pose;
+            walked += (now.x - before.x).hypot(now.y - before.y);
+            let out = t.track(&ex.frame(), Some(hint)).expect("track");
             lost += usize::from(matches!(out.state, TrackState::Lost { .. }));
         }
-        let p = t.pose();
-        let err = (p.x - obs.pose.x).hypot(p.y - obs.pose.y);
-        let away = (obs.pose.x - start.x).hypot(obs.pose.y - start.y);
+        let (p, now) = (t.pose(), ex.obs.pose);
+        let err = (p.x - now.x).hypot(p.y - now.y);
+        let away = (now.x - start.x).hypot(now.y - start.y);
         eprintln!(
             "physics {physics}: {lost} of {STEPS} lost, walked {walked:.0}, {away:.0} from the start, error {err:.1}"
         );
