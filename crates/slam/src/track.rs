@@ -542,11 +542,11 @@ impl LoopQuery {
         (found, self.rng, t.elapsed().as_secs_f64() * 1e3)
     }
 
-    /// Starts the query on a thread of its own (`thread`; or runs it here
-    /// when no thread can be started) or runs it here.
-    fn start(self, thread: bool) -> LoopJob {
+    /// Starts the query on a thread of its own (with `thread`, when one
+    /// can be started) or runs it here.
+    fn start(self, thread: bool) -> Job<LoopResult> {
         let (here, node) = (self.here, self.node);
-        LoopJob { handle: Background::start("slam-loop", thread, self, LoopQuery::run), here, node }
+        Job { handle: Background::start("slam-loop", thread, self, LoopQuery::run), here, node }
     }
 }
 
@@ -590,9 +590,10 @@ impl<R: Send + 'static> Background<R> {
     }
 }
 
-/// A loop query started at one frame and applied at the next.
-struct LoopJob {
-    handle: Background<LoopResult>,
+/// A loop query or wall-loop try started at one frame (tracked at
+/// `here`, the pose-graph node `node`) and applied at the next.
+struct Job<R> {
+    handle: Background<R>,
     here: Pose,
     node: usize,
 }
@@ -600,13 +601,6 @@ struct LoopJob {
 /// What a wall-loop try returns: its best match and the milliseconds it
 /// took.
 type WallLoopResult = (Option<WallLoopFound>, f64);
-
-/// A wall-loop try started at one frame and applied at the next.
-struct WallLoopJob {
-    handle: Background<WallLoopResult>,
-    here: Pose,
-    node: usize,
-}
 
 /// Runs a wall-loop try, timed.
 fn run_wall_loop(t: WallLoopTry) -> WallLoopResult {
@@ -649,6 +643,15 @@ impl TrackOutput {
         self.wall_loop = o.closed;
         self.wall_loop_pending = o.pending;
         self.wall_loop_ms = Some(o.ms);
+    }
+
+    fn report(&mut self, settled: &Settled) {
+        if let Some(w) = &settled.walls {
+            self.report_wall_loop(w);
+        }
+        if let Some(f) = &settled.features {
+            self.report_loop(f);
+        }
     }
 }
 
@@ -711,9 +714,9 @@ pub struct Tracker {
     /// loops are all rejected tracks exactly as one without loop closing.
     loop_rng: Rng,
     /// The loop query running on its thread, if one was started.
-    loop_job: Option<LoopJob>,
+    loop_job: Option<Job<LoopResult>>,
     /// The wall-loop try running on its thread, if one was started.
-    wall_job: Option<WallLoopJob>,
+    wall_job: Option<Job<WallLoopResult>>,
     /// Stored keyframes whose points are in the local map (map reuse), with
     /// the keyframe that recalled them.
     recalled: Vec<(usize, KeyFrameId)>,
@@ -966,12 +969,7 @@ impl Tracker {
         // The last frame's loop query, before anything reads the pose or
         // the map (the features above need neither).
         let settled = self.join_background();
-        if let Some(w) = &settled.walls {
-            out.report_wall_loop(w);
-        }
-        if let Some(f) = &settled.features {
-            out.report_loop(f);
-        }
+        out.report(&settled);
         let scan = self.cfg.scan.map(|sc| crate::scan::extract(frame, &self.k, &self.depth, &sc)).unwrap_or_default();
         out.scan_points = scan.len();
         if self.state == TrackState::NotInitialised {
@@ -1292,19 +1290,14 @@ impl Tracker {
             let (here, node) = (self.pose, self.graph.nodes().len().saturating_sub(1));
             if let Some(t) = self.wall_loop_try(&wc) {
                 let handle = Background::start("slam-wall-loop", self.cfg.loop_thread, t, run_wall_loop);
-                self.wall_job = Some(WallLoopJob { handle, here, node });
+                self.wall_job = Some(Job { handle, here, node });
             }
         }
         if !self.cfg.loop_thread {
             // Inline: both ran above on the state as it was; they are
             // applied now, in the order the next frame applies threaded ones.
             let settled = self.join_background();
-            if let Some(w) = &settled.walls {
-                out.report_wall_loop(w);
-            }
-            if let Some(f) = &settled.features {
-                out.report_loop(f);
-            }
+            out.report(&settled);
         }
         out.pose = self.pose;
         out.state = self.state;
