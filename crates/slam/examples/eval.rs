@@ -6,7 +6,8 @@
 //! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-resolve (keep 0.9)] [--alias-no-veto]]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
-//! [--still [--still-same F]] [--scan-retry] [--no-lost-physics]`
+//! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
+//! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -41,6 +42,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if args.iter().any(|a| a == "--byte-depth") {
         cfg.tracker.plane_depth = false;
+    }
+    if args.iter().any(|a| a == "--no-physics-blend") {
+        cfg.tracker.physics_blend = None;
+    }
+    if let Some(pb) = cfg.tracker.physics_blend.as_mut() {
+        if let Some(w) = flag("--blend-weight") {
+            pb.weight = w;
+        }
+        if let Some(g) = flag("--blend-gate") {
+            pb.gate = g;
+        }
+        if let Some(w) = flag("--blend-scan-weight") {
+            pb.scan_weight = w;
+        }
     }
     if args.iter().any(|a| a == "--no-lost-physics") {
         cfg.tracker.lost_physics = false;
@@ -144,6 +159,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(sc) = cfg.tracker.scan.as_mut() {
         sc.manhattan = !args.iter().any(|a| a == "--no-manhattan");
+        if let Some(y) = flag("--scan-yaw-sigma") {
+            sc.tracked_prior.1 = y;
+            sc.predicted_prior.1 = y;
+        }
+        if let Some(g) = flag("--manhattan-gain") {
+            sc.manhattan_gain = g;
+        }
+        if args.iter().any(|a| a == "--manhattan-measured") {
+            sc.manhattan_frame_deg = None;
+        }
         sc.refine_tracked = args.iter().any(|a| a == "--refine-tracked");
         sc.retry_from_last = args.iter().any(|a| a == "--scan-retry");
         if let Some(g) = flag("--tracked-gain") {
@@ -156,7 +181,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} alias {:?} still {} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} alias {:?} still {} ms {:.1}",
+                r.truth.yaw.to_degrees(),
                 r.truth.x,
                 r.truth.y,
                 r.estimate.x,

@@ -111,6 +111,13 @@ pub struct EvalReport {
     pub wall_loop_correction_mean: f64,
     /// Frames counted as not moved (`TrackerConfig::still`).
     pub still_frames: usize,
+    /// Steps whose engine yaw change differed (by over 0.06°) from the
+    /// action's ([`crate::hint::TurnModel`]): a check on the yaw prior,
+    /// whether or not the tracker was given it.
+    pub yaw_hint_misses: usize,
+    /// Frames whose feature position was blended with Doom's physics
+    /// (`TrackerConfig::physics_blend`).
+    pub blended_frames: usize,
     /// Wall-loop tries made (a keyframe every few frames with an earlier
     /// visit near it).
     pub wall_loop_tries: usize,
@@ -209,6 +216,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let mut wall_corrections = Vec::new();
     let mut wall_ms = Vec::new();
     let mut still_frames = 0usize;
+    let mut yaw_hint_misses = 0usize;
+    let mut blended_frames = 0usize;
     let mut loop_ms = Vec::new();
     let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
@@ -228,6 +237,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
                 tracker.kidnapped();
                 None
             } else {
+                let turned = slamdoom_core::pose::wrap_angle(s.obs.pose.yaw - obs.pose.yaw);
+                yaw_hint_misses += usize::from((turned - h.dyaw).abs() > 1e-3);
                 obs = s.obs;
                 cfg.use_hint.then_some(h)
             }
@@ -246,6 +257,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         wall_corrections.extend(out.wall_loop);
         wall_ms.extend(out.wall_loop_ms);
         still_frames += usize::from(out.still);
+        blended_frames += usize::from(out.physics_blended);
         loop_ms.extend(out.loop_ms);
         track_ms.push(out.total_ms);
         extract_ms.push(out.extract_ms);
@@ -310,6 +322,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         wall_loops: wall_corrections.len(),
         wall_loop_correction_mean: wall_corrections.iter().sum::<f64>() / wall_corrections.len().max(1) as f64,
         still_frames,
+        yaw_hint_misses,
+        blended_frames,
         wall_loop_tries: wall_ms.len(),
         wall_loop_ms_max: wall_ms.iter().copied().fold(0.0, f64::max),
         wall_loop_ms_median: percentile(&mut wall_ms, 0.5),

@@ -6,6 +6,13 @@
 //! frame skip 4 a held turn gives 7.03°, 12.30°, then 14.06° per step. The
 //! numbers are checked against the engine's pose in `tests/engine.rs`.
 //!
+//! An episode's first tics drop the input: after `new_episode` the engine
+//! executes the commands from the 8th tic on, while `turnheld` counts from
+//! the first, so at frame skip 4 a turn held from the start turns 0°,
+//! 3.52° (one fast tic), then 14.06° per step, and a walk's first step
+//! does not move ([`TurnModel::start_lag_tics`]; measured on deathmatch,
+//! checked in `tests/engine.rs`).
+//!
 //! It moves the same way every tic: a held move key adds a thrust along
 //! the heading to the momentum (vanilla `P_Thrust`: forwardmove 25 x 2048
 //! / 65536 = 0.78125 units per tic, sidemove 24: 0.75), the player moves
@@ -97,13 +104,25 @@ pub struct TurnModel {
     pub slow_deg: f64,
     /// Degrees per tic at full speed (640 / 65536 of a circle).
     pub fast_deg: f64,
+    /// Tics at an episode's start whose input the engine drops (7).
+    pub start_lag_tics: u32,
     held: u32,
+    /// Tics since the episode started.
+    since_start: u32,
 }
 
 impl TurnModel {
-    /// The engine's model at a frame skip.
+    /// The engine's model at a frame skip, at the start of an episode.
     pub fn new(frame_skip: u32) -> Self {
-        Self { frame_skip, slow_tics: 5, slow_deg: 320.0 * 360.0 / 65536.0, fast_deg: 640.0 * 360.0 / 65536.0, held: 0 }
+        Self {
+            frame_skip,
+            slow_tics: 5,
+            slow_deg: 320.0 * 360.0 / 65536.0,
+            fast_deg: 640.0 * 360.0 / 65536.0,
+            start_lag_tics: 7,
+            held: 0,
+            since_start: 0,
+        }
     }
 
     /// Direction of an action: +1 turn left, -1 turn right, 0 no turn.
@@ -117,9 +136,11 @@ impl TurnModel {
         }
     }
 
-    /// Forgets the held turn (a new episode).
+    /// A new episode: forgets the held turn, and the next steps start with
+    /// the engine's dropped tics.
     pub fn reset(&mut self) {
         self.held = 0;
+        self.since_start = 0;
     }
 
     /// Whether an action holds a move key (forward, backward, strafe).
@@ -146,17 +167,24 @@ impl TurnModel {
 
     /// The hint for a step that executes `action`; advances the model.
     pub fn hint(&mut self, action: &str) -> MotionHint {
-        let speed = if Self::moves(action) { 1.0 } else { FRICTION.powi(self.frame_skip as i32) };
-        let (thrust, tics) = (Self::thrust(action), self.frame_skip);
+        // The tics of this step the engine executes (the last ones, at an
+        // episode's start).
+        let dropped = self.start_lag_tics.saturating_sub(self.since_start).min(self.frame_skip);
+        let tics = self.frame_skip - dropped;
+        self.since_start = self.since_start.saturating_add(self.frame_skip);
+        let speed = if Self::moves(action) && tics > 0 { 1.0 } else { FRICTION.powi(self.frame_skip as i32) };
+        let thrust = Self::thrust(action);
         let dir = Self::direction(action);
         if dir == 0 {
             self.held = 0;
             return MotionHint { dyaw: 0.0, speed, thrust, tics };
         }
         let mut deg = 0.0;
-        for _ in 0..self.frame_skip {
+        for tic in 0..self.frame_skip {
             self.held += 1;
-            deg += if self.held <= self.slow_tics { self.slow_deg } else { self.fast_deg };
+            if tic >= dropped {
+                deg += if self.held <= self.slow_tics { self.slow_deg } else { self.fast_deg };
+            }
         }
         MotionHint { dyaw: dir as f64 * deg.to_radians(), speed, thrust, tics }
     }
@@ -167,9 +195,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn episode_start_drops_seven_tics() {
+        let mut m = TurnModel::new(4);
+        let d = |h: MotionHint| h.dyaw.to_degrees();
+        let first = m.hint("turn_left");
+        assert_eq!((first.dyaw, first.tics), (0.0, 0));
+        // turnheld counted the dropped tics: the one executed is fast.
+        let second = m.hint("turn_left");
+        assert!((d(second) - 3.515625).abs() < 1e-9 && second.tics == 1);
+        assert!((d(m.hint("turn_left")) - 14.0625).abs() < 1e-9);
+        m.reset();
+        assert_eq!(m.hint("forward").tics, 0);
+        assert_eq!(m.hint("forward").tics, 1);
+        assert_eq!(m.hint("forward").tics, 4);
+    }
+
+    #[test]
     fn ramp_then_full_speed() {
         let mut m = TurnModel::new(4);
         let d = |h: MotionHint| h.dyaw.to_degrees();
+        // Past the episode's dropped tics.
+        m.hint("forward");
+        m.hint("forward");
         assert!((d(m.hint("turn_left")) - 7.03125).abs() < 1e-9);
         assert!((d(m.hint("turn_left")) - 12.3046875).abs() < 1e-9);
         assert!((d(m.hint("turn_left")) - 14.0625).abs() < 1e-9);

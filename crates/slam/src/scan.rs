@@ -65,10 +65,20 @@ pub struct ScanConfig {
     pub tracked_gain: f64,
     /// Manhattan-world yaw prior: when the walls a scan sees run along two
     /// perpendicular directions, their direction in the world must be the
-    /// one the first frames measured (mod 90°); the yaw is pulled towards
+    /// level's (`manhattan_frame_deg`, mod 90°); the yaw is pulled towards
     /// it. For levels whose walls are mostly axis-aligned, as Doom's
     /// deathmatch map entirely is.
     pub manhattan: bool,
+    /// The level's Manhattan direction in the world (degrees, mod 90) when
+    /// it is known; `None`: the direction the first frame that shows one
+    /// clearly measures, at that frame's pose, whose yaw error it then
+    /// keeps for the whole run. Default `Some(0.0)`, the map's axes: Doom
+    /// levels are drawn on the editor's grid, and on deathmatch 99.8% of
+    /// the wall length lies within 0.1° of an axis (engine test
+    /// `deathmatch_walls_lie_on_the_axes`), while the first clear frame's
+    /// direction was 0.02-0.97° off on seeds 1-5, 14, 20 and 33, most of it
+    /// the pose's yaw error at that frame.
+    pub manhattan_frame_deg: Option<f64>,
     /// Fraction of the Manhattan yaw error corrected per frame.
     pub manhattan_gain: f64,
     /// Larger errors (degrees) are taken as a non-Manhattan view and ignored
@@ -125,6 +135,7 @@ impl Default for ScanConfig {
             refine_tracked: false,
             tracked_gain: 1.0,
             manhattan: true,
+            manhattan_frame_deg: Some(0.0),
             manhattan_gain: 0.3,
             manhattan_max_deg: 10.0,
             manhattan_streak: 8,

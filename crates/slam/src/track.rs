@@ -208,7 +208,8 @@ pub struct TrackerConfig {
     /// afresh, and RANSAC slid it back to the aliased one; it now judges
     /// both poses where they are ([`AliasCheck::fixed`]), which mends the
     /// case (engine test: seed 40, a player walking one texture period a
-    /// step, 417 units off without, 22.5 with), but over seeds 1-60 (wall
+    /// step, 417 units off without, 22.5 with; 263 and 8.3 since the
+    /// turn model drops the episode's first tics), but over seeds 1-60 (wall
     /// loops on) the mean ATE went 57.8 → 50.7 and the median 24.8 → 28.5
     /// (keep 0.6, better in 27 runs, worse in 28) or 46.8 / 27.6 (keep
     /// 0.3 with the wall veto, better in 18, worse in 36). Scored per
@@ -249,6 +250,13 @@ pub struct TrackerConfig {
     /// taken from a frame the scan alone placed (its pose is noisier than
     /// a feature pose).
     pub scan_momentum_share: f64,
+    /// Blend a feature-tracked position with Doom's physics prediction for
+    /// the held keys ([`crate::hint::simulate`] from the measured
+    /// momentum): the two err apart, and the blend's step is closer to the
+    /// engine's than either's. Default on: over deathmatch seeds 1-60 the
+    /// mean / median ATE went 45.2 / 18.6 → 37.9 / 16.9 (see
+    /// [`PhysicsBlend`]). `None`: the features' position.
+    pub physics_blend: Option<PhysicsBlend>,
 }
 
 impl Default for TrackerConfig {
@@ -283,6 +291,7 @@ impl Default for TrackerConfig {
             loop_thread: true,
             plane_depth: true,
             scan_momentum_share: 0.5,
+            physics_blend: Some(PhysicsBlend::default()),
         }
     }
 }
@@ -334,6 +343,51 @@ pub struct AliasCheck {
 impl Default for AliasCheck {
     fn default() -> Self {
         Self { min_step: 12.0, min_gap: 10.0, gap_fraction: 0.5, keep_ratio: 0.3, fixed: true, wall_veto: true }
+    }
+}
+
+/// How a placed frame's position and Doom's physics prediction for the
+/// held keys are blended ([`TrackerConfig::physics_blend`]). A
+/// feature-tracked position becomes `(1 - weight) * features + weight *
+/// physics`, unless the two lie more than `gate` units apart (a player
+/// stopped by a wall or thrown by a blast: the features' position); a
+/// position the scan alone placed takes `scan_weight` of the physics'.
+/// The momentum is still updated from the measured position, so that the
+/// physics follows what was measured. Scored per frame against the
+/// engine's step (deathmatch seeds 3 and 14, each frame's step from the
+/// previous estimate; `results/slam-physics-blend-seeds1-60.json`):
+/// - 3,543 feature-tracked frames: the features' step was a mean 1.49
+///   units off (median 0.91), the physics' 1.42 (0.68), the blend at
+///   weight 0.5 1.09 (0.62) with the 10-unit gate (which takes the
+///   features' position on 2.7% of the frames) and 1.06 without;
+/// - 260 frames the scan alone placed: the scan's step 5.26 off (median
+///   3.54), the physics' 2.11 (1.22), the blend at 0.7 2.44 (1.59). But
+///   a scan step also takes out drift against the wall map, which a step
+///   error counts against it: after the step the scan's position was a
+///   mean 17.38 units from the engine's (17.89 before it), the physics'
+///   18.38, the blend's 17.87. Over seeds 1-18 blending those frames at
+///   0.7 raised the mean / median ATE from 30.7 / 16.9 to 38.6 / 26.4
+///   (better in 6 runs, worse in 11), while the per-step error fell (RPE
+///   2.60 → 2.21): `scan_weight` is 0 by default.
+///
+/// Over seeds 1-60 (2,000 steps) the blend of feature-tracked frames
+/// lowered the mean / median ATE from 45.2 / 18.6 to 37.9 / 16.9 (better
+/// in 32 runs, worse in 28), the RPE from 2.79 to 2.57 units and the bad
+/// steps from 2,605 to 2,193.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PhysicsBlend {
+    /// Share of the physics' position in a feature-tracked frame's.
+    pub weight: f64,
+    /// Largest distance between the two that is blended, map units.
+    pub gate: f64,
+    /// Share of the physics' position in a frame the scan alone placed
+    /// (no gate; 0: the scan's position).
+    pub scan_weight: f64,
+}
+
+impl Default for PhysicsBlend {
+    fn default() -> Self {
+        Self { weight: 0.5, gate: 10.0, scan_weight: 0.0 }
     }
 }
 
@@ -452,6 +506,9 @@ pub struct TrackOutput {
     /// The frame counted as not moved ([`StillCheck`]): the pose was kept
     /// and the velocity zeroed.
     pub still: bool,
+    /// The features' position was blended with the physics'
+    /// ([`TrackerConfig::physics_blend`]).
+    pub physics_blended: bool,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -602,6 +659,12 @@ struct Job<R> {
 /// took.
 type WallLoopResult = (Option<WallLoopFound>, f64);
 
+/// The Manhattan direction a tracker starts with: the level's when the
+/// config knows it, else none until a frame measures one.
+fn manhattan_frame(cfg: &TrackerConfig) -> Option<f64> {
+    cfg.scan.filter(|sc| sc.manhattan).and_then(|sc| sc.manhattan_frame_deg).map(f64::to_radians)
+}
+
 /// Runs a wall-loop try, timed.
 fn run_wall_loop(t: WallLoopTry) -> WallLoopResult {
     let t0 = Instant::now();
@@ -679,8 +742,9 @@ pub struct Tracker {
     /// which holds it only until the next frame joins the query, so that
     /// changes ([`Arc::make_mut`]) never copy it.
     db: Arc<KeyFrameDb>,
-    /// The level's Manhattan direction in the world (mod 90°), from the
-    /// first frame that showed one clearly.
+    /// The level's Manhattan direction in the world (mod 90°, radians):
+    /// `ScanConfig::manhattan_frame_deg`, or else from the first frame that
+    /// showed one clearly.
     manhattan: Option<f64>,
     /// Scans in a row whose walls read a yaw error above
     /// `ScanConfig::manhattan_max_deg`: their mean error and count.
@@ -746,7 +810,7 @@ impl Tracker {
             grid: Vec::new(),
             walls: ScanMap::new(cfg.scan.unwrap_or_default()),
             db: Arc::new(KeyFrameDb::new(cfg.reloc.unwrap_or_default())),
-            manhattan: None,
+            manhattan: manhattan_frame(&cfg),
             manhattan_streak: None,
             graph: PoseGraph::new(),
             node_base: 0,
@@ -777,7 +841,7 @@ impl Tracker {
         self.keyframes.clear();
         self.walls.clear();
         Arc::make_mut(&mut self.db).clear();
-        self.manhattan = None;
+        self.manhattan = manhattan_frame(&self.cfg);
         self.manhattan_streak = None;
         self.graph.clear();
         self.node_base = self.next_kf;
@@ -963,6 +1027,7 @@ impl Tracker {
             wall_loop_ms: None,
             alias: None,
             still: false,
+            physics_blended: false,
             extract_ms,
             total_ms: 0.0,
         };
@@ -1098,6 +1163,20 @@ impl Tracker {
             }
             None => None,
         };
+        // The features' position, which the momentum follows, before the
+        // blend with the physics.
+        let mut measured = tracked;
+        // The position the physics predicts for this frame.
+        let blend_with = sim.and_then(|(d, _)| self.cfg.physics_blend.map(|pb| (pb, [prev.x + d[0], prev.y + d[1]])));
+        let blend =
+            |p: Pose, at: [f64; 2], w: f64| Pose { x: p.x + w * (at[0] - p.x), y: p.y + w * (at[1] - p.y), ..p };
+        let tracked = match (tracked, blend_with) {
+            (Some(p), Some((pb, at))) if (p.x - at[0]).hypot(p.y - at[1]) <= pb.gate => {
+                out.physics_blended = true;
+                Some(blend(p, at, pb.weight))
+            }
+            _ => tracked,
+        };
         // Scan matching from the feature pose (or the prediction).
         let orb_tracked = tracked.is_some();
         let mut tracked = tracked;
@@ -1120,11 +1199,19 @@ impl Tracker {
             out.scan_accepted = al.accepted;
             if al.accepted {
                 let g = if orb_tracked { sc.tracked_gain } else { 1.0 };
-                tracked = Some(Pose {
+                let placed = Pose {
                     x: start.x + g * (al.pose.x - start.x),
                     y: start.y + g * (al.pose.y - start.y),
                     z: start.z,
                     yaw: wrap_angle(start.yaw + g * wrap_angle(al.pose.yaw - start.yaw)),
+                };
+                tracked = Some(match blend_with {
+                    Some((pb, at)) if !orb_tracked => {
+                        measured = Some(placed);
+                        out.physics_blended = true;
+                        blend(placed, at, pb.scan_weight)
+                    }
+                    _ => placed,
                 });
             }
         }
@@ -1188,7 +1275,7 @@ impl Tracker {
                 if !out.relocalised {
                     self.velocity =
                         [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
-                    if let Some(m) = momentum_from(&pose, self.cfg.scan_momentum_share) {
+                    if let Some(m) = momentum_from(&measured.unwrap_or(pose), self.cfg.scan_momentum_share) {
                         self.momentum = m;
                     }
                 } else if let Some((_, v)) = sim {
@@ -1201,7 +1288,7 @@ impl Tracker {
             }
             Some(pose) => {
                 self.velocity = [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
-                if let Some(m) = momentum_from(&pose, 1.0) {
+                if let Some(m) = momentum_from(&measured.unwrap_or(pose), 1.0) {
                     self.momentum = m;
                 }
                 self.pose = pose;

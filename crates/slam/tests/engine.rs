@@ -60,7 +60,8 @@ impl Explorer {
 }
 
 /// The engine's yaw change per held turn step follows the ramp of
-/// `TurnModel` (slow for the first 5 tics, then 14.0625° per step).
+/// `TurnModel` (slow for the first 5 tics, then 14.0625° per step), from
+/// the episode's first step on (whose first 7 tics the engine drops).
 #[test]
 fn turn_per_step_follows_the_model() {
     let mut env = env();
@@ -72,9 +73,8 @@ fn turn_per_step_follows_the_model() {
     );
     let mut obs = env.reset(4).expect("reset");
     let mut model = TurnModel::new(env.config().frame_skip);
-    // Three steps first: right after new_episode the first turn step came
-    // out at 1.76 deg instead of 7.03 (input lands late at episode start).
-    let plan: Vec<usize> = [vec![fwd; 3], vec![left; 6], vec![fwd; 2], vec![right; 4], vec![left; 3]].concat();
+    let plan: Vec<usize> =
+        [vec![left; 6], vec![fwd; 2], vec![right; 4], vec![left; 3], vec![fwd], vec![left; 3]].concat();
     let mut measured = Vec::new();
     for (i, &a) in plan.iter().enumerate() {
         let hint = model.hint(&set.actions[a].name);
@@ -533,47 +533,83 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
 /// room at 32-33 units a step, one period of its textures, so every frame
 /// looks like the last and the features fit a player standing still as
 /// well as the walking one. The tracker starts at the true pose at step
-/// 1100 (the engine is stepped untracked up to there). Without the
-/// physics cross-check the estimate stops while the player walks on; with
-/// it ([`AliasCheck`], the physics' pose judged where it is) it keeps up.
+/// 1100 (the engine is stepped untracked up to there). Returns the worst
+/// position error, the frames whose alias check took the physics' pose,
+/// and the length walked.
+fn walk_the_top_room(cfg: TrackerConfig) -> (f64, usize, f64) {
+    let env = Env::new(EnvConfig {
+        buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
+        god_mode: true,
+        // As the evaluation's: the episode's timeout makes its seed's path.
+        episode_timeout: Some(2050 * 4 + 100),
+        ..EnvConfig::default()
+    })
+    .expect("engine starts");
+    let mut ex = Explorer::new(env, 40);
+    for _ in 0..1100 {
+        ex.step();
+    }
+    let mut t = ex.tracker(cfg);
+    let (mut worst, mut fired, mut blended, mut walked) = (0.0f64, 0, 0, 0.0);
+    for _ in 0..40 {
+        let (hint, before) = ex.step();
+        let now = ex.obs.pose;
+        walked += (now.x - before.x).hypot(now.y - before.y);
+        let out = t.track(&ex.frame(), Some(hint)).expect("track");
+        fired += usize::from(out.alias == Some(true));
+        blended += usize::from(out.physics_blended);
+        worst = worst.max((out.pose.x - now.x).hypot(out.pose.y - now.y));
+    }
+    eprintln!("top room: walked {walked:.0}, worst error {worst:.1}, alias check fired {fired}, blended {blended}");
+    (worst, fired, walked)
+}
+
+/// The top room of [`walk_the_top_room`]: without the physics cross-check
+/// the estimate stops while the player walks on; with it ([`AliasCheck`],
+/// the physics' pose judged where it is) it keeps up. Without the blend
+/// with the physics, as measured; the blend (default on) does not mend
+/// this stretch (worst error 385.8 with it, 262.8 without: the features'
+/// standing player lies beyond its gate).
 #[test]
 fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
     use slamdoom_slam::track::AliasCheck;
-    let run = |check: Option<AliasCheck>| {
-        let env = Env::new(EnvConfig {
-            buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
-            god_mode: true,
-            // As the evaluation's: the episode's timeout makes its seed's path.
-            episode_timeout: Some(2050 * 4 + 100),
-            ..EnvConfig::default()
-        })
-        .expect("engine starts");
-        let mut ex = Explorer::new(env, 40);
-        for _ in 0..1100 {
-            ex.step();
-        }
-        let mut t = ex.tracker(TrackerConfig { alias_check: check, ..TrackerConfig::default() });
-        let (mut worst, mut fired, mut walked) = (0.0f64, 0, 0.0);
-        for _ in 0..40 {
-            let (hint, before) = ex.step();
-            let now = ex.obs.pose;
-            walked += (now.x - before.x).hypot(now.y - before.y);
-            let out = t.track(&ex.frame(), Some(hint)).expect("track");
-            fired += usize::from(out.alias == Some(true));
-            worst = worst.max((out.pose.x - now.x).hypot(out.pose.y - now.y));
-        }
-        eprintln!(
-            "alias check {}: walked {walked:.0}, worst error {worst:.1}, physics taken {fired} times",
-            check.is_some()
-        );
-        (worst, fired, walked)
-    };
-    let (worst_off, _, walked) = run(None);
-    let (worst_on, fired, _) = run(Some(AliasCheck::default()));
+    let plain = TrackerConfig { physics_blend: None, ..TrackerConfig::default() };
+    let (worst_off, _, walked) = walk_the_top_room(plain);
+    let (worst_on, fired, _) = walk_the_top_room(TrackerConfig { alias_check: Some(AliasCheck::default()), ..plain });
     assert!(walked > 600.0, "the player walked only {walked:.0} units: not the stretch this test is about");
     assert!(worst_off > 60.0, "without the check the tracker kept up ({worst_off:.1}): the alias did not show");
     assert!(fired >= 1, "the check never took the physics' pose");
     assert!(worst_on < 30.0, "with the check the error reached {worst_on:.1} units (without: {worst_off:.1})");
+}
+
+/// The features' position blended with Doom's physics
+/// ([`TrackerConfig::physics_blend`]) steps closer to the engine: over 200
+/// explore steps of seed 3, each frame's step from the last estimate,
+/// against the engine's step.
+#[test]
+fn physics_blend_steps_closer_to_the_engine() {
+    use slamdoom_slam::track::PhysicsBlend;
+    let run = |blend: Option<PhysicsBlend>| {
+        let mut ex = Explorer::new(env(), 3);
+        let mut t = ex.tracker(TrackerConfig { physics_blend: blend, ..TrackerConfig::default() });
+        let (mut last, mut errors, mut blended) = (t.pose(), Vec::new(), 0);
+        for _ in 0..200 {
+            let (hint, before) = ex.step();
+            let now = ex.obs.pose;
+            let out = t.track(&ex.frame(), Some(hint)).expect("track");
+            blended += usize::from(out.physics_blended);
+            let (ex_, ey_) = (out.pose.x - last.x - (now.x - before.x), out.pose.y - last.y - (now.y - before.y));
+            errors.push(ex_.hypot(ey_));
+            last = out.pose;
+        }
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        eprintln!("blend {}: mean step error {mean:.2}, {blended} frames blended", blend.is_some());
+        (mean, blended)
+    };
+    let (off, _) = run(None);
+    let (on, blended) = run(Some(PhysicsBlend::default()));
+    assert!(blended >= 100, "only {blended} of 200 frames blended");
+    assert!(on < 0.9 * off, "mean step error {on:.2} with the blend, {off:.2} without");
 }
 
 /// Dead reckoning alone: features that never place a frame (an inlier
@@ -617,7 +653,31 @@ fn lost_frames_dead_reckoned_by_the_physics_follow_the_player() {
     assert_eq!((lost_cv, lost_ph), (STEPS, STEPS), "a frame was placed: this test is about dead reckoning");
     assert!(away > 150.0, "the player ended only {away:.0} units from the start");
     assert!(err_cv > 0.9 * away, "at the last velocity the estimate moved ({err_cv:.1} off, {away:.0} away)");
-    // Seed 3: 149.5 units off after 543 away (the turns' yaw model and
-    // the walls the player brushes), against 542.7 standing still.
-    assert!(err_ph < 0.4 * away, "by the physics the estimate ended {err_ph:.1} off ({away:.0} away)");
+    // Seed 3: 0.1 units off after 543 away, against 542.7 standing still
+    // (149.5 before the turn model dropped the episode's first 7 tics as
+    // the engine does: the first turn was then 15.8° off for good).
+    assert!(err_ph < 0.02 * away, "by the physics the estimate ended {err_ph:.1} off ({away:.0} away)");
+}
+
+/// What `ScanConfig::manhattan_frame_deg` (0: the map's axes) relies on:
+/// deathmatch's walls run along the map's axes.
+#[test]
+fn deathmatch_walls_lie_on_the_axes() {
+    let cfg = EnvConfig { buffers: Buffers { sectors: true, ..Buffers::default() }, ..EnvConfig::default() };
+    let mut env = Env::new(cfg).expect("engine starts");
+    let obs = env.reset(1).expect("reset");
+    let walls = slamdoom_semmap::walls_from_sectors(obs.sectors.as_deref().expect("sectors on the first step"));
+    let (mut total, mut on_axis) = (0.0, 0.0);
+    for w in &walls {
+        let (dx, dy) = (w.b[0] - w.a[0], w.b[1] - w.a[1]);
+        let off = dy.atan2(dx).to_degrees().rem_euclid(90.0);
+        let len = dx.hypot(dy);
+        total += len;
+        if off.min(90.0 - off) < 0.1 {
+            on_axis += len;
+        }
+    }
+    // Measured: 12,809 units of wall in 88 segments, 99.8% on the axes.
+    assert!(total > 5000.0, "{} walls, {total:.0} units", walls.len());
+    assert!(on_axis / total > 0.99, "{:.3} of the wall length on the axes", on_axis / total);
 }
