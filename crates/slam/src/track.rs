@@ -1206,7 +1206,7 @@ impl Tracker {
                     yaw: wrap_angle(start.yaw + g * wrap_angle(al.pose.yaw - start.yaw)),
                 };
                 tracked = Some(match blend_with {
-                    Some((pb, at)) if !orb_tracked => {
+                    Some((pb, at)) if !orb_tracked && pb.scan_weight > 0.0 => {
                         measured = Some(placed);
                         out.physics_blended = true;
                         blend(placed, at, pb.scan_weight)
