@@ -1170,7 +1170,7 @@ impl Tracker {
         let blend_with = sim.and_then(|(d, _)| self.cfg.physics_blend.map(|pb| (pb, [prev.x + d[0], prev.y + d[1]])));
         let blend =
             |p: Pose, at: [f64; 2], w: f64| Pose { x: p.x + w * (at[0] - p.x), y: p.y + w * (at[1] - p.y), ..p };
-        let tracked = match (tracked, blend_with) {
+        let mut tracked = match (tracked, blend_with) {
             (Some(p), Some((pb, at))) if (p.x - at[0]).hypot(p.y - at[1]) <= pb.gate => {
                 out.physics_blended = true;
                 Some(blend(p, at, pb.weight))
@@ -1179,7 +1179,6 @@ impl Tracker {
         };
         // Scan matching from the feature pose (or the prediction).
         let orb_tracked = tracked.is_some();
-        let mut tracked = tracked;
         if let Some(sc) = self.cfg.scan
             && !scan.is_empty()
             && (!orb_tracked || sc.refine_tracked)

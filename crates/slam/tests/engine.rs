@@ -550,17 +550,16 @@ fn walk_the_top_room(cfg: TrackerConfig) -> (f64, usize, f64) {
         ex.step();
     }
     let mut t = ex.tracker(cfg);
-    let (mut worst, mut fired, mut blended, mut walked) = (0.0f64, 0, 0, 0.0);
+    let (mut worst, mut fired, mut walked) = (0.0f64, 0, 0.0);
     for _ in 0..40 {
         let (hint, before) = ex.step();
         let now = ex.obs.pose;
         walked += (now.x - before.x).hypot(now.y - before.y);
         let out = t.track(&ex.frame(), Some(hint)).expect("track");
         fired += usize::from(out.alias == Some(true));
-        blended += usize::from(out.physics_blended);
         worst = worst.max((out.pose.x - now.x).hypot(out.pose.y - now.y));
     }
-    eprintln!("top room: walked {walked:.0}, worst error {worst:.1}, alias check fired {fired}, blended {blended}");
+    eprintln!("top room: walked {walked:.0}, worst error {worst:.1}, alias check fired {fired}");
     (worst, fired, walked)
 }
 
