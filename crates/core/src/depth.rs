@@ -7,37 +7,45 @@
 pub const WALL_SATURATION: u8 = 127;
 
 /// ViZDoom's depth bytes in map units of z-depth (along the view axis), per
-/// surface kind. The engine scales depth by the frame's rows (rows / 480),
-/// so other heights scale every formula by `240 / rows` (this scaling is
-/// from the facts file, not re-measured here).
+/// surface kind. The formulas were fitted at 320x240. The bytes do not
+/// scale with the frame's rows: `scripts/depth_rows.py` rendered the same
+/// 12 steps of deathmatch at every 4:3 resolution the engine has and
+/// compared each byte with the 320x240 byte at the same place
+/// (`results/depth-rows.json`). Floor and ceiling bytes are the same at
+/// every resolution (median ratio 1.000). Wall bytes match within 1-5%
+/// from 256x192 up to 1600x1200 (median ratio 0.95-1.00). Below 240 rows,
+/// walls no longer follow the formula: at 160x120 the fit to the 240-row
+/// byte has slope 2.07. So one model serves every frame of 240 rows or
+/// more, and walls in smaller frames are off. The engine test
+/// `depth_bytes_do_not_scale_with_the_rows` checks 640x480 against 320x240.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DepthModel {
-    scale: f64,
-}
+pub struct DepthModel;
 
 impl DepthModel {
-    /// The model for frames with `rows` rows.
+    /// The model for frames with `rows` rows: the same formulas at every
+    /// height (see the type's docs; walls below 240 rows are off).
     pub fn for_rows(rows: usize) -> Self {
-        Self { scale: 240.0 / rows.max(1) as f64 }
+        let _ = rows;
+        Self
     }
 
     /// Walls: z = 7.20 d + 5.0 (saturating at d = [`WALL_SATURATION`]).
     #[inline]
     pub fn wall(&self, d: u8) -> f64 {
-        (7.20 * d as f64 + 5.0) * self.scale
+        7.20 * d as f64 + 5.0
     }
 
     /// Floors and ceilings: z = (d * 469223 + 716000) / 65536.
     #[inline]
     pub fn flat(&self, d: u8) -> f64 {
-        (d as f64 * 469_223.0 + 716_000.0) / 65_536.0 * self.scale
+        (d as f64 * 469_223.0 + 716_000.0) / 65_536.0
     }
 
     /// Sprites (objects, monsters): z = 7.35 d + 4.4, fitted on 893
     /// labelled objects (the wall formula is off by ~10 units on them).
     #[inline]
     pub fn sprite(&self, d: u8) -> f64 {
-        (7.35 * d as f64 + 4.4) * self.scale
+        7.35 * d as f64 + 4.4
     }
 }
 
@@ -52,7 +60,7 @@ mod tests {
         assert!((m.wall(100) - 725.0).abs() < 1e-9);
         assert!((m.flat(0) - 716_000.0 / 65_536.0).abs() < 1e-9);
         assert!((m.sprite(10) - 77.9).abs() < 1e-9);
-        // Twice the rows, twice the depth resolution.
-        assert!((DepthModel::for_rows(480).wall(27) - 99.7).abs() < 1e-9);
+        // The bytes do not scale with the rows (measured up to 1600x1200).
+        assert_eq!(DepthModel::for_rows(480), m);
     }
 }

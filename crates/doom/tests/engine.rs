@@ -77,6 +77,47 @@ fn same_seed_and_actions_give_identical_observations() {
     assert!(a.iter().zip(&c).any(|(x, y)| x.rgb != y.rgb), "another seed should differ");
 }
 
+/// The depth bytes do not scale with the frame's rows (`core::depth`):
+/// the same steps at 640x480 and 320x240 give the same wall and floor
+/// bytes at the same place in the image, not twice as many at twice the
+/// rows.
+#[test]
+fn depth_bytes_do_not_scale_with_the_rows() {
+    let run = |width: usize, height: usize| {
+        let buffers = Buffers { depth: true, labels: true, ..Buffers::default() };
+        let mut env = Env::new(EnvConfig { width, height, ..deathmatch(buffers) }).expect("start");
+        let mut frames = vec![env.reset(3).expect("reset")];
+        for i in 0..12 {
+            frames.push(env.step([0, 2, 6, 7, 3][i % 5]).expect("step").obs);
+        }
+        frames
+    };
+    let (small, big) = (run(320, 240), run(640, 480));
+    // Median ratio of the 640x480 byte to the 320x240 byte, per label
+    // (0 walls, 1 floors and ceilings), over unsaturated pixels.
+    let ratio = |label: u8| {
+        let mut r = Vec::new();
+        for (a, b) in small.iter().zip(&big) {
+            let (da, la) = (a.depth.as_ref().expect("depth"), a.labels_buffer.as_ref().expect("labels"));
+            let (db, lb) = (b.depth.as_ref().expect("depth"), b.labels_buffer.as_ref().expect("labels"));
+            for v in 0..240 {
+                for u in 0..320 {
+                    let (i, j) = (v * 320 + u, (2 * v) * 640 + 2 * u);
+                    if la[i] == label && lb[j] == label && da[i] > 5 && da[i] < 120 && db[j] > 0 {
+                        r.push(f64::from(db[j]) / f64::from(da[i]));
+                    }
+                }
+            }
+        }
+        assert!(r.len() > 10_000, "label {label}: only {} pixels", r.len());
+        r.sort_by(f64::total_cmp);
+        r[r.len() / 2]
+    };
+    let (wall, flat) = (ratio(0), ratio(1));
+    assert!((0.97..=1.03).contains(&wall), "wall bytes at 480 rows / at 240 rows: {wall}");
+    assert!((0.97..=1.03).contains(&flat), "floor bytes at 480 rows / at 240 rows: {flat}");
+}
+
 /// A scripted aimer in `basic`: centre the monster's label box, then shoot.
 #[test]
 fn basic_kill_is_counted_by_the_paper_reward() {

@@ -432,8 +432,8 @@ mod tests {
         assert!((m.flat(0) - 716_000.0 / 65_536.0).abs() < 1e-3);
         assert!((m.flat(100) - 726.91).abs() < 0.01);
         assert!((m.sprite(10) - 77.9).abs() < 1e-3);
-        // Twice the rows, twice the depth resolution.
-        assert!((DepthModel::for_rows(480).wall(200) - 0.5 * (7.2 * 200.0 + 5.0)).abs() < 1e-3);
+        // The same bytes at every height of 240 rows or more.
+        assert_eq!(DepthModel::for_rows(480).wall(200), m.wall(200));
     }
 
     #[test]

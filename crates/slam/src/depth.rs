@@ -180,7 +180,7 @@ mod tests {
         let m = DepthModel::for_rows(240);
         assert!((m.wall(27) - 199.4).abs() < 1e-9);
         assert!((m.flat(0) - 716000.0 / 65536.0).abs() < 1e-9);
-        assert!((DepthModel::for_rows(480).wall(27) - 99.7).abs() < 1e-9);
+        assert_eq!(DepthModel::for_rows(480).wall(27), m.wall(27));
     }
 
     #[test]
