@@ -29,16 +29,28 @@ impl DepthModel {
         Self
     }
 
-    /// Walls: z = 7.20 d + 5.0 (saturating at d = [`WALL_SATURATION`]).
+    /// Walls: z = 7.1431 d + 8.741 (saturating at d = [`WALL_SATURATION`]),
+    /// the middle of the byte's bin. Fitted against ray-cast ground truth
+    /// (`scripts/wall_depth_fit.py`, `results/wall-depth-fit.json`: 197,032
+    /// wall pixels of seeds 3, 7, 11, the nearest blocking line along each
+    /// pixel's ray from the engine's pose): the median residual is within
+    /// ±0.3 units in every byte band. The facts file's 7.20 d + 5.0 is the
+    /// bottom of the bin near the camera (3.4 units short at bytes 1-10) and
+    /// 0.8% long far away (2.8 units at bytes 100-127).
     #[inline]
     pub fn wall(&self, d: u8) -> f64 {
-        7.20 * d as f64 + 5.0
+        7.1431 * d as f64 + 8.741
     }
 
-    /// Floors and ceilings: z = (d * 469223 + 716000) / 65536.
+    /// Floors and ceilings: z = 7.1431 d + 14.794, the walls' slope with
+    /// another offset. Fitted on the floor rows of standing frames (no view
+    /// bob), whose truth is 41 fy / (v - cy) (`scripts/wall_depth_fit.py`,
+    /// `results/wall-depth-fit.json`: 425 rows of 4 seeds, median residual
+    /// within ±0.5 units from byte 10 up, +0.8 below). The facts file's
+    /// (469223 d + 716000) / 65536 was 2.4% short (3.2-4.6 units).
     #[inline]
     pub fn flat(&self, d: u8) -> f64 {
-        (d as f64 * 469_223.0 + 716_000.0) / 65_536.0
+        7.1431 * d as f64 + 14.794
     }
 
     /// Sprites (objects, monsters): z = 7.35 d + 4.4, fitted on 893
@@ -56,9 +68,10 @@ mod tests {
     #[test]
     fn known_values() {
         let m = DepthModel::for_rows(240);
-        assert!((m.wall(27) - 199.4).abs() < 1e-9);
-        assert!((m.wall(100) - 725.0).abs() < 1e-9);
-        assert!((m.flat(0) - 716_000.0 / 65_536.0).abs() < 1e-9);
+        assert!((m.wall(27) - 201.6047).abs() < 1e-9);
+        assert!((m.wall(100) - 723.051).abs() < 1e-9);
+        assert!((m.flat(0) - 14.794).abs() < 1e-9);
+        assert!((m.flat(100) - 729.104).abs() < 1e-9);
         assert!((m.sprite(10) - 77.9).abs() < 1e-9);
         // The bytes do not scale with the rows (measured up to 1600x1200).
         assert_eq!(DepthModel::for_rows(480), m);

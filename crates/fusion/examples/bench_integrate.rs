@@ -14,7 +14,7 @@ fn main() -> Result<(), slamdoom_fusion::Error> {
         let dv = v as f64 - 119.5;
         let plane = if dv > 0.0 { 41.0 * 192.0 / dv } else { 87.0 * 192.0 / -dv };
         if plane < 293.0 {
-            let d = ((plane * 65536.0 - 716_000.0) / 469_223.0).round().clamp(1.0, 255.0) as u8;
+            let d = ((plane - 14.794) / 7.1431).round().clamp(1.0, 255.0) as u8;
             depth[v * w..(v + 1) * w].iter_mut().for_each(|p| *p = d);
         }
     }

@@ -428,9 +428,9 @@ mod tests {
     #[test]
     fn depth_formulas_known_values() {
         let m = DepthModel::for_rows(240);
-        assert!((m.wall(100) - 725.0).abs() < 1e-3);
-        assert!((m.flat(0) - 716_000.0 / 65_536.0).abs() < 1e-3);
-        assert!((m.flat(100) - 726.91).abs() < 0.01);
+        assert!((m.wall(100) - 723.051).abs() < 1e-3);
+        assert!((m.flat(0) - 14.794).abs() < 1e-3);
+        assert!((m.flat(100) - 729.104).abs() < 0.01);
         assert!((m.sprite(10) - 77.9).abs() < 1e-3);
         // The same bytes at every height of 240 rows or more.
         assert_eq!(DepthModel::for_rows(480).wall(200), m.wall(200));

@@ -23,13 +23,13 @@
 //! use slamdoom_fusion::{DepthFrame, Fusion, FusionConfig, Mask};
 //!
 //! // A synthetic 320x240 frame from the origin, looking east at a wall 200
-//! // units ahead (depth byte 27: z = 7.2 * 27 + 5 = 199.4) above a floor 41
+//! // units ahead (depth byte 27: z = 7.1431 * 27 + 8.741 = 201.6) above a floor 41
 //! // units below the eye (floor depth bytes grow toward the horizon).
 //! let (w, h) = (320, 240);
 //! let mut depth = vec![27u8; w * h];
 //! for v in 160..h {
 //!     let z = 41.0 * 192.0 / (v as f64 - 119.5); // floor z-depth at row v
-//!     let d = ((z * 65536.0 - 716000.0) / 469223.0).round() as u8;
+//!     let d = ((z - 14.794) / 7.1431).round() as u8;
 //!     depth[v * w..(v + 1) * w].iter_mut().for_each(|p| *p = d);
 //! }
 //! let frame = DepthFrame { depth: &depth, width: w, height: h, pose: Pose::default() };
@@ -40,7 +40,7 @@
 //!     assert!(stats.pixels.walls > 0 && stats.pixels.floors > 0);
 //! }
 //! let grid = fusion.project()?;
-//! let (c, r) = grid.cell_of(199.4, 0.0).expect("on the grid");
+//! let (c, r) = grid.cell_of(201.6, 0.0).expect("on the grid");
 //! assert!(grid.wall(c, r));
 //! let segments = grid.to_segments(); // for SemanticMap::walls
 //! assert!(!segments.is_empty());

@@ -50,7 +50,7 @@ pub struct ProjectConfig {
     /// Thinning: a column is a wall only if its evidence (the summed
     /// log-odds of its voxels in the band) is at least this share of the
     /// largest evidence within `suppress_radius` cells (default 0.5). Depth
-    /// noise (quantised to 7.2 units a byte) scatters a wall's points over
+    /// noise (quantised to 7.14 units a byte) scatters a wall's points over
     /// 2-3 columns; the columns off the wall are hit less often.
     /// 0 turns thinning off.
     pub relative_evidence: f64,

@@ -7,16 +7,18 @@ use slamdoom_fusion::{BackProjectConfig, DepthFrame, Fusion, FusionConfig, Mask,
 const W: usize = 320;
 const H: usize = 240;
 const EYE: f64 = 41.0;
+/// The z-depth of wall byte 40 (`DepthModel::wall`): the synthetic room's wall.
+const Z40: f64 = 7.1431 * 40.0 + 8.741;
 
 /// The byte the engine would write for a floor or ceiling at z-depth `z`.
 fn flat_byte(z: f64) -> u8 {
-    ((z * 65536.0 - 716_000.0) / 469_223.0).round().clamp(1.0, 255.0) as u8
+    ((z - 14.794) / 7.1431).round().clamp(1.0, 255.0) as u8
 }
 
 /// A room seen from a camera whose feet are at height 0: a wall at
-/// z-depth 7.2 * wall_d + 5, floor at 0, ceiling at `ceiling`.
+/// the z-depth of wall byte `wall_d`, floor at 0, ceiling at `ceiling`.
 fn room(wall_d: u8, ceiling: f64) -> Vec<u8> {
-    let zw = 7.2 * wall_d as f64 + 5.0;
+    let zw = slamdoom_fusion::DepthModel::for_rows(H).wall(wall_d);
     let cy = 119.5;
     let mut depth = vec![0u8; W * H];
     for v in 0..H {
@@ -37,7 +39,7 @@ fn project(depth: &[u8], pose: Pose, mask: Mask) -> Vec<SurfacePoint> {
 
 #[test]
 fn flat_wall_lands_on_its_plane_and_floor_and_ceiling_at_their_heights() {
-    // Facing north (+y) from (100, 50): the wall plane is y = 50 + 293.
+    // Facing north (+y) from (100, 50): the wall plane is y = 50 + Z40.
     let pose = Pose { x: 100.0, y: 50.0, z: 0.0, yaw: std::f64::consts::FRAC_PI_2 };
     let depth = room(40, 128.0);
     let pts = project(&depth, pose, Mask::None);
@@ -48,15 +50,15 @@ fn flat_wall_lands_on_its_plane_and_floor_and_ceiling_at_their_heights() {
         // Wall pixels near the floor and ceiling edges may be their plane's
         // (their byte is constant over two rows too): check by height.
         if (10.0..118.0).contains(&(p.p[2] as f64)) {
-            assert!((y - 343.0).abs() < 1e-3, "wall point {p:?}");
+            assert!((y - (50.0 + Z40)).abs() < 1e-3, "wall point {p:?}");
         }
     }
-    // Lateral extent: the 90-degree FOV spans +-z at the wall, x = 100 -+ 293
+    // Lateral extent: the 90-degree FOV spans +-z at the wall, x = 100 -+ Z40
     // (left is -x when facing north); non-square pixels: the wall's height
     // span is z * 119.5 / 192 either way of the eye.
     let xs = walls.iter().map(|p| p.p[0]).fold((f32::MAX, f32::MIN), |(a, b), x| (a.min(x), b.max(x)));
-    assert!((xs.0 as f64 - (100.0 - 293.0 * 159.5 / 160.0)).abs() < 0.1, "{xs:?}");
-    assert!((xs.1 as f64 - (100.0 + 293.0 * 159.5 / 160.0)).abs() < 0.1, "{xs:?}");
+    assert!((xs.0 as f64 - (100.0 - Z40 * 159.5 / 160.0)).abs() < 0.1, "{xs:?}");
+    assert!((xs.1 as f64 - (100.0 + Z40 * 159.5 / 160.0)).abs() < 0.1, "{xs:?}");
     // Floor pixels (bytes from the flat formula, rounded): height 0 within
     // the quantisation, and at least 90% of the floor rows called floor.
     let floor: Vec<_> = pts.iter().filter(|p| p.v > 150).collect();
@@ -112,7 +114,7 @@ fn masks_weapon_saturation_and_range() {
 
 #[test]
 fn fused_room_projects_the_wall_not_the_floor_or_ceiling() {
-    // The same room seen from four headings: the wall line y = 343 (or its
+    // The same room seen from four headings: the wall line y = 50 + Z40 (or its
     // rotations) is a wall, the floor between is not.
     let mut fusion = Fusion::new(FusionConfig::default()).expect("valid");
     let depth = room(40, 128.0);
@@ -126,14 +128,14 @@ fn fused_room_projects_the_wall_not_the_floor_or_ceiling() {
     }
     let g = fusion.project().expect("valid");
     let at = |x: f64, y: f64| g.cell_of(x, y).is_some_and(|(c, r)| g.wall(c, r));
-    // The wall 293 ahead in each direction, within its cell.
-    assert!(at(293.0, 0.0) && at(0.0, 293.0) && at(-293.0, 100.0) && at(-150.0, -293.0));
+    // The wall Z40 ahead in each direction, within its cell.
+    assert!(at(Z40, 0.0) && at(0.0, Z40) && at(-Z40, 100.0) && at(-150.0, -Z40));
     // Floor in between: not a wall.
     for r in [0.0, 60.0, 150.0, 250.0] {
         assert!(!at(r, 10.0) && !at(-r, -10.0), "false wall at {r}");
     }
-    // The walls are thin: at most 3 cells wide across the line x = 293.
-    let across = (-10..=10).filter(|&i| at(293.0 + 4.0 * i as f64, 40.0)).count();
+    // The walls are thin: at most 3 cells wide across the line x = Z40.
+    let across = (-10..=10).filter(|&i| at(Z40 + 4.0 * i as f64, 40.0)).count();
     assert!((1..=3).contains(&across), "{across} cells across");
     let segs = g.to_segments();
     assert!(segs.iter().any(|s| s.length() > 200.0), "a long merged segment");

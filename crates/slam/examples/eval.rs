@@ -7,7 +7,7 @@
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
 //! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
-//! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W]`
+//! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -56,6 +56,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if let Some(w) = flag("--blend-scan-weight") {
             pb.scan_weight = w;
         }
+    }
+    if args.iter().any(|a| a == "--no-floor-depth") {
+        cfg.tracker.floor_depth = false;
     }
     if args.iter().any(|a| a == "--no-lost-physics") {
         cfg.tracker.lost_physics = false;

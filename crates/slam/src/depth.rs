@@ -2,8 +2,8 @@
 //!
 //! The buffer holds z-depth (along the view axis) whose scale depends on
 //! the surface (`shared/vizdoom-facts.md`, measured at 240 rows):
-//! walls z ≈ 7.20 d + 5.0 (saturating at d = 127), floors and ceilings
-//! z ≈ (469223 d + 716000) / 65536. The surface is told from the buffer
+//! walls z ≈ 7.14 d + 8.7 (saturating at d = 127; `core::depth`), floors and ceilings
+//! z ≈ 7.14 d + 14.8. The surface is told from the buffer
 //! itself: on a vertical wall every pixel of an image column has the same
 //! z-depth, on a floor or ceiling it changes from row to row. Pixels on
 //! objects (labels buffer != 0: sprites, and the weapon, label 255 with
@@ -84,7 +84,7 @@ pub const PLANE_RADIUS: usize = 8;
 
 /// Sub-byte z-depth of a wall pixel at sub-pixel column `x` of row `v`.
 ///
-/// The buffer quantises wall depth to 7.2 units a byte at 240 rows. On a
+/// The buffer quantises wall depth to 7.14 units a byte at 240 rows. On a
 /// vertical wall seen by a pinhole camera, inverse z-depth is affine in the
 /// image column (a plane n·X = c through X = z (x_n, y_n, 1) with no
 /// vertical normal component gives 1/z = (n_x x_n + n_z) / c), so a line
@@ -171,6 +171,107 @@ pub fn wall_plane_depth(
     Some((1.0 / a).clamp(raw - half, raw + half))
 }
 
+/// Rows above and below a keypoint that [`flat_plane_depth`] fits.
+pub const FLAT_RADIUS: usize = 6;
+
+/// Sub-byte z-depth of a floor or ceiling pixel at sub-pixel row `y` of
+/// column `u`, or `None` when the pixel is not on one.
+///
+/// On a horizontal plane seen by a level pinhole camera the z-depth is the
+/// same along an image row and its inverse is affine in the row
+/// (1/z = (v - cy) / (h fy), h the plane's height below or above the eye),
+/// so a line fitted to 1/z over the plane's pixels of the column (up to
+/// [`FLAT_RADIUS`] rows on each side) reads the depth between the bytes,
+/// with the camera's view bob in it (h is not needed). The pixel must be
+/// labelled 1 (vizdoom 1.3's floors and ceilings) with its 3x3
+/// neighbourhood, lie at least 8 rows from the horizon `cy`, and have the
+/// same byte as its row neighbours (a floor's depth does not change along
+/// a row); the run stops at another label, a zero byte or a step of more
+/// than 3 bytes (another sector's floor). A fit over under 5 rows or with
+/// residuals over one byte gives `None`. The result stays within the
+/// centre byte's bin (±0.6 byte).
+pub fn flat_plane_depth(
+    model: &DepthModel,
+    depth: &[u8],
+    labels: &[u8],
+    w: usize,
+    u: usize,
+    y: f64,
+    cy: f64,
+) -> Option<f64> {
+    let h = depth.len() / w.max(1);
+    let v = y.round();
+    if v < 1.0 || u < 1 || u + 1 >= w || labels.len() != depth.len() {
+        return None;
+    }
+    let v = v as usize;
+    if v + 1 >= h || (v as f64 - cy).abs() < 8.0 {
+        return None;
+    }
+    let flat = |r: usize| {
+        let i = r * w + u;
+        let d = depth[i];
+        d != 0 && labels[i] == 1 && labels[i - 1] == 1 && labels[i + 1] == 1 && depth[i - 1] == d && depth[i + 1] == d
+    };
+    for r in [v - 1, v, v + 1] {
+        if !flat(r) {
+            return None;
+        }
+    }
+    let side = |r: usize| (r as f64 - cy).signum();
+    let (mut lo, mut hi) = (v, v);
+    while lo > 0
+        && v - (lo - 1) <= FLAT_RADIUS
+        && flat(lo - 1)
+        && side(lo - 1) == side(v)
+        && depth[(lo - 1) * w + u].abs_diff(depth[lo * w + u]) <= 3
+    {
+        lo -= 1;
+    }
+    while hi + 1 < h
+        && hi + 1 - v <= FLAT_RADIUS
+        && flat(hi + 1)
+        && side(hi + 1) == side(v)
+        && depth[(hi + 1) * w + u].abs_diff(depth[hi * w + u]) <= 3
+    {
+        hi += 1;
+    }
+    let centre = depth[v * w + u];
+    let raw = model.flat(centre);
+    if hi - lo + 1 < 5 {
+        return None;
+    }
+    let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for r in lo..=hi {
+        let t = r as f64 - y;
+        let z = 1.0 / model.flat(depth[r * w + u]);
+        n += 1.0;
+        sx += t;
+        sy += z;
+        sxx += t * t;
+        sxy += t * z;
+    }
+    let det = n * sxx - sx * sx;
+    if det <= 0.0 {
+        return None;
+    }
+    let a = (sxx * sy - sx * sxy) / det;
+    let b = (n * sxy - sx * sy) / det;
+    if a <= 0.0 {
+        return None;
+    }
+    // Residuals in bytes: the fitted depth against each row's byte.
+    let step = model.flat(1) - model.flat(0);
+    for r in lo..=hi {
+        let fit = a + b * (r as f64 - y);
+        if fit <= 0.0 || (1.0 / fit - model.flat(depth[r * w + u])).abs() > step {
+            return None;
+        }
+    }
+    let half = 0.6 * step;
+    Some((1.0 / a).clamp(raw - half, raw + half))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -178,8 +279,8 @@ mod tests {
     #[test]
     fn known_conversions() {
         let m = DepthModel::for_rows(240);
-        assert!((m.wall(27) - 199.4).abs() < 1e-9);
-        assert!((m.flat(0) - 716000.0 / 65536.0).abs() < 1e-9);
+        assert!((m.wall(27) - 201.6047).abs() < 1e-9);
+        assert!((m.flat(0) - 14.794).abs() < 1e-9);
         assert_eq!(DepthModel::for_rows(480).wall(27), m.wall(27));
     }
 
@@ -193,7 +294,7 @@ mod tests {
         let mut depth = vec![0u8; w * h];
         for v in 0..h {
             for u in 0..w {
-                depth[v * w + u] = ((truth(u as f64) - 5.0) / 7.2).round() as u8;
+                depth[v * w + u] = ((truth(u as f64) - m.wall(0)) / (m.wall(1) - m.wall(0))).round() as u8;
             }
         }
         let (mut raw_err, mut fit_err) = (0.0f64, 0.0f64);
@@ -219,6 +320,49 @@ mod tests {
         let mut floor = flat.clone();
         floor[2 * w + 20] = 31;
         assert_eq!(wall_plane_depth(&m, &floor, None, w, 20.0, 1), None);
+    }
+
+    #[test]
+    fn floor_fit_recovers_the_floor_below_one_byte() {
+        // A floor 41 units below the eye: z = 41 fy / (v - cy), the same
+        // along each row, quantised to the nearest byte of the flat model.
+        let (w, h, fy, cy) = (5, 240, 192.0, 119.5);
+        let m = DepthModel::for_rows(h);
+        let truth = |v: f64| 41.0 * fy / (v - cy);
+        let step = m.flat(1) - m.flat(0);
+        let mut depth = vec![0u8; w * h];
+        for v in 0..h {
+            let d =
+                if (v as f64) > cy { ((truth(v as f64) - m.flat(0)) / step).round().clamp(1.0, 255.0) } else { 0.0 };
+            for u in 0..w {
+                depth[v * w + u] = d as u8;
+            }
+        }
+        let labels = vec![1u8; w * h];
+        let (mut raw_err, mut fit_err, mut raw_sum, mut fit_sum, mut n) = (0.0f64, 0.0f64, 0.0, 0.0, 0);
+        for v in 150..225 {
+            let y = v as f64 + 0.3;
+            let Some(fit) = flat_plane_depth(&m, &depth, &labels, w, 2, y, cy) else { continue };
+            n += 1;
+            let (r, f) = ((m.flat(depth[v * w + 2]) - truth(y)).abs(), (fit - truth(y)).abs());
+            raw_err = raw_err.max(r);
+            fit_err = fit_err.max(f);
+            raw_sum += r;
+            fit_sum += f;
+        }
+        // Rounding errs by up to half a byte (3.6 units); the fit by under
+        // half of that at worst and a quarter of it on average.
+        assert!(n > 60, "only {n} rows fitted");
+        assert!(raw_err > 3.0, "raw {raw_err}");
+        assert!(fit_err < 0.5 * raw_err, "fit {fit_err}, raw {raw_err}");
+        assert!(fit_sum < 0.25 * raw_sum, "mean fit {} raw {}", fit_sum / n as f64, raw_sum / n as f64);
+        // Walls (label 0), rows near the horizon and a row whose depth
+        // changes along it are refused.
+        assert_eq!(flat_plane_depth(&m, &depth, &vec![0u8; w * h], w, 2, 200.0, cy), None);
+        assert_eq!(flat_plane_depth(&m, &depth, &labels, w, 2, 123.0, cy), None);
+        let mut ramp = depth.clone();
+        ramp[200 * w + 3] += 1;
+        assert_eq!(flat_plane_depth(&m, &ramp, &labels, w, 2, 200.0, cy), None);
     }
 
     #[test]

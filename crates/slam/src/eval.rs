@@ -152,6 +152,9 @@ pub struct EvalReport {
     /// Whether wall keypoints took the sub-byte depth of a line fitted
     /// along their row (`TrackerConfig::plane_depth`).
     pub plane_depth: bool,
+    /// Whether floor and ceiling keypoints had a depth fitted along their
+    /// column (`TrackerConfig::floor_depth`).
+    pub floor_depth: bool,
     /// Median ms of ORB extraction inside the loop.
     pub extract_ms_median: f64,
     /// Median ms of ORB extraction re-run back to back on every 10th frame
@@ -338,6 +341,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         track_ms_p95: percentile(&mut track_ms, 0.95),
         track_ms_max: track_ms.iter().copied().fold(0.0, f64::max),
         plane_depth: cfg.tracker.plane_depth,
+        floor_depth: cfg.tracker.floor_depth,
         extract_ms_median: percentile(&mut extract_ms, 0.5),
         extract_bench_ms_median: percentile(&mut bench, 0.5),
         features_median: percentile(&mut feats, 0.5),

@@ -66,7 +66,7 @@
 //! small.
 //!
 //! Wall keypoints read a sub-byte depth ([`depth::wall_plane_depth`]):
-//! the buffer steps 7.2 units a byte, and inverse depth along a row of a
+//! the buffer steps 7.14 units a byte, and inverse depth along a row of a
 //! vertical wall is a line.
 //!
 //! Not in this slice: local bundle adjustment, a bag-of-words index, and

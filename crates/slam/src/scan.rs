@@ -14,7 +14,7 @@
 //! from sliding. Aligning to the map, not to the previous scan, is what keeps
 //! the error from growing while the player stays in mapped space.
 //!
-//! Range quantisation: the buffer gives walls in steps of ~7.2 units (240
+//! Range quantisation: the buffer gives walls in steps of ~7.14 units (240
 //! rows). Every map cell holds the mean of all points that fell in it, from
 //! many distances and angles, so the map averages the steps out; one scan's
 //! steps are independent from wall to wall and mostly average out in the

@@ -86,7 +86,7 @@ pub fn align_4dof(pairs: &[([f64; 3], [f64; 3])]) -> Option<Pose> {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NoiseModel {
     /// Depth standard deviation at zero range, map units (the depth byte
-    /// is 7.2 units: ~2.1 from quantisation, plus view bob).
+    /// is 7.14 units: ~2.1 from quantisation, plus view bob).
     pub sigma_z0: f64,
     /// Depth standard deviation growth per unit of range.
     pub sigma_z_per_unit: f64,

@@ -1,7 +1,8 @@
 //! Tracking: each frame's pose against a local map of 3-D points.
 //!
 //! Per frame (ORB-SLAM2's `Tracking::Track`, cut to what this slice needs):
-//! 1. ORB features; a depth for each (walls, floors; objects rejected).
+//! 1. ORB features; a depth for each (walls; floors and ceilings by a
+//!    line fitted along the column; objects rejected).
 //! 2. Predict the pose: constant velocity in the world frame for the
 //!    position (slowed by Doom's friction when the action holds no move
 //!    key; optionally Doom's player physics from the action's thrust,
@@ -47,7 +48,7 @@ use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Observation, Pose};
 
-use crate::depth::{DepthModel, KeypointDepth, Surface, wall_plane_depth};
+use crate::depth::{DepthModel, KeypointDepth, Surface, flat_plane_depth, wall_plane_depth};
 use crate::hint::MotionHint;
 use crate::loop_closing::{LoopConfig, PoseGraph, compose, move_point, relative};
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
@@ -257,6 +258,15 @@ pub struct TrackerConfig {
     /// mean / median ATE went 45.2 / 18.6 → 37.9 / 16.9 (see
     /// [`PhysicsBlend`]). `None`: the features' position.
     pub physics_blend: Option<PhysicsBlend>,
+    /// Give floor and ceiling keypoints a depth from a line fitted to the
+    /// inverse depth of their column ([`crate::depth::flat_plane_depth`];
+    /// needs the labels buffer). Off: only wall keypoints have a depth.
+    /// Default on: keypoints with a depth 412 → 500 (median over runs),
+    /// and over deathmatch seeds 1-60 (2,000 steps) bad steps 2,051 →
+    /// 1,681, RPE 2.49 → 2.32 units, median ATE 15.9 → 13.9, but mean ATE
+    /// 36.0 → 39.0 (better in 31 runs, worse in 28;
+    /// `results/slam-floor-depth-seeds1-60.json`).
+    pub floor_depth: bool,
 }
 
 impl Default for TrackerConfig {
@@ -292,6 +302,7 @@ impl Default for TrackerConfig {
             plane_depth: true,
             scan_momentum_share: 0.5,
             physics_blend: Some(PhysicsBlend::default()),
+            floor_depth: true,
         }
     }
 }
@@ -408,7 +419,7 @@ pub struct StillCheck {
     pub half_band: usize,
     /// Background pixels (no object, unsaturated in both frames) needed.
     pub min_pixels: usize,
-    /// Fraction of them that must keep their byte. A byte is 7.2 units: a
+    /// Fraction of them that must keep their byte. A byte is 7.14 units: a
     /// step of 1 unit towards a wall changes about one byte in seven.
     pub min_same: f64,
     /// Fraction of them that must keep their census bit.
@@ -999,6 +1010,13 @@ impl Tracker {
                     }
                     _ => z,
                 };
+                let body = camera_to_body(self.k.back_project(kp.x as f64, kp.y as f64, z));
+                cur.push(Cur { body, pixel: [kp.x as f64, kp.y as f64], level: kp.level, desc: *d });
+            } else if self.cfg.floor_depth
+                && let Some(labels) = frame.labels
+                && let Some(z) =
+                    flat_plane_depth(&self.depth, frame.depth, labels, frame.width, u, kp.y as f64, self.k.cy)
+            {
                 let body = camera_to_body(self.k.back_project(kp.x as f64, kp.y as f64, z));
                 cur.push(Cur { body, pixel: [kp.x as f64, kp.y as f64], level: kp.level, desc: *d });
             }
