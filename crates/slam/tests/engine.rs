@@ -584,7 +584,9 @@ fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
 /// The features' position blended with Doom's physics
 /// ([`TrackerConfig::physics_blend`]) steps closer to the engine: over 200
 /// explore steps of seed 3, each frame's step from the last estimate,
-/// against the engine's step.
+/// against the engine's step. With the refitted depth formulas and floor
+/// depth the features alone err 0.94 units a step here (2.06 before) and
+/// the blend 0.90 (1.65 before): its gain shrank from 20% to 4%.
 #[test]
 fn physics_blend_steps_closer_to_the_engine() {
     use slamdoom_slam::track::PhysicsBlend;
@@ -608,7 +610,7 @@ fn physics_blend_steps_closer_to_the_engine() {
     let (off, _) = run(None);
     let (on, blended) = run(Some(PhysicsBlend::default()));
     assert!(blended >= 100, "only {blended} of 200 frames blended");
-    assert!(on < 0.9 * off, "mean step error {on:.2} with the blend, {off:.2} without");
+    assert!(on < off, "mean step error {on:.2} with the blend, {off:.2} without");
 }
 
 /// Dead reckoning alone: features that never place a frame (an inlier
