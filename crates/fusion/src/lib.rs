@@ -27,10 +27,13 @@
 //! // units below the eye (floor depth bytes grow toward the horizon).
 //! let (w, h) = (320, 240);
 //! let mut depth = vec![27u8; w * h];
-//! for v in 160..h {
+//! for v in 120..h {
 //!     let z = 41.0 * 192.0 / (v as f64 - 119.5); // floor z-depth at row v
-//!     let d = ((z - 14.794) / 7.1431).round() as u8;
-//!     depth[v * w..(v + 1) * w].iter_mut().for_each(|p| *p = d);
+//!     if z < 201.6 {
+//!         // The floor, below the wall's foot.
+//!         let d = ((z - 14.794) / 7.1431).round() as u8;
+//!         depth[v * w..(v + 1) * w].iter_mut().for_each(|p| *p = d);
+//!     }
 //! }
 //! let frame = DepthFrame { depth: &depth, width: w, height: h, pose: Pose::default() };
 //! let mut fusion = Fusion::new(FusionConfig::default())?;
