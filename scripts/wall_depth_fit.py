@@ -36,19 +36,25 @@ OLD = (7.20, 5.0)
 BANDS = [(1, 10), (10, 20), (20, 30), (30, 40), (40, 60), (60, 80), (80, 100), (100, 127)]
 
 
-def samples(seed):
+def game(seed):
+    """A deathmatch game at 320x240 with depth and labels, not yet started."""
     g = vzd.DoomGame()
     g.load_config(os.path.join(vzd.scenarios_path, "deathmatch.cfg"))
     g.set_window_visible(False)
     g.set_screen_resolution(vzd.ScreenResolution.RES_320X240)
     g.set_depth_buffer_enabled(True)
     g.set_labels_buffer_enabled(True)
+    g.set_seed(seed)
+    return g
+
+
+def samples(seed):
+    g = game(seed)
     g.set_sectors_info_enabled(True)
     g.set_available_game_variables(
         [vzd.GameVariable.POSITION_X, vzd.GameVariable.POSITION_Y, vzd.GameVariable.ANGLE]
     )
     g.add_game_args("+sv_cheats 1")
-    g.set_seed(seed)
     g.init()
     g.new_episode()
     g.send_game_command("god")
@@ -94,13 +100,7 @@ def samples(seed):
 
 
 def floor_samples(seed):
-    g = vzd.DoomGame()
-    g.load_config(os.path.join(vzd.scenarios_path, "deathmatch.cfg"))
-    g.set_window_visible(False)
-    g.set_screen_resolution(vzd.ScreenResolution.RES_320X240)
-    g.set_depth_buffer_enabled(True)
-    g.set_labels_buffer_enabled(True)
-    g.set_seed(seed)
+    g = game(seed)
     g.init()
     g.new_episode()
     s = g.get_state()

@@ -149,10 +149,21 @@ pub fn wall_plane_depth(
         return Some(raw);
     }
     // Least squares of 1/z on (column - x).
+    let Some((a, _)) = fit_line((lo..=hi).zip(row).map(|(i, &d)| (i as f64 - x, 1.0 / model.wall(d)))) else {
+        return Some(raw);
+    };
+    if a <= 0.0 {
+        return Some(raw);
+    }
+    let half = 0.6 * (model.wall(1) - model.wall(0));
+    Some((1.0 / a).clamp(raw - half, raw + half))
+}
+
+/// Least-squares line through (t, y) points: (value at t = 0, slope), or
+/// `None` when the t's do not spread (under two distinct values).
+fn fit_line(points: impl Iterator<Item = (f64, f64)>) -> Option<(f64, f64)> {
     let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for (i, &d) in (lo..=hi).zip(row) {
-        let t = i as f64 - x;
-        let y = 1.0 / model.wall(d);
+    for (t, y) in points {
         n += 1.0;
         sx += t;
         sy += y;
@@ -161,14 +172,9 @@ pub fn wall_plane_depth(
     }
     let det = n * sxx - sx * sx;
     if det <= 0.0 {
-        return Some(raw);
+        return None;
     }
-    let a = (sxx * sy - sx * sxy) / det;
-    if a <= 0.0 {
-        return Some(raw);
-    }
-    let half = 0.6 * (model.wall(1) - model.wall(0));
-    Some((1.0 / a).clamp(raw - half, raw + half))
+    Some(((sxx * sy - sx * sxy) / det, (n * sxy - sx * sy) / det))
 }
 
 /// Rows above and below a keypoint that [`flat_plane_depth`] fits.
@@ -241,22 +247,7 @@ pub fn flat_plane_depth(
     if hi - lo + 1 < 5 {
         return None;
     }
-    let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for r in lo..=hi {
-        let t = r as f64 - y;
-        let z = 1.0 / model.flat(depth[r * w + u]);
-        n += 1.0;
-        sx += t;
-        sy += z;
-        sxx += t * t;
-        sxy += t * z;
-    }
-    let det = n * sxx - sx * sx;
-    if det <= 0.0 {
-        return None;
-    }
-    let a = (sxx * sy - sx * sxy) / det;
-    let b = (n * sxy - sx * sy) / det;
+    let (a, b) = fit_line((lo..=hi).map(|r| (r as f64 - y, 1.0 / model.flat(depth[r * w + u]))))?;
     if a <= 0.0 {
         return None;
     }
