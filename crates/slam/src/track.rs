@@ -1002,21 +1002,17 @@ impl Tracker {
         let mut cur = Vec::with_capacity(feats.keypoints.len());
         for (kp, d) in feats.keypoints.iter().zip(&feats.descriptors) {
             let (u, v) = (kp.x.round() as usize, kp.y.round() as usize);
-            if let Some((z, surface)) = self.depth.at(frame.depth, frame.labels, frame.width, u, v) {
-                let z = match surface {
-                    Surface::Wall if self.cfg.plane_depth => {
-                        wall_plane_depth(&self.depth, frame.depth, frame.labels, frame.width, kp.x as f64, v)
-                            .unwrap_or(z)
-                    }
-                    _ => z,
-                };
-                let body = camera_to_body(self.k.back_project(kp.x as f64, kp.y as f64, z));
-                cur.push(Cur { body, pixel: [kp.x as f64, kp.y as f64], level: kp.level, desc: *d });
-            } else if self.cfg.floor_depth
-                && let Some(labels) = frame.labels
-                && let Some(z) =
+            let z = match self.depth.at(frame.depth, frame.labels, frame.width, u, v) {
+                Some((z, Surface::Wall)) if self.cfg.plane_depth => Some(
+                    wall_plane_depth(&self.depth, frame.depth, frame.labels, frame.width, kp.x as f64, v).unwrap_or(z),
+                ),
+                Some((z, _)) => Some(z),
+                None if self.cfg.floor_depth => frame.labels.and_then(|labels| {
                     flat_plane_depth(&self.depth, frame.depth, labels, frame.width, u, kp.y as f64, self.k.cy)
-            {
+                }),
+                None => None,
+            };
+            if let Some(z) = z {
                 let body = camera_to_body(self.k.back_project(kp.x as f64, kp.y as f64, z));
                 cur.push(Cur { body, pixel: [kp.x as f64, kp.y as f64], level: kp.level, desc: *d });
             }
