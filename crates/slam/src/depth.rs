@@ -128,21 +128,9 @@ pub fn wall_plane_depth(
     }
     let centre = depth[v * w + u];
     // Walk out from the centre on each side while the wall goes on.
-    let (mut lo, mut hi) = (u, u);
-    while lo > 0
-        && u - (lo - 1) <= PLANE_RADIUS
-        && usable(lo - 1)
-        && depth[v * w + lo - 1].abs_diff(depth[v * w + lo]) <= 1
-    {
-        lo -= 1;
-    }
-    while hi + 1 < w
-        && hi + 1 - u <= PLANE_RADIUS
-        && usable(hi + 1)
-        && depth[v * w + hi + 1].abs_diff(depth[v * w + hi]) <= 1
-    {
-        hi += 1;
-    }
+    let (lo, hi) = run_around(u, w, PLANE_RADIUS, |next, last| {
+        usable(next) && depth[v * w + next].abs_diff(depth[v * w + last]) <= 1
+    });
     let raw = model.wall(centre);
     let row = &depth[v * w + lo..=v * w + hi];
     if row.len() < 5 || row.iter().all(|&d| d == centre) {
@@ -157,6 +145,20 @@ pub fn wall_plane_depth(
     }
     let half = 0.6 * (model.wall(1) - model.wall(0));
     Some((1.0 / a).clamp(raw - half, raw + half))
+}
+
+/// The run of indices around `centre` that both sub-byte fits read: it
+/// grows one index at a time on each side, at most `radius` out and below
+/// `len`, while `joins(next, last)` accepts the next index.
+fn run_around(centre: usize, len: usize, radius: usize, joins: impl Fn(usize, usize) -> bool) -> (usize, usize) {
+    let (mut lo, mut hi) = (centre, centre);
+    while lo > 0 && centre - (lo - 1) <= radius && joins(lo - 1, lo) {
+        lo -= 1;
+    }
+    while hi + 1 < len && hi + 1 - centre <= radius && joins(hi + 1, hi) {
+        hi += 1;
+    }
+    (lo, hi)
 }
 
 /// Least-squares line through (t, y) points: (value at t = 0, slope), or
@@ -225,23 +227,9 @@ pub fn flat_plane_depth(
         }
     }
     let side = |r: usize| (r as f64 - cy).signum();
-    let (mut lo, mut hi) = (v, v);
-    while lo > 0
-        && v - (lo - 1) <= FLAT_RADIUS
-        && flat(lo - 1)
-        && side(lo - 1) == side(v)
-        && depth[(lo - 1) * w + u].abs_diff(depth[lo * w + u]) <= 3
-    {
-        lo -= 1;
-    }
-    while hi + 1 < h
-        && hi + 1 - v <= FLAT_RADIUS
-        && flat(hi + 1)
-        && side(hi + 1) == side(v)
-        && depth[(hi + 1) * w + u].abs_diff(depth[hi * w + u]) <= 3
-    {
-        hi += 1;
-    }
+    let (lo, hi) = run_around(v, h, FLAT_RADIUS, |next, last| {
+        flat(next) && side(next) == side(v) && depth[next * w + u].abs_diff(depth[last * w + u]) <= 3
+    });
     let centre = depth[v * w + u];
     let raw = model.flat(centre);
     if hi - lo + 1 < 5 {
