@@ -33,7 +33,7 @@ use slamdoom_semmap::{Segment, walls_from_sectors};
 
 use crate::depth::{DepthFrame, Mask, Surface, classify};
 use crate::fusion::{Fusion, FusionConfig};
-use crate::project::WallGrid;
+use crate::project::{ProjectConfig, WallGrid};
 use crate::{Error, Result};
 
 /// Where the poses come from. Only the ground truth for now: the SLAM
@@ -190,6 +190,69 @@ pub fn run_with(
     png: Option<&Path>,
     progress: &mut dyn FnMut(usize),
 ) -> Result<EvalReport> {
+    let mut fused = fuse(env, cfg, progress)?;
+    let mut ptimes = Vec::new();
+    let mut grid = fused.fusion.project()?;
+    for _ in 0..3 {
+        let t = Instant::now();
+        grid = fused.fusion.project()?;
+        ptimes.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let scores = score(&grid, &fused.oracle, cfg.tolerance_cells);
+    if let Some(p) = png {
+        write_png(&grid, &fused.oracle, &fused.path, p)?;
+    }
+    let map = fused.fusion.map();
+    Ok(EvalReport {
+        scenario: cfg.scenario.clone(),
+        pose: cfg.pose,
+        steps: cfg.steps,
+        seed: cfg.seed,
+        episodes: fused.episodes,
+        voxel_size: map.voxel_size(),
+        scores,
+        integrate_ms: quantile(&mut fused.integrate_ms, 0.5),
+        integrate_ms_p90: quantile(&mut fused.integrate_ms, 0.9),
+        project_ms: quantile(&mut ptimes, 0.5),
+        blocks: map.len(),
+        map_mib: map.bytes() as f64 / (1024.0 * 1024.0),
+        points_per_frame: fused.points as f64 / cfg.steps.max(1) as f64,
+        segments: grid.to_segments().len(),
+        surface_wall_recall: fused.surf.wall_ok as f64 / fused.surf.walls.max(1) as f64,
+        surface_flat_recall: fused.surf.flat_ok as f64 / fused.surf.flats.max(1) as f64,
+        threads: rayon::current_num_threads(),
+    })
+}
+
+/// A fused run before projection: the map, the oracle walls of its level
+/// and what the integration measured. [`Fused::score_with`] projects and
+/// scores it under any [`ProjectConfig`], so projection settings can be
+/// compared on one fusion.
+pub struct Fused {
+    /// The fused map.
+    pub fusion: Fusion,
+    /// The level's oracle wall segments.
+    pub oracle: Vec<Segment>,
+    /// The ground-truth path, one pose per fused frame.
+    pub path: Vec<Pose>,
+    /// Episodes started.
+    pub episodes: usize,
+    integrate_ms: Vec<f64>,
+    points: usize,
+    surf: SurfaceTally,
+}
+
+impl Fused {
+    /// Projects the map with `project` and scores it at `tolerance_cells`.
+    pub fn score_with(&self, project: &ProjectConfig, tolerance_cells: usize) -> Result<WallScores> {
+        let grid = crate::project::project(self.fusion.map(), project)?;
+        Ok(score(&grid, &self.oracle, tolerance_cells))
+    }
+}
+
+/// Drives the game for `cfg.steps` frames with the explore policy and fuses
+/// each at the ground-truth pose (the first half of [`run_with`]).
+pub fn fuse(env: &mut Env, cfg: &EvalConfig, progress: &mut dyn FnMut(usize)) -> Result<Fused> {
     let mut fusion = Fusion::new(cfg.fusion.clone())?;
     let mut policy = ExplorePolicy::new(env.action_set(), cfg.seed)
         .ok_or_else(|| Error::Config("the action set lacks forward / turn_left / turn_right".into()))?;
@@ -228,37 +291,7 @@ pub fn run_with(
         };
         progress(step + 1);
     }
-    let mut ptimes = Vec::new();
-    let mut grid = fusion.project()?;
-    for _ in 0..3 {
-        let t = Instant::now();
-        grid = fusion.project()?;
-        ptimes.push(t.elapsed().as_secs_f64() * 1e3);
-    }
-    let scores = score(&grid, &oracle, cfg.tolerance_cells);
-    if let Some(p) = png {
-        write_png(&grid, &oracle, &path, p)?;
-    }
-    let map = fusion.map();
-    Ok(EvalReport {
-        scenario: cfg.scenario.clone(),
-        pose: cfg.pose,
-        steps: cfg.steps,
-        seed: cfg.seed,
-        episodes,
-        voxel_size: map.voxel_size(),
-        scores,
-        integrate_ms: quantile(&mut times, 0.5),
-        integrate_ms_p90: quantile(&mut times, 0.9),
-        project_ms: quantile(&mut ptimes, 0.5),
-        blocks: map.len(),
-        map_mib: map.bytes() as f64 / (1024.0 * 1024.0),
-        points_per_frame: points as f64 / cfg.steps.max(1) as f64,
-        segments: grid.to_segments().len(),
-        surface_wall_recall: surf.wall_ok as f64 / surf.walls.max(1) as f64,
-        surface_flat_recall: surf.flat_ok as f64 / surf.flats.max(1) as f64,
-        threads: rayon::current_num_threads(),
-    })
+    Ok(Fused { fusion, oracle, path, episodes, integrate_ms: times, points, surf })
 }
 
 /// The surface rule against the labels buffer (0 wall, 1 floor/ceiling).

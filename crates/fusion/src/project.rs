@@ -19,11 +19,21 @@ use crate::{Error, Result};
 /// between `min_above_floor` and `max_above_floor` above that floor's
 /// centre. (Without the last condition, floors next to a drop count as
 /// walls: deathmatch's central pit descends in 16-24-unit rings, within
-/// the window of each other.) Defaults 40 and 56: above a climbable step
+/// the window of each other.) Defaults 50 and 56 (voxel centres 52 and
+/// 56 above the floor voxel's at 4-unit voxels): above a climbable step
 /// (Doom's 24) plus the height smear measured on those stairs (floors and
 /// risers read up to 8 units off, so a 24-unit riser spanned 36 units of
 /// voxels and a 32-unit threshold made a false ring of walls: seed 3,
 /// chamfer 7.2 at 32, 3.8 at 40), and below the player's height (56), so
+/// the band holds what a player would bump into. The lower bound was 40
+/// until the depth formulas were refitted (`core::depth`); re-tuned then
+/// on one fusion per seed (`examples/project_sweep.rs`,
+/// `results/fusion-project-sweep.json`, seeds 1-10, 1,000 steps), 40 let
+/// in false walls (seed 5: precision 0.879 at 40, 0.907 at 44, 0.966 at
+/// 48, 0.988 at 50), and with the band so raised a 2-cell floor window
+/// (recall 0.862 → 0.889 on seed 1) and `relative_evidence` 0.3 no longer
+/// cost chamfer. A ledge 25-50 units high with no wall above it is missed:
+/// deathmatch has none the oracle counts.
 /// the band holds what a player would bump into. Lintels and the
 /// faces above low openings stay out (the oracle does not call them
 /// walls); ceilings and the sky never enter, since the band is well under
@@ -40,16 +50,17 @@ pub struct ProjectConfig {
     /// Highest height above the local floor that counts, map units.
     pub max_above_floor: f64,
     /// Radius of the window (in cells, Chebyshev) over which the local
-    /// floor is the lowest occupied floor voxel (default 1: the floor in
-    /// front of a wall is in the next column; a wider window reaches down
-    /// the 16-unit rings of deathmatch's central stairs and makes walls of
-    /// their risers).
+    /// floor is the lowest occupied floor voxel (default 2: the floor in
+    /// front of a wall is in the next column or the one after, as depth
+    /// noise smears the wall over 2-3 columns; a wider window reaches down
+    /// the 16-unit rings of deathmatch's central stairs, which made walls
+    /// of their risers while the band started at 40).
     pub floor_radius: usize,
     /// Voxels in the band a column needs to be a wall (default 1).
     pub min_voxels: usize,
     /// Thinning: a column is a wall only if its evidence (the summed
     /// log-odds of its voxels in the band) is at least this share of the
-    /// largest evidence within `suppress_radius` cells (default 0.5). Depth
+    /// largest evidence within `suppress_radius` cells (default 0.3). Depth
     /// noise (quantised to 7.14 units a byte) scatters a wall's points over
     /// 2-3 columns; the columns off the wall are hit less often.
     /// 0 turns thinning off.
@@ -61,11 +72,11 @@ pub struct ProjectConfig {
 impl Default for ProjectConfig {
     fn default() -> Self {
         Self {
-            min_above_floor: 40.0,
+            min_above_floor: 50.0,
             max_above_floor: 56.0,
-            floor_radius: 1,
+            floor_radius: 2,
             min_voxels: 1,
-            relative_evidence: 0.5,
+            relative_evidence: 0.3,
             suppress_radius: 2,
         }
     }
