@@ -3,11 +3,11 @@
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
 //! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
-//! [--alias-check [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-resolve (keep 0.9)] [--alias-no-veto]]
+//! [--alias-check | --no-alias-check] [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-free MARGIN] [--alias-inliers] [--alias-resolve (keep 0.9)] [--alias-no-veto]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
 //! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
-//! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth]`
+//! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth] [--scan-max-turn DEG] [--no-scan-max-turn]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -72,16 +72,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if args.iter().any(|a| a == "--alias-check") {
         cfg.tracker.alias_check = Some(slamdoom_slam::track::AliasCheck::default());
     }
+    if args.iter().any(|a| a == "--no-alias-check") {
+        cfg.tracker.alias_check = None;
+    }
     if let Some(ac) = cfg.tracker.alias_check.as_mut() {
         if args.iter().any(|a| a == "--alias-resolve") {
             // The first version: the physics' prediction solved afresh.
-            *ac = slamdoom_slam::track::AliasCheck { fixed: false, wall_veto: false, keep_ratio: 0.9, ..*ac };
+            *ac = slamdoom_slam::track::AliasCheck {
+                fixed: false,
+                wall_veto: false,
+                keep_ratio: 0.9,
+                free_path: None,
+                ..*ac
+            };
         }
         if let Some(v) = flag("--alias-keep") {
             ac.keep_ratio = v;
         }
         if let Some(v) = flag("--alias-gap") {
             ac.gap_fraction = v;
+        }
+        if let Some(v) = flag("--alias-free") {
+            ac.free_path = Some(v);
+        }
+        if args.iter().any(|a| a == "--alias-inliers") {
+            // Judged by the inlier ratio alone, as before the free path.
+            ac.free_path = None;
         }
         if let Some(v) = flag("--alias-min-step") {
             ac.min_step = v;
@@ -177,6 +193,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if let Some(g) = flag("--tracked-gain") {
             sc.tracked_gain = g;
         }
+    }
+    if let (Some(sc), Some(v)) = (cfg.tracker.scan.as_mut(), flag("--scan-max-turn")) {
+        sc.max_turn_deg = Some(v);
+    }
+    if let (Some(sc), true) = (cfg.tracker.scan.as_mut(), args.iter().any(|a| a == "--no-scan-max-turn")) {
+        sc.max_turn_deg = None;
     }
     let verbose = args.iter().any(|a| a == "--verbose");
     let rep = slamdoom_slam::eval::run_with(&cfg, |step, r, o| {

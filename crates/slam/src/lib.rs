@@ -76,6 +76,7 @@
 pub mod depth;
 mod error;
 pub mod eval;
+pub mod free_path;
 pub mod hint;
 pub mod loop_closing;
 pub mod orb;

@@ -116,6 +116,19 @@ pub struct ScanConfig {
     pub tracked_prior: (f64, f64),
     /// The same when the start is only a prediction.
     pub predicted_prior: (f64, f64),
+    /// An alignment that turns the pose more than this from the start
+    /// (degrees) is not accepted. The start's yaw comes from the turn
+    /// keys' exact model (14.06 degrees a step) and rarely errs by more
+    /// than a few degrees, while a scan matched to the wrong walls can
+    /// turn it much further against its prior, with a hundred points
+    /// outweighing it (deathmatch seed 24, step 967-968: 17 then 46
+    /// degrees off, which the Manhattan prior cannot see at 45). Default
+    /// 10; on top of [`crate::track::AliasCheck::free_path`] over
+    /// deathmatch seeds 1-60 it changed 5 runs by over half a unit (seed 51
+    /// 75.7 → 17.3, seed 4 88.4 → 14.8, seed 27 57.4 → 61.9), mean ATE 28.7 →
+    /// 26.5, yaw RMSE 1.52° → 0.92°
+    /// (`results/slam-free-path-turn-gate-seeds1-60.json`).
+    pub max_turn_deg: Option<f64>,
 }
 
 impl Default for ScanConfig {
@@ -145,6 +158,7 @@ impl Default for ScanConfig {
             retry_from_last: false,
             tracked_prior: (8.0, 2.0),
             predicted_prior: (40.0, 4.0),
+            max_turn_deg: Some(10.0),
         }
     }
 }
@@ -515,7 +529,10 @@ impl ScanMap {
             }
         }
         let rms = if matches > 0 { (sq / matches as f64).sqrt() } else { f64::INFINITY };
-        let accepted = matches >= cfg.min_matches && matches as f64 >= cfg.min_match_fraction * scan.len() as f64;
+        let turned = wrap_angle(pose.yaw - start.yaw).abs().to_degrees();
+        let accepted = matches >= cfg.min_matches
+            && matches as f64 >= cfg.min_match_fraction * scan.len() as f64
+            && cfg.max_turn_deg.is_none_or(|m| turned <= m);
         Alignment { pose, matches, points: scan.len(), rms, accepted }
     }
 }
@@ -633,6 +650,28 @@ mod tests {
         let (dx, dy) = (al.pose.x - truth.x, al.pose.y - truth.y);
         assert!((dx * dx + dy * dy).sqrt() < 1.0, "position error {dx} {dy}");
         assert!(wrap_angle(al.pose.yaw - truth.yaw).abs().to_degrees() < 0.3, "yaw {}", al.pose.yaw);
+    }
+
+    #[test]
+    fn an_alignment_turning_past_max_turn_is_not_accepted() {
+        let a = 100.0;
+        let truth = Pose { x: 10.0, y: -5.0, z: 0.0, yaw: 0.4 };
+        let scan = room_scan(&truth, a);
+        // Start 6 degrees off: the alignment turns the pose about 6 degrees.
+        let start = Pose { yaw: truth.yaw + 6f64.to_radians(), ..truth };
+        let aligned = |max_turn_deg| {
+            let mut m = ScanMap::new(ScanConfig { max_turn_deg, ..ScanConfig::default() });
+            for k in 0..8 {
+                let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: (k as f64 * 45.0).to_radians() };
+                m.insert(&room_scan(&p, a), &p);
+            }
+            m.align(&scan, &start, (40.0, 20.0))
+        };
+        let free = aligned(None);
+        assert!(free.accepted, "{free:?}");
+        assert!(wrap_angle(free.pose.yaw - truth.yaw).abs().to_degrees() < 0.5, "{free:?}");
+        assert!(aligned(Some(10.0)).accepted);
+        assert!(!aligned(Some(5.0)).accepted);
     }
 
     #[test]

@@ -49,6 +49,7 @@ use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Observation, Pose};
 
 use crate::depth::{DepthModel, KeypointDepth, Surface, flat_plane_depth, wall_plane_depth};
+use crate::free_path::{PathCheck, free_path};
 use crate::hint::MotionHint;
 use crate::loop_closing::{LoopConfig, PoseGraph, compose, move_point, relative};
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
@@ -198,7 +199,7 @@ pub struct TrackerConfig {
     pub lost_physics: bool,
     /// Cross-check a solved step against Doom's physics for the held keys
     /// and solve the physics' prediction too when they disagree (see
-    /// [`AliasCheck`]). Default `None` (off): measured on deathmatch seeds
+    /// [`AliasCheck`]). The inlier-judged check was off: measured on deathmatch seeds
     /// 1-20 (2,000 steps) it fixes the failure it targets — seed 6 walked a
     /// brick corridor whose texture period matched its 33-unit steps and
     /// was tracked standing still for 15 frames, ATE 444 → 94 — but the
@@ -217,7 +218,17 @@ pub struct TrackerConfig {
     /// decision against the engine's pose (seeds 1-12, 168 frames checked)
     /// the physics' pose was the closer one in 21 of the 88 it took and
     /// the solved one in 31: the inlier ratio does not tell them apart
-    /// (`results/slam-alias-fixed-seeds1-60.json`).
+    /// (`results/slam-alias-fixed-seeds1-60.json`). Judged by physics
+    /// instead ([`AliasCheck::free_path`]: only a step short of the
+    /// physics' across a path nothing blocks), it is on by default: over
+    /// seeds 1-60 the mean ATE went 39.0 → 28.7 (seed 6's brick corridor
+    /// 374.4 → 29.0, seed 12 166.5 → 15.4), the median 13.9 → 14.2, better
+    /// in 23 runs and worse in 17, RPE 2.321 → 2.295, bad steps 1,681 →
+    /// 1,705 (`results/slam-alias-free-path-seeds1-60.json`), and with the
+    /// scan's turn gate ([`crate::scan::ScanConfig::max_turn_deg`]) mean
+    /// 26.5, median 14.2, better 23, worse 15, RPE 2.302, bad steps 1,706,
+    /// 14 runs of 60 at ATE ≤ 8 against 12
+    /// (`results/slam-free-path-turn-gate-seeds1-60.json`).
     pub alias_check: Option<AliasCheck>,
     /// Zero-velocity updates (see [`StillCheck`]): a frame whose walls read
     /// the same depth and texture as the last frame's, with no turn key
@@ -296,7 +307,7 @@ impl Default for TrackerConfig {
             recall: None,
             doom_physics: false,
             lost_physics: true,
-            alias_check: None,
+            alias_check: Some(AliasCheck::default()),
             still: None,
             loop_thread: true,
             plane_depth: true,
@@ -349,11 +360,27 @@ pub struct AliasCheck {
     /// horizon-row scan lays at least as many points on the wall map there
     /// as at the solved pose.
     pub wall_veto: bool,
+    /// Judge by physics instead of by inliers (`Some(margin)`, map units):
+    /// the check runs only where the solved step falls short of the
+    /// physics' along its direction, and the physics' pose is taken only
+    /// when nothing that could have stopped the player lies across the
+    /// rest of the path in the frame ([`crate::free_path`], the player's
+    /// radius plus `margin` either side). A stop needs an obstacle; a
+    /// free path makes the features' stop an alias of a repeated texture.
+    pub free_path: Option<f64>,
 }
 
 impl Default for AliasCheck {
     fn default() -> Self {
-        Self { min_step: 12.0, min_gap: 10.0, gap_fraction: 0.5, keep_ratio: 0.3, fixed: true, wall_veto: true }
+        Self {
+            min_step: 12.0,
+            min_gap: 10.0,
+            gap_fraction: 0.5,
+            keep_ratio: 0.3,
+            fixed: true,
+            wall_veto: true,
+            free_path: Some(4.0),
+        }
     }
 }
 
@@ -1119,7 +1146,18 @@ impl Tracker {
         if let (Some(ac), Some((d, _)), Some((sp, sn))) = (self.cfg.alias_check, sim, solved) {
             let (ex, ey) = (sp.x - prev.x - d[0], sp.y - prev.y - d[1]);
             let step = d[0].hypot(d[1]);
-            if step >= ac.min_step && ex.hypot(ey) >= ac.min_gap.max(ac.gap_fraction * step) {
+            let gap = ac.min_gap.max(ac.gap_fraction * step);
+            // With `free_path`: only a step short of the physics' along
+            // its direction, across a path nothing blocks.
+            let physical = ac.free_path.is_none_or(|margin| {
+                let along = ((sp.x - prev.x) * d[0] + (sp.y - prev.y) * d[1]) / step.max(1e-9);
+                let (c, s) = (sp.yaw.cos(), sp.yaw.sin());
+                let body = [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
+                along <= step - gap
+                    && free_path(frame.depth, frame.labels, &self.k, &self.depth, body, step - along.max(0.0), margin)
+                        == PathCheck::Free
+            });
+            if step >= ac.min_step && ex.hypot(ey) >= gap && physical {
                 let alt = Pose { x: prev.x + d[0], y: prev.y + d[1], ..pred };
                 out.alias = Some(false);
                 if ac.fixed {

@@ -565,14 +565,15 @@ fn walk_the_top_room(cfg: TrackerConfig) -> (f64, usize, f64) {
 
 /// The top room of [`walk_the_top_room`]: without the physics cross-check
 /// the estimate stops while the player walks on; with it ([`AliasCheck`],
-/// the physics' pose judged where it is) it keeps up. Without the blend
+/// the default: judged by the free path ahead, the physics' pose judged
+/// where it is) it keeps up. Without the blend
 /// with the physics, as measured; the blend (default on) does not mend
 /// this stretch (worst error 385.8 with it, 262.8 without: the features'
 /// standing player lies beyond its gate).
 #[test]
 fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
     use slamdoom_slam::track::AliasCheck;
-    let plain = TrackerConfig { physics_blend: None, ..TrackerConfig::default() };
+    let plain = TrackerConfig { physics_blend: None, alias_check: None, ..TrackerConfig::default() };
     let (worst_off, _, walked) = walk_the_top_room(plain);
     let (worst_on, fired, _) = walk_the_top_room(TrackerConfig { alias_check: Some(AliasCheck::default()), ..plain });
     assert!(walked > 600.0, "the player walked only {walked:.0} units: not the stretch this test is about");
@@ -681,4 +682,57 @@ fn deathmatch_walls_lie_on_the_axes() {
     // Measured: 12,809 units of wall in 88 segments, 99.8% on the axes.
     assert!(total > 5000.0, "{} walls, {total:.0} units", walls.len());
     assert!(on_axis / total > 0.99, "{:.3} of the wall length on the axes", on_axis / total);
+}
+
+/// `free_path` against the level: over 800 explore steps of seed 3, the
+/// forward path of 33 units (a running step; the rectangle the player's body sweeps,
+/// radius 16 + 4) is called blocked where the level's walls cross it, and
+/// free where they stay clear of it (by 4 units either way, so that depth
+/// quantisation does not decide). Monsters and solid things are not in
+/// the sectors: some clear frames are blocked by them (measured: blocked
+/// in 85 of 89 frames with a wall across, free in 532 of 618 clear ones;
+/// at 20 units over 400 steps 18 of 20 and 339 of 356).
+#[test]
+fn free_path_sees_the_walls_the_sectors_put_ahead() {
+    use slamdoom_slam::free_path::{PLAYER_RADIUS, PathCheck, free_path};
+    let cfg = EnvConfig {
+        buffers: Buffers { depth: true, labels: true, sectors: true, ..Buffers::default() },
+        god_mode: true,
+        ..EnvConfig::default()
+    };
+    let mut x = Explorer::new(Env::new(cfg).expect("engine starts"), 3);
+    let walls = slamdoom_semmap::walls_from_sectors(x.obs.sectors.as_deref().expect("sectors on the first step"));
+    let k = slamdoom_core::Intrinsics::vizdoom(x.obs.width, x.obs.height);
+    let model = slamdoom_slam::depth::DepthModel::for_rows(x.obs.height);
+    let (length, margin) = (33.0, 4.0);
+    // Does a wall pass through the path's rectangle grown by `grow`?
+    let crosses = |pose: &Pose, grow: f64| {
+        walls.iter().any(|w| {
+            let n = (w.length().ceil() as usize).max(1);
+            (0..=n).any(|i| {
+                let t = i as f64 / n as f64;
+                let (f, l) = pose.to_local(w.a[0] + t * (w.b[0] - w.a[0]), w.a[1] + t * (w.b[1] - w.a[1]));
+                f > 0.0 && f < length + PLAYER_RADIUS + grow && l.abs() < PLAYER_RADIUS + margin + grow
+            })
+        })
+    };
+    let (mut walled, mut walled_blocked, mut clear, mut clear_free) = (0, 0, 0, 0);
+    for _ in 0..800 {
+        x.step();
+        let f = x.frame();
+        let got = free_path(f.depth, f.labels, &k, &model, [1.0, 0.0], length, margin);
+        if crosses(&x.obs.pose, -4.0) {
+            walled += 1;
+            walled_blocked += usize::from(matches!(got, PathCheck::Blocked(_)));
+        } else if !crosses(&x.obs.pose, 4.0) {
+            clear += 1;
+            clear_free += usize::from(got == PathCheck::Free);
+        }
+    }
+    eprintln!(
+        "blocked in {walled_blocked} of {walled} frames with a wall across, free in {clear_free} of {clear} clear"
+    );
+    assert!(walled >= 50 && clear >= 300, "{walled} frames with a wall across the path, {clear} clear");
+    assert!(walled_blocked * 10 >= walled * 9, "blocked in {walled_blocked} of {walled} frames with a wall across");
+    assert!(clear_free * 10 >= clear * 8, "free in {clear_free} of {clear} clear frames");
 }
