@@ -1149,15 +1149,25 @@ impl Tracker {
             let gap = ac.min_gap.max(ac.gap_fraction * step);
             // With `free_path`: only a step short of the physics' along
             // its direction, across a path nothing blocks.
-            let physical = ac.free_path.is_none_or(|margin| {
-                let along = ((sp.x - prev.x) * d[0] + (sp.y - prev.y) * d[1]) / step.max(1e-9);
-                let (c, s) = (sp.yaw.cos(), sp.yaw.sin());
-                let body = [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
-                along <= step - gap
-                    && free_path(frame.depth, frame.labels, &self.k, &self.depth, body, step - along.max(0.0), margin)
-                        == PathCheck::Free
-            });
-            if step >= ac.min_step && ex.hypot(ey) >= gap && physical {
+            // (A closure: the frame is read only when the step qualifies.)
+            let physical = || {
+                ac.free_path.is_none_or(|margin| {
+                    let along = ((sp.x - prev.x) * d[0] + (sp.y - prev.y) * d[1]) / step.max(1e-9);
+                    let (c, s) = (sp.yaw.cos(), sp.yaw.sin());
+                    let body = [c * d[0] + s * d[1], -s * d[0] + c * d[1]];
+                    along <= step - gap
+                        && free_path(
+                            frame.depth,
+                            frame.labels,
+                            &self.k,
+                            &self.depth,
+                            body,
+                            step - along.max(0.0),
+                            margin,
+                        ) == PathCheck::Free
+                })
+            };
+            if step >= ac.min_step && ex.hypot(ey) >= gap && physical() {
                 let alt = Pose { x: prev.x + d[0], y: prev.y + d[1], ..pred };
                 out.alias = Some(false);
                 if ac.fixed {
