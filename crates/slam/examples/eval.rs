@@ -7,7 +7,8 @@
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
 //! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
-//! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth] [--scan-max-turn DEG] [--no-scan-max-turn]`
+//! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth] [--scan-max-turn DEG] [--no-scan-max-turn]
+//! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -200,13 +201,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let (Some(sc), true) = (cfg.tracker.scan.as_mut(), args.iter().any(|a| a == "--no-scan-max-turn")) {
         sc.max_turn_deg = None;
     }
+    let has = |name: &str| args.iter().any(|a| a == name);
+    if has("--collide-lost") || has("--collide-all") {
+        cfg.tracker.collide = Some(slamdoom_slam::track::Collide {
+            everywhere: has("--collide-all"),
+            ..cfg.tracker.collide.unwrap_or_default()
+        });
+    }
+    if let (Some(sc), Some(v)) = (cfg.tracker.scan.as_mut(), flag("--scan-max-shift")) {
+        sc.max_shift = Some(v);
+    }
+    if has("--no-collide") {
+        cfg.tracker.collide = None;
+    }
+    if let (Some(c), Some(v)) = (cfg.tracker.collide.as_mut(), flag("--collide-shrink")) {
+        c.shrink = v;
+    }
     let verbose = args.iter().any(|a| a == "--verbose");
     let rep = slamdoom_slam::eval::run_with(&cfg, |step, r, o| {
         if verbose {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} alias {:?} still {} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} wall {:?} alias {:?} still {} collided {} phys {:?} ms {:.1}",
                 r.truth.yaw.to_degrees(),
                 r.truth.x,
                 r.truth.y,
@@ -224,8 +241,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o.loop_closed,
                 o.loop_correction,
                 o.loop_pending,
+                o.wall_loop,
                 o.alias,
                 o.still,
+                o.collided,
+                o.physics_step.map(|d| format!("{:.1},{:.1}", d[0], d[1])).unwrap_or_default(),
                 o.total_ms
             );
         }

@@ -84,13 +84,34 @@ pub fn free_path(
             _ => return PathCheck::Unseen,
         }
     }
-    let mut nearest: Option<f64> = None;
+    let nearest = blocking_points(depth, labels, k, model, reach.hypot(half))
+        .into_iter()
+        .map(|[fwd, left]| (fwd * dx + left * dy, left * dx - fwd * dy))
+        .filter(|&(along, across)| along > 0.0 && along < reach && across.abs() < half)
+        .map(|(along, _)| along)
+        .reduce(f64::min);
+    nearest.map_or(PathCheck::Free, PathCheck::Blocked)
+}
+
+/// The points of the frame that stop a player, body frame (forward, left)
+/// at the camera's position, within `reach` map units of it: every second
+/// column and row; walls (label 0) and objects (labels 2-254) between
+/// [`STEP_HEIGHT`] and [`PLAYER_HEIGHT`] above the player's floor; objects
+/// nearer than [`PLAYER_RADIUS`] + [`MIN_THING_RADIUS`] skipped (they cannot
+/// be solid: pickups walked over, effects); saturated walls and byte 0 (no
+/// depth: the weapon, effects drawn over it) skipped. `labels` tells walls
+/// from objects, whose depth formulas differ.
+pub fn blocking_points(depth: &[u8], labels: &[u8], k: &Intrinsics, model: &DepthModel, reach: f64) -> Vec<[f64; 2]> {
+    let (w, h) = (k.width, k.height);
+    let mut out = Vec::new();
+    if depth.len() != w * h || labels.len() != w * h {
+        return out;
+    }
     for v in (0..h).step_by(2) {
         for u in (0..w).step_by(2) {
             let i = v * w + u;
             let (label, d) = (labels[i], depth[i]);
             if d == 0 {
-                // Byte 0 is no depth (the weapon, effects drawn over it).
                 continue;
             }
             let z = match label {
@@ -101,18 +122,17 @@ pub fn free_path(
                 2..=LAST_OBJECT_LABEL if model.sprite(d) >= PLAYER_RADIUS + MIN_THING_RADIUS => model.sprite(d),
                 _ => continue,
             };
-            let (fwd, left, up) = k.back_project(u as f64, v as f64, z);
-            let height = up + EYE_HEIGHT;
-            if !(STEP_HEIGHT..=PLAYER_HEIGHT).contains(&height) {
+            if z > reach {
                 continue;
             }
-            let (along, across) = (fwd * dx + left * dy, left * dx - fwd * dy);
-            if along > 0.0 && along < reach && across.abs() < half {
-                nearest = Some(nearest.map_or(along, |n: f64| n.min(along)));
+            let (fwd, left, up) = k.back_project(u as f64, v as f64, z);
+            let height = up + EYE_HEIGHT;
+            if (STEP_HEIGHT..=PLAYER_HEIGHT).contains(&height) && fwd.hypot(left) < reach {
+                out.push([fwd, left]);
             }
         }
     }
-    nearest.map_or(PathCheck::Free, PathCheck::Blocked)
+    out
 }
 
 #[cfg(test)]

@@ -65,6 +65,10 @@
 //! run gives the same poses as one with them inline. Mapping is inline and
 //! small.
 //!
+//! Doom's physics, the motion prior, runs against the walls and solid
+//! things the last frame saw ([`collide`], on by default): a player that
+//! walked into a wall is dead-reckoned to it, not through it.
+//!
 //! Wall keypoints read a sub-byte depth ([`depth::wall_plane_depth`]):
 //! the buffer steps 7.14 units a byte, and inverse depth along a row of a
 //! vertical wall is a line.
@@ -73,6 +77,7 @@
 //! a local-mapping thread.
 #![deny(missing_docs)]
 
+pub mod collide;
 pub mod depth;
 mod error;
 pub mod eval;

@@ -129,6 +129,9 @@ pub struct ScanConfig {
     /// 26.5, yaw RMSE 1.52° → 0.92°
     /// (`results/slam-free-path-turn-gate-seeds1-60.json`).
     pub max_turn_deg: Option<f64>,
+    /// An alignment that moves the position more than this from the start
+    /// (map units) is not accepted. Default `None`.
+    pub max_shift: Option<f64>,
 }
 
 impl Default for ScanConfig {
@@ -159,6 +162,7 @@ impl Default for ScanConfig {
             tracked_prior: (8.0, 2.0),
             predicted_prior: (40.0, 4.0),
             max_turn_deg: Some(10.0),
+            max_shift: None,
         }
     }
 }
@@ -532,7 +536,8 @@ impl ScanMap {
         let turned = wrap_angle(pose.yaw - start.yaw).abs().to_degrees();
         let accepted = matches >= cfg.min_matches
             && matches as f64 >= cfg.min_match_fraction * scan.len() as f64
-            && cfg.max_turn_deg.is_none_or(|m| turned <= m);
+            && cfg.max_turn_deg.is_none_or(|m| turned <= m)
+            && cfg.max_shift.is_none_or(|m| (pose.x - start.x).hypot(pose.y - start.y) <= m);
         Alignment { pose, matches, points: scan.len(), rms, accepted }
     }
 }
@@ -672,6 +677,28 @@ mod tests {
         assert!(wrap_angle(free.pose.yaw - truth.yaw).abs().to_degrees() < 0.5, "{free:?}");
         assert!(aligned(Some(10.0)).accepted);
         assert!(!aligned(Some(5.0)).accepted);
+    }
+
+    #[test]
+    fn an_alignment_moving_past_max_shift_is_not_accepted() {
+        let a = 100.0;
+        let truth = Pose { x: 10.0, y: -5.0, z: 0.0, yaw: 0.4 };
+        let scan = room_scan(&truth, a);
+        // Start 7 units off: the alignment moves the pose about 7 units.
+        let start = Pose { x: truth.x + 7.0, ..truth };
+        let aligned = |max_shift| {
+            let mut m = ScanMap::new(ScanConfig { max_shift, ..ScanConfig::default() });
+            for k in 0..8 {
+                let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: (k as f64 * 45.0).to_radians() };
+                m.insert(&room_scan(&p, a), &p);
+            }
+            m.align(&scan, &start, (40.0, 4.0))
+        };
+        let free = aligned(None);
+        assert!(free.accepted, "{free:?}");
+        assert!((free.pose.x - truth.x).hypot(free.pose.y - truth.y) < 1.5, "{free:?}");
+        assert!(aligned(Some(8.0)).accepted);
+        assert!(!aligned(Some(6.0)).accepted);
     }
 
     #[test]

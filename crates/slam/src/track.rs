@@ -48,8 +48,9 @@ use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Observation, Pose};
 
+use crate::collide::simulate_colliding;
 use crate::depth::{DepthModel, KeypointDepth, Surface, flat_plane_depth, wall_plane_depth};
-use crate::free_path::{PathCheck, free_path};
+use crate::free_path::{PathCheck, blocking_points, free_path};
 use crate::hint::MotionHint;
 use crate::loop_closing::{LoopConfig, PoseGraph, compose, move_point, relative};
 use crate::orb::{Descriptor, OrbConfig, OrbExtractor, hamming};
@@ -278,6 +279,43 @@ pub struct TrackerConfig {
     /// 36.0 → 39.0 (better in 31 runs, worse in 28;
     /// `results/slam-floor-depth-seeds1-60.json`).
     pub floor_depth: bool,
+    /// Run Doom's physics against the walls and solid things the last
+    /// frame saw ([`crate::collide`]) instead of through them (see
+    /// [`Collide`]). `None`: the free simulation. Default on, for every
+    /// use of the physics: over deathmatch seeds 1-60 (2,000 steps) the
+    /// mean / median ATE went 26.5 / 14.2 → 23.2 / 13.8, RPE 2.302 →
+    /// 2.245, bad steps 1,706 → 1,585, the worst run 200.5 → 126.0, better
+    /// in 30 runs and worse in 25; but 9 runs of 60 end within ATE 8
+    /// against 14 (`results/slam-collide-seeds1-60.json`). Engine test
+    /// `colliding_physics_dead_reckons_nearer_the_engine`.
+    pub collide: Option<Collide>,
+}
+
+/// Where the physics' step is run against the last frame's blocking points
+/// ([`TrackerConfig::collide`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Collide {
+    /// Every use of the physics (the prediction, the blend, the alias
+    /// check, the momentum) takes the colliding step; `false`: only a lost
+    /// frame's dead reckoning does.
+    pub everywhere: bool,
+    /// Map units off the player's box in the collision test: wall depth
+    /// steps 7.14 units a byte, so a wall read half a byte too near would
+    /// stop a player walking past it. Default 3.5: dead-reckoning runs of 3
+    /// steps from the engine's pose (engine test, seed 3) ended nearer the
+    /// engine than the free simulation in 32 of the 32 runs where the two
+    /// differed, mean end error 12.35 → 4.77 (shrink 1: 34 of 45, 11.76 →
+    /// 7.76; 2: 34 of 39, 6.04; 5: 25 of 27, 7.46).
+    pub shrink: f64,
+    /// The last frame's blocking points are collected this far from the
+    /// camera, map units (a step is at most ~67 units).
+    pub reach: f64,
+}
+
+impl Default for Collide {
+    fn default() -> Self {
+        Self { everywhere: true, shrink: 3.5, reach: 128.0 }
+    }
 }
 
 impl Default for TrackerConfig {
@@ -314,6 +352,7 @@ impl Default for TrackerConfig {
             scan_momentum_share: 0.5,
             physics_blend: Some(PhysicsBlend::default()),
             floor_depth: true,
+            collide: Some(Collide::default()),
         }
     }
 }
@@ -547,6 +586,12 @@ pub struct TrackOutput {
     /// The features' position was blended with the physics'
     /// ([`TrackerConfig::physics_blend`]).
     pub physics_blended: bool,
+    /// The physics' displacement for this step (world x, y; the colliding
+    /// one with [`Collide::everywhere`]), when there was a hint with tics.
+    pub physics_step: Option<[f64; 2]>,
+    /// The colliding physics ([`TrackerConfig::collide`]) stopped some tic
+    /// of this step's move at a blocking point.
+    pub collided: bool,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -804,6 +849,9 @@ pub struct Tracker {
     last_depth: Vec<u8>,
     last_labels: Vec<u8>,
     last_gray: Vec<u8>,
+    /// The last frame's points that stop a player, in its body frame
+    /// ([`TrackerConfig::collide`]; empty without).
+    blockers: Vec<[f64; 2]>,
     /// Frames since the last wall-loop try.
     since_wall_loop: u32,
     /// A wall-loop detection waiting for its confirmation: its correction
@@ -859,6 +907,7 @@ impl Tracker {
             last_depth: Vec::new(),
             last_labels: Vec::new(),
             last_gray: Vec::new(),
+            blockers: Vec::new(),
             pending_wall_loop: None,
             pending_loop: None,
             loop_rng: Rng::new(cfg.seed ^ 0x100F),
@@ -909,6 +958,7 @@ impl Tracker {
         self.pending_loop = None;
         self.pending_wall_loop = None;
         self.recalled.clear();
+        self.blockers.clear();
     }
 
     /// The next frame is at the known `pose` (a new episode anchored to
@@ -1011,6 +1061,15 @@ impl Tracker {
             return Err(Error::BadFrame { width: frame.width, height: frame.height });
         }
         let t0 = Instant::now();
+        // This frame's blocking points for the next step's physics; the
+        // last frame's for this one.
+        let prev_blockers = match (self.cfg.collide, frame.labels) {
+            (Some(c), Some(labels)) => std::mem::replace(
+                &mut self.blockers,
+                blocking_points(frame.depth, labels, &self.k, &self.depth, c.reach),
+            ),
+            _ => std::mem::take(&mut self.blockers),
+        };
         slamdoom_core::image::rgb_to_gray(frame.rgb, &mut self.gray);
         let still = match (self.cfg.still, hint) {
             (Some(sc), Some(h)) if h.dyaw.abs() < 1e-9 => self.is_still(frame, &sc),
@@ -1069,6 +1128,8 @@ impl Tracker {
             alias: None,
             still: false,
             physics_blended: false,
+            collided: false,
+            physics_step: None,
             extract_ms,
             total_ms: 0.0,
         };
@@ -1119,6 +1180,25 @@ impl Tracker {
         // step), kept up to date whenever there is a hint; the prediction
         // with `doom_physics`, a second hypothesis with `alias_check`.
         let sim = hint.filter(|h| h.tics > 0).map(|h| crate::hint::simulate(self.momentum, prev.yaw, &h));
+        // The same against the last frame's walls and solid things.
+        let collided = match (self.cfg.collide, hint) {
+            (Some(c), Some(h)) if h.tics > 0 && !prev_blockers.is_empty() => {
+                let (cs, sn) = (prev.yaw.cos(), prev.yaw.sin());
+                let world: Vec<[f64; 2]> =
+                    prev_blockers.iter().map(|b| [cs * b[0] - sn * b[1], sn * b[0] + cs * b[1]]).collect();
+                let r = simulate_colliding(self.momentum, prev.yaw, &h, &world, c.shrink);
+                out.collided = r.blocked;
+                Some((c, (r.displacement, r.momentum)))
+            }
+            _ => None,
+        };
+        let sim = match collided {
+            Some((c, r)) if c.everywhere => Some(r),
+            _ => sim,
+        };
+        // Dead reckoning of a lost frame.
+        let lost_sim = collided.map(|(_, r)| r).or(sim);
+        out.physics_step = sim.map(|(d, _)| d);
         let physics = sim.filter(|_| self.cfg.doom_physics);
         let (dx, dy) = match physics {
             Some((d, _)) => (d[0], d[1]),
@@ -1375,7 +1455,7 @@ impl Tracker {
                 let decay = if hint.is_some() { speed } else { crate::hint::FRICTION.powi(4) };
                 self.pose = pred;
                 self.velocity = [decay * self.velocity[0], decay * self.velocity[1], 0.0, decay * dyaw];
-                if let Some((d, v)) = sim {
+                if let Some((d, v)) = lost_sim {
                     self.momentum = v;
                     if self.cfg.lost_physics {
                         // Dead reckoning by the held keys: no move key,

@@ -509,11 +509,17 @@ fn still_check_tells_standing_from_walking() {
 /// lost frames after it are dead-reckoned at ~37 units a step, too far for
 /// the features or the scan from the prediction to find anything. Aligning
 /// the scan again from the last position ([`slamdoom_slam::scan::ScanConfig::retry_from_last`])
-/// places the frame, and the features take over.
+/// places the frame, and the features take over. The runaway is the free
+/// physics' (`collide: None`): the colliding physics (the default) stops
+/// the dead reckoning at the wall, and the run ends 30.0 units off
+/// without the retry.
 #[test]
 fn scan_retry_from_the_last_position_stops_a_runaway() {
-    let run = |retry: bool| {
+    let run = |retry: bool, collide: bool| {
         let mut cfg = TrackerConfig::default();
+        if !collide {
+            cfg.collide = None;
+        }
         if let Some(sc) = cfg.scan.as_mut() {
             sc.retry_from_last = retry;
         }
@@ -521,12 +527,14 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
             .iter()
             .map(|(out, _, truth, _)| (out.pose.x - truth.x).hypot(out.pose.y - truth.y))
             .collect();
-        eprintln!("retry {retry}: errors {errors:.1?}");
+        eprintln!("retry {retry}, collide {collide}: errors {errors:.1?}");
         errors[errors.len() - 1]
     };
-    let (off, on) = (run(false), run(true));
+    let (off, on) = (run(false, false), run(true, false));
     assert!(off > 100.0, "without the retry the run did not run away ({off:.1})");
     assert!(on < 10.0, "with the retry the pose ends {on:.1} units off");
+    let colliding = run(false, true);
+    assert!(colliding < 50.0, "the colliding physics ran away too ({colliding:.1})");
 }
 
 /// Deathmatch seed 40, steps 1100-1140: the player walks down the long top
@@ -587,13 +595,18 @@ fn alias_check_keeps_a_player_walking_one_texture_period_a_step() {
 /// explore steps of seed 3, each frame's step from the last estimate,
 /// against the engine's step. With the refitted depth formulas and floor
 /// depth the features alone err 0.94 units a step here (2.06 before) and
-/// the blend 0.90 (1.65 before): its gain shrank from 20% to 4%.
+/// the blend 0.90 (1.65 before): its gain shrank from 20% to 4%. The
+/// physics here is the free simulation (`collide: None`): with the
+/// colliding one (the default) the blend's mean is 1.05, 0.15 of it from
+/// two steps of a hard stretch (steps 183 and 187: 17.7 and 27.8 units
+/// against 2.9 and 14.8), where the three steps the walls stopped err
+/// under half a unit.
 #[test]
 fn physics_blend_steps_closer_to_the_engine() {
     use slamdoom_slam::track::PhysicsBlend;
     let run = |blend: Option<PhysicsBlend>| {
         let mut ex = Explorer::new(env(), 3);
-        let mut t = ex.tracker(TrackerConfig { physics_blend: blend, ..TrackerConfig::default() });
+        let mut t = ex.tracker(TrackerConfig { physics_blend: blend, collide: None, ..TrackerConfig::default() });
         let (mut last, mut errors, mut blended) = (t.pose(), Vec::new(), 0);
         for _ in 0..200 {
             let (hint, before) = ex.step();
@@ -735,4 +748,71 @@ fn free_path_sees_the_walls_the_sectors_put_ahead() {
     assert!(walled >= 50 && clear >= 300, "{walled} frames with a wall across the path, {clear} clear");
     assert!(walled_blocked * 10 >= walled * 9, "blocked in {walled_blocked} of {walled} frames with a wall across");
     assert!(clear_free * 10 >= clear * 8, "free in {clear_free} of {clear} clear frames");
+}
+
+/// Doom's physics run against the last frame's blocking points
+/// (`collide::simulate_colliding`) dead-reckons like the tracker does a
+/// run of lost frames, and lands nearer the engine than the free
+/// simulation where a wall stood in the way: over 800 explore steps of
+/// seed 3, every run of 3 steps is dead-reckoned from the engine's pose
+/// and a momentum kept from the engine's displacements, each step against
+/// the blocking points of the frame before it placed at the dead-reckoned
+/// pose; where the two simulations end apart, the colliding one ends
+/// nearer the engine's pose.
+#[test]
+fn colliding_physics_dead_reckons_nearer_the_engine() {
+    use slamdoom_slam::collide::simulate_colliding;
+    use slamdoom_slam::free_path::blocking_points;
+    use slamdoom_slam::hint::{momentum_gain, simulate};
+    const RUN: usize = 3;
+    let slamdoom_slam::track::Collide { shrink, reach, .. } = slamdoom_slam::track::Collide::default();
+    let mut x = Explorer::new(env(), 3);
+    let k = slamdoom_core::Intrinsics::vizdoom(x.obs.width, x.obs.height);
+    let model = slamdoom_slam::depth::DepthModel::for_rows(x.obs.height);
+    /// One step: the blocking points of the frame before it, its hint, the
+    /// engine's pose before and after it, the momentum estimate before it.
+    type Step = (Vec<[f64; 2]>, slamdoom_slam::MotionHint, Pose, Pose, [f64; 2]);
+    let mut hist: Vec<Step> = Vec::new();
+    let mut v = [0.0f64; 2];
+    let (mut differ, mut nearer, mut err_free, mut err_coll) = (0usize, 0usize, 0.0, 0.0);
+    for _ in 0..800 {
+        let f = x.frame();
+        let pts = blocking_points(f.depth, f.labels.expect("labels"), &k, &model, reach);
+        let (hint, before) = x.step();
+        hist.push((pts, hint, before, x.obs.pose, v));
+        let truth = [x.obs.pose.x - before.x, x.obs.pose.y - before.y];
+        let (d, v1) = simulate(v, before.yaw, &hint);
+        let g = momentum_gain(hint.tics);
+        v = [v1[0] + g * (truth[0] - d[0]), v1[1] + g * (truth[1] - d[1])];
+        if hist.len() < RUN {
+            continue;
+        }
+        let run = &hist[hist.len() - RUN..];
+        let (start, end) = (run[0].2, run[RUN - 1].3);
+        let (mut pf, mut vf, mut pc, mut vc) = ([0.0f64; 2], run[0].4, [0.0f64; 2], run[0].4);
+        for (pts, hint, before, _, _) in run {
+            let (d, v1) = simulate(vf, before.yaw, hint);
+            (pf, vf) = ([pf[0] + d[0], pf[1] + d[1]], v1);
+            let (c, s) = (before.yaw.cos(), before.yaw.sin());
+            let world: Vec<[f64; 2]> = pts.iter().map(|b| [c * b[0] - s * b[1], s * b[0] + c * b[1]]).collect();
+            let r = simulate_colliding(vc, before.yaw, hint, &world, shrink);
+            (pc, vc) = ([pc[0] + r.displacement[0], pc[1] + r.displacement[1]], r.momentum);
+        }
+        let e = |p: [f64; 2]| (start.x + p[0] - end.x).hypot(start.y + p[1] - end.y);
+        if (pf[0] - pc[0]).hypot(pf[1] - pc[1]) > 1.0 {
+            differ += 1;
+            nearer += usize::from(e(pc) < e(pf));
+            err_free += e(pf);
+            err_coll += e(pc);
+        }
+    }
+    let n = differ.max(1) as f64;
+    eprintln!(
+        "{differ} runs of {RUN} steps end apart: the colliding one nearer in {nearer}; mean end error free {:.2}, colliding {:.2}",
+        err_free / n,
+        err_coll / n
+    );
+    assert!(differ >= 10, "{differ} runs end apart");
+    assert!(nearer * 10 >= differ * 7, "nearer in {nearer} of {differ}");
+    assert!(err_coll < 0.6 * err_free, "mean end error colliding {:.2} vs free {:.2}", err_coll / n, err_free / n);
 }
