@@ -8,7 +8,7 @@
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
 //! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
 //! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth] [--scan-max-turn DEG] [--no-scan-max-turn]
-//! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U]`
+//! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U] [--veto-gap U [--veto-inliers N]]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -210,6 +210,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let (Some(sc), Some(v)) = (cfg.tracker.scan.as_mut(), flag("--scan-max-shift")) {
         sc.max_shift = Some(v);
+    }
+    if let Some(g) = flag("--veto-gap") {
+        cfg.tracker.physics_veto = Some(slamdoom_slam::track::PhysicsVeto {
+            gap: g,
+            max_inliers: flag("--veto-inliers").map_or(40, |v| v as usize),
+        });
     }
     if has("--no-collide") {
         cfg.tracker.collide = None;

@@ -130,7 +130,15 @@ pub struct ScanConfig {
     /// (`results/slam-free-path-turn-gate-seeds1-60.json`).
     pub max_turn_deg: Option<f64>,
     /// An alignment that moves the position more than this from the start
-    /// (map units) is not accepted. Default `None`.
+    /// (map units) is not accepted. Default `None` (off). Per step it is
+    /// right: on verbose runs of deathmatch seeds 7, 11, 21 and 28, where a
+    /// scan's step and the colliding physics' differed by over 8 units the
+    /// physics was the nearer to the engine in 55 of 67 frames, and with
+    /// the gate at 8 over seeds 1-32 the RPE went 2.395 → 2.056 and the
+    /// bad steps 923 → 515. But the mean / median ATE went 25.8 / 13.6 →
+    /// 29.2 / 20.3, better in 6 runs and worse in 23, tracked 0.969 →
+    /// 0.948 (`results/slam-scan-max-shift-seeds1-32.json`): the scan's
+    /// large steps are the wall map taking out drift.
     pub max_shift: Option<f64>,
 }
 

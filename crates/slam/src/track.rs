@@ -289,6 +289,34 @@ pub struct TrackerConfig {
     /// against 14 (`results/slam-collide-seeds1-60.json`). Engine test
     /// `colliding_physics_dead_reckons_nearer_the_engine`.
     pub collide: Option<Collide>,
+    /// Drop a feature pose that few inliers hold when it lands far from
+    /// the physics' (see [`PhysicsVeto`]); the frame then goes on as one
+    /// the features lost (the scan, then dead reckoning). Default `None`
+    /// (off): per step it is right (verbose runs of deathmatch seeds 1, 7,
+    /// 11, 21 and 28, collide on: of 27 such steps the physics was the
+    /// nearer to the engine in 19), and over seeds 1-60 the RPE went 2.245
+    /// → 2.155, bad steps 1,585 → 1,505, mean ATE 23.2 → 22.5, runs within
+    /// 8 9 → 11, but the median 13.8 → 13.9 and it was better in 25 runs,
+    /// worse in 28 (`results/slam-physics-veto-seeds1-60.json`): no clear
+    /// gain on whole runs.
+    pub physics_veto: Option<PhysicsVeto>,
+}
+
+/// When a weak feature pose gives way to the physics
+/// ([`TrackerConfig::physics_veto`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PhysicsVeto {
+    /// The feature step must land at least this far from the physics'
+    /// step, map units.
+    pub gap: f64,
+    /// ... and hold fewer inliers than this.
+    pub max_inliers: usize,
+}
+
+impl Default for PhysicsVeto {
+    fn default() -> Self {
+        Self { gap: 12.0, max_inliers: 40 }
+    }
 }
 
 /// Where the physics' step is run against the last frame's blocking points
@@ -353,6 +381,7 @@ impl Default for TrackerConfig {
             physics_blend: Some(PhysicsBlend::default()),
             floor_depth: true,
             collide: Some(Collide::default()),
+            physics_veto: None,
         }
     }
 }
@@ -592,6 +621,9 @@ pub struct TrackOutput {
     /// The colliding physics ([`TrackerConfig::collide`]) stopped some tic
     /// of this step's move at a blocking point.
     pub collided: bool,
+    /// A weak feature pose far from the physics' was dropped
+    /// ([`TrackerConfig::physics_veto`]).
+    pub vetoed: bool,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -1129,6 +1161,7 @@ impl Tracker {
             still: false,
             physics_blended: false,
             collided: false,
+            vetoed: false,
             physics_step: None,
             extract_ms,
             total_ms: 0.0,
@@ -1271,6 +1304,13 @@ impl Tracker {
                     out.alias = Some(true);
                 }
             }
+        }
+        if let (Some(pv), Some((d, _)), Some((sp, sn))) = (self.cfg.physics_veto, sim, solved)
+            && sn < pv.max_inliers
+            && (sp.x - prev.x - d[0]).hypot(sp.y - prev.y - d[1]) > pv.gap
+        {
+            solved = None;
+            out.vetoed = true;
         }
         let solved = solved.map(|(p, _)| p);
         let mut matched = vec![false; cur.len()];
