@@ -17,7 +17,7 @@
 //! not an obstacle, and are ignored.
 
 use crate::free_path::PLAYER_RADIUS;
-use crate::hint::{FRICTION, MotionHint};
+use crate::hint::{FRICTION, MotionHint, add_thrust};
 
 /// What a colliding step did.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -43,12 +43,8 @@ pub fn simulate_colliding(v0: [f64; 2], yaw0: f64, hint: &MotionHint, blockers: 
     let live: Vec<[f64; 2]> = blockers.iter().copied().filter(|b| b[0].abs() >= half || b[1].abs() >= half).collect();
     let free = |p: [f64; 2]| !live.iter().any(|b| (b[0] - p[0]).abs() < half && (b[1] - p[1]).abs() < half);
     let (mut v, mut p, mut blocked) = (v0, [0.0; 2], false);
-    let n = hint.tics.max(1) as f64;
     for k in 0..hint.tics {
-        let yaw = yaw0 + hint.dyaw * (k + 1) as f64 / n;
-        let (c, s) = (yaw.cos(), yaw.sin());
-        v[0] += hint.thrust[0] * c - hint.thrust[1] * s;
-        v[1] += hint.thrust[0] * s + hint.thrust[1] * c;
+        add_thrust(&mut v, yaw0, hint, k);
         let full = [p[0] + v[0], p[1] + v[1]];
         if free(full) {
             p = full;

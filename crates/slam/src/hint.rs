@@ -58,18 +58,23 @@ pub const THRUST_SIDE: f64 = 24.0 * 2048.0 / 65536.0;
 /// corrects the momentum ([`momentum_gain`]).
 pub fn simulate(v0: [f64; 2], yaw0: f64, hint: &MotionHint) -> ([f64; 2], [f64; 2]) {
     let (mut v, mut d) = (v0, [0.0; 2]);
-    let n = hint.tics.max(1) as f64;
     for k in 0..hint.tics {
-        let yaw = yaw0 + hint.dyaw * (k + 1) as f64 / n;
-        let (c, s) = (yaw.cos(), yaw.sin());
-        v[0] += hint.thrust[0] * c - hint.thrust[1] * s;
-        v[1] += hint.thrust[0] * s + hint.thrust[1] * c;
+        add_thrust(&mut v, yaw0, hint, k);
         d[0] += v[0];
         d[1] += v[1];
         v[0] *= FRICTION;
         v[1] *= FRICTION;
     }
     (d, v)
+}
+
+/// Adds the thrust of tic `k` of the step (the heading turned evenly from
+/// `yaw0` over its `hint.tics`) to the world momentum `v`.
+pub(crate) fn add_thrust(v: &mut [f64; 2], yaw0: f64, hint: &MotionHint, k: u32) {
+    let yaw = yaw0 + hint.dyaw * (k + 1) as f64 / hint.tics.max(1) as f64;
+    let (c, s) = (yaw.cos(), yaw.sin());
+    v[0] += hint.thrust[0] * c - hint.thrust[1] * s;
+    v[1] += hint.thrust[0] * s + hint.thrust[1] * c;
 }
 
 /// How much of a step's displacement error (measured minus simulated) the
