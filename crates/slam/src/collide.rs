@@ -39,8 +39,16 @@ pub struct Collided {
 /// player walking along it.
 pub fn simulate_colliding(v0: [f64; 2], yaw0: f64, hint: &MotionHint, blockers: &[[f64; 2]], shrink: f64) -> Collided {
     let half = PLAYER_RADIUS - shrink;
-    // Points already inside the box at the start: not obstacles.
-    let live: Vec<[f64; 2]> = blockers.iter().copied().filter(|b| b[0].abs() >= half || b[1].abs() >= half).collect();
+    // Points already inside the box at the start are not obstacles, and
+    // points beyond the step's reach cannot enter it (the momentum grows
+    // by at most the thrust a tic; friction only slows it).
+    let tics = f64::from(hint.tics);
+    let far = tics * (v0[0].hypot(v0[1]) + tics * hint.thrust[0].hypot(hint.thrust[1])) + half;
+    let live: Vec<[f64; 2]> = blockers
+        .iter()
+        .copied()
+        .filter(|b| (b[0].abs() >= half || b[1].abs() >= half) && b[0].abs() < far && b[1].abs() < far)
+        .collect();
     let free = |p: [f64; 2]| !live.iter().any(|b| (b[0] - p[0]).abs() < half && (b[1] - p[1]).abs() < half);
     let (mut v, mut p, mut blocked) = (v0, [0.0; 2], false);
     for k in 0..hint.tics {
