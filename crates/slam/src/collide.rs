@@ -4,13 +4,14 @@
 //! [`crate::hint::simulate`] moves the player by its momentum as if nothing
 //! stood in the way. A player walking into a wall stops there (or slides
 //! along it), so a frame the features lose next to a wall is dead-reckoned
-//! through it: on seed 4 three lost frames ran 85 units past a wall the
-//! player had stopped at, an offset the map then kept for 200 steps. This
-//! module runs the same tics against the points that stop a player
-//! ([`crate::free_path::blocking_points`]) in the frame before the step,
-//! the way Doom's `P_XYMovement` does against lines: a tic whose move would
-//! put a blocking point inside the player's box (axis-aligned, half side
-//! [`PLAYER_RADIUS`]) is tried along each axis alone (`P_SlideMove`'s
+//! through it: on deathmatch seed 4 three lost frames ran 85 units past a
+//! wall the player had stopped at, an offset the map kept for 34 steps,
+//! until a wall loop took it out. This module runs the same tics against
+//! the points that stop a player ([`crate::free_path::blocking_points`])
+//! in the frame before the step, the way Doom's `P_XYMovement` does
+//! against lines: a tic whose move would put a blocking point inside the
+//! player's box (axis-aligned, half side [`PLAYER_RADIUS`]) moves up to the
+//! obstacle and tries the rest along each axis alone (`P_SlideMove`'s
 //! "stairstep"; Doom's walls are mostly axis-aligned, where this is its
 //! slide), and the momentum across the blocked axis is dropped. Points the
 //! player's box already holds at the step's start are the estimate's error,
