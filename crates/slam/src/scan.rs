@@ -665,6 +665,16 @@ mod tests {
         assert!(wrap_angle(al.pose.yaw - truth.yaw).abs().to_degrees() < 0.3, "yaw {}", al.pose.yaw);
     }
 
+    /// The map of room `a`'s scans seen from its centre, turning by 45°.
+    fn origin_room_map(cfg: ScanConfig, a: f64) -> ScanMap {
+        let mut m = ScanMap::new(cfg);
+        for k in 0..8 {
+            let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: (k as f64 * 45.0).to_radians() };
+            m.insert(&room_scan(&p, a), &p);
+        }
+        m
+    }
+
     #[test]
     fn an_alignment_turning_past_max_turn_is_not_accepted() {
         let a = 100.0;
@@ -673,12 +683,7 @@ mod tests {
         // Start 6 degrees off: the alignment turns the pose about 6 degrees.
         let start = Pose { yaw: truth.yaw + 6f64.to_radians(), ..truth };
         let aligned = |max_turn_deg| {
-            let mut m = ScanMap::new(ScanConfig { max_turn_deg, ..ScanConfig::default() });
-            for k in 0..8 {
-                let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: (k as f64 * 45.0).to_radians() };
-                m.insert(&room_scan(&p, a), &p);
-            }
-            m.align(&scan, &start, (40.0, 20.0))
+            origin_room_map(ScanConfig { max_turn_deg, ..ScanConfig::default() }, a).align(&scan, &start, (40.0, 20.0))
         };
         let free = aligned(None);
         assert!(free.accepted, "{free:?}");
@@ -695,12 +700,7 @@ mod tests {
         // Start 7 units off: the alignment moves the pose about 7 units.
         let start = Pose { x: truth.x + 7.0, ..truth };
         let aligned = |max_shift| {
-            let mut m = ScanMap::new(ScanConfig { max_shift, ..ScanConfig::default() });
-            for k in 0..8 {
-                let p = Pose { x: 0.0, y: 0.0, z: 0.0, yaw: (k as f64 * 45.0).to_radians() };
-                m.insert(&room_scan(&p, a), &p);
-            }
-            m.align(&scan, &start, (40.0, 4.0))
+            origin_room_map(ScanConfig { max_shift, ..ScanConfig::default() }, a).align(&scan, &start, (40.0, 4.0))
         };
         let free = aligned(None);
         assert!(free.accepted, "{free:?}");
