@@ -1,14 +1,15 @@
 //! The SLAM evaluation without the CLI (no libtorch needed):
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
-//! [--db-dist U] [--db-turn DEG] [--no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
+//! [--db-dist U] [--db-turn DEG] [--physics | --no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
 //! [--alias-check | --no-alias-check] [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-free MARGIN] [--alias-inliers] [--alias-resolve (keep 0.9)] [--alias-no-veto]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
 //! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
 //! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth] [--scan-max-turn DEG] [--no-scan-max-turn]
-//! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U] [--veto-gap U [--veto-inliers N]]`
+//! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U] [--veto-gap U [--veto-inliers N]]
+//! [--hint-yaw | --no-hint-yaw]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -66,6 +67,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if args.iter().any(|a| a == "--no-physics") {
         cfg.tracker.doom_physics = false;
+    }
+    if args.iter().any(|a| a == "--physics") {
+        cfg.tracker.doom_physics = true;
     }
     if let Some(v) = flag("--scan-momentum") {
         cfg.tracker.scan_momentum_share = v;
@@ -216,6 +220,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             gap: g,
             max_inliers: flag("--veto-inliers").map_or(40, |v| v as usize),
         });
+    }
+    if has("--hint-yaw") {
+        cfg.tracker.hint_yaw = true;
+    }
+    if has("--no-hint-yaw") {
+        cfg.tracker.hint_yaw = false;
     }
     if has("--no-collide") {
         cfg.tracker.collide = None;

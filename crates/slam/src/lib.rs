@@ -66,8 +66,8 @@
 //! small.
 //!
 //! Doom's physics, the motion prior, runs against the walls and solid
-//! things the last frame saw ([`collide`], on by default): a player that
-//! walked into a wall is dead-reckoned to it, not through it.
+//! things the last frame saw ([`collide`], on by default for lost frames): a
+//! player that walked into a wall is dead-reckoned to it, not through it.
 //!
 //! Wall keypoints read a sub-byte depth ([`depth::wall_plane_depth`]):
 //! the buffer steps 7.14 units a byte, and inverse depth along a row of a

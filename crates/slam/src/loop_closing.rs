@@ -221,8 +221,9 @@ impl PoseGraph {
     }
 
     /// Optimises the free nodes (yaws, then positions; see the module
-    /// documentation) and returns the poses they had before.
-    pub fn optimise(&mut self) -> Vec<Pose> {
+    /// documentation; `yaws` false: the positions only, every yaw kept)
+    /// and returns the poses they had before.
+    pub fn optimise(&mut self, yaws: bool) -> Vec<Pose> {
         let before: Vec<Pose> = self.nodes.iter().map(|n| n.pose).collect();
         let n = self.nodes.len();
         let fixed: Vec<bool> = self.nodes.iter().map(|n| n.fixed).collect();
@@ -230,7 +231,7 @@ impl PoseGraph {
         // Yaws, unwrapped along the optimisation: solve for corrections of
         // the wrapped residuals twice (the wrap is the only non-linearity).
         let mut yaw: Vec<f64> = before.iter().map(|p| p.yaw).collect();
-        for _ in 0..2 {
+        for _ in 0..if yaws { 2 } else { 0 } {
             let m: Vec<f64> = self
                 .edges
                 .iter()
@@ -394,7 +395,7 @@ mod tests {
         let drift = (g.nodes()[last].pose.x - truth[last].x).hypot(g.nodes()[last].pose.y - truth[last].y);
         assert!(drift > 10.0, "the drift the test needs: {drift}");
         g.add_loop(0, last, relative(&truth[0], &truth[last]), 10.0);
-        let before = g.optimise();
+        let before = g.optimise(true);
         assert_eq!(before.len(), truth.len());
         assert!(g.nodes()[0].pose == truth[0], "the fixed node moved");
         let after = g.nodes()[last].pose;
@@ -410,6 +411,46 @@ mod tests {
         assert!(rmse(&now) < 0.4 * rmse(&before), "rmse {} vs {} before", rmse(&now), rmse(&before));
     }
 
+    /// The square of the test above with the yaws right and only the 1%
+    /// over-step: optimising the positions alone keeps every yaw to the
+    /// bit and still pulls the square shut.
+    #[test]
+    fn positions_only_keep_the_yaws() {
+        let corners = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)];
+        let dirs = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)];
+        let truth: Vec<Pose> = (0..=16)
+            .map(|i| {
+                let leg = (i / 4).min(3);
+                let k = if i == 16 { 4 } else { i % 4 };
+                let ((cx, cy), (dx, dy)) = (corners[leg], dirs[leg]);
+                Pose { x: cx + dx * 25.0 * k as f64, y: cy + dy * 25.0 * k as f64, z: 0.0, yaw: leg as f64 * FRAC_PI_2 }
+            })
+            .collect();
+        let mut g = PoseGraph::new();
+        let mut est = truth[0];
+        g.add_node(est, false);
+        for i in 1..truth.len() {
+            let mut r = relative(&truth[i - 1], &truth[i]);
+            r.x *= 1.05;
+            est = compose(&est, &r);
+            g.add_node(est, true);
+        }
+        let last = truth.len() - 1;
+        let drift = (g.nodes()[last].pose.x - truth[last].x).hypot(g.nodes()[last].pose.y - truth[last].y);
+        assert!(drift > 4.0, "the drift the test needs: {drift}");
+        // A loop edge whose yaw disagrees by 2°: ignored.
+        let mut rel = relative(&truth[0], &truth[last]);
+        rel.yaw += 2f64.to_radians();
+        g.add_loop(0, last, rel, 10.0);
+        let before = g.optimise(false);
+        for (n, b) in g.nodes().iter().zip(&before) {
+            assert_eq!(n.pose.yaw.to_bits(), wrap_angle(b.yaw).to_bits(), "a yaw moved");
+        }
+        let after = g.nodes()[last].pose;
+        let err = (after.x - truth[last].x).hypot(after.y - truth[last].y);
+        assert!(err < 0.5, "end error after the loop {err} (before {drift})");
+    }
+
     #[test]
     fn consistent_edges_leave_the_graph_where_it_is() {
         let mut g = PoseGraph::new();
@@ -422,7 +463,7 @@ mod tests {
             g.add_node(*p, i > 0);
         }
         g.add_loop(0, 2, relative(&poses[0], &poses[2]), 1.0);
-        g.optimise();
+        g.optimise(true);
         for (n, p) in g.nodes().iter().zip(&poses) {
             assert!(close(&n.pose, p, 1e-9), "{:?} vs {p:?}", n.pose);
         }

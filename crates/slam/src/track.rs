@@ -281,12 +281,14 @@ pub struct TrackerConfig {
     pub floor_depth: bool,
     /// Run Doom's physics against the walls and solid things the last
     /// frame saw ([`crate::collide`]) instead of through them (see
-    /// [`Collide`]). `None`: the free simulation. Default on, for every
-    /// use of the physics: over deathmatch seeds 1-60 (2,000 steps) the
-    /// mean / median ATE went 26.5 / 14.2 → 23.2 / 13.8, RPE 2.302 →
-    /// 2.245, bad steps 1,706 → 1,585, the worst run 200.5 → 126.0, better
-    /// in 30 runs and worse in 25; but 9 runs of 60 end within ATE 8
-    /// against 14 (`results/slam-collide-seeds1-60.json`). Engine test
+    /// [`Collide`]). `None`: the free simulation. Default on, for a lost
+    /// frame's dead reckoning only ([`Collide::everywhere`] false): over
+    /// deathmatch seeds 1-60 (2,000 steps) the mean / median ATE went
+    /// 26.5 / 14.2 (free) → 21.3 / 13.3, against 23.2 / 13.8 with the
+    /// colliding step for every use of the physics, and 13 runs of 60 end
+    /// within ATE 8 (free 14, everywhere 9;
+    /// `results/slam-collide-lost-only-seeds1-60.json`,
+    /// `results/slam-collide-seeds1-60.json`). Engine test
     /// `colliding_physics_dead_reckons_nearer_the_engine`.
     pub collide: Option<Collide>,
     /// Drop a feature pose that few inliers hold when it lands far from
@@ -300,6 +302,16 @@ pub struct TrackerConfig {
     /// worse in 28 (`results/slam-physics-veto-seeds1-60.json`): no clear
     /// gain on whole runs.
     pub physics_veto: Option<PhysicsVeto>,
+    /// With a hint, the yaw is the turn model's: the last frame's yaw plus
+    /// the action's turn ([`crate::hint::TurnModel`]), held fixed in the
+    /// feature solve, the scan alignment and the loop searches, with no
+    /// Manhattan correction, and kept by the pose-graph optimisation
+    /// (positions only). Doom turns the player by exactly the commanded
+    /// angle: the engine's yaw change differed from the model's by over
+    /// 0.06° in none of the 120,000 steps of deathmatch seeds 1-60
+    /// (`yaw_hint_misses` 0), so the anchored yaw stays right while every
+    /// measured correction adds its own error.
+    pub hint_yaw: bool,
 }
 
 /// When a weak feature pose gives way to the physics
@@ -324,8 +336,8 @@ impl Default for PhysicsVeto {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Collide {
     /// Every use of the physics (the prediction, the blend, the alias
-    /// check, the momentum) takes the colliding step; `false`: only a lost
-    /// frame's dead reckoning does.
+    /// check, the momentum) takes the colliding step; `false` (the
+    /// default): only a lost frame's dead reckoning does.
     pub everywhere: bool,
     /// Map units off the player's box in the collision test: wall depth
     /// steps 7.14 units a byte, so a wall read half a byte too near would
@@ -342,7 +354,7 @@ pub struct Collide {
 
 impl Default for Collide {
     fn default() -> Self {
-        Self { everywhere: true, shrink: 3.5, reach: 128.0 }
+        Self { everywhere: false, shrink: 3.5, reach: 128.0 }
     }
 }
 
@@ -382,6 +394,7 @@ impl Default for TrackerConfig {
             floor_depth: true,
             collide: Some(Collide::default()),
             physics_veto: None,
+            hint_yaw: false,
         }
     }
 }
@@ -902,10 +915,18 @@ pub struct Tracker {
     /// Stored keyframes whose points are in the local map (map reuse), with
     /// the keyframe that recalled them.
     recalled: Vec<(usize, KeyFrameId)>,
+    /// This frame's yaw is the turn model's ([`TrackerConfig::hint_yaw`]
+    /// with a hint).
+    held_yaw: bool,
 }
 
 /// Side of the grid cells used to find keypoints near a projection.
 const GRID: usize = 8;
+
+/// Standard deviation (degrees) of the yaw prior that holds the turn
+/// model's yaw ([`TrackerConfig::hint_yaw`]) in the solvers, which take
+/// the yaw as a soft term; the pose's yaw is then set to it exactly.
+const HELD_YAW_SIGMA_DEG: f64 = 0.01;
 
 impl Tracker {
     /// A tracker for frames of the given size, whose first frame will be at
@@ -946,6 +967,7 @@ impl Tracker {
             loop_job: None,
             wall_job: None,
             recalled: Vec::new(),
+            held_yaw: false,
         }
     }
 
@@ -1093,6 +1115,7 @@ impl Tracker {
             return Err(Error::BadFrame { width: frame.width, height: frame.height });
         }
         let t0 = Instant::now();
+        self.held_yaw = self.cfg.hint_yaw && hint.is_some();
         // This frame's blocking points for the next step's physics; the
         // last frame's for this one.
         let prev_blockers = match (self.cfg.collide, frame.labels) {
@@ -1247,7 +1270,8 @@ impl Tracker {
                 [v[0] + g * (pose.x - prev.x - d[0]), v[1] + g * (pose.y - prev.y - d[1])]
             })
         };
-        let prior = hint.map(|_| YawPrior { yaw: pred.yaw, sigma: self.cfg.yaw_prior_sigma_deg.to_radians() });
+        let yaw_sigma = if self.held_yaw { HELD_YAW_SIGMA_DEG } else { self.cfg.yaw_prior_sigma_deg };
+        let prior = hint.map(|_| YawPrior { yaw: pred.yaw, sigma: yaw_sigma.to_radians() });
         let mut solved = self.solve_from(&cur, &pred, prior);
         // Repeated textures: a corridor's bricks repeat every 32 or 64
         // units, and a player walking 33 units a step matches them as if it
@@ -1366,7 +1390,10 @@ impl Tracker {
             && (!orb_tracked || sc.refine_tracked)
         {
             let start = tracked.unwrap_or(pred);
-            let prior = if orb_tracked { sc.tracked_prior } else { sc.predicted_prior };
+            let mut prior = if orb_tracked { sc.tracked_prior } else { sc.predicted_prior };
+            if self.held_yaw {
+                prior.1 = HELD_YAW_SIGMA_DEG;
+            }
             let mut al = self.walls.align(&scan, &start, prior);
             if !al.accepted && !orb_tracked && sc.retry_from_last {
                 // The velocity may have run away: try the last position too.
@@ -1411,6 +1438,7 @@ impl Tracker {
         let mut yaw_reset = None;
         if let (Some(sc), Some(pose)) = (self.cfg.scan, tracked.as_mut())
             && sc.manhattan
+            && !self.held_yaw
             && let Some(d) = crate::scan::wall_direction(&scan)
             && d.strength >= sc.manhattan_min_strength
             && d.length >= sc.manhattan_min_length
@@ -1443,6 +1471,9 @@ impl Tracker {
                     }
                 }
             }
+        }
+        if let (true, Some(pose)) = (self.held_yaw, tracked.as_mut()) {
+            pose.yaw = pred.yaw;
         }
         if let Some(pose) = tracked {
             self.insert_scan(scan, pose);
@@ -1633,7 +1664,13 @@ impl Tracker {
                     .collect(),
             })
             .collect();
-        Some(WallLoopTry { cfg: *wc, scan: sc, recent, here, visits })
+        // A held yaw: positions only, the match refined at that yaw.
+        let cfg = if self.cfg.hint_yaw {
+            WallLoopConfig { search_yaw_deg: 0.0, yaw_step_deg: HELD_YAW_SIGMA_DEG, ..*wc }
+        } else {
+            *wc
+        };
+        Some(WallLoopTry { cfg, scan: sc, recent, here, visits })
     }
 
     /// Closes a loop from what the wall-loop try of node `c` (tracked at
@@ -1683,7 +1720,17 @@ impl Tracker {
         for radius in [self.cfg.radius, self.cfg.wide_radius] {
             let m = self.search(cur, pred, radius, false);
             let cs = self.correspondences(cur, &m);
-            if let Some(s) = ransac(&self.k, &self.cfg.noise, &cs, Some(*pred), prior, &self.cfg.ransac, &mut self.rng)
+            // A held yaw: every hypothesis takes it (1-point samples).
+            let rc = if self.held_yaw {
+                RansacConfig {
+                    iterations: 0,
+                    prior_iterations: self.cfg.ransac.iterations + self.cfg.ransac.prior_iterations,
+                    ..self.cfg.ransac
+                }
+            } else {
+                self.cfg.ransac
+            };
+            if let Some(s) = ransac(&self.k, &self.cfg.noise, &cs, Some(*pred), prior, &rc, &mut self.rng)
                 && s.n_inliers >= self.cfg.min_inliers
             {
                 return Some((s.pose, s.n_inliers));
@@ -1743,7 +1790,10 @@ impl Tracker {
             points: self.query_points(cur),
             rng: std::mem::replace(&mut self.loop_rng, Rng::new(0)),
             min_inliers: lc.min_inliers,
-            prior: YawPrior { yaw: here.yaw, sigma: lc.yaw_sigma_deg.to_radians() },
+            prior: YawPrior {
+                yaw: here.yaw,
+                sigma: if self.cfg.hint_yaw { HELD_YAW_SIGMA_DEG } else { lc.yaw_sigma_deg }.to_radians(),
+            },
             allowed,
             here,
             node: c,
@@ -1831,7 +1881,7 @@ impl Tracker {
     /// Optimises the pose graph and moves everything with its nodes; the
     /// frame is node `current`.
     fn optimise_and_move(&mut self, current: usize) {
-        let before = self.graph.optimise();
+        let before = self.graph.optimise(!self.cfg.hint_yaw);
         let after: Vec<Pose> = self.graph.nodes().iter().map(|n| n.pose).collect();
         self.move_nodes(&before, &after, current);
     }
