@@ -411,9 +411,9 @@ mod tests {
         assert!(rmse(&now) < 0.4 * rmse(&before), "rmse {} vs {} before", rmse(&now), rmse(&before));
     }
 
-    /// The square of the test above with the yaws right and only the 1%
-    /// over-step: optimising the positions alone keeps every yaw to the
-    /// bit and still pulls the square shut.
+    /// The square of the test above with the yaws right and a 5% over-step
+    /// on its first two legs: optimising the positions alone keeps every
+    /// yaw to the bit and still pulls the square shut.
     #[test]
     fn positions_only_keep_the_yaws() {
         let corners = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)];
@@ -431,7 +431,9 @@ mod tests {
         g.add_node(est, false);
         for i in 1..truth.len() {
             let mut r = relative(&truth[i - 1], &truth[i]);
-            r.x *= 1.05;
+            if i <= 8 {
+                r.x *= 1.05;
+            }
             est = compose(&est, &r);
             g.add_node(est, true);
         }
