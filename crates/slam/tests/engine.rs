@@ -510,9 +510,9 @@ fn still_check_tells_standing_from_walking() {
 /// the features or the scan from the prediction to find anything. Aligning
 /// the scan again from the last position ([`slamdoom_slam::scan::ScanConfig::retry_from_last`])
 /// places the frame, and the features take over. The runaway is the free
-/// physics' (`collide: None`): the colliding physics (the default) stops
-/// the dead reckoning at the wall, and the run ends 30.0 units off
-/// without the retry.
+/// physics' (`collide: None`): the colliding physics (the default, for
+/// lost frames) stops the dead reckoning at the wall, and the run ends
+/// 24.1 units off without the retry.
 #[test]
 fn scan_retry_from_the_last_position_stops_a_runaway() {
     let run = |retry: bool, collide: bool| {
