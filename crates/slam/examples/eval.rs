@@ -239,7 +239,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} wall {:?} alias {:?} still {} collided {} phys {:?} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} wall {:?} alias {:?} still {} collided {} blockers {} phys {:?} ms {:.1}",
                 r.truth.yaw.to_degrees(),
                 r.truth.x,
                 r.truth.y,
@@ -261,6 +261,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o.alias,
                 o.still,
                 o.collided,
+                o.blockers,
                 o.physics_step.map(|d| format!("{:.1},{:.1}", d[0], d[1])).unwrap_or_default(),
                 o.total_ms
             );

@@ -634,6 +634,9 @@ pub struct TrackOutput {
     /// The colliding physics ([`TrackerConfig::collide`]) stopped some tic
     /// of this step's move at a blocking point.
     pub collided: bool,
+    /// Blocking points of the last frame the colliding physics ran
+    /// against (0: it did not run).
+    pub blockers: usize,
     /// A weak feature pose far from the physics' was dropped
     /// ([`TrackerConfig::physics_veto`]).
     pub vetoed: bool,
@@ -1184,6 +1187,7 @@ impl Tracker {
             still: false,
             physics_blended: false,
             collided: false,
+            blockers: 0,
             vetoed: false,
             physics_step: None,
             extract_ms,
@@ -1244,6 +1248,7 @@ impl Tracker {
                     prev_blockers.iter().map(|b| [cs * b[0] - sn * b[1], sn * b[0] + cs * b[1]]).collect();
                 let r = simulate_colliding(self.momentum, prev.yaw, &h, &world, c.shrink);
                 out.collided = r.blocked;
+                out.blockers = world.len();
                 Some((c, (r.displacement, r.momentum)))
             }
             _ => None,
