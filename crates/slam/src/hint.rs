@@ -22,8 +22,8 @@
 //! released (ratio 0.90625^4 = 0.6745): measured on deathmatch with the
 //! pose variables, and checked in `tests/engine.rs`. [`simulate`] runs
 //! these tics from a momentum estimate, so the tracker can predict where a
-//! step ends across turns and stops (`TrackerConfig::doom_physics`; off
-//! by default, where its field documentation says why).
+//! step ends across turns and stops (`TrackerConfig::doom_physics`, on
+//! by default; its field documentation says what it was measured to do).
 
 /// A prior on the motion of one step, handed to
 /// [`crate::Tracker::track`].

@@ -35,11 +35,16 @@
 //! 3-D–3-D correspondences, and the commanded action gives a near-exact
 //! yaw prior: frame-to-frame 6-DoF PnP failed on about half of the turning
 //! steps (`vizdoom-facts.md`), and each failed turn loses its yaw for good.
+//! The prior is exact (the engine turns by the commanded angle on every
+//! step), so by default the yaw is held at it (`TrackerConfig::hint_yaw`)
+//! and only the position is solved for, with Doom's physics for the held
+//! keys as the prediction (`TrackerConfig::doom_physics`).
 //!
 //! Second design decision: Doom priors beyond ORB-SLAM2 ([`scan`]). A frame
 //! the features cannot place (a bare or far wall) is placed by aligning its
-//! horizon-row scan to the wall map, and the yaw is pulled towards the
-//! level's Manhattan frame when the scan's walls show it. Measured on
+//! horizon-row scan to the wall map, and (without a held yaw) the yaw is
+//! pulled towards the level's Manhattan frame when the scan's walls show
+//! it. Measured on
 //! deathmatch, seeds 1-3, 2,000 steps: ATE 50.6 / 213.3 / 155.9 without
 //! either, 46.3 / 30.3 / 22.3 with both; tracked 0.60 / 0.86 / 0.85 →
 //! 0.86 / 0.96 / 0.98 (`results/README.md`). Both are on by default

@@ -180,11 +180,14 @@ pub struct TrackerConfig {
     pub recall: Option<RecallConfig>,
     /// Predict translation with Doom's player physics from the action's
     /// thrust ([`crate::hint::simulate`]) instead of a constant velocity.
-    /// Default off: measured on deathmatch seeds 1-5 (2,000 steps) the ATE
-    /// went from 44.9 / 30.3 / 20.4 / 48.8 / 7.6 to 20.6 / 89.2 / 29.8 /
-    /// 197.9 / 4.8. The model is exact for a free player (tests), but the
-    /// explore policy keeps walking into walls and monsters that stop it,
-    /// and a frame the scan places along a corridor keeps the overshoot.
+    /// Default on, with [`TrackerConfig::hint_yaw`] (measured together;
+    /// see there): a constant velocity carries a scan's wrong jump into the
+    /// next prediction (seed 4, step 235: 90 units through a wall, then
+    /// 96, 61 and 44 more), the physics' thrust does not. Measured alone,
+    /// long before the scan's gates and the colliding physics (seeds 1-5,
+    /// 2,000 steps), it had raised the ATE (44.9 / 30.3 / 20.4 / 48.8 /
+    /// 7.6 → 20.6 / 89.2 / 29.8 / 197.9 / 4.8): the explore policy keeps
+    /// walking into walls and monsters that stop it.
     pub doom_physics: bool,
     /// A frame neither the features nor the scan placed is dead-reckoned
     /// by Doom's physics for the held keys ([`crate::hint::simulate`],
@@ -310,7 +313,15 @@ pub struct TrackerConfig {
     /// angle: the engine's yaw change differed from the model's by over
     /// 0.06° in none of the 120,000 steps of deathmatch seeds 1-60
     /// (`yaw_hint_misses` 0), so the anchored yaw stays right while every
-    /// measured correction adds its own error.
+    /// measured correction adds its own error. Default on, with
+    /// [`TrackerConfig::doom_physics`]: over deathmatch seeds 1-60 (2,000
+    /// steps) the yaw RMSE went 0.877° → 0.000°, mean / median ATE 21.3 /
+    /// 13.3 → 18.9 / 10.5, runs within ATE 8 13 → 26, RPE 2.256 → 1.965,
+    /// bad steps 1,706 → 1,123, better in 41 runs, worse in 19 (the worst
+    /// run 96.7 → 127.7; `results/slam-hint-yaw-physics-seeds1-60.json`).
+    /// The yaw alone held (the flags' equivalent, seeds 1-20) gave a
+    /// median 12.7 → 10.0 but mean 17.2 → 57.8: scan jumps then ran away
+    /// at constant velocity.
     pub hint_yaw: bool,
 }
 
@@ -383,7 +394,7 @@ impl Default for TrackerConfig {
             loops: Some(LoopConfig::default()),
             wall_loops: Some(WallLoopConfig::default()),
             recall: None,
-            doom_physics: false,
+            doom_physics: true,
             lost_physics: true,
             alias_check: Some(AliasCheck::default()),
             still: None,
@@ -394,7 +405,7 @@ impl Default for TrackerConfig {
             floor_depth: true,
             collide: Some(Collide::default()),
             physics_veto: None,
-            hint_yaw: false,
+            hint_yaw: true,
         }
     }
 }

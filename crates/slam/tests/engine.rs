@@ -375,15 +375,41 @@ fn loop_thread_tracks_exactly_as_inline() {
     );
 }
 
+/// The turn model's yaw ([`TrackerConfig::hint_yaw`], the default) is the
+/// engine's: over 300 explore steps (seed 3) it never leaves it by more
+/// than float rounding, while the measured yaw (off) errs by tenths of a
+/// degree.
+#[test]
+fn hint_yaw_stays_on_the_engine_yaw() {
+    let run = |held: bool| {
+        let mut ex = Explorer::new(env(), 3);
+        let mut t = ex.tracker(TrackerConfig { hint_yaw: held, ..TrackerConfig::default() });
+        let mut worst = 0f64;
+        for _ in 0..300 {
+            let (hint, _) = ex.step();
+            let out = t.track(&ex.frame(), Some(hint)).expect("track");
+            worst = worst.max(wrap_angle(out.pose.yaw - ex.obs.pose.yaw).to_degrees().abs());
+        }
+        eprintln!("hint_yaw {held}: worst yaw error {worst:.6} deg");
+        worst
+    };
+    let (held, measured) = (run(true), run(false));
+    assert!(held < 1e-6, "the held yaw left the engine's by {held} deg");
+    assert!(measured > 0.05, "the measured yaw was as good ({measured} deg): the test shows nothing");
+}
+
 /// A yaw knocked 20° off (the tracker re-anchored with a wrong heading,
 /// as a stretch of scan-only frames among monsters does in long runs):
 /// the Manhattan prior alone ignores errors over its 10° gate, a streak of
-/// scans that all read the same error sets it right.
+/// scans that all read the same error sets it right. With `hint_yaw` off:
+/// the turn model's yaw keeps whatever yaw it was anchored at.
 #[test]
 fn manhattan_streak_sets_a_wrong_yaw_right() {
     let run = |streak: u32| {
         let mut ex = Explorer::new(env(), 3);
-        let mut cfg = TrackerConfig::default();
+        // The turn model's yaw would keep the wrong anchor: no Manhattan
+        // correction runs while it holds the yaw.
+        let mut cfg = TrackerConfig { hint_yaw: false, ..TrackerConfig::default() };
         if let Some(sc) = cfg.scan.as_mut() {
             sc.manhattan_streak = streak;
         }
@@ -509,16 +535,17 @@ fn still_check_tells_standing_from_walking() {
 /// lost frames after it are dead-reckoned at ~37 units a step, too far for
 /// the features or the scan from the prediction to find anything. Aligning
 /// the scan again from the last position ([`slamdoom_slam::scan::ScanConfig::retry_from_last`])
-/// places the frame, and the features take over. The runaway is the free
-/// physics' (`collide: None`): the colliding physics (the default, for
-/// lost frames) stops the dead reckoning at the wall, and the run ends
-/// 24.1 units off without the retry.
+/// places the frame, and the features take over. This runaway is the free
+/// physics' at a constant-velocity prediction with a measured yaw
+/// (`collide: None`, `doom_physics` and `hint_yaw` off).
 #[test]
 fn scan_retry_from_the_last_position_stops_a_runaway() {
-    let run = |retry: bool, collide: bool| {
+    let run = |retry: bool, defaults: bool| {
         let mut cfg = TrackerConfig::default();
-        if !collide {
+        if !defaults {
             cfg.collide = None;
+            cfg.doom_physics = false;
+            cfg.hint_yaw = false;
         }
         if let Some(sc) = cfg.scan.as_mut() {
             sc.retry_from_last = retry;
@@ -527,14 +554,21 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
             .iter()
             .map(|(out, _, truth, _)| (out.pose.x - truth.x).hypot(out.pose.y - truth.y))
             .collect();
-        eprintln!("retry {retry}, collide {collide}: errors {errors:.1?}");
+        eprintln!("retry {retry}, defaults {defaults}: errors {errors:.1?}");
         errors[errors.len() - 1]
     };
     let (off, on) = (run(false, false), run(true, false));
     assert!(off > 100.0, "without the retry the run did not run away ({off:.1})");
     assert!(on < 10.0, "with the retry the pose ends {on:.1} units off");
-    let colliding = run(false, true);
-    assert!(colliding < 50.0, "the colliding physics ran away too ({colliding:.1})");
+    // The defaults slide off along the wall too (87.7 units at the end),
+    // later and slower; the retry (off by default: no gain over 60 seeds,
+    // `results/slam-scan-retry-seeds1-60.json`) takes that out as well
+    // (15.5).
+    let (defaults, defaults_retry) = (run(false, true), run(true, true));
+    assert!(
+        defaults_retry < 0.5 * defaults,
+        "with the defaults the retry did not help ({defaults_retry:.1} against {defaults:.1})"
+    );
 }
 
 /// Deathmatch seed 40, steps 1100-1140: the player walks down the long top
@@ -644,6 +678,8 @@ fn lost_frames_dead_reckoned_by_the_physics_follow_the_player() {
             loops: None,
             wall_loops: None,
             lost_physics: physics,
+            // The prediction the lost frames keep without the physics.
+            doom_physics: physics,
             ..TrackerConfig::default()
         });
         let (start, mut walked, mut lost) = (ex.obs.pose, 0.0, 0);
