@@ -363,36 +363,52 @@ mod tests {
         assert!(close(&relative(&o, &ahead), &Pose { x: 1.0, y: 0.0, z: 0.0, yaw: 0.0 }, 1e-12));
     }
 
-    /// A square of side 100 walked counter-clockwise in 4 legs of 4 steps;
-    /// odometry under-turns each corner by 2° and over-steps by 1%. The
-    /// loop edge says the last node is back at the start.
-    #[test]
-    fn a_loop_edge_pulls_a_drifted_square_shut_and_spreads_the_error() {
-        let truth: Vec<Pose> = (0..=16)
+    /// The 17 poses of a square of side 100 walked counter-clockwise from
+    /// the origin in 4 legs of 4 steps, facing along each leg.
+    fn square() -> Vec<Pose> {
+        let corners = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)];
+        let dirs = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)];
+        (0..=16)
             .map(|i| {
                 let leg = (i / 4).min(3);
                 let k = if i == 16 { 4 } else { i % 4 };
-                let corners = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)];
-                let dirs = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)];
-                let (cx, cy) = corners[leg];
-                let (dx, dy) = dirs[leg];
+                let ((cx, cy), (dx, dy)) = (corners[leg], dirs[leg]);
                 Pose { x: cx + dx * 25.0 * k as f64, y: cy + dy * 25.0 * k as f64, z: 0.0, yaw: leg as f64 * FRAC_PI_2 }
             })
-            .collect();
+            .collect()
+    }
+
+    /// The graph of `truth` chained by odometry that `corrupt` alters
+    /// (step `i`, its relative pose), the first node fixed; and how far
+    /// its last node ends from the truth's.
+    fn odometry(truth: &[Pose], corrupt: impl Fn(usize, &mut Pose)) -> (PoseGraph, f64) {
         let mut g = PoseGraph::new();
         let mut est = truth[0];
         g.add_node(est, false);
         for i in 1..truth.len() {
             let mut r = relative(&truth[i - 1], &truth[i]);
+            corrupt(i, &mut r);
+            est = compose(&est, &r);
+            g.add_node(est, true);
+        }
+        let (end, t) = (g.nodes()[truth.len() - 1].pose, truth[truth.len() - 1]);
+        let drift = (end.x - t.x).hypot(end.y - t.y);
+        (g, drift)
+    }
+
+    /// A square of side 100 walked counter-clockwise in 4 legs of 4 steps;
+    /// odometry under-turns each corner by 2° and over-steps by 1%. The
+    /// loop edge says the last node is back at the start.
+    #[test]
+    fn a_loop_edge_pulls_a_drifted_square_shut_and_spreads_the_error() {
+        let truth = square();
+        let (mut g, drift) = odometry(&truth, |_, r| {
             r.x *= 1.01;
             if r.yaw.abs() > 0.1 {
                 r.yaw -= 2f64.to_radians();
             }
-            est = compose(&est, &r);
-            g.add_node(est, true);
-        }
+        });
         let last = truth.len() - 1;
-        let drift = (g.nodes()[last].pose.x - truth[last].x).hypot(g.nodes()[last].pose.y - truth[last].y);
         assert!(drift > 10.0, "the drift the test needs: {drift}");
         g.add_loop(0, last, relative(&truth[0], &truth[last]), 10.0);
         let before = g.optimise(true);
@@ -416,29 +432,13 @@ mod tests {
     /// yaw to the bit and still pulls the square shut.
     #[test]
     fn positions_only_keep_the_yaws() {
-        let corners = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)];
-        let dirs = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)];
-        let truth: Vec<Pose> = (0..=16)
-            .map(|i| {
-                let leg = (i / 4).min(3);
-                let k = if i == 16 { 4 } else { i % 4 };
-                let ((cx, cy), (dx, dy)) = (corners[leg], dirs[leg]);
-                Pose { x: cx + dx * 25.0 * k as f64, y: cy + dy * 25.0 * k as f64, z: 0.0, yaw: leg as f64 * FRAC_PI_2 }
-            })
-            .collect();
-        let mut g = PoseGraph::new();
-        let mut est = truth[0];
-        g.add_node(est, false);
-        for i in 1..truth.len() {
-            let mut r = relative(&truth[i - 1], &truth[i]);
+        let truth = square();
+        let (mut g, drift) = odometry(&truth, |i, r| {
             if i <= 8 {
                 r.x *= 1.05;
             }
-            est = compose(&est, &r);
-            g.add_node(est, true);
-        }
+        });
         let last = truth.len() - 1;
-        let drift = (g.nodes()[last].pose.x - truth[last].x).hypot(g.nodes()[last].pose.y - truth[last].y);
         assert!(drift > 4.0, "the drift the test needs: {drift}");
         // A loop edge whose yaw disagrees by 2°: ignored.
         let mut rel = relative(&truth[0], &truth[last]);
