@@ -929,9 +929,6 @@ pub struct Tracker {
     /// Stored keyframes whose points are in the local map (map reuse), with
     /// the keyframe that recalled them.
     recalled: Vec<(usize, KeyFrameId)>,
-    /// This frame's yaw is the turn model's ([`TrackerConfig::hint_yaw`]
-    /// with a hint).
-    held_yaw: bool,
 }
 
 /// Side of the grid cells used to find keypoints near a projection.
@@ -981,7 +978,6 @@ impl Tracker {
             loop_job: None,
             wall_job: None,
             recalled: Vec::new(),
-            held_yaw: false,
         }
     }
 
@@ -1129,7 +1125,8 @@ impl Tracker {
             return Err(Error::BadFrame { width: frame.width, height: frame.height });
         }
         let t0 = Instant::now();
-        self.held_yaw = self.cfg.hint_yaw && hint.is_some();
+        // This frame's yaw is the turn model's.
+        let held_yaw = self.cfg.hint_yaw && hint.is_some();
         // This frame's blocking points for the next step's physics; the
         // last frame's for this one.
         let prev_blockers = match (self.cfg.collide, frame.labels) {
@@ -1286,9 +1283,9 @@ impl Tracker {
                 [v[0] + g * (pose.x - prev.x - d[0]), v[1] + g * (pose.y - prev.y - d[1])]
             })
         };
-        let yaw_sigma = if self.held_yaw { HELD_YAW_SIGMA_DEG } else { self.cfg.yaw_prior_sigma_deg };
+        let yaw_sigma = if held_yaw { HELD_YAW_SIGMA_DEG } else { self.cfg.yaw_prior_sigma_deg };
         let prior = hint.map(|_| YawPrior { yaw: pred.yaw, sigma: yaw_sigma.to_radians() });
-        let mut solved = self.solve_from(&cur, &pred, prior);
+        let mut solved = self.solve_from(&cur, &pred, prior, held_yaw);
         // Repeated textures: a corridor's bricks repeat every 32 or 64
         // units, and a player walking 33 units a step matches them as if it
         // stood still. Once the velocity has collapsed so, constant velocity
@@ -1337,7 +1334,7 @@ impl Tracker {
                         solved = Some((ap, an));
                         out.alias = Some(true);
                     }
-                } else if let Some((ap, an)) = self.solve_from(&cur, &alt, prior)
+                } else if let Some((ap, an)) = self.solve_from(&cur, &alt, prior, held_yaw)
                     && an as f64 >= ac.keep_ratio * sn as f64
                 {
                     solved = Some((ap, an));
@@ -1407,7 +1404,7 @@ impl Tracker {
         {
             let start = tracked.unwrap_or(pred);
             let mut prior = if orb_tracked { sc.tracked_prior } else { sc.predicted_prior };
-            if self.held_yaw {
+            if held_yaw {
                 prior.1 = HELD_YAW_SIGMA_DEG;
             }
             let mut al = self.walls.align(&scan, &start, prior);
@@ -1454,7 +1451,7 @@ impl Tracker {
         let mut yaw_reset = None;
         if let (Some(sc), Some(pose)) = (self.cfg.scan, tracked.as_mut())
             && sc.manhattan
-            && !self.held_yaw
+            && !held_yaw
             && let Some(d) = crate::scan::wall_direction(&scan)
             && d.strength >= sc.manhattan_min_strength
             && d.length >= sc.manhattan_min_length
@@ -1488,7 +1485,7 @@ impl Tracker {
                 }
             }
         }
-        if let (true, Some(pose)) = (self.held_yaw, tracked.as_mut()) {
+        if let (true, Some(pose)) = (held_yaw, tracked.as_mut()) {
             pose.yaw = pred.yaw;
         }
         if let Some(pose) = tracked {
@@ -1731,13 +1728,14 @@ impl Tracker {
 
     /// Searches the local map around the projections at `pred` (the normal
     /// window, then the wide one) and solves the pose by RANSAC: the pose
-    /// and its inliers, or `None` under `min_inliers`.
-    fn solve_from(&mut self, cur: &[Cur], pred: &Pose, prior: Option<YawPrior>) -> Option<(Pose, usize)> {
+    /// and its inliers, or `None` under `min_inliers`. `held`: every
+    /// hypothesis takes the prior's yaw.
+    fn solve_from(&mut self, cur: &[Cur], pred: &Pose, prior: Option<YawPrior>, held: bool) -> Option<(Pose, usize)> {
         for radius in [self.cfg.radius, self.cfg.wide_radius] {
             let m = self.search(cur, pred, radius, false);
             let cs = self.correspondences(cur, &m);
             // A held yaw: every hypothesis takes it (1-point samples).
-            let rc = if self.held_yaw {
+            let rc = if held {
                 RansacConfig {
                     iterations: 0,
                     prior_iterations: self.cfg.ransac.iterations + self.cfg.ransac.prior_iterations,
