@@ -231,7 +231,8 @@ impl PoseGraph {
         // Yaws, unwrapped along the optimisation: solve for corrections of
         // the wrapped residuals twice (the wrap is the only non-linearity).
         let mut yaw: Vec<f64> = before.iter().map(|p| p.yaw).collect();
-        for _ in 0..if yaws { 2 } else { 0 } {
+        let rounds = if yaws { 2 } else { 0 };
+        for _ in 0..rounds {
             let m: Vec<f64> = self
                 .edges
                 .iter()

@@ -1731,19 +1731,19 @@ impl Tracker {
     /// and its inliers, or `None` under `min_inliers`. `held`: every
     /// hypothesis takes the prior's yaw.
     fn solve_from(&mut self, cur: &[Cur], pred: &Pose, prior: Option<YawPrior>, held: bool) -> Option<(Pose, usize)> {
+        // A held yaw: every hypothesis takes it (1-point samples).
+        let rc = if held {
+            RansacConfig {
+                iterations: 0,
+                prior_iterations: self.cfg.ransac.iterations + self.cfg.ransac.prior_iterations,
+                ..self.cfg.ransac
+            }
+        } else {
+            self.cfg.ransac
+        };
         for radius in [self.cfg.radius, self.cfg.wide_radius] {
             let m = self.search(cur, pred, radius, false);
             let cs = self.correspondences(cur, &m);
-            // A held yaw: every hypothesis takes it (1-point samples).
-            let rc = if held {
-                RansacConfig {
-                    iterations: 0,
-                    prior_iterations: self.cfg.ransac.iterations + self.cfg.ransac.prior_iterations,
-                    ..self.cfg.ransac
-                }
-            } else {
-                self.cfg.ransac
-            };
             if let Some(s) = ransac(&self.k, &self.cfg.noise, &cs, Some(*pred), prior, &rc, &mut self.rng)
                 && s.n_inliers >= self.cfg.min_inliers
             {
