@@ -9,7 +9,8 @@
 //! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
 //! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth] [--scan-max-turn DEG] [--no-scan-max-turn]
 //! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U] [--veto-gap U [--veto-inliers N]]
-//! [--hint-yaw | --no-hint-yaw]`
+//! [--hint-yaw | --no-hint-yaw] [--scan-reach MARGIN [--reach-per-step U] | --no-scan-reach]
+//! [--check-rebuilt | --no-check-rebuilt] [--rebuilt-search U (0: off)]`
 //! prints the report as JSON.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -233,13 +234,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let (Some(c), Some(v)) = (cfg.tracker.collide.as_mut(), flag("--collide-shrink")) {
         c.shrink = v;
     }
+    if let Some(m) = flag("--scan-reach") {
+        cfg.tracker.scan_reach = Some(slamdoom_slam::track::ScanReach {
+            margin: m,
+            per_step: flag("--reach-per-step").unwrap_or(slamdoom_slam::track::ScanReach::default().per_step),
+        });
+    }
+    if has("--no-scan-reach") {
+        cfg.tracker.scan_reach = None;
+    }
+    if has("--check-rebuilt") {
+        cfg.tracker.check_rebuilt_map = true;
+    }
+    if has("--no-check-rebuilt") {
+        cfg.tracker.check_rebuilt_map = false;
+    }
+    if let Some(v) = flag("--rebuilt-search") {
+        cfg.tracker.rebuilt_search = v;
+    }
     let verbose = args.iter().any(|a| a == "--verbose");
     let rep = slamdoom_slam::eval::run_with(&cfg, |step, r, o| {
         if verbose {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} wall {:?} alias {:?} still {} collided {} blockers {} phys {:?} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} wall {:?} alias {:?} still {} collided {} blockers {} reach {} moved {:?} searched {} phys {:?} ms {:.1}",
                 r.truth.yaw.to_degrees(),
                 r.truth.x,
                 r.truth.y,
@@ -262,6 +281,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o.still,
                 o.collided,
                 o.blockers,
+                o.out_of_reach,
+                o.rebuilt_moved,
+                o.rebuilt_searched,
                 o.physics_step.map(|d| format!("{:.1},{:.1}", d[0], d[1])).unwrap_or_default(),
                 o.total_ms
             );

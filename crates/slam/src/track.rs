@@ -323,6 +323,44 @@ pub struct TrackerConfig {
     /// median 12.7 → 10.0 but mean 17.2 → 57.8: scan jumps then ran away
     /// at constant velocity.
     pub hint_yaw: bool,
+    /// A frame the features lost is placed by the scan only within the
+    /// physics' reach of the last pose the features tracked (see
+    /// [`ScanReach`]). `None`: any accepted alignment places it.
+    pub scan_reach: Option<ScanReach>,
+    /// A local map rebuilt at a dead-reckoned pose ([`TrackerConfig::reinit_after`]
+    /// lost frames) is provisional: the scan checks the frames tracked
+    /// against it, an accepted alignment moves it (pose, keyframes, points)
+    /// by the scan's correction, and its frames' scans stay out of the wall
+    /// map until then. `false`: the rebuilt map is taken as placed.
+    pub check_rebuilt_map: bool,
+    /// With [`TrackerConfig::check_rebuilt_map`]: when the alignment does
+    /// not place a frame of a rebuilt map, the wall map is searched this far
+    /// around it (map units; [`crate::wall_loop::search`]). 0: no search.
+    pub rebuilt_search: f64,
+}
+
+/// How far the scan may place a frame the features lost
+/// ([`TrackerConfig::scan_reach`]). Doom's physics, run free from the
+/// estimated momentum with the held keys, is how far the player can have
+/// gone: walls and things only shorten a step. So an alignment that puts
+/// the player further from the last feature-tracked pose than the free
+/// steps since then add up to (plus `margin` and `per_step` a frame) slid
+/// along a degenerate or wrongly mapped wall, and the frame is dead-reckoned
+/// instead.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScanReach {
+    /// Map units allowed beyond the physics' reach (the anchor's own
+    /// error, the scan's noise).
+    pub margin: f64,
+    /// Map units added per frame since the anchor (momentum error,
+    /// pushes).
+    pub per_step: f64,
+}
+
+impl Default for ScanReach {
+    fn default() -> Self {
+        Self { margin: 8.0, per_step: 1.0 }
+    }
 }
 
 /// When a weak feature pose gives way to the physics
@@ -406,6 +444,9 @@ impl Default for TrackerConfig {
             collide: Some(Collide::default()),
             physics_veto: None,
             hint_yaw: true,
+            scan_reach: None,
+            check_rebuilt_map: false,
+            rebuilt_search: 0.0,
         }
     }
 }
@@ -651,6 +692,15 @@ pub struct TrackOutput {
     /// A weak feature pose far from the physics' was dropped
     /// ([`TrackerConfig::physics_veto`]).
     pub vetoed: bool,
+    /// Whether an accepted scan alignment was dropped for lying beyond
+    /// the physics' reach ([`TrackerConfig::scan_reach`]).
+    pub out_of_reach: bool,
+    /// The correction (map units) an accepted scan made to a local map
+    /// rebuilt at a dead-reckoned pose ([`TrackerConfig::check_rebuilt_map`]).
+    pub rebuilt_moved: Option<f64>,
+    /// Whether the wall-map search placed a frame of a rebuilt map
+    /// ([`TrackerConfig::rebuilt_search`]).
+    pub rebuilt_searched: bool,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -929,6 +979,12 @@ pub struct Tracker {
     /// Stored keyframes whose points are in the local map (map reuse), with
     /// the keyframe that recalled them.
     recalled: Vec<(usize, KeyFrameId)>,
+    /// The last feature-tracked position and the physics' reach since it
+    /// ([`TrackerConfig::scan_reach`]); `None` where unknown (kidnapped).
+    reach: Option<([f64; 2], f64)>,
+    /// The local map was rebuilt at a dead-reckoned pose and no scan has
+    /// checked it yet ([`TrackerConfig::check_rebuilt_map`]).
+    provisional: bool,
 }
 
 /// Side of the grid cells used to find keypoints near a projection.
@@ -978,6 +1034,8 @@ impl Tracker {
             loop_job: None,
             wall_job: None,
             recalled: Vec::new(),
+            reach: Some(([start.x, start.y], 0.0)),
+            provisional: false,
         }
     }
 
@@ -1001,6 +1059,8 @@ impl Tracker {
         self.chain_broken = true;
         self.pending_loop = None;
         self.recalled.clear();
+        self.reach = Some(([pose.x, pose.y], 0.0));
+        self.provisional = false;
     }
 
     /// The next frame is somewhere unknown (a new episode at another spot,
@@ -1023,6 +1083,8 @@ impl Tracker {
         self.pending_wall_loop = None;
         self.recalled.clear();
         self.blockers.clear();
+        self.reach = None;
+        self.provisional = false;
     }
 
     /// The next frame is at the known `pose` (a new episode anchored to
@@ -1033,6 +1095,7 @@ impl Tracker {
         self.kidnapped();
         self.state = TrackState::NotInitialised;
         self.pose = pose;
+        self.reach = Some(([pose.x, pose.y], 0.0));
     }
 
     /// Whether the frame's walls around the horizon keep the last frame's
@@ -1197,6 +1260,9 @@ impl Tracker {
             collided: false,
             blockers: 0,
             vetoed: false,
+            out_of_reach: false,
+            rebuilt_moved: None,
+            rebuilt_searched: false,
             physics_step: None,
             extract_ms,
             total_ms: 0.0,
@@ -1219,6 +1285,7 @@ impl Tracker {
         if self.state == TrackState::Unknown {
             if let Some(r) = self.relocalise(&cur) {
                 self.pose = Pose { z: r.pose.z, ..r.pose };
+                self.reach = Some(([r.pose.x, r.pose.y], 0.0));
                 self.state = TrackState::Ok;
                 self.insert_keyframe(&cur, &[], 0, false);
                 out.keyframe = true;
@@ -1248,6 +1315,12 @@ impl Tracker {
         // step), kept up to date whenever there is a hint; the prediction
         // with `doom_physics`, a second hypothesis with `alias_check`.
         let sim = hint.filter(|h| h.tics > 0).map(|h| crate::hint::simulate(self.momentum, prev.yaw, &h));
+        // The physics' reach since the last feature-tracked pose: the free
+        // step (walls only shorten it), or without a hint the velocity's.
+        if let (Some(r), Some((_, reach))) = (self.cfg.scan_reach, self.reach.as_mut()) {
+            let step = sim.map_or(self.velocity[0].hypot(self.velocity[1]), |(d, _)| d[0].hypot(d[1]));
+            *reach += step + r.per_step;
+        }
         // The same against the last frame's walls and solid things.
         let collided = match (self.cfg.collide, hint) {
             (Some(c), Some(h)) if h.tics > 0 && !prev_blockers.is_empty() => {
@@ -1398,12 +1471,16 @@ impl Tracker {
         };
         // Scan matching from the feature pose (or the prediction).
         let orb_tracked = tracked.is_some();
+        // The correction a rebuilt map took (world x, y).
+        let mut shift = [0.0; 2];
+        // A rebuilt map's frames are checked by the scan.
+        let check = orb_tracked && self.provisional;
         if let Some(sc) = self.cfg.scan
             && !scan.is_empty()
-            && (!orb_tracked || sc.refine_tracked)
+            && (!orb_tracked || sc.refine_tracked || check)
         {
             let start = tracked.unwrap_or(pred);
-            let mut prior = if orb_tracked { sc.tracked_prior } else { sc.predicted_prior };
+            let mut prior = if orb_tracked && !check { sc.tracked_prior } else { sc.predicted_prior };
             if held_yaw {
                 prior.1 = HELD_YAW_SIGMA_DEG;
             }
@@ -1416,24 +1493,66 @@ impl Tracker {
                     al = again;
                 }
             }
+            // A rebuilt map may be placed further off than the alignment
+            // reaches: an exhaustive search of the wall map around the start.
+            if !al.accepted && self.provisional && self.cfg.rebuilt_search > 0.0 {
+                let (yaw_deg, step) = if held_yaw { (0.0, HELD_YAW_SIGMA_DEG) } else { (3.0, 1.0) };
+                let wc = WallLoopConfig {
+                    search: self.cfg.rebuilt_search,
+                    search_yaw_deg: yaw_deg,
+                    yaw_step_deg: step,
+                    min_points: sc.min_matches,
+                    ..WallLoopConfig::default()
+                };
+                if let Some(m) = crate::wall_loop::search(&self.walls, &scan, &start, &wc) {
+                    out.rebuilt_searched = true;
+                    al.pose = m.pose;
+                    al.accepted = true;
+                }
+            }
+            // Beyond the physics' reach of the last feature-tracked pose:
+            // slid along a degenerate or wrongly mapped wall.
+            if al.accepted
+                && (!orb_tracked || check)
+                && let (Some(r), Some((at, reach))) = (self.cfg.scan_reach, self.reach)
+                && (al.pose.x - at[0]).hypot(al.pose.y - at[1]) > reach + r.margin
+            {
+                al.accepted = false;
+                out.out_of_reach = true;
+            }
             out.scan_matches = al.matches;
             out.scan_accepted = al.accepted;
             if al.accepted {
-                let g = if orb_tracked { sc.tracked_gain } else { 1.0 };
+                let g = if orb_tracked && !check { sc.tracked_gain } else { 1.0 };
                 let placed = Pose {
                     x: start.x + g * (al.pose.x - start.x),
                     y: start.y + g * (al.pose.y - start.y),
                     z: start.z,
                     yaw: wrap_angle(start.yaw + g * wrap_angle(al.pose.yaw - start.yaw)),
                 };
-                tracked = Some(match blend_with {
-                    Some((pb, at)) if !orb_tracked && pb.scan_weight > 0.0 => {
-                        measured = Some(placed);
-                        out.physics_blended = true;
-                        blend(placed, at, pb.scan_weight)
-                    }
-                    _ => placed,
-                });
+                if self.provisional {
+                    // The rebuilt map was placed where the start is: it
+                    // moves with the correction.
+                    self.move_local_map(&start, &placed);
+                    self.provisional = false;
+                    shift = [placed.x - start.x, placed.y - start.y];
+                    out.rebuilt_moved = Some((placed.x - start.x).hypot(placed.y - start.y));
+                }
+                if check {
+                    // The features' pose against the moved map is the
+                    // scan's.
+                    tracked = Some(placed);
+                    measured = Some(placed);
+                } else {
+                    tracked = Some(match blend_with {
+                        Some((pb, at)) if !orb_tracked && pb.scan_weight > 0.0 => {
+                            measured = Some(placed);
+                            out.physics_blended = true;
+                            blend(placed, at, pb.scan_weight)
+                        }
+                        _ => placed,
+                    });
+                }
             }
         }
         // Neither features nor scan: relocalise against older keyframes,
@@ -1488,9 +1607,19 @@ impl Tracker {
         if let (true, Some(pose)) = (held_yaw, tracked.as_mut()) {
             pose.yaw = pred.yaw;
         }
-        if let Some(pose) = tracked {
+        if let Some(pose) = tracked
+            && !self.provisional
+        {
             self.insert_scan(scan, pose);
         }
+        // A frame the features tracked against a checked map anchors the
+        // physics' reach.
+        if let (true, Some(pose)) = (orb_tracked && !self.provisional, tracked) {
+            self.reach = Some(([pose.x, pose.y], 0.0));
+        }
+        // A rebuilt map's correction moved the frame the last pose was in,
+        // not the player: the motion is measured without it.
+        let unshift = |p: Pose| Pose { x: p.x - shift[0], y: p.y - shift[1], ..p };
         match tracked {
             Some(pose) if !orb_tracked => {
                 // The scan (or relocalisation) alone placed the frame: its
@@ -1498,6 +1627,7 @@ impl Tracker {
                 // take over again. A relocalised pose corrects the drift of
                 // the dead-reckoned ones before it: no velocity from that.
                 if !out.relocalised {
+                    let (pose, measured) = (unshift(pose), measured.map(unshift));
                     self.velocity =
                         [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
                     if let Some(m) = momentum_from(&measured.unwrap_or(pose), self.cfg.scan_momentum_share) {
@@ -1512,8 +1642,14 @@ impl Tracker {
                 out.keyframe = true;
             }
             Some(pose) => {
-                self.velocity = [pose.x - prev.x, pose.y - prev.y, pose.z - prev.z, wrap_angle(pose.yaw - prev.yaw)];
-                if let Some(m) = momentum_from(&measured.unwrap_or(pose), 1.0) {
+                let (step_end, measured) = (unshift(pose), measured.map(unshift));
+                self.velocity = [
+                    step_end.x - prev.x,
+                    step_end.y - prev.y,
+                    step_end.z - prev.z,
+                    wrap_angle(step_end.yaw - prev.yaw),
+                ];
+                if let Some(m) = momentum_from(&measured.unwrap_or(step_end), 1.0) {
                     self.momentum = m;
                 }
                 self.pose = pose;
@@ -1556,6 +1692,7 @@ impl Tracker {
                 if frames >= self.cfg.reinit_after {
                     self.points.clear();
                     self.keyframes.clear();
+                    self.provisional = self.cfg.check_rebuilt_map;
                     self.insert_keyframe(&cur, &[], 0, false);
                     out.keyframe = true;
                     out.reinitialised = true;
@@ -1900,6 +2037,17 @@ impl Tracker {
         self.move_nodes(&before, &after, current);
     }
 
+    /// Moves the local map (keyframes and points) as the pose moves from
+    /// `from` to `to`: a map built consistently with a wrong pose.
+    fn move_local_map(&mut self, from: &Pose, to: &Pose) {
+        for p in &mut self.points {
+            p.pos = move_point(from, to, p.pos);
+        }
+        for kf in &mut self.keyframes {
+            kf.pose = compose(to, &relative(from, &kf.pose));
+        }
+    }
+
     /// Turns the world-frame motion estimates (velocity, momentum) by
     /// `dyaw`, as the frame they were measured in was turned.
     fn turn_motion(&mut self, dyaw: f64) {
@@ -1915,7 +2063,12 @@ impl Tracker {
     fn move_nodes(&mut self, before: &[Pose], after: &[Pose], current: usize) {
         let moved = |n: usize, p: &Pose| compose(&after[n], &relative(&before[n], p));
         let dyaw = wrap_angle(after[current].yaw - before[current].yaw);
+        let (x0, y0) = (self.pose.x, self.pose.y);
         self.pose = moved(current, &self.pose);
+        // The reach's anchor is a recent pose: it moves with this one.
+        if let Some((at, _)) = self.reach.as_mut() {
+            *at = [at[0] + self.pose.x - x0, at[1] + self.pose.y - y0];
+        }
         self.turn_motion(dyaw);
         let node = |id: KeyFrameId| id.0.checked_sub(self.node_base).map(|n| n as usize).filter(|&n| n < after.len());
         for kf in &mut self.keyframes {

@@ -852,3 +852,69 @@ fn colliding_physics_dead_reckons_nearer_the_engine() {
     assert!(nearer * 10 >= differ * 7, "nearer in {nearer} of {differ}");
     assert!(err_coll < 0.6 * err_free, "mean end error colliding {:.2} vs free {:.2}", err_coll / n, err_free / n);
 }
+
+/// Errors per step of the tracker over the first `steps` steps of the
+/// evaluation's run of deathmatch seed `seed` (the same episode timeout, so
+/// the same path as `slamdoom slam eval --steps 2000`).
+fn evaluation_errors(seed: u64, steps: usize, cfg: TrackerConfig) -> Vec<f64> {
+    let env = Env::new(EnvConfig {
+        buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
+        god_mode: true,
+        episode_timeout: Some(2050 * 4 + 100),
+        ..EnvConfig::default()
+    })
+    .expect("engine starts");
+    let mut ex = Explorer::new(env, seed);
+    let mut t = ex.tracker(cfg);
+    (0..steps)
+        .map(|_| {
+            let (hint, _) = ex.step();
+            let out = t.track(&ex.frame(), Some(hint)).expect("track");
+            (out.pose.x - ex.obs.pose.x).hypot(out.pose.y - ex.obs.pose.y)
+        })
+        .collect()
+}
+
+/// Deathmatch seed 12, step 183: the player walks into a wall and stops
+/// (0.9 units that step), the features lose the frame and the scan slides
+/// it 20 units along the wall, an offset the rest of the run keeps (24.8
+/// units at step 200). The physics' reach of the last feature-tracked pose
+/// ([`slamdoom_slam::track::ScanReach`]: 12 units that step, plus the
+/// margin) drops that alignment and the frame is dead-reckoned instead.
+#[test]
+fn scan_reach_drops_a_slide_along_a_wall() {
+    use slamdoom_slam::track::ScanReach;
+    let run = |reach: Option<ScanReach>| {
+        let errors = evaluation_errors(12, 200, TrackerConfig { scan_reach: reach, ..TrackerConfig::default() });
+        eprintln!("reach {}: errors from step 175 {:.1?}", reach.is_some(), &errors[175..]);
+        errors[errors.len() - 1]
+    };
+    let (off, on) = (run(None), run(Some(ScanReach::default())));
+    assert!(off > 15.0, "without the reach the scan did not slide ({off:.1})");
+    assert!(on < 8.0, "with the reach the pose ends {on:.1} units off");
+}
+
+/// Deathmatch seed 34, steps 143-160: the player stops against something
+/// the last frame's depth does not show, the physics dead-reckons three
+/// lost frames 34 units through it, and the local map is rebuilt there.
+/// The scan places the next frame right, but the frame after it tracks the
+/// rebuilt map back to the wrong place (117 units off at step 160). Checked
+/// ([`TrackerConfig::check_rebuilt_map`]), the rebuilt map moves with the
+/// scan's correction.
+#[test]
+fn a_rebuilt_map_moves_with_the_scan_correction() {
+    use slamdoom_slam::track::ScanReach;
+    let run = |check: bool| {
+        let cfg = TrackerConfig {
+            scan_reach: Some(ScanReach::default()),
+            check_rebuilt_map: check,
+            ..TrackerConfig::default()
+        };
+        let errors = evaluation_errors(34, 160, cfg);
+        eprintln!("check {check}: errors from step 140 {:.1?}", &errors[140..]);
+        errors[errors.len() - 1]
+    };
+    let (off, on) = (run(false), run(true));
+    assert!(off > 60.0, "without the check the rebuilt map did not pull the pose off ({off:.1})");
+    assert!(on < 15.0, "with the check the pose ends {on:.1} units off");
+}
