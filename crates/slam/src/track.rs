@@ -325,13 +325,30 @@ pub struct TrackerConfig {
     pub hint_yaw: bool,
     /// A frame the features lost is placed by the scan only within the
     /// physics' reach of the last pose the features tracked (see
-    /// [`ScanReach`]). `None`: any accepted alignment places it.
+    /// [`ScanReach`]). `None`: any accepted alignment places it. Default
+    /// on, with [`TrackerConfig::check_rebuilt_map`]: over deathmatch
+    /// seeds 1-60 (2,000 steps) the mean / median ATE went 18.9 / 10.5 →
+    /// 13.3 / 7.8 with the reach alone and → 10.2 / 6.3 with both, runs
+    /// within ATE 8 26 → 31 → 38, runs over 40 6 → 4 → 1, bad steps 1,123
+    /// → 825 → 768, both better than without in 38 runs, worse in 11
+    /// (`results/slam-scan-reach-rebuilt-seeds1-60.json`). What it stops:
+    /// a scan of a player stopped at a wall slid along it (seed 12, step
+    /// 183: 20 units while the player moved 0.9), and a player turning on
+    /// the spot in a corner walked off by scans 25 units a frame (seed 42,
+    /// step 1342: 116.2 → 14.5 for the run). Engine test
+    /// `scan_reach_drops_a_slide_along_a_wall`.
     pub scan_reach: Option<ScanReach>,
     /// A local map rebuilt at a dead-reckoned pose ([`TrackerConfig::reinit_after`]
     /// lost frames) is provisional: the scan checks the frames tracked
     /// against it, an accepted alignment moves it (pose, keyframes, points)
     /// by the scan's correction, and its frames' scans stay out of the wall
-    /// map until then. `false`: the rebuilt map is taken as placed.
+    /// map until then. `false`: the rebuilt map is taken as placed, and
+    /// where the scan sets the next lost frame right the frame after it
+    /// tracks the rebuilt map back to the wrong place (seed 34, steps
+    /// 143-160: 4.0 units off, then 33.6, then 117 by step 160; checked:
+    /// 6.5 at step 160, 127.7 → 24.3 for the run). Default on (see
+    /// [`TrackerConfig::scan_reach`] for the 60 seeds). Engine test
+    /// `a_rebuilt_map_moves_with_the_scan_correction`.
     pub check_rebuilt_map: bool,
     /// With [`TrackerConfig::check_rebuilt_map`]: when the alignment does
     /// not place a frame of a rebuilt map, the wall map is searched this far
@@ -444,8 +461,8 @@ impl Default for TrackerConfig {
             collide: Some(Collide::default()),
             physics_veto: None,
             hint_yaw: true,
-            scan_reach: None,
-            check_rebuilt_map: false,
+            scan_reach: Some(ScanReach::default()),
+            check_rebuilt_map: true,
             rebuilt_search: 0.0,
         }
     }
