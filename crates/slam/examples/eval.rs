@@ -1,7 +1,7 @@
 //! The SLAM evaluation without the CLI (no libtorch needed):
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
-//! [--db-dist U] [--db-turn DEG] [--physics | --no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
+//! [--loop-wall-check U (0: off)] [--db-dist U] [--db-turn DEG] [--physics | --no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
 //! [--alias-check | --no-alias-check] [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-free MARGIN] [--alias-inliers] [--alias-resolve (keep 0.9)] [--alias-no-veto]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
@@ -164,6 +164,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if let Some(v) = flag("--loop-gate") {
             lc.max_correction = v;
         }
+        if let Some(v) = flag("--loop-wall-check") {
+            lc.wall_check = (v > 0.0).then_some(v);
+        }
         if let Some(v) = flag("--loop-inliers") {
             lc.min_inliers = v as usize;
         }
@@ -258,7 +261,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
             eprintln!(
-                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} wall {:?} alias {:?} still {} collided {} blockers {} reach {} moved {:?} searched {} phys {:?} ms {:.1}",
+                "{step} err {err:.1} yaw {yaw:.2} tyaw {:.3} truth {:.1},{:.1} est {:.1},{:.1} {:?} feats {} depth {} matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} refused {:?} wall {:?} alias {:?} still {} collided {} blockers {} reach {} moved {:?} searched {} phys {:?} ms {:.1}",
                 r.truth.yaw.to_degrees(),
                 r.truth.x,
                 r.truth.y,
@@ -276,6 +279,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 o.loop_closed,
                 o.loop_correction,
                 o.loop_pending,
+                o.loop_refused,
                 o.wall_loop,
                 o.alias,
                 o.still,

@@ -123,6 +123,8 @@ pub struct EvalReport {
     pub scan_out_of_reach: usize,
     /// Rebuilt local maps the scan moved (`TrackerConfig::check_rebuilt_map`).
     pub rebuilt_maps_moved: usize,
+    /// Loop detections the walls refused (`LoopConfig::wall_check`).
+    pub loops_refused_by_walls: usize,
     /// Wall-loop tries made (a keyframe every few frames with an earlier
     /// visit near it).
     pub wall_loop_tries: usize,
@@ -226,7 +228,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let mut still_frames = 0usize;
     let mut yaw_hint_misses = 0usize;
     let mut blended_frames = 0usize;
-    let (mut scan_out_of_reach, mut rebuilt_maps_moved) = (0usize, 0usize);
+    let (mut scan_out_of_reach, mut rebuilt_maps_moved, mut loops_refused_by_walls) = (0usize, 0usize, 0usize);
     let mut loop_ms = Vec::new();
     let mut scan_pts = Vec::new();
     let mut kept_gray: Vec<Vec<u8>> = Vec::new();
@@ -269,6 +271,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         blended_frames += usize::from(out.physics_blended);
         scan_out_of_reach += usize::from(out.out_of_reach);
         rebuilt_maps_moved += usize::from(out.rebuilt_moved.is_some());
+        loops_refused_by_walls += usize::from(out.loop_refused.is_some());
         loop_ms.extend(out.loop_ms);
         track_ms.push(out.total_ms);
         extract_ms.push(out.extract_ms);
@@ -337,6 +340,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         blended_frames,
         scan_out_of_reach,
         rebuilt_maps_moved,
+        loops_refused_by_walls,
         wall_loop_tries: wall_ms.len(),
         wall_loop_ms_max: wall_ms.iter().copied().fold(0.0, f64::max),
         wall_loop_ms_median: percentile(&mut wall_ms, 0.5),

@@ -73,6 +73,12 @@ pub struct LoopConfig {
     pub min_correction: f64,
     /// Weight of a loop edge relative to an odometry edge.
     pub loop_weight: f64,
+    /// A loop correcting the pose by more than this (map units) must put
+    /// the latest scan on the wall map too: moved by the correction, the
+    /// scan must align there (the earlier visit's walls), within
+    /// `confirm_distance`. A look-alike texture far off passes the
+    /// features' gates; its walls seldom line up. `None`: no wall check.
+    pub wall_check: Option<f64>,
 }
 
 impl Default for LoopConfig {
@@ -92,6 +98,7 @@ impl Default for LoopConfig {
             confirm_within: 3,
             min_correction: 2.0,
             loop_weight: 1.0,
+            wall_check: None,
         }
     }
 }

@@ -550,6 +550,17 @@ impl ScanMap {
     }
 }
 
+impl ScanMap {
+    /// Whether `scan` (body frame) placed at `at` lies on the walls: it
+    /// aligns (accepted) from `at` with a prior of standard deviations
+    /// `prior` (units, degrees) towards it and ends within `within` map
+    /// units of it.
+    pub fn confirms(&self, scan: &[[f64; 2]], at: &Pose, prior: (f64, f64), within: f64) -> bool {
+        let al = self.align(scan, at, prior);
+        al.accepted && (al.pose.x - at.x).hypot(al.pose.y - at.y) <= within
+    }
+}
+
 /// A body point (forward, left) in the world at `pose`.
 pub fn to_world(pose: &Pose, b: [f64; 2]) -> [f64; 2] {
     let (c, s) = (pose.yaw.cos(), pose.yaw.sin());
@@ -628,6 +639,26 @@ mod tests {
         assert!(map.on_walls(&scan, &behind) < scan.len() / 2, "{}", map.on_walls(&scan, &behind));
         // Far outside the room nothing does.
         assert_eq!(map.on_walls(&scan, &Pose { x: 5000.0, ..truth }), 0);
+    }
+
+    #[test]
+    fn a_scan_confirms_the_pose_it_was_taken_at_and_not_one_a_period_off() {
+        let map = dense_room_map(200.0);
+        let truth = Pose { x: 30.0, y: -20.0, z: 0.0, yaw: 0.4 };
+        let scan = room_scan(&truth, 200.0);
+        let prior = (8.0, 0.01);
+        assert!(map.confirms(&scan, &truth, prior, 8.0));
+        // A few units off it aligns back: still confirmed.
+        assert!(map.confirms(&scan, &Pose { x: truth.x + 4.0, y: truth.y - 3.0, ..truth }, prior, 8.0));
+        // 64 units off (two periods of a 32-unit texture) across the wall
+        // most of the view sees, the walls are elsewhere.
+        for (dx, dy) in [(64.0, 0.0), (-64.0, 0.0), (-45.0, 45.0)] {
+            let off = Pose { x: truth.x + dx, y: truth.y + dy, ..truth };
+            assert!(!map.confirms(&scan, &off, prior, 8.0), "confirmed {dx}, {dy} off");
+        }
+        // Along that wall (x = 200: four fifths of the rays) the scan
+        // cannot tell: a slide along it is confirmed.
+        assert!(map.confirms(&scan, &Pose { y: truth.y - 64.0, ..truth }, prior, 8.0));
     }
 
     #[test]

@@ -669,6 +669,9 @@ pub struct TrackOutput {
     /// A loop detection within the gates, waiting for its confirmation:
     /// its position correction, map units.
     pub loop_pending: Option<f64>,
+    /// A loop detection the walls refused ([`LoopConfig::wall_check`]):
+    /// its position correction, map units.
+    pub loop_refused: Option<f64>,
     /// A loop found by the walls ([`TrackerConfig::wall_loops`]) closed in
     /// this call: its position correction, map units. With
     /// [`TrackerConfig::loop_thread`] it is the one the previous frame's
@@ -888,6 +891,9 @@ pub struct LoopEvent {
     pub closed: Option<f64>,
     /// The correction of a detection waiting for its confirmation.
     pub pending: Option<f64>,
+    /// The correction of a detection the walls refused
+    /// ([`LoopConfig::wall_check`]).
+    pub refused: Option<f64>,
     /// Milliseconds of the query (on its thread or inline) and of applying
     /// it.
     pub ms: f64,
@@ -908,6 +914,7 @@ impl TrackOutput {
         self.loop_closed = o.closed.is_some();
         self.loop_correction = o.closed.unwrap_or(0.0);
         self.loop_pending = o.pending;
+        self.loop_refused = o.refused;
         self.loop_ms = Some(o.ms);
     }
 
@@ -996,6 +1003,9 @@ pub struct Tracker {
     /// Stored keyframes whose points are in the local map (map reuse), with
     /// the keyframe that recalled them.
     recalled: Vec<(usize, KeyFrameId)>,
+    /// The correction of the loop detection the walls refused in the
+    /// current [`Tracker::close_loop`] call.
+    loop_refused: Option<f64>,
     /// The last feature-tracked position and the physics' reach since it
     /// ([`TrackerConfig::scan_reach`]); `None` where unknown (kidnapped).
     reach: Option<([f64; 2], f64)>,
@@ -1051,6 +1061,7 @@ impl Tracker {
             loop_job: None,
             wall_job: None,
             recalled: Vec::new(),
+            loop_refused: None,
             reach: Some(([start.x, start.y], 0.0)),
             provisional: false,
         }
@@ -1267,6 +1278,7 @@ impl Tracker {
             loop_closed: false,
             loop_correction: 0.0,
             loop_pending: None,
+            loop_refused: None,
             loop_ms: None,
             wall_loop: None,
             wall_loop_pending: None,
@@ -1854,7 +1866,7 @@ impl Tracker {
         try_ms: f64,
     ) -> LoopEvent {
         let t = Instant::now();
-        let mut event = LoopEvent { closed: None, pending: None, ms: 0.0 };
+        let mut event = LoopEvent { closed: None, pending: None, refused: None, ms: 0.0 };
         if let Some(f) = found {
             let delta = [f.world.x - here.x, f.world.y - here.y, wrap_angle(f.world.yaw - here.yaw)];
             let correction = delta[0].hypot(delta[1]);
@@ -2012,10 +2024,12 @@ impl Tracker {
     ) -> LoopEvent {
         let t = Instant::now();
         self.pending_loop = crate::loop_closing::age(self.pending_loop, lc.confirm_within);
+        self.loop_refused = None;
         let closed = found.and_then(|r| self.accept_loop(&r, here, c, lc));
         LoopEvent {
             closed,
             pending: self.pending_loop.filter(|p| p.1 == 0).map(|(d, _)| d[0].hypot(d[1])),
+            refused: self.loop_refused.take(),
             ms: query_ms + t.elapsed().as_secs_f64() * 1e3,
         }
     }
@@ -2026,6 +2040,10 @@ impl Tracker {
         let delta = [r.pose.x - here.x, r.pose.y - here.y, wrap_angle(r.pose.yaw - here.yaw)];
         let correction = delta[0].hypot(delta[1]);
         if correction > lc.max_correction || delta[2].abs() > lc.max_yaw_deg.to_radians() {
+            return None;
+        }
+        if lc.wall_check.is_some_and(|w| correction > w) && !self.walls_confirm(&r.pose, &here, lc.confirm_distance) {
+            self.loop_refused = Some(correction);
             return None;
         }
         // Confirmation: the previous detection saw the same drift.
@@ -2044,6 +2062,17 @@ impl Tracker {
             self.optimise_and_move(c);
         }
         Some(correction)
+    }
+
+    /// Whether the latest scan, moved as `here` moves to `to`, lies on the
+    /// wall map there: it aligns (accepted) within `within` map units of
+    /// where the move puts it ([`LoopConfig::wall_check`]).
+    fn walls_confirm(&self, to: &Pose, here: &Pose, within: f64) -> bool {
+        let (Some(sc), Some((n, rel, scan))) = (self.cfg.scan, self.scans.last()) else { return true };
+        let Some(node) = self.graph.nodes().get(*n) else { return true };
+        let at = compose(to, &relative(here, &compose(&node.pose, rel)));
+        let yaw_sigma = if self.cfg.hint_yaw { HELD_YAW_SIGMA_DEG } else { sc.tracked_prior.1 };
+        self.walls.confirms(scan, &at, (sc.tracked_prior.0, yaw_sigma), within)
     }
 
     /// Optimises the pose graph and moves everything with its nodes; the
