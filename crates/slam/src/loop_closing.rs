@@ -78,6 +78,12 @@ pub struct LoopConfig {
     /// scan must align there (the earlier visit's walls), within
     /// `confirm_distance`. A look-alike texture far off passes the
     /// features' gates; its walls seldom line up. `None`: no wall check.
+    /// Default 16 units: over deathmatch seeds 1-60 (2,000 steps) it
+    /// refused corrections of ~64 and ~128 units (two and four periods of
+    /// a 32-unit texture) made while the pose was a few units off, and
+    /// mean / median ATE went 10.2 / 6.3 → 8.9 / 6.1, better in 6 runs,
+    /// worse in none (`results/slam-loop-wall-check-seeds1-60.json`).
+    /// Engine test `a_loop_the_walls_refute_is_refused`.
     pub wall_check: Option<f64>,
 }
 
@@ -98,7 +104,7 @@ impl Default for LoopConfig {
             confirm_within: 3,
             min_correction: 2.0,
             loop_weight: 1.0,
-            wall_check: None,
+            wall_check: Some(16.0),
         }
     }
 }

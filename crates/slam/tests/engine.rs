@@ -918,3 +918,26 @@ fn a_rebuilt_map_moves_with_the_scan_correction() {
     assert!(off > 60.0, "without the check the rebuilt map did not pull the pose off ({off:.1})");
     assert!(on < 15.0, "with the check the pose ends {on:.1} units off");
 }
+
+/// Deathmatch seed 2, steps 1467-1473: a feature loop query finds a
+/// keyframe 64 units (two periods of a 32-unit texture) from the tracked
+/// pose, twice in a row, while the pose is 2 units off; closed, it moves
+/// the pose to 62 units off. Moved by that correction, the latest scan
+/// does not lie on the walls ([`slamdoom_slam::loop_closing::LoopConfig::wall_check`]),
+/// and the loop is refused.
+#[test]
+fn a_loop_the_walls_refute_is_refused() {
+    use slamdoom_slam::loop_closing::LoopConfig;
+    let run = |check: Option<f64>| {
+        let cfg = TrackerConfig {
+            loops: Some(LoopConfig { wall_check: check, ..LoopConfig::default() }),
+            ..TrackerConfig::default()
+        };
+        let errors = evaluation_errors(2, 1480, cfg);
+        eprintln!("wall check {check:?}: errors from step 1460 {:.1?}", &errors[1460..]);
+        errors[errors.len() - 1]
+    };
+    let (off, on) = (run(None), run(Some(16.0)));
+    assert!(off > 40.0, "without the check the wrong loop did not show ({off:.1})");
+    assert!(on < 10.0, "with the check the pose ends {on:.1} units off");
+}
