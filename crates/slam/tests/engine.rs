@@ -14,6 +14,18 @@ fn env() -> Env {
     Env::new(cfg).expect("engine starts")
 }
 
+/// The engine as `slamdoom slam eval --steps 2000` starts it: the
+/// episode's timeout makes its seed's path.
+fn evaluation_env() -> Env {
+    Env::new(EnvConfig {
+        buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
+        god_mode: true,
+        episode_timeout: Some(2050 * 4 + 100),
+        ..EnvConfig::default()
+    })
+    .expect("engine starts")
+}
+
 /// The explore policy driving the engine from the start of seed `seed`'s
 /// episode, one step at a time.
 struct Explorer {
@@ -579,15 +591,7 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
 /// position error, the frames whose alias check took the physics' pose,
 /// and the length walked.
 fn walk_the_top_room(cfg: TrackerConfig) -> (f64, usize, f64) {
-    let env = Env::new(EnvConfig {
-        buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
-        god_mode: true,
-        // As the evaluation's: the episode's timeout makes its seed's path.
-        episode_timeout: Some(2050 * 4 + 100),
-        ..EnvConfig::default()
-    })
-    .expect("engine starts");
-    let mut ex = Explorer::new(env, 40);
+    let mut ex = Explorer::new(evaluation_env(), 40);
     for _ in 0..1100 {
         ex.step();
     }
@@ -857,14 +861,7 @@ fn colliding_physics_dead_reckons_nearer_the_engine() {
 /// evaluation's run of deathmatch seed `seed` (the same episode timeout, so
 /// the same path as `slamdoom slam eval --steps 2000`).
 fn evaluation_errors(seed: u64, steps: usize, cfg: TrackerConfig) -> Vec<f64> {
-    let env = Env::new(EnvConfig {
-        buffers: Buffers { depth: true, labels: true, ..Buffers::default() },
-        god_mode: true,
-        episode_timeout: Some(2050 * 4 + 100),
-        ..EnvConfig::default()
-    })
-    .expect("engine starts");
-    let mut ex = Explorer::new(env, seed);
+    let mut ex = Explorer::new(evaluation_env(), seed);
     let mut t = ex.tracker(cfg);
     (0..steps)
         .map(|_| {
