@@ -1,7 +1,7 @@
 //! The SLAM evaluation without the CLI (no libtorch needed):
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
-//! [--loop-wall-check U (0: off)] [--db-dist U] [--db-turn DEG] [--physics | --no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
+//! [--loop-wall-check U (0: off)] [--loop-visit-ratio R (0: off)] [--db-dist U] [--db-turn DEG] [--physics | --no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T]
 //! [--alias-check | --no-alias-check] [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-free MARGIN] [--alias-inliers] [--alias-resolve (keep 0.9)] [--alias-no-veto]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
@@ -166,6 +166,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = flag("--loop-wall-check") {
             lc.wall_check = (v > 0.0).then_some(v);
+        }
+        if let Some(v) = flag("--loop-visit-ratio") {
+            lc.visit_ratio = (v > 0.0).then_some(v);
         }
         if let Some(v) = flag("--loop-inliers") {
             lc.min_inliers = v as usize;

@@ -85,6 +85,17 @@ pub struct LoopConfig {
     /// worse in none (`results/slam-loop-wall-check-seeds1-60.json`).
     /// Engine test `a_loop_the_walls_refute_is_refused`.
     pub wall_check: Option<f64>,
+    /// With the wall check, a correction over its threshold must also fit
+    /// the earlier visit's own walls better than no correction does: the
+    /// recent scans (the wall loops' query window) on the scans of the
+    /// stretch of path around the loop's keyframe, in that keyframe's
+    /// frame, at the corrected pose must hit at least this many times the
+    /// wall cells they hit at the tracked pose. The wall map of
+    /// [`LoopConfig::wall_check`] holds the latest scans too, which fit
+    /// wherever the tracker put them, and a level's repeated rooms fit a
+    /// look-alike loop as well; the old visit alone says which of the two
+    /// poses its walls were seen from. `None`: off.
+    pub visit_ratio: Option<f64>,
 }
 
 impl Default for LoopConfig {
@@ -105,6 +116,7 @@ impl Default for LoopConfig {
             min_correction: 2.0,
             loop_weight: 1.0,
             wall_check: Some(16.0),
+            visit_ratio: None,
         }
     }
 }

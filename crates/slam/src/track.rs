@@ -2042,7 +2042,10 @@ impl Tracker {
         if correction > lc.max_correction || delta[2].abs() > lc.max_yaw_deg.to_radians() {
             return None;
         }
-        if lc.wall_check.is_some_and(|w| correction > w) && !self.walls_confirm(&r.pose, &here, lc.confirm_distance) {
+        if lc.wall_check.is_some_and(|w| correction > w)
+            && (!self.walls_confirm(&r.pose, &here, lc.confirm_distance)
+                || lc.visit_ratio.is_some_and(|k| !self.visit_prefers(r, &here, k)))
+        {
             self.loop_refused = Some(correction);
             return None;
         }
@@ -2073,6 +2076,35 @@ impl Tracker {
         let at = compose(to, &relative(here, &compose(&node.pose, rel)));
         let yaw_sigma = if self.cfg.hint_yaw { HELD_YAW_SIGMA_DEG } else { sc.tracked_prior.1 };
         self.walls.confirms(scan, &at, (sc.tracked_prior.0, yaw_sigma), within)
+    }
+
+    /// Whether the walls of the earlier visit the loop `r` found (the scans
+    /// of the frames around its keyframe's node, in that node's frame) fit
+    /// the recent scans at the loop's pose at least `ratio` times as well
+    /// as at the tracked pose `here` ([`LoopConfig::visit_ratio`]). `true`
+    /// when there is nothing to judge by.
+    fn visit_prefers(&self, r: &Relocalised, here: &Pose, ratio: f64) -> bool {
+        let (Some(sc), nodes) = (self.cfg.scan, self.graph.nodes()) else { return true };
+        let (Some(kf), Some(last)) = (nodes.get(r.node), nodes.last()) else { return true };
+        let wc = self.cfg.wall_loops.unwrap_or_default();
+        let mut visit = ScanMap::new(sc);
+        let mut recent = Vec::new();
+        for (n, rel, scan) in &self.scans {
+            let Some(node) = nodes.get(*n) else { continue };
+            let at = compose(&node.pose, rel);
+            if (node.path - kf.path).abs() <= wc.visit_path {
+                visit.insert(scan, &relative(&kf.pose, &at));
+            } else if last.path - node.path <= wc.window_path {
+                recent.extend(scan.iter().map(|&b| crate::scan::to_world(&at, b)));
+            }
+        }
+        let q = crate::wall_loop::query_points(recent, here, sc.cell);
+        if q.is_empty() {
+            return true;
+        }
+        let corrected = visit.on_walls(&q, &relative(&r.keyframe_pose, &r.pose));
+        let tracked = visit.on_walls(&q, &relative(&kf.pose, here));
+        corrected as f64 >= ratio * tracked as f64 && corrected > 0
     }
 
     /// Optimises the pose graph and moves everything with its nodes; the

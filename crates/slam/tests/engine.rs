@@ -938,3 +938,28 @@ fn a_loop_the_walls_refute_is_refused() {
     assert!(off > 40.0, "without the check the wrong loop did not show ({off:.1})");
     assert!(on < 10.0, "with the check the pose ends {on:.1} units off");
 }
+
+/// Deathmatch seed 7, step 1697: a feature loop query, confirmed by the
+/// next, moves the pose 128.8 units (four periods of a 32-unit texture)
+/// while it is 4.7 units off, to 99 off. Moved by that correction, the
+/// latest scan lies on the wall map, which holds the scans of the frames
+/// just before and a look-alike stretch of wall. The recent scans on the
+/// earlier visit's own walls fit the tracked pose, not the loop's
+/// ([`slamdoom_slam::loop_closing::LoopConfig::visit_ratio`]), and the loop
+/// is refused.
+#[test]
+fn a_loop_the_earlier_visit_refutes_is_refused() {
+    use slamdoom_slam::loop_closing::LoopConfig;
+    let run = |ratio: Option<f64>| {
+        let cfg = TrackerConfig {
+            loops: Some(LoopConfig { visit_ratio: ratio, ..LoopConfig::default() }),
+            ..TrackerConfig::default()
+        };
+        let errors = evaluation_errors(7, 1710, cfg);
+        eprintln!("visit ratio {ratio:?}: errors from step 1690 {:.1?}", &errors[1690..]);
+        errors[errors.len() - 1]
+    };
+    let (off, on) = (run(None), run(Some(1.25)));
+    assert!(off > 60.0, "without the check the wrong loop did not show ({off:.1})");
+    assert!(on < 15.0, "with the check the pose ends {on:.1} units off");
+}
