@@ -94,7 +94,12 @@ pub struct LoopConfig {
     /// [`LoopConfig::wall_check`] holds the latest scans too, which fit
     /// wherever the tracker put them, and a level's repeated rooms fit a
     /// look-alike loop as well; the old visit alone says which of the two
-    /// poses its walls were seen from. `None`: off.
+    /// poses its walls were seen from. `None`: off. Default 1.25: over
+    /// deathmatch seeds 1-60 (2,000 steps) mean / median ATE 8.9 / 6.1 →
+    /// 8.2 / 5.8, better in 4 runs (seed 7: 38.6 → 9.4, its 128.8-unit
+    /// loop refused), worse in 1 (seed 48: 7.6 → 8.9); 1.5 gave the same
+    /// ATEs on seeds 1-15 (`results/slam-loop-visit-check-seeds1-60.json`).
+    /// Engine test `a_loop_the_earlier_visit_refutes_is_refused`.
     pub visit_ratio: Option<f64>,
 }
 
@@ -116,7 +121,7 @@ impl Default for LoopConfig {
             min_correction: 2.0,
             loop_weight: 1.0,
             wall_check: Some(16.0),
-            visit_ratio: None,
+            visit_ratio: Some(1.25),
         }
     }
 }
