@@ -140,6 +140,24 @@ pub struct ScanConfig {
     /// 0.948 (`results/slam-scan-max-shift-seeds1-32.json`): the scan's
     /// large steps are the wall map taking out drift.
     pub max_shift: Option<f64>,
+    /// An alignment moves the position from the start only along the
+    /// directions its matches pin as firmly as this many points on a wall
+    /// square to them would ([`Alignment::support`]'s eigenvalues); along a
+    /// weaker one the start's position is kept. A scan of one long wall
+    /// fixes the distance to it, not the place along it, and a wrong
+    /// association can slide it there far past what the player moved
+    /// (deathmatch seed 27, step 1568: eigenvalues 41.0 and 0.0, a 38-unit
+    /// slide while the player stood still; engine test
+    /// `a_scan_does_not_slide_the_pose_along_the_one_wall_it_sees`).
+    /// `None`: off. Default 1 (less than one point's worth: only what no
+    /// match pins at all): over deathmatch seeds 1-60 (2,000 steps) mean /
+    /// median ATE 8.2 / 5.8 → 7.4 / 5.8, runs within 8 41 → 44, bad steps
+    /// 723 → 440, tracked 0.966 → 0.968, better in 12 runs, worse in 2
+    /// (`results/slam-scan-min-support-seeds1-60.json`). At 8 it also
+    /// kept the prediction where the scan's weak (3-5 point) corrections
+    /// were right, against a physics that ran a blocked player on: mean
+    /// 9.7 → 13.7 on seeds 1-24 (`slam-loop-visit-check-seeds1-60.json`).
+    pub min_support: Option<f64>,
 }
 
 impl Default for ScanConfig {
@@ -171,6 +189,7 @@ impl Default for ScanConfig {
             predicted_prior: (40.0, 4.0),
             max_turn_deg: Some(10.0),
             max_shift: None,
+            min_support: Some(1.0),
         }
     }
 }
@@ -323,6 +342,12 @@ pub struct Alignment {
     /// Whether the alignment passed [`ScanConfig::min_matches`] and
     /// [`ScanConfig::min_match_fraction`].
     pub accepted: bool,
+    /// How the matched points pin the position: the sum over matches of
+    /// `j jᵀ` for the translation rows (a point-to-line row adds the
+    /// wall normal's outer product, a point-to-point match the identity),
+    /// as (xx, xy, yy). A scan of one long wall pins the position across
+    /// it and not along it.
+    pub support: [f64; 3],
 }
 
 #[derive(Clone, Copy, Debug, Default)]
@@ -488,6 +513,7 @@ impl ScanMap {
         let ws = 1.0 / (cfg.sigma * cfg.sigma);
         let gate = cfg.outlier_sigmas * cfg.sigma;
         let (mut matches, mut sq) = (0usize, 0.0);
+        let mut support = [0.0f64; 3];
         for it in 0..cfg.iterations {
             // Wide association first, then the gate's reach.
             let radius = if it < 3 { cfg.search_cells } else { (gate / cfg.cell).ceil() as i32 };
@@ -497,6 +523,7 @@ impl ScanMap {
             let (c, s) = (pose.yaw.cos(), pose.yaw.sin());
             matches = 0;
             sq = 0.0;
+            support = [0.0; 3];
             for &b in scan {
                 let p = to_world(&pose, b);
                 let Some((m, nrm)) = self.nearest(p, radius) else { continue };
@@ -518,6 +545,9 @@ impl ScanMap {
                 matches += 1;
                 sq += r2;
                 for &(r, j) in rows {
+                    support[0] += j[0] * j[0];
+                    support[1] += j[0] * j[1];
+                    support[2] += j[1] * j[1];
                     for a in 0..3 {
                         g[a] += ws * j[a] * r;
                         for bb in 0..3 {
@@ -540,13 +570,18 @@ impl ScanMap {
                 break;
             }
         }
+        if let Some(n) = cfg.min_support {
+            let d = pinned_shift(support, [pose.x - start.x, pose.y - start.y], n);
+            pose.x = start.x + d[0];
+            pose.y = start.y + d[1];
+        }
         let rms = if matches > 0 { (sq / matches as f64).sqrt() } else { f64::INFINITY };
         let turned = wrap_angle(pose.yaw - start.yaw).abs().to_degrees();
         let accepted = matches >= cfg.min_matches
             && matches as f64 >= cfg.min_match_fraction * scan.len() as f64
             && cfg.max_turn_deg.is_none_or(|m| turned <= m)
             && cfg.max_shift.is_none_or(|m| (pose.x - start.x).hypot(pose.y - start.y) <= m);
-        Alignment { pose, matches, points: scan.len(), rms, accepted }
+        Alignment { pose, matches, points: scan.len(), rms, accepted, support }
     }
 }
 
@@ -559,6 +594,33 @@ impl ScanMap {
         let al = self.align(scan, at, prior);
         al.accepted && (al.pose.x - at.x).hypot(al.pose.y - at.y) <= within
     }
+}
+
+/// The part of the shift `d` along the directions the support
+/// `[xx, xy, yy]` pins with an eigenvalue of at least `n`
+/// ([`ScanConfig::min_support`]).
+pub fn pinned_shift(support: [f64; 3], d: [f64; 2], n: f64) -> [f64; 2] {
+    let [a, b, c] = support;
+    let (mean, half) = ((a + c) / 2.0, (((a - c) / 2.0).powi(2) + b * b).sqrt());
+    let (big, small) = (mean + half, mean - half);
+    if small >= n {
+        return d;
+    }
+    if big < n {
+        return [0.0, 0.0];
+    }
+    // The unit eigenvector of the larger eigenvalue.
+    let e = if b.abs() > 1e-12 {
+        let v = [b, big - a];
+        let l = v[0].hypot(v[1]);
+        [v[0] / l, v[1] / l]
+    } else if a >= c {
+        [1.0, 0.0]
+    } else {
+        [0.0, 1.0]
+    };
+    let k = d[0] * e[0] + d[1] * e[1];
+    [k * e[0], k * e[1]]
 }
 
 /// A body point (forward, left) in the world at `pose`.
@@ -659,6 +721,27 @@ mod tests {
         // Along that wall (x = 200: four fifths of the rays) the scan
         // cannot tell: a slide along it is confirmed.
         assert!(map.confirms(&scan, &Pose { y: truth.y - 64.0, ..truth }, prior, 8.0));
+        // The support says so: at the true pose the matches pin x (the
+        // wall x = 200) with about four fifths of the points, y with the
+        // fifth on the wall y = 200.
+        let al = map.align(&scan, &truth, prior);
+        let [xx, xy, yy] = al.support;
+        assert!(xx > 50.0 && yy > 8.0 && yy < xx && xy.abs() < xx, "{:?}", al.support);
+    }
+
+    #[test]
+    fn a_shift_keeps_only_what_the_support_pins() {
+        // One wall square to x (normal x) seen by 40 points: x is pinned,
+        // y not at all.
+        assert_eq!(pinned_shift([40.0, 0.0, 0.0], [3.0, 20.0], 8.0), [3.0, 0.0]);
+        // Two walls: everything pinned.
+        assert_eq!(pinned_shift([40.0, 0.0, 20.0], [3.0, 20.0], 8.0), [3.0, 20.0]);
+        // Too few points for anything.
+        assert_eq!(pinned_shift([5.0, 0.0, 2.0], [3.0, 20.0], 8.0), [0.0, 0.0]);
+        // A wall at 45°: normal (1, 1)/√2, support 40 n nᵀ; the shift
+        // (10, 0) keeps its part along the normal, (5, 5).
+        let d = pinned_shift([20.0, 20.0, 20.0], [10.0, 0.0], 8.0);
+        assert!((d[0] - 5.0).abs() < 1e-9 && (d[1] - 5.0).abs() < 1e-9, "{d:?}");
     }
 
     #[test]

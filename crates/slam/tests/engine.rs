@@ -939,6 +939,30 @@ fn a_loop_the_walls_refute_is_refused() {
     assert!(on < 10.0, "with the check the pose ends {on:.1} units off");
 }
 
+/// Deathmatch seed 27, steps 1567-1568: the player stands still and turns,
+/// the features have lost the frame, and the scan sees one wall: its
+/// matches pin the position across the wall and not at all along it (the
+/// smaller eigenvalue of their support 0.0-0.1 points), yet the alignment
+/// moves the pose 13 units along it, then 38 back, to 28 units off. With
+/// [`slamdoom_slam::scan::ScanConfig::min_support`] the position keeps
+/// the prediction along a direction no match pins.
+#[test]
+fn a_scan_does_not_slide_the_pose_along_the_one_wall_it_sees() {
+    use slamdoom_slam::scan::ScanConfig;
+    let run = |min_support: Option<f64>| {
+        let cfg = TrackerConfig {
+            scan: Some(ScanConfig { min_support, ..ScanConfig::default() }),
+            ..TrackerConfig::default()
+        };
+        let errors = evaluation_errors(27, 1575, cfg);
+        eprintln!("min support {min_support:?}: errors from step 1560 {:.1?}", &errors[1560..]);
+        errors[errors.len() - 1]
+    };
+    let (off, on) = (run(None), run(Some(1.0)));
+    assert!(off > 25.0, "without the check the scan did not slide the pose ({off:.1})");
+    assert!(on < 12.0, "with the check the pose ends {on:.1} units off");
+}
+
 /// Deathmatch seed 7, step 1697: a feature loop query, confirmed by the
 /// next, moves the pose 128.8 units (four periods of a 32-unit texture)
 /// while it is 4.7 units off, to 99 off. Moved by that correction, the
