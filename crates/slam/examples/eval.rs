@@ -8,7 +8,7 @@
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
 //! [--still [--still-same F]] [--scan-retry] [--no-lost-physics] [--manhattan-measured] [--manhattan-gain G] [--scan-yaw-sigma DEG]
 //! [--no-physics-blend] [--blend-weight W] [--blend-gate U] [--blend-scan-weight W] [--no-floor-depth] [--scan-max-turn DEG] [--no-scan-max-turn]
-//! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U] [--scan-min-matches N] [--scan-min-support N (0: off)] [--blocked F] [--veto-gap U [--veto-inliers N]]
+//! [--collide-lost | --collide-all | --no-collide] [--collide-shrink U] [--scan-max-shift U] [--scan-min-matches N] [--scan-min-support N (0: off)] [--veto-gap U [--veto-inliers N]]
 //! [--hint-yaw | --no-hint-yaw] [--scan-reach MARGIN [--reach-per-step U] | --no-scan-reach]
 //! [--check-rebuilt | --no-check-rebuilt] [--rebuilt-search U (0: off)]`
 //! prints the report as JSON.
@@ -218,9 +218,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             everywhere: has("--collide-all"),
             ..cfg.tracker.collide.unwrap_or_default()
         });
-    }
-    if let Some(v) = flag("--blocked") {
-        cfg.tracker.blocked_momentum = Some(v);
     }
     if let (Some(sc), Some(v)) = (cfg.tracker.scan.as_mut(), flag("--scan-min-support")) {
         sc.min_support = (v > 0.0).then_some(v);

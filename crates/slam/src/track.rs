@@ -266,15 +266,6 @@ pub struct TrackerConfig {
     /// taken from a frame the scan alone placed (its pose is noisier than
     /// a feature pose).
     pub scan_momentum_share: f64,
-    /// A player the tracked pose shows blocked: when a frame's measured
-    /// step along the physics' free step (of at least 6 units) is under
-    /// this fraction of it, the momentum after it is the physics' scaled
-    /// by the measured fraction, not corrected by the small
-    /// [`crate::hint::momentum_gain`] (Doom zeroes a blocked mover's
-    /// momentum into the blocker: a player held against an unseen blocker
-    /// keeps its keys' thrust but does not move, and the lost frames after
-    /// were dead-reckoned away at full speed). `None`: off.
-    pub blocked_momentum: Option<f64>,
     /// Blend a feature-tracked position with Doom's physics prediction for
     /// the held keys ([`crate::hint::simulate`] from the measured
     /// momentum): the two err apart, and the blend's step is closer to the
@@ -465,7 +456,6 @@ impl Default for TrackerConfig {
             loop_thread: true,
             plane_depth: true,
             scan_momentum_share: 0.5,
-            blocked_momentum: None,
             physics_blend: Some(PhysicsBlend::default()),
             floor_depth: true,
             collide: Some(Collide::default()),
@@ -1389,21 +1379,10 @@ impl Tracker {
             Pose { x: prev.x + dx, y: prev.y + dy, z: prev.z + self.velocity[2], yaw: wrap_angle(prev.yaw + dyaw) };
         // The momentum after the step given the measured end pose.
         let tics = hint.map_or(0, |h| h.tics);
-        let blocked_momentum = self.cfg.blocked_momentum;
         let momentum_from = |pose: &Pose, share: f64| {
             sim.map(|(d, v)| {
-                let step = d[0].hypot(d[1]);
-                let along = ((pose.x - prev.x) * d[0] + (pose.y - prev.y) * d[1]) / step.max(1e-9);
-                match blocked_momentum {
-                    Some(f) if step >= 6.0 && along < f * step => {
-                        let k = along.max(0.0) / step;
-                        [k * v[0], k * v[1]]
-                    }
-                    _ => {
-                        let g = share * crate::hint::momentum_gain(tics);
-                        [v[0] + g * (pose.x - prev.x - d[0]), v[1] + g * (pose.y - prev.y - d[1])]
-                    }
-                }
+                let g = share * crate::hint::momentum_gain(tics);
+                [v[0] + g * (pose.x - prev.x - d[0]), v[1] + g * (pose.y - prev.y - d[1])]
             })
         };
         let yaw_sigma = if held_yaw { HELD_YAW_SIGMA_DEG } else { self.cfg.yaw_prior_sigma_deg };
