@@ -123,7 +123,7 @@ pub struct EvalReport {
     pub scan_out_of_reach: usize,
     /// Rebuilt local maps the scan moved (`TrackerConfig::check_rebuilt_map`).
     pub rebuilt_maps_moved: usize,
-    /// Loop detections the walls refused (`LoopConfig::wall_check`).
+    /// Loop detections the walls refused (`LoopConfig::wall_check`, `LoopConfig::visit_ratio`).
     pub loops_refused_by_walls: usize,
     /// Wall-loop tries made (a keyframe every few frames with an earlier
     /// visit near it).

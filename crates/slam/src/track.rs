@@ -669,7 +669,8 @@ pub struct TrackOutput {
     /// A loop detection within the gates, waiting for its confirmation:
     /// its position correction, map units.
     pub loop_pending: Option<f64>,
-    /// A loop detection the walls refused ([`LoopConfig::wall_check`]):
+    /// A loop detection the walls refused ([`LoopConfig::wall_check`],
+    /// [`LoopConfig::visit_ratio`]):
     /// its position correction, map units.
     pub loop_refused: Option<f64>,
     /// A loop found by the walls ([`TrackerConfig::wall_loops`]) closed in
