@@ -51,7 +51,15 @@ pub struct ScanConfig {
     pub sigma: f64,
     /// Residuals over this many sigmas are outliers.
     pub outlier_sigmas: f64,
-    /// Matched points needed to accept an alignment.
+    /// Matched points needed to accept an alignment. Default 30: most
+    /// frames the tracker lost had scans of 25-38 points, all matched.
+    /// With [`ScanConfig::min_support`] keeping the scans of one wall from
+    /// sliding along it, 30 instead of 40 over deathmatch seeds 1-60 (2,000
+    /// steps) raised the tracked fraction 0.968 → 0.981 and cut the
+    /// re-initialisations 1,024 → 397, runs within 8 units 44 → 47, mean /
+    /// median ATE 7.44 / 5.77 → 7.39 / 5.82, better in 16 runs, worse in 11
+    /// (`results/slam-scan-min-matches-30-seeds1-60.json`); 24 before
+    /// `min_support` had doubled the mean ATE.
     pub min_matches: usize,
     /// Fraction of the scan that must match.
     pub min_match_fraction: f64,
@@ -172,7 +180,7 @@ impl Default for ScanConfig {
             iterations: 12,
             sigma: 3.0,
             outlier_sigmas: 3.0,
-            min_matches: 40,
+            min_matches: 30,
             min_match_fraction: 0.4,
             refine_tracked: false,
             tracked_gain: 1.0,

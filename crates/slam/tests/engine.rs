@@ -559,9 +559,7 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
             cfg.doom_physics = false;
             cfg.hint_yaw = false;
         }
-        if let Some(sc) = cfg.scan.as_mut() {
-            sc.retry_from_last = retry;
-        }
+        cfg.scan = Some(slamdoom_slam::scan::ScanConfig { retry_from_last: retry, ..recorded_scan() });
         let errors: Vec<f64> = stand_then_walk_into_a_wall(cfg)
             .iter()
             .map(|(out, _, truth, _)| (out.pose.x - truth.x).hypot(out.pose.y - truth.y))
@@ -572,7 +570,8 @@ fn scan_retry_from_the_last_position_stops_a_runaway() {
     let (off, on) = (run(false, false), run(true, false));
     assert!(off > 100.0, "without the retry the run did not run away ({off:.1})");
     assert!(on < 10.0, "with the retry the pose ends {on:.1} units off");
-    // The defaults slide off along the wall too (87.7 units at the end),
+    // The defaults (with the recorded scan settings) slide off along the
+    // wall too (87.7 units at the end),
     // later and slower; the retry (off by default: no gain over 60 seeds,
     // `results/slam-scan-retry-seeds1-60.json`) takes that out as well
     // (15.5).
@@ -872,6 +871,14 @@ fn evaluation_errors(seed: u64, steps: usize, cfg: TrackerConfig) -> Vec<f64> {
         .collect()
 }
 
+/// The scan settings the failure scenarios below were recorded with: 40
+/// matched points to accept an alignment and no support check (the
+/// defaults until `ScanConfig::min_support` and `min_matches` 30, which
+/// take some of those failures out before the part each test checks).
+fn recorded_scan() -> slamdoom_slam::scan::ScanConfig {
+    slamdoom_slam::scan::ScanConfig { min_matches: 40, min_support: None, ..Default::default() }
+}
+
 /// Deathmatch seed 12, step 183: the player walks into a wall and stops
 /// (0.9 units that step), the features lose the frame and the scan slides
 /// it 20 units along the wall, an offset the rest of the run keeps (24.8
@@ -905,6 +912,7 @@ fn a_rebuilt_map_moves_with_the_scan_correction() {
         let cfg = TrackerConfig {
             scan_reach: Some(ScanReach::default()),
             check_rebuilt_map: check,
+            scan: Some(recorded_scan()),
             ..TrackerConfig::default()
         };
         let errors = evaluation_errors(34, 160, cfg);
@@ -950,10 +958,8 @@ fn a_loop_the_walls_refute_is_refused() {
 fn a_scan_does_not_slide_the_pose_along_the_one_wall_it_sees() {
     use slamdoom_slam::scan::ScanConfig;
     let run = |min_support: Option<f64>| {
-        let cfg = TrackerConfig {
-            scan: Some(ScanConfig { min_support, ..ScanConfig::default() }),
-            ..TrackerConfig::default()
-        };
+        let cfg =
+            TrackerConfig { scan: Some(ScanConfig { min_support, ..recorded_scan() }), ..TrackerConfig::default() };
         let errors = evaluation_errors(27, 1575, cfg);
         eprintln!("min support {min_support:?}: errors from step 1560 {:.1?}", &errors[1560..]);
         errors[errors.len() - 1]
@@ -977,6 +983,7 @@ fn a_loop_the_earlier_visit_refutes_is_refused() {
     let run = |ratio: Option<f64>| {
         let cfg = TrackerConfig {
             loops: Some(LoopConfig { visit_ratio: ratio, ..LoopConfig::default() }),
+            scan: Some(recorded_scan()),
             ..TrackerConfig::default()
         };
         let errors = evaluation_errors(7, 1710, cfg);
