@@ -352,7 +352,12 @@ pub struct TrackerConfig {
     pub check_rebuilt_map: bool,
     /// With [`TrackerConfig::check_rebuilt_map`]: when the alignment does
     /// not place a frame of a rebuilt map, the wall map is searched this far
-    /// around it (map units; [`crate::wall_loop::search`]). 0: no search.
+    /// around it (map units; [`crate::wall_loop::search`]). 0: no search
+    /// (the default). At 64 over deathmatch seeds 1-60 (2,000 steps) it
+    /// changed one run by over half a unit (seed 28: 4.7 → 3.7; mean ATE
+    /// 7.39 → 7.36), and two of 20 on the defaults before 30-point scans
+    /// (`results/slam-scan-min-matches-30-seeds1-60.json`): too little to
+    /// pay for an exhaustive search.
     pub rebuilt_search: f64,
 }
 
