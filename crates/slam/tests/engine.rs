@@ -856,19 +856,22 @@ fn colliding_physics_dead_reckons_nearer_the_engine() {
     assert!(err_coll < 0.6 * err_free, "mean end error colliding {:.2} vs free {:.2}", err_coll / n, err_free / n);
 }
 
-/// Errors per step of the tracker over the first `steps` steps of the
+/// The tracker's position error at the last of `steps` steps of the
 /// evaluation's run of deathmatch seed `seed` (the same episode timeout, so
-/// the same path as `slamdoom slam eval --steps 2000`).
-fn evaluation_errors(seed: u64, steps: usize, cfg: TrackerConfig) -> Vec<f64> {
+/// the same path as `slamdoom slam eval --steps 2000`), printing the errors
+/// from step `from` on under `label`.
+fn final_error(seed: u64, steps: usize, from: usize, label: &str, cfg: TrackerConfig) -> f64 {
     let mut ex = Explorer::new(evaluation_env(), seed);
     let mut t = ex.tracker(cfg);
-    (0..steps)
+    let errors: Vec<f64> = (0..steps)
         .map(|_| {
             let (hint, _) = ex.step();
             let out = t.track(&ex.frame(), Some(hint)).expect("track");
             (out.pose.x - ex.obs.pose.x).hypot(out.pose.y - ex.obs.pose.y)
         })
-        .collect()
+        .collect();
+    eprintln!("{label}: errors from step {from} {:.1?}", &errors[from..]);
+    errors[errors.len() - 1]
 }
 
 /// The scan settings the failure scenarios below were recorded with: 40
@@ -889,9 +892,13 @@ fn recorded_scan() -> slamdoom_slam::scan::ScanConfig {
 fn scan_reach_drops_a_slide_along_a_wall() {
     use slamdoom_slam::track::ScanReach;
     let run = |reach: Option<ScanReach>| {
-        let errors = evaluation_errors(12, 200, TrackerConfig { scan_reach: reach, ..TrackerConfig::default() });
-        eprintln!("reach {}: errors from step 175 {:.1?}", reach.is_some(), &errors[175..]);
-        errors[errors.len() - 1]
+        final_error(
+            12,
+            200,
+            175,
+            &format!("reach {}", reach.is_some()),
+            TrackerConfig { scan_reach: reach, ..TrackerConfig::default() },
+        )
     };
     let (off, on) = (run(None), run(Some(ScanReach::default())));
     assert!(off > 15.0, "without the reach the scan did not slide ({off:.1})");
@@ -915,9 +922,7 @@ fn a_rebuilt_map_moves_with_the_scan_correction() {
             scan: Some(recorded_scan()),
             ..TrackerConfig::default()
         };
-        let errors = evaluation_errors(34, 160, cfg);
-        eprintln!("check {check}: errors from step 140 {:.1?}", &errors[140..]);
-        errors[errors.len() - 1]
+        final_error(34, 160, 140, &format!("check {check}"), cfg)
     };
     let (off, on) = (run(false), run(true));
     assert!(off > 60.0, "without the check the rebuilt map did not pull the pose off ({off:.1})");
@@ -938,9 +943,7 @@ fn a_loop_the_walls_refute_is_refused() {
             loops: Some(LoopConfig { wall_check: check, ..LoopConfig::default() }),
             ..TrackerConfig::default()
         };
-        let errors = evaluation_errors(2, 1480, cfg);
-        eprintln!("wall check {check:?}: errors from step 1460 {:.1?}", &errors[1460..]);
-        errors[errors.len() - 1]
+        final_error(2, 1480, 1460, &format!("wall check {check:?}"), cfg)
     };
     let (off, on) = (run(None), run(Some(16.0)));
     assert!(off > 40.0, "without the check the wrong loop did not show ({off:.1})");
@@ -960,9 +963,7 @@ fn a_scan_does_not_slide_the_pose_along_the_one_wall_it_sees() {
     let run = |min_support: Option<f64>| {
         let cfg =
             TrackerConfig { scan: Some(ScanConfig { min_support, ..recorded_scan() }), ..TrackerConfig::default() };
-        let errors = evaluation_errors(27, 1575, cfg);
-        eprintln!("min support {min_support:?}: errors from step 1560 {:.1?}", &errors[1560..]);
-        errors[errors.len() - 1]
+        final_error(27, 1575, 1560, &format!("min support {min_support:?}"), cfg)
     };
     let (off, on) = (run(None), run(Some(1.0)));
     assert!(off > 25.0, "without the check the scan did not slide the pose ({off:.1})");
@@ -986,9 +987,7 @@ fn a_loop_the_earlier_visit_refutes_is_refused() {
             scan: Some(recorded_scan()),
             ..TrackerConfig::default()
         };
-        let errors = evaluation_errors(7, 1710, cfg);
-        eprintln!("visit ratio {ratio:?}: errors from step 1690 {:.1?}", &errors[1690..]);
-        errors[errors.len() - 1]
+        final_error(7, 1710, 1690, &format!("visit ratio {ratio:?}"), cfg)
     };
     let (off, on) = (run(None), run(Some(1.25)));
     assert!(off > 60.0, "without the check the wrong loop did not show ({off:.1})");
