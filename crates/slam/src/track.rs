@@ -1819,17 +1819,7 @@ impl Tracker {
         if visits.is_empty() {
             return None;
         }
-        let recent = self
-            .scans
-            .iter()
-            .rev()
-            .take(wc.window_scans)
-            .take_while(|(n, _, _)| path_c - nodes[*n].path <= wc.window_path)
-            .flat_map(|(n, rel, scan)| {
-                let at = compose(&nodes[*n].pose, rel);
-                scan.iter().map(move |&b| crate::scan::to_world(&at, b))
-            })
-            .collect();
+        let recent = self.recent_scan_points(wc.window_path, wc.window_scans);
         // Each visit's walls, in the frame of its node: the stretch of path
         // around it is consistent with the node, whatever the drift between
         // visits.
@@ -2091,19 +2081,17 @@ impl Tracker {
     /// when there is nothing to judge by.
     fn visit_prefers(&self, r: &Relocalised, here: &Pose, ratio: f64) -> bool {
         let (Some(sc), nodes) = (self.cfg.scan, self.graph.nodes()) else { return true };
-        let (Some(kf), Some(last)) = (nodes.get(r.node), nodes.last()) else { return true };
+        let Some(kf) = nodes.get(r.node) else { return true };
         let wc = self.cfg.wall_loops.unwrap_or_default();
         let mut visit = ScanMap::new(sc);
-        let mut recent = Vec::new();
         for (n, rel, scan) in &self.scans {
-            let Some(node) = nodes.get(*n) else { continue };
-            let at = compose(&node.pose, rel);
-            if (node.path - kf.path).abs() <= wc.visit_path {
-                visit.insert(scan, &relative(&kf.pose, &at));
-            } else if last.path - node.path <= wc.window_path {
-                recent.extend(scan.iter().map(|&b| crate::scan::to_world(&at, b)));
+            if let Some(node) = nodes.get(*n)
+                && (node.path - kf.path).abs() <= wc.visit_path
+            {
+                visit.insert(scan, &relative(&kf.pose, &compose(&node.pose, rel)));
             }
         }
+        let recent = self.recent_scan_points(wc.window_path, usize::MAX);
         let q = crate::wall_loop::query_points(recent, here, sc.cell);
         if q.is_empty() {
             return true;
@@ -2111,6 +2099,24 @@ impl Tracker {
         let corrected = visit.on_walls(&q, &relative(&r.keyframe_pose, &r.pose));
         let tracked = visit.on_walls(&q, &relative(&kf.pose, here));
         corrected as f64 >= ratio * tracked as f64 && corrected > 0
+    }
+
+    /// The wall points (world) of the latest scans, at most `max_scans`,
+    /// whose nodes lie within `window_path` map units of path of the
+    /// newest node: the query of a wall loop and of a loop's visit check.
+    fn recent_scan_points(&self, window_path: f64, max_scans: usize) -> Vec<[f64; 2]> {
+        let nodes = self.graph.nodes();
+        let Some(last) = nodes.last() else { return Vec::new() };
+        self.scans
+            .iter()
+            .rev()
+            .take(max_scans)
+            .take_while(|(n, _, _)| nodes.get(*n).is_some_and(|node| last.path - node.path <= window_path))
+            .flat_map(|(n, rel, scan)| {
+                let at = compose(&nodes[*n].pose, rel);
+                scan.iter().map(move |&b| crate::scan::to_world(&at, b))
+            })
+            .collect()
     }
 
     /// Optimises the pose graph and moves everything with its nodes; the
