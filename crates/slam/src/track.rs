@@ -898,7 +898,7 @@ pub struct LoopEvent {
     /// The correction of a detection waiting for its confirmation.
     pub pending: Option<f64>,
     /// The correction of a detection the walls refused
-    /// ([`LoopConfig::wall_check`]).
+    /// ([`LoopConfig::wall_check`], [`LoopConfig::visit_ratio`]).
     pub refused: Option<f64>,
     /// Milliseconds of the query (on its thread or inline) and of applying
     /// it.
@@ -1741,12 +1741,8 @@ impl Tracker {
             // itself: it moves with the pose, from the yaw it had to the one
             // set right, and the correction is taken out of the motion.
             let before = Pose { yaw: wrap_angle(self.pose.yaw + err), ..self.pose };
-            for p in &mut self.points {
-                p.pos = move_point(&before, &self.pose, p.pos);
-            }
-            for kf in &mut self.keyframes {
-                kf.pose = compose(&self.pose, &relative(&before, &kf.pose));
-            }
+            let now = self.pose;
+            self.move_local_map(&before, &now);
             self.turn_motion(-err);
             self.velocity[3] = wrap_angle(self.velocity[3] + err);
         }
