@@ -38,6 +38,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut orb = OrbExtractor::new(OrbConfig::default());
     let mut times = Vec::new();
     let mut features = 0usize;
+    // FNV-1a over every keypoint and descriptor of the first round: equal
+    // checksums mean a speed change left the features bit for bit alone.
+    let mut checksum: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut mix = |v: u64| {
+        for b in v.to_le_bytes() {
+            checksum = (checksum ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
     const ROUNDS: usize = 3;
     for round in 0..ROUNDS {
         for (g, w, h) in &frames {
@@ -46,6 +54,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
             if round == 0 {
                 features += f.keypoints.len();
+                for (k, d) in f.keypoints.iter().zip(&f.descriptors) {
+                    mix(u64::from(k.x.to_bits()) << 32 | u64::from(k.y.to_bits()));
+                    mix(u64::from(k.angle.to_bits()) << 32 | u64::from(k.score) << 8 | u64::from(k.level));
+                    d.iter().for_each(|&w| mix(w));
+                }
             }
         }
     }
@@ -58,6 +71,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "extract_ms_median": q(0.5),
         "extract_ms_p95": q(0.95),
         "features_mean": features as f64 / frames.len() as f64,
+        "features_checksum": format!("{checksum:016x}"),
     });
     if opencv {
         let venv = std::env::var("SLAMDOOM_VENV").unwrap_or_else(|_| ".venv".into());

@@ -17,6 +17,15 @@
 //!   "largest threshold that still passes", which costs a search.
 //! - The minimum threshold defaults to 5 (ORB-SLAM2: 7): Doom textures
 //!   are flat (OpenCV FAST 20 found ~550 corners on deathmatch frames).
+//!
+//! Speed: the extractor is written by hand (the kornia-imgproc one took
+//! 25 ms a frame). Its pixel loops are plain Rust shaped so that the
+//! compiler vectorises them, and the costly ones (the FAST pass, the
+//! pyramid's resize, the blur, orientation and descriptors) are compiled
+//! twice by `multiversion`, for the baseline x86-64 and for
+//! AVX2, the one picked at run time (`results/orb-speed.json`: 3.0 →
+//! 2.06 ms a 320x240 frame, the same features bit for bit; OpenCV's ORB
+//! 2.04 ms with 570 features against our 908).
 
 use std::sync::OnceLock;
 
@@ -124,8 +133,6 @@ pub struct OrbExtractor {
     per_level: Vec<usize>,
     score: Vec<u32>,
     tmp16: Vec<u16>,
-    /// Steered pattern tables per level: (level width, table).
-    tables: Vec<(usize, Vec<[i32; 512]>)>,
 }
 
 /// Level sizes of the pyramid for an image: level l is the image scaled by
@@ -156,7 +163,7 @@ impl OrbExtractor {
             sum += n;
         }
         per_level.push(cfg.n_features.saturating_sub(sum));
-        Self { cfg, levels: Vec::new(), per_level, score: Vec::new(), tmp16: Vec::new(), tables: Vec::new() }
+        Self { cfg, levels: Vec::new(), per_level, score: Vec::new(), tmp16: Vec::new() }
     }
 
     /// The settings.
@@ -201,23 +208,11 @@ impl OrbExtractor {
                 &mut cands,
             );
             let picked = bucket(&cands, w, h, self.cfg.cell, want);
-            if self.tables.get(l).is_none_or(|t| t.0 != w) {
-                self.tables.resize_with(l + 1, || (0, Vec::new()));
-                self.tables[l] = (w, steered_table(w));
-            }
-            let table = &self.tables[l].1;
-            let lv = &self.levels[l];
             // Level pixel centres in level-0 pixels: the resize is
             // centre-aligned, so x0 = (x + 0.5) * W0 / W - 0.5 (ORB-SLAM2
             // uses x * 1.2^l, off by up to 1.3 px at level 7).
-            let (sx, sy) = (width as f32 / w as f32, height as f32 / h as f32);
-            for (x, y, score) in picked {
-                let angle = ic_angle(&lv.image, w, x as usize, y as usize);
-                let d = brief_from_table(&lv.blurred, y as usize * w + x as usize, &table[angle_bin(angle)]);
-                let (x0, y0) = ((x as f32 + 0.5) * sx - 0.5, (y as f32 + 0.5) * sy - 0.5);
-                out.keypoints.push(KeyPoint { x: x0, y: y0, level: l as u8, angle, score });
-                out.descriptors.push(d);
-            }
+            let scale = (width as f32 / w as f32, height as f32 / h as f32);
+            describe(&self.levels[l], l as u8, scale, &picked, &mut out);
         }
         out
     }
@@ -241,8 +236,28 @@ impl OrbExtractor {
     }
 }
 
+/// Orients and describes a level's picked corners (x, y, score), pushing
+/// them to `out` in level-0 pixels (`scale`: level-0 pixels per level
+/// pixel, x and y).
+#[multiversion::multiversion(targets("x86_64+avx2"))]
+fn describe(lv: &Level, level: u8, scale: (f32, f32), picked: &[(u32, u32, u32)], out: &mut Features) {
+    let table = steered_table();
+    let w = lv.width;
+    for &(x, y, score) in picked {
+        let angle = ic_angle(&lv.image, w, x as usize, y as usize);
+        let d = brief_from_table(&lv.blurred, w, x as usize, y as usize, &table[angle_bin(angle)]);
+        let (x0, y0) = ((x as f32 + 0.5) * scale.0 - 0.5, (y as f32 + 0.5) * scale.1 - 0.5);
+        out.keypoints.push(KeyPoint { x: x0, y: y0, level, angle, score });
+        out.descriptors.push(d);
+    }
+}
+
 /// Bilinear resize (fixed point, pixel-centre aligned, as OpenCV's
-/// INTER_LINEAR).
+/// INTER_LINEAR). Separable: each output row first blends its two source
+/// rows over the whole width (contiguous, so vectorised), then picks and
+/// blends two columns of that per output pixel; the same integer sums as
+/// blending the four pixels at once, so the same bytes, in half the time.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
 pub fn resize_bilinear(src: &[u8], sw: usize, sh: usize, dw: usize, dh: usize, out: &mut Vec<u8>) {
     out.clear();
     out.resize(dw * dh, 0);
@@ -255,20 +270,26 @@ pub fn resize_bilinear(src: &[u8], sw: usize, sh: usize, dw: usize, dh: usize, o
         (i0, i1, w1.min(256))
     };
     let xs: Vec<(usize, usize, u32)> = (0..dw).map(|i| map(i, fx, sw)).collect();
+    // 255 * 256 fits a u16: the vertical blend before its rounding.
+    let mut col = vec![0u16; sw];
     for y in 0..dh {
         let (y0, y1, wy) = map(y, fy, sh);
         let (r0, r1) = (&src[y0 * sw..(y0 + 1) * sw], &src[y1 * sw..(y1 + 1) * sw]);
+        let (w0, w1) = (256 - wy as u16, wy as u16);
+        for ((c, &a), &b) in col.iter_mut().zip(r0).zip(r1) {
+            *c = u16::from(a) * w0 + u16::from(b) * w1;
+        }
         let row = &mut out[y * dw..(y + 1) * dw];
         for (o, &(x0, x1, wx)) in row.iter_mut().zip(&xs) {
-            let top = r0[x0] as u32 * (256 - wx) + r0[x1] as u32 * wx;
-            let bot = r1[x0] as u32 * (256 - wx) + r1[x1] as u32 * wx;
-            *o = ((top * (256 - wy) + bot * wy + (1 << 15)) >> 16) as u8;
+            let v = u32::from(col[x0]) * (256 - wx) + u32::from(col[x1]) * wx;
+            *o = ((v + (1 << 15)) >> 16) as u8;
         }
     }
 }
 
 /// 7x7 Gaussian blur, sigma 2 (ORB-SLAM2 blurs each level before BRIEF),
 /// separable, integer weights summing to 256, borders replicated.
+#[multiversion::multiversion(targets("x86_64+avx2"))]
 fn gaussian7(src: &[u8], w: usize, h: usize, tmp: &mut Vec<u16>, out: &mut Vec<u8>) {
     const K: [u32; 7] = [18, 34, 49, 54, 49, 34, 18];
     tmp.clear();
@@ -308,6 +329,7 @@ fn gaussian7(src: &[u8], w: usize, h: usize, tmp: &mut Vec<u16>, out: &mut Vec<u
 /// cells that got none. Pushes (x, y, score, found at `ini`) for every
 /// corner that is a 3x3 local maximum of its score.
 #[allow(clippy::too_many_arguments)]
+#[multiversion::multiversion(targets("x86_64+avx2"))]
 fn detect_fast(
     img: &[u8],
     w: usize,
@@ -373,15 +395,23 @@ impl CellGrid {
     }
 }
 
+/// Pixels per block of the FAST pass: one AVX2 register of u8 lanes.
+const LANES: usize = 32;
+
 /// FAST scores at threshold `t` over [x0, x1) x [y0, y1) into `score`.
-/// Row by row and branch-free, so that the compiler vectorises it: for
-/// each of the 16 circle pixels one pass sets its bit in a "brighter than
-/// p + t" and a "darker than p - t" mask of every pixel of the row; a
-/// 9-run of set bits (on the circle) makes a corner, and only corners get
-/// their score summed. The scalar version (the full test for every pixel
-/// passing a compass pre-test) took most of the extraction time on Doom's
-/// grainy textures, where many pixels pass the pre-test at the low
-/// threshold.
+/// Branch-free over blocks of [`LANES`] pixels of a row, so that the
+/// compiler vectorises it: for each of the 16 circle pixels the block sets
+/// its bit in a "brighter than p + t" and a "darker than p - t" mask held
+/// in registers (bits 0-7 and 8-15 in separate u8 masks, so that the
+/// comparisons run on u8 lanes with saturating differences: v > p + t <=>
+/// v -sat p > t, and p - t > v the same way); a 9-run of set bits on the
+/// circle makes a corner, and only corners get their score summed. The
+/// scalar version (the full test for every pixel passing a compass
+/// pre-test) took most of the extraction time on Doom's grainy textures,
+/// where many pixels pass the pre-test at the low threshold; a version
+/// with the masks in memory rows (16 read-modify-write passes) took 30%
+/// longer than these blocks.
+#[inline(always)]
 fn scores_in(
     img: &[u8],
     w: usize,
@@ -392,60 +422,90 @@ fn scores_in(
     score: &mut [u32],
 ) {
     let n = xr.1 - xr.0;
-    // Circle bits 0-7 and 8-15 in separate byte masks: the comparisons then
-    // run on u8 lanes (16 or 32 per vector instruction) with saturating
-    // differences, v > p + t <=> v -sat p > t, and p - t > v the same way.
-    let mut masks = vec![0u8; 5 * n];
-    let (bright, rest) = masks.split_at_mut(2 * n);
-    let (dark, arc) = rest.split_at_mut(2 * n);
     let t8 = t.max(1);
     for y in yr.0..yr.1 {
         let base = y * w + xr.0;
-        let p = &img[base..base + n];
-        bright.fill(0);
-        dark.fill(0);
-        for (k, &off) in offs.iter().enumerate() {
-            let at = (base as isize + off) as usize;
-            let c = &img[at..at + n];
-            let half = (k / 8) * n;
-            let (bm, dm) = (&mut bright[half..half + n], &mut dark[half..half + n]);
-            let bit = 1u8 << (k % 8);
-            for i in 0..n {
-                let (pv, v) = (p[i], c[i]);
-                bm[i] |= u8::from(v.saturating_sub(pv) > t8).wrapping_neg() & bit;
-                dm[i] |= u8::from(pv.saturating_sub(v) > t8).wrapping_neg() & bit;
+        let mut i0 = 0;
+        while i0 < n {
+            // The last block of a row ends at the row's end, overlapping
+            // the one before (its pixels get the same scores again); a
+            // range narrower than a block reads past its end, still inside
+            // the image (ranges keep 16 rows off its bottom), and keeps the
+            // scores of the range alone.
+            let start = i0.min(n.saturating_sub(LANES));
+            let len = LANES.min(n - start);
+            let at = base + start;
+            let arc = arc_block(img, at, offs, t8);
+            let out = &mut score[at..at + len];
+            for (i, (o, &a)) in out.iter_mut().zip(arc.iter()).enumerate() {
+                *o = if a == 0 { 0 } else { arc_score(img, at + i, offs, t8 as i16, a & 1 != 0) };
             }
-        }
-        // The arc test as its own branch-free pass (vectorised on u32
-        // lanes), then scores only where it fired: corners are rare.
-        for i in 0..n {
-            let b16 = u16::from(bright[i]) | u16::from(bright[n + i]) << 8;
-            let d16 = u16::from(dark[i]) | u16::from(dark[n + i]) << 8;
-            arc[i] = u8::from(has_arc9(b16)) | u8::from(has_arc9(d16)) << 1;
-        }
-        let out = &mut score[base..base + n];
-        for (i, (o, &a)) in out.iter_mut().zip(arc.iter()).enumerate() {
-            *o = if a == 0 { 0 } else { arc_score(img, base + i, offs, t8 as i16, a & 1 != 0) };
+            i0 = start + LANES;
         }
     }
 }
 
+/// The FAST-9 arc test of the block of [`LANES`] pixels from index `at`:
+/// bit 0 set where a pixel has a bright 9-arc, bit 1 where it has a dark
+/// one.
+#[inline(always)]
+fn arc_block(img: &[u8], at: usize, offs: &[isize; 16], t: u8) -> [u8; LANES] {
+    let block = |i: usize| -> &[u8; LANES] { img[i..i + LANES].try_into().expect("a block of LANES pixels") };
+    let p = block(at);
+    let (mut b_lo, mut b_hi, mut d_lo, mut d_hi) = ([0u8; LANES], [0u8; LANES], [0u8; LANES], [0u8; LANES]);
+    // One statement per circle pixel, unrolled by hand: with a loop over
+    // the 16 the masks went through memory on every pass (10% slower).
+    macro_rules! ring_bit {
+        ($k:literal, $bm:ident, $dm:ident) => {{
+            let (c, bit) = (block((at as isize + offs[$k]) as usize), 1u8 << ($k % 8));
+            for i in 0..LANES {
+                let (pv, v) = (p[i], c[i]);
+                $bm[i] |= u8::from(v.saturating_sub(pv) > t).wrapping_neg() & bit;
+                $dm[i] |= u8::from(pv.saturating_sub(v) > t).wrapping_neg() & bit;
+            }
+        }};
+    }
+    ring_bit!(0, b_lo, d_lo);
+    ring_bit!(1, b_lo, d_lo);
+    ring_bit!(2, b_lo, d_lo);
+    ring_bit!(3, b_lo, d_lo);
+    ring_bit!(4, b_lo, d_lo);
+    ring_bit!(5, b_lo, d_lo);
+    ring_bit!(6, b_lo, d_lo);
+    ring_bit!(7, b_lo, d_lo);
+    ring_bit!(8, b_hi, d_hi);
+    ring_bit!(9, b_hi, d_hi);
+    ring_bit!(10, b_hi, d_hi);
+    ring_bit!(11, b_hi, d_hi);
+    ring_bit!(12, b_hi, d_hi);
+    ring_bit!(13, b_hi, d_hi);
+    ring_bit!(14, b_hi, d_hi);
+    ring_bit!(15, b_hi, d_hi);
+    let mut arc = [0u8; LANES];
+    for i in 0..LANES {
+        let b16 = u16::from(b_lo[i]) | u16::from(b_hi[i]) << 8;
+        let d16 = u16::from(d_lo[i]) | u16::from(d_hi[i]) << 8;
+        arc[i] = u8::from(has_arc9(b16)) | u8::from(has_arc9(d16)) << 1;
+    }
+    arc
+}
+
 /// Whether a 16-bit circle mask holds 9 contiguous set bits (wrapping).
-/// Doubling run lengths: after `r &= r >> 1`, `>> 2`, `>> 4` a bit is set
-/// where 8 bits from it are, and one more `>> 1` makes 9.
-#[inline]
+/// Doubling run lengths on the circle: after `r &= r.rotate_right(1)`,
+/// `(2)`, `(4)` a bit is set where the 8 bits from it are, and one more
+/// `(1)` makes 9 (rotations of u16 lanes: 16 to a vector register).
+#[inline(always)]
 fn has_arc9(m: u16) -> bool {
-    let mut r = u32::from(m) | (u32::from(m) << 16);
-    r &= r >> 1;
-    r &= r >> 2;
-    r &= r >> 4;
-    r &= r >> 1;
+    let mut r = m & m.rotate_right(1);
+    r &= r.rotate_right(2);
+    r &= r.rotate_right(4);
+    r &= r.rotate_right(1);
     r != 0
 }
 
 /// The score of a corner: the summed excess over the threshold of its
 /// brighter circle pixels when it has a bright arc, else of its darker ones.
-#[inline]
+#[inline(always)]
 fn arc_score(img: &[u8], i: usize, offs: &[isize; 16], t: i16, bright: bool) -> u32 {
     let p = img[i] as i16;
     let mut sum = 0u32;
@@ -461,6 +521,7 @@ fn arc_score(img: &[u8], i: usize, offs: &[isize; 16], t: i16, bright: bool) -> 
 }
 
 /// Calls `f(x, y, score)` for the 3x3 maxima of `score` in the ranges.
+#[inline(always)]
 fn maxima_in(score: &[u32], w: usize, xr: (usize, usize), yr: (usize, usize), mut f: impl FnMut(usize, usize, u32)) {
     for y in yr.0..yr.1 {
         for x in xr.0..xr.1 {
@@ -605,6 +666,7 @@ fn umax() -> &'static [i32; 16] {
 }
 
 /// Orientation by the intensity centroid over the radius-15 disc.
+#[inline(always)]
 fn ic_angle(img: &[u8], w: usize, x: usize, y: usize) -> f32 {
     // i32 sums over contiguous row slices (exact: |m10| < 15 * 510 * 709),
     // which the compiler vectorises; the disc's rows come in pairs.
@@ -674,34 +736,54 @@ fn pattern() -> &'static [[(f32, f32); 2]; 256] {
 /// Angle bins of the steered-pattern table (5 degrees each).
 const ANGLE_BINS: usize = 72;
 
-/// The pattern rotated to each angle bin, as pixel offsets for one image
-/// width (ORB-SLAM2 rotates it exactly per keypoint; a table of 5-degree
-/// steps costs at most 0.6 px at the pattern's rim and is 3x faster).
-fn steered_table(w: usize) -> Vec<[i32; 512]> {
-    let pat = pattern();
-    (0..ANGLE_BINS)
-        .map(|b| {
+/// Rows and columns of the patch window BRIEF reads: the pattern's
+/// radius (15 after steering and rounding) each side of the keypoint.
+const PATCH: usize = 2 * HALF_PATCH as usize + 1;
+/// Row stride of the patch window (a power of two above [`PATCH`], so
+/// that a masked index needs no bounds check).
+const PATCH_STRIDE: usize = 32;
+
+/// The pattern rotated to each angle bin, as indices into the keypoint's
+/// patch window (ORB-SLAM2 rotates it exactly per keypoint; a table of
+/// 5-degree steps costs at most 0.6 px at the pattern's rim and is 3x
+/// faster). The indices do not depend on the image width, so one table
+/// serves every level.
+fn steered_table() -> &'static [[u16; 512]; ANGLE_BINS] {
+    static T: OnceLock<[[u16; 512]; ANGLE_BINS]> = OnceLock::new();
+    T.get_or_init(|| {
+        let pat = pattern();
+        std::array::from_fn(|b| {
             let (s, c) = ((b as f32) * std::f32::consts::TAU / ANGLE_BINS as f32).sin_cos();
-            let mut t = [0i32; 512];
+            let mut t = [0u16; 512];
             for (k, pair) in pat.iter().enumerate() {
                 for (j, p) in pair.iter().enumerate() {
-                    let px = (p.0 * c - p.1 * s).round() as i32;
-                    let py = (p.0 * s + p.1 * c).round() as i32;
-                    t[2 * k + j] = py * w as i32 + px;
+                    let px = (p.0 * c - p.1 * s).round() as i32 + HALF_PATCH;
+                    let py = (p.0 * s + p.1 * c).round() as i32 + HALF_PATCH;
+                    t[2 * k + j] = (py as usize * PATCH_STRIDE + px as usize) as u16;
                 }
             }
             t
         })
-        .collect()
+    })
 }
 
-/// BRIEF from a steered table entry at pixel index `centre`.
-fn brief_from_table(blur: &[u8], centre: usize, offs: &[i32; 512]) -> Descriptor {
+/// BRIEF from a steered table entry at pixel (x, y) of a blurred level
+/// `w` pixels wide. The 31x31 patch is copied into a window first: 31 row
+/// copies, after which the 512 reads need no bounds checks (they were a
+/// third of the descriptor's time).
+#[inline(always)]
+fn brief_from_table(blur: &[u8], w: usize, x: usize, y: usize, idx: &[u16; 512]) -> Descriptor {
+    let h = HALF_PATCH as usize;
+    let mut win = [0u8; PATCH_STRIDE * PATCH_STRIDE];
+    for (r, row) in win.chunks_exact_mut(PATCH_STRIDE).take(PATCH).enumerate() {
+        let at = (y + r - h) * w + x - h;
+        row[..PATCH].copy_from_slice(&blur[at..at + PATCH]);
+    }
     let mut d = [0u64; 4];
-    for (k, pair) in offs.chunks_exact(2).enumerate() {
-        let a = blur[(centre as isize + pair[0] as isize) as usize];
-        let b = blur[(centre as isize + pair[1] as isize) as usize];
-        d[k / 64] |= ((a < b) as u64) << (k % 64);
+    for (k, pair) in idx.chunks_exact(2).enumerate() {
+        let a = win[usize::from(pair[0]) & (PATCH_STRIDE * PATCH_STRIDE - 1)];
+        let b = win[usize::from(pair[1]) & (PATCH_STRIDE * PATCH_STRIDE - 1)];
+        d[k / 64] |= u64::from(a < b) << (k % 64);
     }
     d
 }
@@ -824,6 +906,46 @@ mod tests {
                 }
             }
             assert!(corners > 10, "the test image has corners at t {t}: {corners}");
+            // Ranges as the per-cell retry passes them: narrower than a
+            // block (read past their end) and a block and a bit (the last
+            // block overlaps the one before); pixels outside keep a marker.
+            for xr in [(20, 25), (9, 50)] {
+                let mut score = vec![u32::MAX; w * h];
+                scores_in(&img, w, &offs, t, xr, (17, 31), &mut score);
+                for y in 0..h {
+                    for x in 0..w {
+                        let inside = (xr.0..xr.1).contains(&x) && (17..31).contains(&y);
+                        let want = if inside { fast_score(&img, y * w + x, &offs, t).unwrap_or(0) } else { u32::MAX };
+                        assert_eq!(score[y * w + x], want, "pixel ({x}, {y}) at t {t}, range {xr:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn resize_equals_the_four_pixel_blend() {
+        let (sw, sh) = (77, 53);
+        let src = blobs(sw, sh, 3);
+        for (dw, dh) in [(64, 44), (31, 20), (77, 53)] {
+            let mut out = Vec::new();
+            resize_bilinear(&src, sw, sh, dw, dh, &mut out);
+            let map = |i: usize, src_n: usize, dst_n: usize| {
+                let p = ((i as f32 + 0.5) * (src_n as f32 / dst_n as f32) - 0.5).max(0.0);
+                let i0 = (p as usize).min(src_n - 1);
+                (i0, (i0 + 1).min(src_n - 1), (((p - i0 as f32) * 256.0).round() as u32).min(256))
+            };
+            for y in 0..dh {
+                let (y0, y1, wy) = map(y, sh, dh);
+                for x in 0..dw {
+                    let (x0, x1, wx) = map(x, sw, dw);
+                    let px = |yy: usize, xx: usize| u32::from(src[yy * sw + xx]);
+                    let top = px(y0, x0) * (256 - wx) + px(y0, x1) * wx;
+                    let bot = px(y1, x0) * (256 - wx) + px(y1, x1) * wx;
+                    let want = ((top * (256 - wy) + bot * wy + (1 << 15)) >> 16) as u8;
+                    assert_eq!(out[y * dw + x], want, "pixel ({x}, {y}) of {dw}x{dh}");
+                }
+            }
         }
     }
 
@@ -902,12 +1024,12 @@ mod tests {
         let img = blobs(n, n, 9);
         let (mut tmp, mut b) = (Vec::new(), Vec::new());
         gaussian7(&img, n, n, &mut tmp, &mut b);
-        let table = steered_table(n);
+        let table = steered_table();
         for bin in [0, 7, 18, 40, 71] {
             let angle = bin as f32 * std::f32::consts::TAU / ANGLE_BINS as f32;
             assert_eq!(angle_bin(angle), bin);
             let exact = steered_brief(&b, n, c as i32, c as i32, angle, pattern());
-            let fast = brief_from_table(&b, c * n + c, &table[bin]);
+            let fast = brief_from_table(&b, n, c, c, &table[bin]);
             assert!(hamming(&exact, &fast) <= 2, "bin {bin}: {}", hamming(&exact, &fast));
         }
         assert_eq!(angle_bin(-0.01), 0);
