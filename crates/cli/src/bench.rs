@@ -69,6 +69,25 @@ pub enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Median ms of ORB extraction (the SLAM's features) per frame on frames
+    /// the explore policy plays, next to OpenCV's ORB on the same frames in
+    /// the same call when the venv's Python imports `cv2` (not part of the
+    /// venv: `pip install --target DIR opencv-python-headless`, then
+    /// `PYTHONPATH=DIR`).
+    Orb {
+        /// Frames to play and time.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        /// Episode seed of the explore policy.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Scenario.
+        #[arg(long, default_value = "deathmatch")]
+        scenario: String,
+        /// Print JSON (the only output format; kept for symmetry with other benches).
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 pub fn run(cmd: BenchCmd) -> Result<()> {
@@ -78,7 +97,63 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
             bench_train(&config, steps, warmup, rounds, precision.as_deref())
         }
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
+        BenchCmd::Orb { frames, seed, scenario, json: _ } => bench_orb(frames, seed, &scenario),
     }
+}
+
+fn bench_orb(n: usize, seed: u64, scenario: &str) -> Result<()> {
+    use slamdoom_doom::policy::{ExplorePolicy, Policy};
+    use slamdoom_slam::orb_bench;
+    if n == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let py = PythonEnv::locate()?;
+    // The explore policy steers by the depth buffer.
+    let buffers = Buffers { depth: true, labels: false, objects: false, sectors: false };
+    let cfg = EnvConfig { scenario: scenario.into(), buffers, ..EnvConfig::default() };
+    let mut env = Env::with_python(cfg, &py)?;
+    let set = env.action_set().clone();
+    let mut policy = ExplorePolicy::new(&set, seed).context("the scenario has no actions the explore policy uses")?;
+    eprintln!("[bench orb] playing {n} frames of {scenario} (explore policy, seed {seed})");
+    let mut obs = env.reset(seed)?;
+    let mut frames = Vec::with_capacity(n);
+    let mut episode = 0;
+    while frames.len() < n {
+        let mut gray = Vec::new();
+        slamdoom_core::image::rgb_to_gray(&obs.rgb, &mut gray);
+        frames.push((gray, obs.width, obs.height));
+        let s = env.step(policy.act(&obs))?;
+        obs = if s.done {
+            episode += 1;
+            policy.reset();
+            env.reset(seed + episode)?
+        } else {
+            s.obs
+        };
+    }
+    drop(env);
+    eprintln!("[bench orb] timing the extractor, {} passes", orb_bench::ROUNDS);
+    let ours = orb_bench::time_extraction(&frames).context("no frames")?;
+    // OpenCV reads the same grey pixels from PNG files.
+    let dir = std::env::temp_dir().join(format!("slamdoom-bench-orb-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut paths = Vec::with_capacity(frames.len());
+    for (i, (g, w, h)) in frames.iter().enumerate() {
+        let p = dir.join(format!("{i:05}.png"));
+        image::GrayImage::from_raw(*w as u32, *h as u32, g.clone())
+            .context("a frame of the wrong size")?
+            .save(&p)
+            .with_context(|| format!("writing {}", p.display()))?;
+        paths.push(p);
+    }
+    eprintln!("[bench orb] timing OpenCV's ORB on the same frames");
+    let theirs = orb_bench::opencv_reference(&py.python, &paths);
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut j = orb_bench::report(&ours, theirs);
+    j["scenario"] = scenario.into();
+    j["seed"] = seed.into();
+    println!("{}", serde_json::to_string_pretty(&j)?);
+    Ok(())
 }
 
 fn bench_env(steps: usize, workers: usize, scenario: &str, fpv_only: bool) -> Result<()> {

@@ -90,6 +90,7 @@ pub mod free_path;
 pub mod hint;
 pub mod loop_closing;
 pub mod orb;
+pub mod orb_bench;
 pub mod reloc;
 pub mod scan;
 pub mod solve;
