@@ -2,7 +2,7 @@
 //! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
 //! [--loop-wall-check U (0: off)] [--loop-visit-ratio R (0: off)] [--db-dist U] [--db-turn DEG] [--physics | --no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
-//! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T] [--orb-features N]
+//! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T] [--orb-features N] [--wide-radius PX]
 //! [--alias-check | --no-alias-check] [--alias-keep R] [--alias-gap F] [--alias-min-step U] [--alias-free MARGIN] [--alias-inliers] [--alias-resolve (keep 0.9)] [--alias-no-veto]
 //! [--recall [--recall-dist U] [--recall-turn DEG] [--recall-gap N]] [--byte-depth] [--inline-loops] [--manhattan-streak N (0: off)]
 //! [--no-wall-loops] [--wall-min-path U] [--wall-window U] [--wall-search U] [--wall-ratio R] [--wall-overlap F] [--wall-every F]
@@ -34,6 +34,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = flag("--min-th") {
         cfg.tracker.orb.min_threshold = v as u8;
+    }
+    if let Some(v) = flag("--wide-radius") {
+        cfg.tracker.wide_radius = v;
     }
     if let Some(v) = flag("--orb-features") {
         cfg.tracker.orb.n_features = v as usize;
