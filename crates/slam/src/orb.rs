@@ -256,7 +256,8 @@ fn describe(lv: &Level, level: u8, scale: (f32, f32), picked: &[(u32, u32, u32)]
 /// INTER_LINEAR). Separable: each output row first blends its two source
 /// rows over the whole width (contiguous, so vectorised), then picks and
 /// blends two columns of that per output pixel; the same integer sums as
-/// blending the four pixels at once, so the same bytes, in half the time.
+/// blending the four pixels at once, so the same bytes (the extraction
+/// 2.46 -> 2.31 ms a frame).
 #[multiversion::multiversion(targets("x86_64+avx2"))]
 pub fn resize_bilinear(src: &[u8], sw: usize, sh: usize, dw: usize, dh: usize, out: &mut Vec<u8>) {
     out.clear();
@@ -409,8 +410,9 @@ const LANES: usize = 32;
 /// scalar version (the full test for every pixel passing a compass
 /// pre-test) took most of the extraction time on Doom's grainy textures,
 /// where many pixels pass the pre-test at the low threshold; a version
-/// with the masks in memory rows (16 read-modify-write passes) took 30%
-/// longer than these blocks.
+/// with the masks in memory rows (16 read-modify-write passes over the
+/// row) was the larger part of a 2.77 ms extraction: the blocks, the u16
+/// arc test and the unrolled masks took 0.5 ms a frame off it.
 #[inline(always)]
 fn scores_in(
     img: &[u8],
@@ -454,7 +456,8 @@ fn arc_block(img: &[u8], at: usize, offs: &[isize; 16], t: u8) -> [u8; LANES] {
     let p = block(at);
     let (mut b_lo, mut b_hi, mut d_lo, mut d_hi) = ([0u8; LANES], [0u8; LANES], [0u8; LANES], [0u8; LANES]);
     // One statement per circle pixel, unrolled by hand: with a loop over
-    // the 16 the masks went through memory on every pass (10% slower).
+    // the 16 the masks went through memory on every pass (the extraction
+    // 2.26 ms a frame against 2.07).
     macro_rules! ring_bit {
         ($k:literal, $bm:ident, $dm:ident) => {{
             let (c, bit) = (block((at as isize + offs[$k]) as usize), 1u8 << ($k % 8));
