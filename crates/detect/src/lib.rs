@@ -43,7 +43,10 @@
 //! - Arithmetic: on a CPU with native bf16 (AVX512-BF16/AMX) training and
 //!   inference run in bf16 mixed precision by default (`--precision
 //!   auto`): 1.5x the training images/s and 2.9 vs 5.1 ms per frame for
-//!   the same map50 (0.515 vs 0.516).
+//!   the same map50 (0.515 vs 0.516). Without native bf16 it is f32: on an
+//!   AVX2-only core (AMD Zen 3) the default detector takes 28.8 ms a
+//!   detection against 7.1 with bf16, and its training 67 instead of 25
+//!   minutes, for the same map50 (`results/detect-eval-fresh-clone-zen3.json`).
 //!
 //! - Box precision was the limit once decoding kept neighbours: with box
 //!   NMS, map30 was 0.866 but map50 0.710, and most misses had a detection
