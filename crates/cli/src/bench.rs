@@ -133,7 +133,7 @@ fn bench_orb(n: usize, seed: u64, scenario: &str) -> Result<()> {
     }
     drop(env);
     eprintln!("[bench orb] timing the extractor, {} passes", orb_bench::ROUNDS);
-    let ours = orb_bench::time_extraction(&frames).context("no frames")?;
+    let ours = orb_bench::time_extraction(&frames, Default::default()).context("no frames")?;
     // OpenCV reads the same grey pixels from PNG files.
     let dir = std::env::temp_dir().join(format!("slamdoom-bench-orb-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;

@@ -32,7 +32,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         slamdoom_core::image::rgb_to_gray(img.as_raw(), &mut gray);
         frames.push((gray, w, h));
     }
-    let ours = orb_bench::time_extraction(&frames).ok_or_else(|| format!("no PNG frames in {}", dir.display()))?;
+    let ours = orb_bench::time_extraction(&frames, Default::default())
+        .ok_or_else(|| format!("no PNG frames in {}", dir.display()))?;
     let theirs = if opencv {
         let venv = std::env::var("SLAMDOOM_VENV").unwrap_or_else(|_| ".venv".into());
         orb_bench::opencv_reference(&PathBuf::from(format!("{venv}/bin/python")), &picked)

@@ -305,16 +305,8 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     }
     let (w, h) = (obs.width, obs.height);
     env.close();
-    let mut bench = Vec::new();
-    let mut orb = crate::orb::OrbExtractor::new(cfg.tracker.orb);
-    for _ in 0..3 {
-        for g in &kept_gray {
-            let t = std::time::Instant::now();
-            let f = orb.extract(g, w, h);
-            bench.push(t.elapsed().as_secs_f64() * 1e3);
-            std::hint::black_box(f);
-        }
-    }
+    let frames: Vec<_> = kept_gray.into_iter().map(|g| (g, w, h)).collect();
+    let bench = crate::orb_bench::time_extraction(&frames, cfg.tracker.orb);
     if let Some(path) = &cfg.png {
         draw_trajectories(&records, &walls, path)?;
     }
@@ -357,7 +349,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         plane_depth: cfg.tracker.plane_depth,
         floor_depth: cfg.tracker.floor_depth,
         extract_ms_median: percentile(&mut extract_ms, 0.5),
-        extract_bench_ms_median: percentile(&mut bench, 0.5),
+        extract_bench_ms_median: bench.map_or(0.0, |b| b.extract_ms_median),
         features_median: percentile(&mut feats, 0.5),
         with_depth_median: percentile(&mut depths, 0.5),
         inliers_median: percentile(&mut inliers, 0.5),

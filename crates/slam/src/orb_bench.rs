@@ -37,11 +37,11 @@ pub struct OrbTiming {
     pub features_checksum: String,
 }
 
-/// Times the default extractor on `frames`, [`ROUNDS`] passes, one thread.
-/// `None` without frames.
-pub fn time_extraction(frames: &[GrayFrame]) -> Option<OrbTiming> {
+/// Times an extractor of settings `cfg` on `frames`, [`ROUNDS`] passes,
+/// one thread. `None` without frames.
+pub fn time_extraction(frames: &[GrayFrame], cfg: OrbConfig) -> Option<OrbTiming> {
     let first = frames.first()?;
-    let mut orb = OrbExtractor::new(OrbConfig::default());
+    let mut orb = OrbExtractor::new(cfg);
     let mut times = Vec::with_capacity(ROUNDS * frames.len());
     let mut features = 0usize;
     let mut checksum: u64 = 0xcbf2_9ce4_8422_2325;
@@ -141,16 +141,22 @@ mod tests {
         // A checkerboard of 8-pixel squares: corners everywhere.
         let img: Vec<u8> = (0..w * h).map(|i| if ((i % w) / 8 + (i / w) / 8) % 2 == 0 { 40 } else { 200 }).collect();
         let frames = vec![(img.clone(), w, h), (img, w, h)];
-        let t = time_extraction(&frames).expect("frames");
+        let t = time_extraction(&frames, OrbConfig::default()).expect("frames");
         assert_eq!((t.frames, t.rounds, t.size.as_str()), (2, ROUNDS, "96x80"));
         assert!(t.features_mean > 10.0, "{}", t.features_mean);
         assert!(t.extract_ms_median > 0.0 && t.extract_ms_p95 >= t.extract_ms_median);
         // The same frames give the same checksum; a changed frame another.
-        assert_eq!(time_extraction(&frames).expect("frames").features_checksum, t.features_checksum);
+        assert_eq!(
+            time_extraction(&frames, OrbConfig::default()).expect("frames").features_checksum,
+            t.features_checksum
+        );
         let mut other = frames.clone();
         other[1].0[w * 40 + 40] = 0;
-        assert_ne!(time_extraction(&other).expect("frames").features_checksum, t.features_checksum);
-        assert!(time_extraction(&[]).is_none());
+        assert_ne!(
+            time_extraction(&other, OrbConfig::default()).expect("frames").features_checksum,
+            t.features_checksum
+        );
+        assert!(time_extraction(&[], OrbConfig::default()).is_none());
         let r = report(&t, Err("no cv2".into()));
         assert_eq!(r["opencv"], "not run: no cv2");
         let r = report(&t, Ok(serde_json::json!({"extract_ms_median": t.extract_ms_median / 2.0})));
