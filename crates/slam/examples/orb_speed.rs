@@ -34,13 +34,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let ours = orb_bench::time_extraction(&frames, Default::default())
         .ok_or_else(|| format!("no PNG frames in {}", dir.display()))?;
-    let theirs = if opencv {
+    let out = if opencv {
         let venv = std::env::var("SLAMDOOM_VENV").unwrap_or_else(|_| ".venv".into());
-        orb_bench::opencv_reference(&PathBuf::from(format!("{venv}/bin/python")), &picked)
+        orb_bench::report(&ours, orb_bench::opencv_reference(&PathBuf::from(format!("{venv}/bin/python")), &picked))
     } else {
-        Err("--opencv not given".into())
+        serde_json::to_value(&ours)?
     };
-    let out = if opencv { orb_bench::report(&ours, theirs) } else { serde_json::to_value(&ours)? };
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
 }

@@ -89,11 +89,11 @@ pub fn opencv_reference(python: &Path, paths: &[PathBuf]) -> Result<serde_json::
     const SCRIPT: &str = r#"
 import sys, time, json, cv2
 cv2.setNumThreads(1)
-paths = sys.argv[1:]
+rounds, paths = int(sys.argv[1]), sys.argv[2:]
 imgs = [cv2.imread(p, cv2.IMREAD_GRAYSCALE) for p in paths]
 orb = cv2.ORB_create(nfeatures=1000, scaleFactor=1.2, nlevels=8)
 ts, nf = [], 0
-for r in range(3):
+for r in range(rounds):
     for im in imgs:
         t = time.perf_counter(); k, d = orb.detectAndCompute(im, None); ts.append((time.perf_counter() - t) * 1e3)
         nf += len(k) if r == 0 else 0
@@ -104,6 +104,7 @@ print(json.dumps({"extract_ms_median": ts[len(ts) // 2], "extract_ms_p95": ts[in
     let o = Command::new(python)
         .arg("-c")
         .arg(SCRIPT)
+        .arg(ROUNDS.to_string())
         .args(paths)
         .stdin(Stdio::null())
         .output()
