@@ -145,6 +145,11 @@ pub struct TrainArgs {
     /// layer beside the heatmap's (a decoupled head).
     #[arg(long)]
     box_head: bool,
+    /// Depthwise separable stride-1 3x3 layers (a depthwise 3x3 and a
+    /// pointwise 1x1): ~3x fewer multiply-adds, for CPUs without native
+    /// bf16.
+    #[arg(long)]
+    separable: bool,
     /// RGB only: no depth-buffer input plane (by default the network reads
     /// the depth buffer as a fourth plane, which needs a dataset written
     /// with depth and the depth buffer at detection; space-to-depth, the
@@ -265,6 +270,7 @@ impl TrainArgs {
             quality_weight: self.quality_weight,
             quality_by_score: self.quality_by_score,
             box_head: self.box_head,
+            separable: self.separable,
             depth: !self.no_depth && !plain,
             repeat_threshold: self.repeat_threshold,
             seed: self.seed,

@@ -13,7 +13,7 @@ use tch::{Device, Tensor, nn};
 use crate::ap::Detection;
 use crate::dataset::{AreaResize, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
-use crate::model::{CenterNet, Outputs, STRIDE, weights_channels_last};
+use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
 use crate::target::{Suppression, decode};
 
 /// Where `train` writes and `eval` looks by default.
@@ -71,6 +71,11 @@ pub struct DetectorMeta {
     /// from before it existed read RGB only).
     #[serde(default)]
     pub depth: bool,
+    /// Stride-1 3x3 layers are depthwise separable (see
+    /// `model::Arch::separable`; checkpoints from before it existed have
+    /// full convolutions).
+    #[serde(default)]
+    pub separable: bool,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -231,15 +236,14 @@ impl Detector {
     pub fn new(meta: DetectorMeta, dev: Device) -> Result<Self> {
         meta.validate()?;
         let vs = nn::VarStore::new(dev);
-        let mut net = CenterNet::with_options(
-            &vs.root(),
-            meta.classes.len() as i64,
-            meta.in_channels() as i64,
-            meta.width,
-            meta.stem,
-            meta.context,
-            meta.stride as i64,
-        );
+        let arch = Arch {
+            width: meta.width,
+            stem: meta.stem,
+            context: meta.context,
+            stride: meta.stride as i64,
+            separable: meta.separable,
+        };
+        let mut net = CenterNet::with_options(&vs.root(), meta.classes.len() as i64, meta.in_channels() as i64, &arch);
         net.set_log_size(meta.log_size);
         if meta.quality {
             net = net.with_quality(&vs.root());

@@ -178,6 +178,18 @@
 //!   boxes put right 0.954, classes fixed 0.904, background removed
 //!   0.898. The SLAM pipeline has the depth buffer anyway; a detector for
 //!   RGB frames alone is `--no-depth`.
+//! - For a CPU without native bf16 (`results/detect-screens-avx2.json`,
+//!   AVX2-only Zen 3, f32), tried and not kept as defaults: depthwise
+//!   separable stride-1 layers (`--separable`, [`model::Arch::separable`])
+//!   detect in 13.1 instead of 29.3 ms with the flip test (7.7 without)
+//!   and train 1.5x faster, but made map50 0.579 against 0.753 at 4,000
+//!   iterations, every class lower; detecting at 256x192 instead of
+//!   224x168 with the same weights made 0.898 against 0.896 for 1.3x the
+//!   time (288x216: 0.880). Demoting a box that is the union of two other
+//!   boxes of its class, a decoding rule aimed at the merges above
+//!   (`scripts/detect_merge_demotion.py`), lowered map50 at every setting
+//!   tried on 20 unseen episodes (`results/detect-merge-demotion.txt`): the
+//!   demoted boxes were mostly right.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -23,7 +23,9 @@
 //!      segmentation loss on the labels-buffer masks)
 //! ```
 //! Every conv is followed by batch norm and ReLU (the 1x1 laterals and the
-//! final 1x1 outputs excepted). At width 1 (the channels above) about
+//! final 1x1 outputs excepted). With [`Arch::separable`] every stride-1 3x3
+//! (c4b, c8b, c16b, the context block, P8, P4, the head) is a depthwise 3x3
+//! and a 1x1 instead (MobileNet v1's block). At width 1 (the channels above) about
 //! 0.39 M parameters and ~115 M multiply-adds at 160x120; the default width
 //! 1.5 multiplies every channel count by 1.5.
 
@@ -61,9 +63,16 @@ struct ConvBn {
     conv: nn::Conv2D,
     bn: nn::BatchNorm,
     stride: i64,
+    /// Padding of `conv`: its dilation for a 3x3, 0 for a 1x1 (the
+    /// pointwise half of a separable layer).
+    padding: i64,
     dilation: i64,
+    groups: i64,
     /// Inference weights and bias with the batch norm folded in.
     fused: Option<(Tensor, Tensor)>,
+    /// A separable layer's depthwise 3x3 half (batch norm and ReLU of its
+    /// own), run before `conv`, which is then the 1x1 pointwise half.
+    depthwise: Option<Box<ConvBn>>,
 }
 
 impl ConvBn {
@@ -73,27 +82,47 @@ impl ConvBn {
 
     /// A 3x3 convolution with holes of `dilation` (padded to keep the size).
     fn dilated(p: &nn::Path, i: i64, o: i64, stride: i64, dilation: i64) -> Self {
-        let cfg = nn::ConvConfig { stride, padding: dilation, dilation, bias: false, ..Default::default() };
+        Self::grouped(p, i, o, 3, stride, dilation, 1)
+    }
+
+    fn grouped(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, dilation: i64, groups: i64) -> Self {
+        let padding = if k == 1 { 0 } else { dilation };
+        let cfg = nn::ConvConfig { stride, padding, dilation, groups, bias: false, ..Default::default() };
         Self {
-            conv: nn::conv2d(p / "conv", i, o, 3, cfg),
+            conv: nn::conv2d(p / "conv", i, o, k, cfg),
             bn: nn::batch_norm2d(p / "bn", o, Default::default()),
             stride,
+            padding,
             dilation,
+            groups,
             fused: None,
+            depthwise: None,
         }
+    }
+
+    /// A stride-1 3x3 layer, full (`separable` false) or depthwise
+    /// separable: a depthwise 3x3 (one filter per channel, dilated by
+    /// `dilation`) with batch norm and ReLU, then a pointwise 1x1 from `i`
+    /// to `o` channels (MobileNet v1's block: 9i + io multiply-adds per
+    /// cell against 9io, 1/9 + 1/o of them).
+    fn same(p: &nn::Path, i: i64, o: i64, dilation: i64, separable: bool) -> Self {
+        if !separable {
+            return Self::dilated(p, i, o, 1, dilation);
+        }
+        let dw = Self::grouped(&(p / "dw"), i, i, 3, 1, dilation, i);
+        Self { depthwise: Some(Box::new(dw)), ..Self::grouped(p, i, o, 1, 1, 1, 1) }
     }
 
     /// `x` in f32 or bf16; the convolution computes in `x`'s type (the
     /// weights cast to it), the batch norm keeps f32 statistics either way.
     fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        let dw = self.depthwise.as_ref().map(|d| d.forward(x, train));
+        let x = dw.as_ref().unwrap_or(x);
+        let (s, pad, d, g) = ([self.stride; 2], [self.padding; 2], [self.dilation; 2], self.groups);
         match (&self.fused, train) {
-            (Some((w, b)), false) => {
-                let d = [self.dilation; 2];
-                x.conv2d(&w.to_kind(x.kind()), Some(b.to_kind(x.kind())), [self.stride; 2], d, d, 1).relu()
-            }
+            (Some((w, b)), false) => x.conv2d(&w.to_kind(x.kind()), Some(b.to_kind(x.kind())), s, pad, d, g).relu(),
             _ => {
-                let d = [self.dilation; 2];
-                let y = x.conv2d::<Tensor>(&self.conv.ws.to_kind(x.kind()), None, [self.stride; 2], d, d, 1);
+                let y = x.conv2d::<Tensor>(&self.conv.ws.to_kind(x.kind()), None, s, pad, d, g);
                 self.bn.forward_t(&y, train).relu()
             }
         }
@@ -103,6 +132,9 @@ impl ConvBn {
     /// W' = W γ/σ, b' = β - μ γ/σ per output channel (σ = sqrt(var + ε)),
     /// kept in `kind` (f32, or bf16 for mixed-precision inference).
     fn fuse(&mut self, kind: Kind) {
+        if let Some(d) = self.depthwise.as_mut() {
+            d.fuse(kind);
+        }
         let Some(beta) = self.bn.bs.as_ref() else { return };
         let Some(gamma) = self.bn.ws.as_ref() else { return };
         let f = tch::no_grad(|| {
@@ -115,7 +147,45 @@ impl ConvBn {
     }
 
     fn unfuse(&mut self) {
+        if let Some(d) = self.depthwise.as_mut() {
+            d.unfuse();
+        }
         self.fused = None;
+    }
+}
+
+/// The shape of a [`CenterNet`]: the choices [`CenterNet::with_options`]
+/// builds from (the defaults: width 1, no stem, no context block, output
+/// stride 4, full 3x3 convolutions).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Arch {
+    /// Every layer's channels scaled by `width` (rounded to multiples of
+    /// 8; compute grows with its square).
+    pub width: f64,
+    /// A stride-1 3x3 convolution (16 channels times `width`) in front of
+    /// `c2`. On a space-to-depth input it reads the full-resolution frame
+    /// through a 6x6 window at stride 2 before the backbone halves it, for
+    /// boxes of a few pixels whose edges the averaged input blurs.
+    pub stem: bool,
+    /// A residual 3x3 convolution of dilation 2 at stride 16 that widens
+    /// the receptive field (~87 to ~150 input pixels) for objects that
+    /// fill a large part of a larger input.
+    pub context: bool,
+    /// The output stride, 4 or 2. At 2 a P2 level (up(1x1 P4) + 1x1 C2, a
+    /// 3x3 convolution) feeds a narrower head at twice the resolution, for
+    /// objects of one class whose centres fall in the same or neighbouring
+    /// stride-4 cells (a row of pickups, one monster behind another).
+    pub stride: i64,
+    /// Every stride-1 3x3 layer (c4b, c8b, c16b, the context block, P8,
+    /// P4, P2, the head, the box head) is depthwise separable: a depthwise 3x3
+    /// and a pointwise 1x1, each with batch norm and ReLU. The strided
+    /// layers stay full convolutions: they make the channels.
+    pub separable: bool,
+}
+
+impl Default for Arch {
+    fn default() -> Self {
+        Self { width: 1.0, stem: false, context: false, stride: STRIDE, separable: false }
     }
 }
 
@@ -151,6 +221,8 @@ pub struct CenterNet {
     box_head: Option<ConvBn>,
     classes: i64,
     stride: i64,
+    /// Stride-1 3x3 layers are depthwise separable (see [`Arch::separable`]).
+    separable: bool,
     /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
     bf16: bool,
     /// Sizes regressed as ln(cells) (see [`CenterNet::set_log_size`]).
@@ -242,41 +314,23 @@ impl CenterNet {
     /// The same network with every layer's channels scaled by `width`
     /// (rounded to multiples of 8; compute grows with its square).
     pub fn with_width(p: &nn::Path, classes: i64, in_channels: i64, width: f64) -> Self {
-        Self::with_options(p, classes, in_channels, width, false, false, STRIDE)
+        Self::with_options(p, classes, in_channels, &Arch { width, ..Arch::default() })
     }
 
-    /// [`CenterNet::with_width`], with `stem` a stride-1 3x3 convolution
-    /// (16 channels times `width`) in front of `c2`. On a space-to-depth
-    /// input it reads the full-resolution frame through a 6x6 window at
-    /// stride 2 before the backbone halves it, for boxes of a few pixels
-    /// whose edges the averaged 160x120 input blurs. With `context`, a
-    /// residual 3x3 convolution of dilation 2 at stride 16 widens the
-    /// receptive field (~87 to ~150 input pixels) for objects that fill
-    /// a large part of a larger input.
+    /// The network `arch` describes (see [`Arch`] for each choice).
     ///
-    /// `stride` is the output stride, 4 or 2 (panics otherwise; checkpoints
-    /// are validated before, see `DetectorMeta::validate`). At 2 a P2 level
-    /// (up(1x1 P4) + 1x1 C2, a 3x3 convolution) feeds a narrower head at
-    /// twice the resolution, for objects of one class whose centres fall
-    /// in the same or neighbouring stride-4 cells (a row of pickups, one
-    /// monster behind another), which a stride-4 grid tends to merge into
-    /// one box.
-    pub fn with_options(
-        p: &nn::Path,
-        classes: i64,
-        in_channels: i64,
-        width: f64,
-        stem: bool,
-        context: bool,
-        stride: i64,
-    ) -> Self {
+    /// Panics on an output stride other than 4 or 2 (checkpoints are
+    /// validated before, see `DetectorMeta::validate`).
+    pub fn with_options(p: &nn::Path, classes: i64, in_channels: i64, arch: &Arch) -> Self {
+        let Arch { width, stem, context, stride, separable } = *arch;
         assert!(stride == 2 || stride == 4, "output stride {stride} (2 or 4)");
         let ch = |c: i64| (((c as f64 * width) / 8.0).round() as i64).max(1) * 8;
         let (c2, c4, c8, c16, f8, f4, f2) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48), ch(16));
+        let same = |name: &str, i, o| ConvBn::same(&(p / name), i, o, 1, separable);
         let fine = (stride == 2).then(|| Fine {
             lat4p: nn::conv2d(p / "lat4p", f4, f2, 1, Default::default()),
             lat2: nn::conv2d(p / "lat2", c2, f2, 1, Default::default()),
-            p2: ConvBn::new(&(p / "p2"), f2, f2, 1),
+            p2: same("p2", f2, f2),
         });
         let fh = if fine.is_some() { f2 } else { f4 };
         let one = |name: &str, i, o| nn::conv2d(p / name, i, o, 1, Default::default());
@@ -291,20 +345,20 @@ impl CenterNet {
             stem,
             c2: ConvBn::new(&(p / "c2"), c2_in, c2, 2),
             c4a: ConvBn::new(&(p / "c4a"), c2, c4, 2),
-            c4b: ConvBn::new(&(p / "c4b"), c4, c4, 1),
+            c4b: same("c4b", c4, c4),
             c8a: ConvBn::new(&(p / "c8a"), c4, c8, 2),
-            c8b: ConvBn::new(&(p / "c8b"), c8, c8, 1),
+            c8b: same("c8b", c8, c8),
             c16a: ConvBn::new(&(p / "c16a"), c8, c16, 2),
-            c16b: ConvBn::new(&(p / "c16b"), c16, c16, 1),
-            ctx: context.then(|| ConvBn::dilated(&(p / "ctx"), c16, c16, 1, 2)),
+            c16b: same("c16b", c16, c16),
+            ctx: context.then(|| ConvBn::same(&(p / "ctx"), c16, c16, 2, separable)),
             lat16: one("lat16", c16, f8),
             lat8: one("lat8", c8, f8),
-            p8: ConvBn::new(&(p / "p8"), f8, f8, 1),
+            p8: same("p8", f8, f8),
             lat8p: one("lat8p", f8, f4),
             lat4: one("lat4", c4, f4),
-            p4: ConvBn::new(&(p / "p4"), f4, f4, 1),
+            p4: same("p4", f4, f4),
             fine,
-            head: ConvBn::new(&(p / "head"), fh, fh, 1),
+            head: same("head", fh, fh),
             hm: nn::conv2d(p / "hm", fh, classes, 1, hm_cfg),
             reg: one("reg", fh, 4),
             seg: one("seg", fh, classes + 1),
@@ -312,6 +366,7 @@ impl CenterNet {
             box_head: None,
             classes,
             stride,
+            separable,
             bf16: false,
             log_size: false,
         }
@@ -339,7 +394,7 @@ impl CenterNet {
     /// object's edges lie need not also say which class it is.
     pub fn with_box_head(mut self, p: &nn::Path) -> Self {
         let fh = self.reg.ws.size()[1];
-        self.box_head = Some(ConvBn::new(&(p / "box_head"), fh, fh, 1));
+        self.box_head = Some(ConvBn::same(&(p / "box_head"), fh, fh, 1, self.separable));
         self
     }
 
@@ -614,7 +669,7 @@ mod tests {
         assert_eq!(net2.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
         // The stem: one more 3x3 layer at full grid resolution, same outputs.
         let vs3 = nn::VarStore::new(Device::Cpu);
-        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, 1.0, true, false, STRIDE);
+        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, &Arch { stem: true, ..Arch::default() });
         assert_eq!(net3.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
         let extra: i64 = vs3.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>()
             - vs2.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
@@ -625,8 +680,8 @@ mod tests {
     #[test]
     fn context_block_keeps_the_grid_and_folds_like_the_rest() {
         let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
-        let mut net = CenterNet::with_options(&vs.root(), 5, 3, 1.0, false, true, STRIDE);
-        let _plain = CenterNet::with_options(&vs0.root(), 5, 3, 1.0, false, false, STRIDE);
+        let mut net = CenterNet::with_options(&vs.root(), 5, 3, &Arch { context: true, ..Arch::default() });
+        let _plain = CenterNet::with_options(&vs0.root(), 5, 3, &Arch::default());
         let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
         // One 3x3 128 -> 128 convolution (no bias) and its batch norm.
         assert_eq!(count(&vs) - count(&vs0), 128 * 128 * 9 + 2 * 128);
@@ -653,10 +708,33 @@ mod tests {
     }
 
     #[test]
+    fn separable_layers_replace_each_stride_one_3x3_and_fold_like_the_rest() {
+        let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
+        let arch = Arch { context: true, separable: true, ..Arch::default() };
+        let mut net = CenterNet::with_options(&vs.root(), 5, 3, &arch);
+        let _full = CenterNet::with_options(&vs0.root(), 5, 3, &Arch { separable: false, ..arch });
+        let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
+        // A full c -> c 3x3 with batch norm: 9c² + 2c parameters; separable:
+        // a depthwise 3x3 (9c) and a 1x1 (c²), each with batch norm (2c).
+        let saved = |c: i64| (9 * c * c + 2 * c) - (9 * c + 2 * c + c * c + 2 * c);
+        // c4b, c8b, c16b, the context block, P8, P4, the head.
+        let layers: i64 = [32, 64, 128, 128, 64, 48, 48].into_iter().map(saved).sum();
+        assert_eq!(count(&vs0) - count(&vs), layers);
+        let dw = vs.variables().into_iter().filter(|(name, t)| name.ends_with("dw.conv.weight") && t.size()[1] == 1);
+        assert_eq!(dw.count(), 7, "one depthwise 3x3 per separable layer");
+        let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
+        let (a, b, diff) = folding_difference(&mut net, &x);
+        assert_eq!(a.heatmap.size(), vec![2, 5, 30, 40]);
+        assert!(diff < 1e-4, "the folded separable layers differ by {diff} of the largest logit");
+        let d2 = (&a.size - &b.size).abs().max().double_value(&[]);
+        assert!(d2 < 1e-4 * a.size.abs().max().double_value(&[]).max(1.0), "{d2}");
+    }
+
+    #[test]
     fn stride_two_doubles_the_grid_and_folds_like_the_rest() {
         let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
-        let mut net = CenterNet::with_options(&vs.root(), 5, 3, 1.0, false, true, 2);
-        let _coarse = CenterNet::with_options(&vs0.root(), 5, 3, 1.0, false, true, 4);
+        let mut net = CenterNet::with_options(&vs.root(), 5, 3, &Arch { context: true, stride: 2, ..Arch::default() });
+        let _coarse = CenterNet::with_options(&vs0.root(), 5, 3, &Arch { context: true, ..Arch::default() });
         assert_eq!(net.stride(), 2);
         let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
         // P2: 1x1 48 -> 16 and 16 -> 16 laterals with biases, a 3x3 16 -> 16

@@ -95,6 +95,9 @@ pub struct TrainConfig {
     /// A new network's box outputs get their own 3x3 layer (see
     /// `CenterNet::with_box_head`; default false).
     pub box_head: bool,
+    /// Depthwise separable stride-1 3x3 layers in a new network (see
+    /// `model::Arch::separable`; default false).
+    pub separable: bool,
     /// A new network reads the depth buffer as a fourth input plane (RGB-D;
     /// needs a dataset with depth and a resampled input; default true).
     /// Brightness jitter leaves it alone. Measured with the defaults
@@ -153,6 +156,7 @@ impl Default for TrainConfig {
             quality_weight: 1.0,
             quality_by_score: false,
             box_head: false,
+            separable: false,
             depth: true,
             repeat_threshold: 0.3,
             ema: 0.0,
@@ -465,11 +469,12 @@ pub fn train(
             || d.meta.quality != (cfg.quality_weight > 0.0)
             || d.meta.box_head != cfg.box_head
             || d.meta.depth != cfg.depth
+            || d.meta.separable != cfg.separable
             || d.meta.frame_width != ds.meta.width
         {
             return Err(Error::Checkpoint(
                 "the checkpoint was trained at another input size, network width, size encoding or head \
-                 (quality head, box head, depth plane)"
+                 (quality head, box head, depth plane, separable layers)"
                     .into(),
             ));
         }
@@ -496,6 +501,7 @@ pub fn train(
             quality: cfg.quality_weight > 0.0,
             box_head: cfg.box_head,
             depth: cfg.depth,
+            separable: cfg.separable,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),
