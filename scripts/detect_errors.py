@@ -137,10 +137,8 @@ def localisation_misses(pairs):
     return kinds
 
 
-def main():
-    if len(sys.argv) != 3:
-        sys.exit(__doc__.strip().splitlines()[2])
-    dump, data = sys.argv[1], sys.argv[2]
+def load(dump, data):
+    """The dataset's boxes by frame (DATA_DIR/index.jsonl) and the dumped frames; exits if they do not match."""
     truth = {}
     with open(f"{data}/index.jsonl") as f:
         for line in f:
@@ -151,6 +149,14 @@ def main():
     missing = [fr["frame"] for fr in frames if fr["frame"] not in truth]
     if missing:
         sys.exit(f"{len(missing)} dumped frames are not in {data} (first: {missing[0]}): another dataset?")
+    return truth, frames
+
+
+def main():
+    if len(sys.argv) != 3:
+        sys.exit(__doc__.strip().splitlines()[2])
+    dump, data = sys.argv[1], sys.argv[2]
+    truth, frames = load(dump, data)
 
     def scored(repair=None):
         pairs = []

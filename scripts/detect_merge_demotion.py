@@ -16,12 +16,11 @@ never saw (e.g. `slamdoom detect dataset --seed 1001 --episodes 20
 """
 
 import itertools
-import json
 import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from detect_errors import CLASSES, average_precision, iou, union_box  # noqa: E402
+from detect_errors import CLASSES, average_precision, iou, load, union_box  # noqa: E402
 
 
 def area(b):
@@ -46,14 +45,7 @@ def demote(dets, tu, r, f, pmax):
 def main():
     if len(sys.argv) < 3:
         sys.exit(__doc__.strip().splitlines()[2])
-    dump, data = sys.argv[1], sys.argv[2]
-    truth = {}
-    with open(f"{data}/index.jsonl") as f:
-        for line in f:
-            r = json.loads(line)
-            truth[r["frame"]] = r["boxes"]
-    with open(dump) as f:
-        frames = [json.loads(line) for line in f]
+    truth, frames = load(sys.argv[1], sys.argv[2])
 
     def score(fn):
         pairs = [(truth[fr["frame"]], fn(fr["detections"])) for fr in frames]
