@@ -189,7 +189,8 @@
 //!   boxes of its class, a decoding rule aimed at the merges above
 //!   (`scripts/detect_merge_demotion.py`), lowered map50 at every setting
 //!   tried on 20 unseen episodes (`results/detect-merge-demotion.txt`): the
-//!   demoted boxes were mostly right.
+//!   demoted boxes were mostly right, as an earlier check of the kind had
+//!   found (`results/detect-merge-check.json`).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
