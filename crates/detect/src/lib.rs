@@ -191,6 +191,13 @@
 //!   tried on 20 unseen episodes (`results/detect-merge-demotion.txt`): the
 //!   demoted boxes were mostly right, as an earlier check of the kind had
 //!   found (`results/detect-merge-check.json`).
+//! - The decoupled head (`--box-head`) at the full budget, where the
+//!   4,000-iteration screen above could not tell: map50 **0.903** against
+//!   0.896 / 0.891 for two seeds of the default, every class up
+//!   (`results/detect-eval-boxhead.json`; one seed), for 13% more
+//!   detection time (33.0 against 29.1 ms in f32). It stays an option: the
+//!   gain is one seed's and just above the seeds' spread, and the cost
+//!   would take the bf16 detector (7.1 ms) to the 8 ms target.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
