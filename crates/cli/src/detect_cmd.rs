@@ -146,8 +146,8 @@ pub struct TrainArgs {
     #[arg(long)]
     box_head: bool,
     /// Depthwise separable stride-1 3x3 layers (a depthwise 3x3 and a
-    /// pointwise 1x1): ~3x fewer multiply-adds, for CPUs without native
-    /// bf16.
+    /// pointwise 1x1): 2.2x faster detection in f32, but map50 0.58
+    /// against 0.75 at 4,000 iterations (results/detect-screens-avx2.json).
     #[arg(long)]
     separable: bool,
     /// RGB only: no depth-buffer input plane (by default the network reads
