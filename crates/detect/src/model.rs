@@ -24,8 +24,8 @@
 //! ```
 //! Every conv is followed by batch norm and ReLU (the 1x1 laterals and the
 //! final 1x1 outputs excepted). With [`Arch::separable`] every stride-1 3x3
-//! (c4b, c8b, c16b, the context block, P8, P4, the head) is a depthwise 3x3
-//! and a 1x1 instead (MobileNet v1's block). At width 1 (the channels above) about
+//! (c4b, c8b, c16b, the context block, P8, P4, P2, the head, the box head)
+//! is a depthwise 3x3 and a 1x1 instead (MobileNet v1's block). At width 1 (the channels above) about
 //! 0.39 M parameters and ~115 M multiply-adds at 160x120; the default width
 //! 1.5 multiplies every channel count by 1.5.
 
@@ -221,8 +221,6 @@ pub struct CenterNet {
     box_head: Option<ConvBn>,
     classes: i64,
     stride: i64,
-    /// Stride-1 3x3 layers are depthwise separable (see [`Arch::separable`]).
-    separable: bool,
     /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
     bf16: bool,
     /// Sizes regressed as ln(cells) (see [`CenterNet::set_log_size`]).
@@ -366,7 +364,6 @@ impl CenterNet {
             box_head: None,
             classes,
             stride,
-            separable,
             bf16: false,
             log_size: false,
         }
@@ -394,7 +391,8 @@ impl CenterNet {
     /// object's edges lie need not also say which class it is.
     pub fn with_box_head(mut self, p: &nn::Path) -> Self {
         let fh = self.reg.ws.size()[1];
-        self.box_head = Some(ConvBn::same(&(p / "box_head"), fh, fh, 1, self.separable));
+        let separable = self.c4b.depthwise.is_some();
+        self.box_head = Some(ConvBn::same(&(p / "box_head"), fh, fh, 1, separable));
         self
     }
 
