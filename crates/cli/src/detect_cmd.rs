@@ -2,7 +2,7 @@
 //! object detector (crate `slamdoom-detect`).
 
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
@@ -91,6 +91,10 @@ pub enum DetectCmd {
         /// quality^P; 0: the heatmap alone).
         #[arg(long, default_value_t = slamdoom_detect::DEFAULT_QUALITY_POWER)]
         quality_power: f64,
+        /// Exponent of the second stage's IoU in the detection score, for a
+        /// detector trained with one (score x IoU^P; 0: scores kept).
+        #[arg(long, default_value_t = slamdoom_detect::DEFAULT_ROI_POWER)]
+        roi_power: f64,
         /// No flip test (on by default: the frame and its mirror image are
         /// detected together, their heatmaps and box sizes averaged).
         #[arg(long)]
@@ -200,6 +204,15 @@ pub struct TrainArgs {
     /// the model (0: off; the raw weights go to train-state.safetensors).
     #[arg(long, default_value_t = TrainConfig::default().ema)]
     ema: f64,
+    /// Iterations of the second stage (a head that rescores each candidate
+    /// box by the IoU it reads in the box's features), trained after the
+    /// detector with the detector frozen (0: none). With --resume on a
+    /// finished detector, only this stage trains.
+    #[arg(long, default_value_t = TrainConfig::default().roi_iterations)]
+    roi_iterations: u64,
+    /// Peak learning rate of the second stage.
+    #[arg(long, default_value_t = TrainConfig::default().roi_lr)]
+    roi_lr: f64,
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -275,6 +288,8 @@ impl TrainArgs {
             repeat_threshold: self.repeat_threshold,
             seed: self.seed,
             ema: self.ema,
+            roi_iterations: self.roi_iterations,
+            roi_lr: self.roi_lr,
             precision: self.precision,
             ..TrainConfig::default()
         }
@@ -343,7 +358,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 tch::get_num_threads()
             );
             let pb = bar(iterations, "iterations");
-            let det = slamdoom_detect::train(&ds, &cfg, out, resume, dev, stop, |p| {
+            let mut det = slamdoom_detect::train(&ds, &cfg, out, resume, dev, stop, |p| {
                 pb.set_position(p.iter);
                 let [t, h, s, o, g, iou, q] = p.loss;
                 let line = format!(
@@ -357,6 +372,23 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 pb.set_message(line);
             })?;
             pb.finish_and_clear();
+            let stage1_done = det.meta.iterations >= det.meta.planned_iterations;
+            if stage1_done && cfg.roi_iterations > det.meta.roi_iterations && !stop.load(Ordering::Relaxed) {
+                eprintln!("second stage: {} iterations of {batch} frames, the detector frozen", cfg.roi_iterations);
+                let pb = bar(cfg.roi_iterations, "second stage");
+                slamdoom_detect::train_roi(&ds, &cfg, out, &mut det, dev, stop, |p| {
+                    pb.set_position(p.iter);
+                    let line = format!(
+                        "iou loss {:.3} {:.0} boxes/frame {:.0} img/s lr {:.1e}",
+                        p.loss, p.boxes_per_image, p.images_per_s, p.lr
+                    );
+                    if pb.is_hidden() && p.iter % 500 == 0 {
+                        eprintln!("[detect train roi] {}/{} {line}", p.iter, p.of);
+                    }
+                    pb.set_message(line);
+                })?;
+                pb.finish_and_clear();
+            }
             let m: &DetectorMeta = &det.meta;
             eprintln!(
                 "{} at iteration {}/{} after {:.0} s (loss {:.3}){}",
@@ -367,6 +399,11 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 m.last_loss,
                 if m.iterations < m.planned_iterations { ": interrupted, continue with --resume" } else { "" }
             );
+            if m.roi_head {
+                let left =
+                    if m.roi_iterations < cfg.roi_iterations { ": interrupted, continue with --resume" } else { "" };
+                eprintln!("second stage at iteration {}/{}{left}", m.roi_iterations, cfg.roi_iterations);
+            }
             Ok(())
         }
         DetectCmd::Eval {
@@ -381,6 +418,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             soft_nms,
             input,
             quality_power,
+            roi_power,
             no_flip_test,
             precision,
         } => {
@@ -406,6 +444,10 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 anyhow::bail!("--quality-power wants a finite exponent of at least 0, not {quality_power}");
             }
             det.set_quality_power(quality_power);
+            if !(roi_power >= 0.0 && roi_power.is_finite()) {
+                anyhow::bail!("--roi-power wants a finite exponent of at least 0, not {roi_power}");
+            }
+            det.set_roi_power(roi_power);
             if no_flip_test {
                 det.set_flip_test(false);
             }
@@ -430,6 +472,8 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["stride"] = det.meta.stride.into();
                 j["depth"] = det.meta.depth.into();
                 j["quality_power"] = det.quality_power().into();
+                j["roi_power"] = det.roi_power().into();
+                j["roi_iterations"] = det.meta.roi_iterations.into();
                 j["nms"] = match det.nms() {
                     Suppression::Peaks => "peaks".into(),
                     Suppression::Greedy { iou } => iou.into(),

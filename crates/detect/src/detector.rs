@@ -14,7 +14,8 @@ use crate::ap::Detection;
 use crate::dataset::{AreaResize, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
-use crate::target::{Suppression, decode};
+use crate::roi::{self, RoiHead};
+use crate::target::{Suppression, candidates, decode, suppress};
 
 /// Where `train` writes and `eval` looks by default.
 pub const DEFAULT_DIR: &str = "runs/detector";
@@ -76,6 +77,14 @@ pub struct DetectorMeta {
     /// full convolutions).
     #[serde(default)]
     pub separable: bool,
+    /// A second stage rescoring and refining each candidate box (see
+    /// [`crate::roi`]; checkpoints from before it existed have none).
+    #[serde(default)]
+    pub roi_head: bool,
+    /// Training iterations of the second stage done (see
+    /// [`crate::roi_train`]).
+    #[serde(default)]
+    pub roi_iterations: u64,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -205,10 +214,41 @@ pub struct Detector {
     /// (not with space-to-depth): measured with the 160-episode model on
     /// 4,887 held-out frames, map50 0.798 -> 0.815 for 3.1 -> 3.8 ms.
     flip_test: bool,
+    /// The second stage, when the checkpoint has one.
+    roi: Option<Roi>,
+    /// Exponent of the second stage's IoU in the detection score (0: the
+    /// scores are kept).
+    roi_power: f64,
     chw: Vec<u8>,
     s2d: Vec<u8>,
     resize: Option<AreaResize>,
 }
+
+/// The second stage and its variables, kept apart from the detector's so
+/// that training it leaves the detector as it was (saved in the same file,
+/// under `roi.`).
+pub struct Roi {
+    /// Its variables.
+    pub vs: nn::VarStore,
+    /// The head.
+    pub head: RoiHead,
+}
+
+impl Roi {
+    /// A fresh head for `net`'s features on `dev`.
+    fn new(net: &CenterNet, dev: Device) -> Self {
+        let vs = nn::VarStore::new(dev);
+        let head = RoiHead::new(&(vs.root() / "roi"), net.head_channels(), net.classes());
+        Self { vs, head }
+    }
+}
+
+/// Default exponent of the second stage's IoU in the detection score
+/// (score = heatmap × quality × IoU^power). Chosen on 20 episodes that
+/// neither training nor the held-out split holds (`/tmp/dettune` of
+/// `results/detect-roi.json`): map50 0.8895 / 0.8991 / **0.9001** /
+/// 0.8982 at powers 0 / 0.25 / 0.5 / 0.75.
+pub const DEFAULT_ROI_POWER: f64 = 0.5;
 
 /// Default decoding: Gaussian Soft-NMS at the paper's σ = 0.5.
 ///
@@ -254,6 +294,7 @@ impl Detector {
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;
         let resize = meta.resizer();
+        let roi = meta.roi_head.then(|| Roi::new(&net, dev));
         Ok(Self {
             vs,
             net,
@@ -261,6 +302,8 @@ impl Detector {
             nms: DEFAULT_DECODING,
             quality_power: DEFAULT_QUALITY_POWER,
             flip_test,
+            roi,
+            roi_power: DEFAULT_ROI_POWER,
             chw: Vec::new(),
             s2d: Vec::new(),
             resize,
@@ -282,7 +325,10 @@ impl Detector {
         // The auxiliary segmentation head is used in training only:
         // checkpoints from before it existed load without it.
         let missing = d.vs.load_partial(&w).map_err(|e| Error::Checkpoint(format!("{}: {e}", w.display())))?;
-        let missing: Vec<String> = missing.into_iter().filter(|k| !k.starts_with("seg.")).collect();
+        let mut missing: Vec<String> = missing.into_iter().filter(|k| !k.starts_with("seg.")).collect();
+        if let Some(r) = &mut d.roi {
+            missing.extend(r.vs.load_partial(&w).map_err(|e| Error::Checkpoint(format!("{}: {e}", w.display())))?);
+        }
         if !missing.is_empty() {
             return Err(Error::Checkpoint(format!("{} lacks {} (another network?)", w.display(), missing.join(", "))));
         }
@@ -354,7 +400,9 @@ impl Detector {
         let tmp_w = dir.join("model.tmp.safetensors");
         // The weights are channels-last in memory: safetensors wants them
         // contiguous (the logical NCHW order, which loading copies back).
-        let named: Vec<(String, Tensor)> = self.vs.variables().into_iter().map(|(k, v)| (k, v.contiguous())).collect();
+        let second = self.roi.iter().flat_map(|r| r.vs.variables());
+        let named: Vec<(String, Tensor)> =
+            self.vs.variables().into_iter().chain(second).map(|(k, v)| (k, v.contiguous())).collect();
         Tensor::write_safetensors(&named, &tmp_w)?;
         let tmp_m = dir.join("detector.json.tmp");
         let text = serde_json::to_string_pretty(&self.meta).map_err(|e| Error::Checkpoint(e.to_string()))?;
@@ -379,7 +427,47 @@ impl Detector {
         min_score: f32,
     ) -> Result<Vec<Detection>> {
         let out = self.outputs(rgb, depth, width, height)?;
-        Ok(decode(&out, 0, k, min_score, self.meta.cell(), self.nms))
+        let cell = self.meta.cell();
+        match (&self.roi, &out.features) {
+            (Some(r), Some(f)) if self.roi_power > 0.0 => {
+                let mut c = candidates(&out, 0, k, min_score, cell, self.nms);
+                roi::apply(&r.head, f, &mut c, cell, self.roi_power);
+                Ok(suppress(c, k, min_score, self.nms))
+            }
+            _ => Ok(decode(&out, 0, k, min_score, cell, self.nms)),
+        }
+    }
+
+    /// The second stage, if the detector has one.
+    pub fn roi(&self) -> Option<&Roi> {
+        self.roi.as_ref()
+    }
+
+    /// Gives the detector a fresh, untrained second stage (replacing any).
+    pub fn add_roi_head(&mut self) {
+        self.roi = Some(Roi::new(&self.net, self.vs.device()));
+        self.meta.roi_head = true;
+        self.meta.roi_iterations = 0;
+    }
+
+    /// Removes the second stage (its training no longer fits a detector
+    /// trained further).
+    pub fn drop_roi_head(&mut self) {
+        self.roi = None;
+        self.meta.roi_head = false;
+        self.meta.roi_iterations = 0;
+    }
+
+    /// Sets the exponent of the second stage's IoU in the detection score
+    /// (0: scores kept; no effect on a detector without one).
+    pub fn set_roi_power(&mut self, power: f64) {
+        self.roi_power = power;
+    }
+
+    /// The exponent of the second stage's IoU in the score, `None` for a
+    /// detector without one.
+    pub fn roi_power(&self) -> Option<f64> {
+        self.roi.as_ref().map(|_| self.roi_power)
     }
 
     /// The dense outputs [`Detector::detect`] decodes, for one RGB24 engine

@@ -198,6 +198,29 @@
 //!   detection time (33.0 against 29.1 ms in f32). It stays an option: the
 //!   gain is one seed's and just above the seeds' spread, and the cost
 //!   would take the bf16 detector (7.1 ms) to the 8 ms target.
+//! - A second stage ([`roi`], trained by [`roi_train`] after the detector,
+//!   the detector frozen; on by default, `--roi-iterations 0` skips it):
+//!   of the objects lost to a box spanning them and a same-class
+//!   neighbour, 961 of 1,099 had a correct box too, ranked lower (median
+//!   score 0.16), so the ranking, not the boxes, was at fault. A small head
+//!   reads each candidate box's features (a 5x5 grid of bilinear samples
+//!   over the box enlarged by a quarter, on the top pyramid level reduced
+//!   to 32 channels; two hidden layers of 192) and predicts its IoU with
+//!   the best object of its class; a detection scores heatmap × quality ×
+//!   IoU^0.5. Trained 3,000 iterations on the frozen default detector's
+//!   candidates (8.4 min here), measured on the same weights
+//!   (`results/detect-roi.json`): map50 0.8958 → **0.9046** on the 4,887
+//!   held-out frames (health 0.942 → 0.954, hg_weapon 0.828 → 0.843,
+//!   other 0.922 → 0.930, hg_ammo 0.878 → 0.892, monster 0.909 → 0.904)
+//!   and 0.8895 → 0.9001 on 20 further episodes, on which the power 0.5
+//!   was chosen (powers 0.25 / 0.75 there: 0.8991 / 0.8982; power 1 on
+//!   the held-out frames: 0.8989).
+//!   Tried and not kept: the head also moving the box edges (L1 to the
+//!   object, IoU of the moved box: 0.8896 with the moves alone, the
+//!   detector's GIoU-trained boxes are finer than a 5x5 grid of stride-4
+//!   cells), a head twice as wide (0.9054, +5% detection time, 20% slower
+//!   to train), averaging the IoU read in the flip test's mirror image
+//!   (0.9047 for +2 ms).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
@@ -211,6 +234,8 @@ mod error;
 pub mod eval;
 pub mod generate;
 pub mod model;
+pub mod roi;
+pub mod roi_train;
 pub mod target;
 pub mod train;
 pub mod vis;
@@ -218,9 +243,10 @@ pub mod vis;
 pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
-pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, DEFAULT_QUALITY_POWER, Detector, DetectorMeta};
+pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_POWER, Detector, DetectorMeta};
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};
+pub use roi_train::{RoiProgress, train_roi};
 pub use target::Suppression;
 pub use train::{TrainConfig, train};

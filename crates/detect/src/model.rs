@@ -254,6 +254,10 @@ pub struct Outputs {
     /// expects between the box it regresses at a cell and the object of
     /// that class the cell belongs to (`None` without the quality head).
     pub quality: Option<Tensor>,
+    /// The features the head reads (the top pyramid level, `[B, F, H/s,
+    /// W/s]`), for a second stage that looks at each box's cells (see
+    /// [`crate::roi`]); `None` where no stage needs them.
+    pub features: Option<Tensor>,
 }
 
 impl Outputs {
@@ -280,6 +284,9 @@ impl Outputs {
             offset: Tensor::cat(&[ox, oy], 1),
             segment: None,
             quality,
+            // The image's own features: a box and its mirror do not read
+            // the same cells the same way round.
+            features: self.features.as_ref().map(first),
         }
     }
 
@@ -378,6 +385,11 @@ impl CenterNet {
         let fh = self.reg.ws.size()[1];
         self.quality = Some(nn::conv2d(p / "quality", fh, self.classes, 1, Default::default()));
         self
+    }
+
+    /// Channels of the features the head reads ([`Outputs::features`]).
+    pub fn head_channels(&self) -> i64 {
+        self.reg.ws.size()[1]
     }
 
     /// Whether the network has a box-quality head.
@@ -516,6 +528,7 @@ impl CenterNet {
             offset: reg.narrow(1, 2, 2),
             segment: train.then(|| f32(one(&self.seg, &h))),
             quality: self.quality.as_ref().map(|q| f32(one(q, hb))),
+            features: Some(f32(top)),
         }
     }
 }
@@ -548,6 +561,7 @@ mod tests {
             offset: offsets,
             segment: None,
             quality: None,
+            features: None,
         };
         let m = o.merge_flipped();
         assert_eq!(m.heatmap.size(), vec![1, 5, 6, 8]);
@@ -558,8 +572,15 @@ mod tests {
         let one = Tensor::full([2, 1, 1, 4], -20.0, (Kind::Float, Device::Cpu));
         let _ = one.get(1).get(0).get(0).get(0).fill_(20.0);
         let z = Tensor::zeros([2, 2, 1, 4], (Kind::Float, Device::Cpu));
-        let o =
-            Outputs { heatmap: one, size: z.shallow_clone(), size_log: None, offset: z, segment: None, quality: None };
+        let o = Outputs {
+            heatmap: one,
+            size: z.shallow_clone(),
+            size_log: None,
+            offset: z,
+            segment: None,
+            quality: None,
+            features: None,
+        };
         let p = o.merge_flipped().heatmap.sigmoid();
         assert!((p.double_value(&[0, 0, 0, 3]) - 0.5).abs() < 1e-4 && p.double_value(&[0, 0, 0, 0]) < 1e-4);
     }
@@ -576,6 +597,7 @@ mod tests {
             offset: z.shallow_clone(),
             segment: None,
             quality: q,
+            features: None,
         };
         let score = |o: Outputs| o.heatmap.sigmoid().double_value(&[0, 0, 0, 0]);
         assert!((score(o(Some(cell(0.5))).rescored(1.0)) - 0.4).abs() < 1e-5);
@@ -592,6 +614,7 @@ mod tests {
             offset: zz,
             segment: None,
             quality: Some(q),
+            features: None,
         };
         let m = pair.merge_flipped().quality.expect("quality kept").sigmoid();
         // Column 0: (0.2 + 0.4) / 2; column 1: (0.9 + 0.6) / 2.

@@ -367,6 +367,15 @@ pub enum Suppression {
 /// pixels per output cell: the network's stride times the frame/input
 /// factor), suppressed as `how` says.
 pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, cell: f32, how: Suppression) -> Vec<Detection> {
+    suppress(candidates(out, i, k, min_score, cell, how), k, min_score, how)
+}
+
+/// The boxes [`decode`] chooses among for image `i`, before suppression:
+/// with [`Suppression::Peaks`] the (at most `k`) 3x3 peaks, otherwise the
+/// `k` × 4 best cells of any class (a peak's neighbours are candidates
+/// too), each with its regressed box; those scoring under `min_score` are
+/// left out. Best first.
+pub fn candidates(out: &Outputs, i: i64, k: usize, min_score: f32, cell: f32, how: Suppression) -> Vec<Detection> {
     let heat = out.heatmap.get(i).sigmoid();
     let s = heat.size();
     let (c, h, w) = (s[0], s[1], s[2]);
@@ -401,6 +410,18 @@ pub fn decode(out: &Outputs, i: i64, k: usize, min_score: f32, cell: f32, how: S
         let bbox = BBox::around((x + ox, y + oy), (bw.max(0.0), bh.max(0.0)), cell);
         cands.push(Detection { class, score: sc, bbox });
     }
+    if how == Suppression::Peaks {
+        cands.truncate(k);
+    }
+    cands
+}
+
+/// Suppresses `cands` (any order) as `how` says into at most `k`
+/// detections scoring at least `min_score`, best first (peaks are only
+/// sorted and cut).
+pub fn suppress(mut cands: Vec<Detection>, k: usize, min_score: f32, how: Suppression) -> Vec<Detection> {
+    cands.retain(|d| d.score >= min_score);
+    cands.sort_by(|a, b| b.score.total_cmp(&a.score));
     match how {
         Suppression::Peaks => {
             cands.truncate(k);
@@ -541,6 +562,7 @@ mod tests {
             offset: offset.shallow_clone(),
             segment: None,
             quality,
+            features: None,
         };
         let with = loss(&out(Some(q.shallow_clone())), &t, LossWeights { quality: 2.0, ..LossWeights::default() });
         let without = loss(&out(None), &t, LossWeights { quality: 2.0, ..LossWeights::default() });
@@ -601,6 +623,7 @@ mod tests {
             offset: Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]),
             segment: None,
             quality: None,
+            features: None,
         };
         let peaks = decode(&out, 0, 10, 0.7, 4.0, Suppression::Peaks);
         assert_eq!(peaks.len(), 1, "the 3x3 maximum hides the weaker neighbour: {peaks:?}");
@@ -658,7 +681,18 @@ mod tests {
             let logits = (&p / (p.ones_like() - &p)).log();
             let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
             let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
-            (t, Outputs { heatmap: logits, size: sz, size_log: None, offset: off, segment: None, quality: None })
+            (
+                t,
+                Outputs {
+                    heatmap: logits,
+                    size: sz,
+                    size_log: None,
+                    offset: off,
+                    segment: None,
+                    quality: None,
+                    features: None,
+                },
+            )
         };
         // A 160x120 input of a 320x240 frame, at output stride 4 and 2.
         for (stride, h, w) in [(4usize, 30usize, 40usize), (2, 60, 80)] {
@@ -682,6 +716,7 @@ mod tests {
             offset: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
             segment: None,
             quality: None,
+            features: None,
         };
         let lb = loss(&blank, &t, LossWeights { segment: 1.0, ..LossWeights::default() });
         assert!(l.total.double_value(&[]) < 0.05 * lb.total.double_value(&[]), "{l:?} vs {lb:?}");

@@ -122,6 +122,14 @@ pub struct TrainConfig {
     /// default: off). Measured with the default schedule at 0.9995: map50
     /// 0.8457 vs 0.8464 for the raw weights of the same run.
     pub ema: f64,
+    /// Iterations of the second stage (see [`crate::roi_train`]), trained
+    /// after the detector with the detector frozen (0: none). Default
+    /// 3,000 (batches of `batch` frames; 8.4 min on an AVX2-only Zen 3 in
+    /// f32): map50 0.8958 → 0.9046 on the default detector's held-out
+    /// frames (`results/detect-roi.json`).
+    pub roi_iterations: u64,
+    /// Peak learning rate of the second stage.
+    pub roi_lr: f64,
     /// Checkpoint every this many iterations.
     pub checkpoint_every: u64,
     /// Random seed (batches, augmentation, initial weights).
@@ -160,6 +168,8 @@ impl Default for TrainConfig {
             depth: true,
             repeat_threshold: 0.3,
             ema: 0.0,
+            roi_iterations: 3000,
+            roi_lr: 1e-3,
             checkpoint_every: 500,
             seed: 1,
             precision: Precision::default(),
@@ -364,7 +374,7 @@ pub fn repeat_factors(boxes: &[Vec<GtBox>], classes: usize, t: f64) -> Option<Ve
 }
 
 /// Draws an image index: uniform, or by the cumulative weights `cum`.
-fn draw(rng: &mut Rng, n: usize, cum: Option<&[f64]>) -> usize {
+pub(crate) fn draw(rng: &mut Rng, n: usize, cum: Option<&[f64]>) -> usize {
     match cum {
         Some(c) => {
             let u = rng.unit() * c[c.len() - 1];
@@ -478,6 +488,11 @@ pub fn train(
                     .into(),
             ));
         }
+        if d.roi().is_some() && d.meta.iterations < cfg.iterations {
+            // A second stage learnt this network's features as they were.
+            tracing::warn!("the detector trains further: its second stage is dropped (train it again)");
+            d.drop_roi_head();
+        }
         d
     } else {
         if dir.join("model.safetensors").exists() {
@@ -502,6 +517,8 @@ pub fn train(
             box_head: cfg.box_head,
             depth: cfg.depth,
             separable: cfg.separable,
+            roi_head: false,
+            roi_iterations: 0,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),

@@ -124,6 +124,45 @@ fn the_detector_learns_and_round_trips() {
     assert_eq!(a, b);
     assert!(back.detect(&rgb, None, ds.meta.width, ds.meta.height, 20, 0.0).is_err());
     assert!(back.detect(&rgb, Some(&depth[1..]), ds.meta.width, ds.meta.height, 20, 0.0).is_err());
+    // The second stage, trained on the frozen detector's candidates: its
+    // loss falls, it loads back, it only lowers scores (power 0 gives the
+    // first stage's detections back), and it is dropped when the detector
+    // trains further.
+    let staged_cfg = TrainConfig { roi_iterations: 100, ..cfg.clone() };
+    let mut staged = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
+    let mut roi_losses = Vec::new();
+    slamdoom_detect::train_roi(&ds, &staged_cfg, &dir, &mut staged, tch::Device::Cpu, &stop, |p| {
+        roi_losses.push(p.loss)
+    })
+    .expect("train the second stage");
+    assert_eq!(roi_losses.len(), 2, "{roi_losses:?}");
+    assert!(roi_losses[1] < roi_losses[0], "{roi_losses:?}");
+    let mut with_roi = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load with the second stage");
+    assert!(with_roi.meta.roi_head && with_roi.meta.roi_iterations == 100);
+    assert_eq!(with_roi.roi_power(), Some(slamdoom_detect::DEFAULT_ROI_POWER));
+    assert_eq!(back.roi_power(), None);
+    let c = with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
+    assert_eq!(c, staged.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"));
+    let best = |d: &[slamdoom_detect::Detection]| d.iter().map(|x| x.score).fold(0.0, f32::max);
+    assert!(!c.is_empty() && best(&c) <= best(&a) + 1e-6, "{c:?} vs {a:?}");
+    assert_ne!(c, a, "the second stage rescored");
+    with_roi.set_roi_power(0.0);
+    assert_eq!(with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"), a);
+    // A checkpoint that says it has a second stage but lacks its weights.
+    let lacking = out.join("lacking");
+    std::fs::create_dir_all(&lacking).expect("mkdir");
+    let further = TrainConfig { iterations: 105, ..cfg.clone() };
+    let d = slamdoom_detect::train(&ds, &further, &dir, true, tch::Device::Cpu, &stop, |_| {}).expect("resume");
+    assert!(d.roi().is_none() && !d.meta.roi_head, "training further drops the second stage");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("detector.json")).expect("meta")).expect("json");
+    assert_eq!(m["roi_head"], serde_json::Value::Bool(false));
+    std::fs::copy(dir.join("model.safetensors"), lacking.join("model.safetensors")).expect("copy");
+    let mut m = m;
+    m["roi_head"] = serde_json::Value::Bool(true);
+    std::fs::write(lacking.join("detector.json"), m.to_string()).expect("write");
+    let err = slamdoom_detect::Detector::load(&lacking, tch::Device::Cpu).err().expect("refused");
+    assert!(err.to_string().contains("roi."), "{err}");
     // A second training into the same directory is refused without --resume.
     assert!(slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
     // The auxiliary segmentation loss needs whole frames at a whole factor:

@@ -1,0 +1,307 @@
+//! A second stage: each candidate box rescored by the features inside it (a small RoI head, as Fast R-CNN's, on the detector's top
+//! pyramid level).
+//!
+//! Why: with the quality head, the error breakdown of the default detector
+//! on its 4,887 held-out frames (`results/detect-errors-depth.json`) loses
+//! 1,099 objects (score ≥ 0.3) to a box spanning them and a neighbour of
+//! their class, and 961 of those have a correct box too, ranked lower
+//! (median score 0.16). A cell's quality logit is read at one cell; this
+//! head reads a 5x5 grid of bilinear samples spread over the whole box
+//! (enlarged by a quarter, so its edges show), and a box spanning two
+//! objects shows both. It predicts, per class, the IoU the box has with
+//! the best object of that class (as IoU-Net, Jiang et al. 2018), and a
+//! detection's score is multiplied by that IoU to a power.
+//!
+//! Measured on the default detector's 4,887 held-out frames, with a head
+//! that also regressed four edge corrections (L1 to the assigned object,
+//! IoU targets of the corrected box; 3,000 iterations): moving the edges
+//! lowered map50 from 0.8958 to 0.8896 (the detector's GIoU-trained boxes
+//! are finer than a 5x5 grid of stride-4 features), so the head scores
+//! boxes and leaves them where they are.
+//!
+//! It is trained after the detector, on its candidates, with the detector
+//! frozen (see [`crate::roi_train`]), so one detector's map50 with and
+//! without it compares the same boxes.
+
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+use crate::ap::Detection;
+use crate::boxes::{BBox, GtBox};
+
+/// Samples per side of a box's grid.
+pub const SIDE: i64 = 5;
+/// The sampled span around a box, relative to its size.
+pub const CONTEXT: f32 = 1.25;
+/// Channels the features are reduced to (1x1 convolution) before sampling.
+const REDUCED: i64 = 32;
+/// Width of the two hidden layers.
+const HIDDEN: i64 = 192;
+/// A candidate overlapping a difficult object of its class by at least
+/// this IoU, and more than any other object of its class, is ignored.
+pub const IGNORE_IOU: f32 = 0.3;
+
+/// One box for the head: its image in the batch, class, and extent in
+/// output cells.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RoiBox {
+    /// Image index in the feature batch.
+    pub image: usize,
+    /// Class index.
+    pub class: usize,
+    /// Box in output cells.
+    pub bbox: BBox,
+}
+
+/// What the head says about a batch of boxes.
+#[derive(Debug)]
+pub struct RoiOutputs {
+    /// IoU logits per class `[N, classes]`: the IoU the box is expected to
+    /// have with the best object of that class.
+    pub iou: Tensor,
+}
+
+/// The head: 1x1 reduction, sampling, two hidden layers, outputs.
+#[derive(Debug)]
+pub struct RoiHead {
+    reduce: nn::Conv2D,
+    fc1: nn::Linear,
+    fc2: nn::Linear,
+    out: nn::Linear,
+}
+
+impl RoiHead {
+    /// A head under `p` reading `features` channels, for `classes`
+    /// classes. Its outputs start at zero: IoU 0.5 for every box.
+    pub fn new(p: &nn::Path, features: i64, classes: i64) -> Self {
+        let zero = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
+        Self {
+            reduce: nn::conv2d(p / "reduce", features, REDUCED, 1, Default::default()),
+            fc1: nn::linear(p / "fc1", REDUCED * SIDE * SIDE + 2, HIDDEN, Default::default()),
+            fc2: nn::linear(p / "fc2", HIDDEN, HIDDEN, Default::default()),
+            out: nn::linear(p / "out", HIDDEN, classes, zero),
+        }
+    }
+
+    /// The head's outputs for `boxes` on `features` `[B, F, H, W]` (f32),
+    /// in the boxes' order.
+    pub fn forward(&self, features: &Tensor, boxes: &[RoiBox]) -> RoiOutputs {
+        let reduced = self.reduce.forward(features).relu();
+        let pooled = sample(&reduced, boxes);
+        let dev = features.device();
+        let sizes: Vec<f32> =
+            boxes.iter().flat_map(|b| [b.bbox.width().max(0.25).ln(), b.bbox.height().max(0.25).ln()]).collect();
+        let sizes = Tensor::from_slice(&sizes).view([boxes.len() as i64, 2]).to_device(dev);
+        let x = Tensor::cat(&[pooled, sizes], 1);
+        RoiOutputs { iou: self.out.forward(&self.fc2.forward(&self.fc1.forward(&x).relu()).relu()) }
+    }
+}
+
+/// Bilinear samples of `features` `[B, C, H, W]` on each box's
+/// [`SIDE`] x [`SIDE`] grid (cell centres of the box enlarged by
+/// [`CONTEXT`] about its centre; zero outside the map), `[N, C·SIDE²]` in
+/// the boxes' order, channel-major.
+pub fn sample(features: &Tensor, boxes: &[RoiBox]) -> Tensor {
+    let s = features.size();
+    let (c, h, w) = (s[1], s[2] as f32, s[3] as f32);
+    let dev = features.device();
+    if boxes.is_empty() {
+        return Tensor::zeros([0, c * SIDE * SIDE], (features.kind(), dev));
+    }
+    let mut images: Vec<usize> = boxes.iter().map(|b| b.image).collect();
+    images.sort_unstable();
+    images.dedup();
+    let mut pieces = Vec::with_capacity(images.len());
+    let mut order = Vec::with_capacity(boxes.len());
+    for &img in &images {
+        let mine: Vec<usize> = (0..boxes.len()).filter(|&k| boxes[k].image == img).collect();
+        let mut grid = Vec::with_capacity(mine.len() * (SIDE * SIDE * 2) as usize);
+        for &k in &mine {
+            let b = &boxes[k].bbox;
+            let (cx, cy) = b.centre();
+            let (sw, sh) = (b.width() * CONTEXT, b.height() * CONTEXT);
+            for i in 0..SIDE {
+                let y = cy + sh * ((i as f32 + 0.5) / SIDE as f32 - 0.5);
+                for j in 0..SIDE {
+                    let x = cx + sw * ((j as f32 + 0.5) / SIDE as f32 - 0.5);
+                    // align_corners = false: -1 and 1 are the map's outer edges.
+                    grid.extend([2.0 * x / w - 1.0, 2.0 * y / h - 1.0]);
+                }
+            }
+        }
+        let n = mine.len() as i64;
+        let grid = Tensor::from_slice(&grid).view([1, n * SIDE, SIDE, 2]).to_device(dev).to_kind(features.kind());
+        let one = features.get(img as i64).unsqueeze(0);
+        let got = one.grid_sampler_2d(&grid, 0, 0, false); // [1, C, n·SIDE, SIDE]
+        pieces.push(got.view([c, n, SIDE, SIDE]).permute([1, 0, 2, 3]).reshape([n, c * SIDE * SIDE]));
+        order.extend(mine);
+    }
+    let pooled = Tensor::cat(&pieces, 0);
+    // Row r of `pooled` is box order[r]: put them back in the boxes' order.
+    let mut inverse = vec![0i64; boxes.len()];
+    for (r, &k) in order.iter().enumerate() {
+        inverse[k] = r as i64;
+    }
+    pooled.index_select(0, &Tensor::from_slice(&inverse).to_device(dev))
+}
+
+/// The IoU target of a candidate box `b` of class `class` among the
+/// ground truth `gts` (same units): its best IoU with a non-difficult
+/// object of its class, or `None` (ignored: neither rewarded nor
+/// penalised, as the AP treats it) when it overlaps a difficult object of
+/// its class by at least [`IGNORE_IOU`] and more than any other.
+pub fn iou_target(class: usize, b: &BBox, gts: &[GtBox]) -> Option<f32> {
+    let best = |difficult: bool| {
+        gts.iter().filter(|g| g.class == class && g.difficult == difficult).map(|g| b.iou(&g.bbox)).fold(0.0, f32::max)
+    };
+    let (easy, hard) = (best(false), best(true));
+    if hard >= IGNORE_IOU && hard > easy { None } else { Some(easy) }
+}
+
+/// The loss of the head's outputs `out` on `boxes` (in cells) whose images'
+/// ground truth (in cells) is `gts`: binary cross-entropy of each box's
+/// class IoU logit against its [`iou_target`], averaged over the boxes not
+/// ignored. Returns the loss and its value.
+pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>]) -> (Tensor, f64) {
+    let dev = out.iou.device();
+    let n = boxes.len() as i64;
+    let (mut target, mut weight) = (vec![0f32; boxes.len()], vec![0f32; boxes.len()]);
+    for (k, b) in boxes.iter().enumerate() {
+        let g = gts.get(b.image).map_or(&[][..], |v| v.as_slice());
+        if let Some(t) = iou_target(b.class, &b.bbox, g) {
+            (target[k], weight[k]) = (t, 1.0);
+        }
+    }
+    let t = |v: &[f32]| Tensor::from_slice(v).view([n, 1]).to_device(dev);
+    let classes: Vec<i64> = boxes.iter().map(|b| b.class as i64).collect();
+    let logit = out.iou.gather(1, &Tensor::from_slice(&classes).view([n, 1]).to_device(dev), false);
+    let w = t(&weight);
+    let bce = logit.binary_cross_entropy_with_logits::<Tensor>(&t(&target), None, None, tch::Reduction::None);
+    let bce = (bce * &w).sum(Kind::Float) / w.sum(Kind::Float).clamp_min(1.0);
+    let v = bce.double_value(&[]);
+    (bce, v)
+}
+
+/// Rescores detections `cands` (boxes in frame pixels, `cell` frame pixels
+/// per output cell) of one image whose features are `features` `[1, F, H,
+/// W]`: each score times the head's IoU to the power `power` (0: scores
+/// kept).
+///
+/// With the flip test, the features are the image's own: averaging the
+/// IoU with the one read at the mirrored box in the mirror image's
+/// features made map50 0.9047 against 0.9046 for 2 ms more a detection
+/// (the default detector, 4,887 held-out frames), so it is not done.
+pub fn apply(head: &RoiHead, features: &Tensor, cands: &mut [Detection], cell: f32, power: f64) {
+    if cands.is_empty() || power == 0.0 {
+        return;
+    }
+    let boxes: Vec<RoiBox> =
+        cands.iter().map(|d| RoiBox { image: 0, class: d.class, bbox: d.bbox.scaled(1.0 / cell) }).collect();
+    let out = tch::no_grad(|| head.forward(features, &boxes));
+    let classes: Vec<i64> = boxes.iter().map(|b| b.class as i64).collect();
+    let idx = Tensor::from_slice(&classes).view([boxes.len() as i64, 1]).to_device(features.device());
+    let iou = out.iou.gather(1, &idx, false).sigmoid().to_device(tch::Device::Cpu);
+    let iou = Vec::<f32>::try_from(&iou.flatten(0, -1)).unwrap_or_default();
+    for (c, &q) in cands.iter_mut().zip(&iou) {
+        c.score *= q.max(0.0).powf(power as f32);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+    use tch::nn::OptimizerConfig;
+
+    fn bb(x0: f32, y0: f32, x1: f32, y1: f32) -> BBox {
+        BBox { x0, y0, x1, y1 }
+    }
+
+    fn gt(class: usize, b: BBox, difficult: bool) -> GtBox {
+        GtBox { class, bbox: b, pixels: 100, difficult }
+    }
+
+    #[test]
+    fn sampling_reads_the_enlarged_box_at_its_grid_points() {
+        // Channel 0 holds each cell's column, channel 1 its row, on a 6 x
+        // 10 map: bilinear sampling at continuous x reads x - 0.5 (cell c's
+        // centre is at c + 0.5).
+        let (h, w) = (6, 10);
+        let col = Tensor::arange(w, (Kind::Float, Device::Cpu)).view([1, 1, 1, w]).expand([1, 1, h, w], false);
+        let row = Tensor::arange(h, (Kind::Float, Device::Cpu)).view([1, 1, h, 1]).expand([1, 1, h, w], false);
+        let f = Tensor::cat(&[col, row], 1).contiguous();
+        // Box x 2..6 (centre 4, 5 cells wide enlarged), y 1..5 (centre 3):
+        // grid x = 2, 3, 4, 5, 6 and y = 1, 2, 3, 4, 5.
+        let b = RoiBox { image: 0, class: 0, bbox: bb(2.0, 1.0, 6.0, 5.0) };
+        let s = sample(&f, &[b]);
+        assert_eq!(s.size(), vec![1, 2 * SIDE * SIDE]);
+        let v = Vec::<f32>::try_from(&s.flatten(0, -1)).expect("values");
+        let xs: Vec<f32> = v[..5].to_vec();
+        assert!(xs.iter().zip([1.5, 2.5, 3.5, 4.5, 5.5]).all(|(a, b)| (a - b).abs() < 1e-5), "{xs:?}");
+        let ys: Vec<f32> = (0..5).map(|i| v[25 + 5 * i]).collect();
+        assert!(ys.iter().zip([0.5, 1.5, 2.5, 3.5, 4.5]).all(|(a, b)| (a - b).abs() < 1e-5), "{ys:?}");
+        // Two images, boxes out of image order: each row is its own box.
+        let f2 = Tensor::cat(&[&f, &(&f + 100.0)], 0);
+        let corner = RoiBox { image: 1, class: 0, bbox: bb(0.0, 0.0, 2.0, 2.0) };
+        let in_second = RoiBox { image: 1, ..b };
+        let s2 = sample(&f2, &[in_second, b, corner]);
+        let first = |k: i64| s2.get(k).double_value(&[0]);
+        assert!((first(0) - 101.5).abs() < 1e-4 && (first(1) - 1.5).abs() < 1e-4, "{} {}", first(0), first(1));
+        // Box 0..2 enlarged: its first sample is at the map's corner (0, 0),
+        // between cell (0, 0) (value 100) and three zero-padded cells.
+        assert!((first(2) - 25.0).abs() < 1e-4, "{}", first(2));
+    }
+
+    #[test]
+    fn iou_targets_count_as_the_ap_does() {
+        let gts = vec![gt(0, bb(0.0, 0.0, 10.0, 10.0), false), gt(0, bb(20.0, 0.0, 30.0, 10.0), true)];
+        // On the first object: its IoU (90 / 110).
+        let t = iou_target(0, &bb(1.0, 0.0, 11.0, 10.0), &gts).expect("a target");
+        assert!((t - 90.0 / 110.0).abs() < 1e-6, "{t}");
+        // On the difficult one: ignored.
+        assert_eq!(iou_target(0, &bb(20.0, 0.0, 29.0, 10.0), &gts), None);
+        // Another class, or nowhere near: 0.
+        assert_eq!(iou_target(1, &bb(1.0, 0.0, 11.0, 10.0), &gts), Some(0.0));
+        assert_eq!(iou_target(0, &bb(50.0, 50.0, 60.0, 60.0), &gts), Some(0.0));
+        // Between both, nearer the object (IoU 1/3 against 1/7 with the
+        // difficult one): the object's IoU.
+        let t = iou_target(0, &bb(5.0, 0.0, 15.0, 10.0), &gts).expect("a target");
+        assert!((t - 1.0 / 3.0).abs() < 1e-6, "{t}");
+    }
+
+    #[test]
+    fn a_fresh_head_says_half_and_its_loss_is_the_cross_entropy() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let head = RoiHead::new(&vs.root(), 8, 2);
+        let f = Tensor::randn([1, 8, 6, 10], (Kind::Float, Device::Cpu));
+        let boxes = [
+            RoiBox { image: 0, class: 0, bbox: bb(1.0, 1.0, 5.0, 5.0) },
+            RoiBox { image: 0, class: 1, bbox: bb(1.0, 1.0, 5.0, 5.0) },
+        ];
+        let out = head.forward(&f, &boxes);
+        assert_eq!(out.iou.size(), vec![2, 2]);
+        assert!(out.iou.abs().max().double_value(&[]) == 0.0, "zero-initialised outputs");
+        // Box 0 is exact on its object (target 1), box 1's class has none
+        // (target 0): both at logit 0, each costs ln 2.
+        let gts = vec![vec![gt(0, bb(1.0, 1.0, 5.0, 5.0), false)]];
+        let (_, bce) = loss(&out, &boxes, &gts);
+        assert!((bce - std::f64::consts::LN_2).abs() < 1e-5, "{bce}");
+        // Half its object (IoU 0.5): -(0.5 ln 0.5 + 0.5 ln 0.5) = ln 2 too;
+        // at logit 0 any target costs ln 2, so train one step and check
+        // that the exact box's IoU rises and the wrong class's falls.
+        let mut opt = tch::nn::Adam::default().build(&vs, 1e-2).expect("optimiser");
+        for _ in 0..20 {
+            let (l, _) = loss(&head.forward(&f, &boxes), &boxes, &gts);
+            opt.backward_step(&l);
+        }
+        let p = head.forward(&f, &boxes).iou.sigmoid();
+        assert!(p.double_value(&[0, 0]) > 0.6 && p.double_value(&[1, 1]) < 0.4, "{p}");
+        // Applied: scores times the IoU (the fresh head's 0.5).
+        let fresh = RoiHead::new(&nn::VarStore::new(Device::Cpu).root(), 8, 2);
+        let mut dets = vec![Detection { class: 0, score: 0.8, bbox: bb(4.0, 4.0, 20.0, 20.0) }];
+        apply(&fresh, &f, &mut dets, 4.0, 1.0);
+        assert!((dets[0].score - 0.4).abs() < 1e-6 && dets[0].bbox == bb(4.0, 4.0, 20.0, 20.0), "{dets:?}");
+        apply(&fresh, &f, &mut dets, 4.0, 0.0);
+        assert!((dets[0].score - 0.4).abs() < 1e-6, "power 0 keeps the score");
+    }
+}
