@@ -77,7 +77,7 @@ pub struct DetectorMeta {
     /// full convolutions).
     #[serde(default)]
     pub separable: bool,
-    /// A second stage rescoring and refining each candidate box (see
+    /// A second stage rescoring each candidate box (see
     /// [`crate::roi`]; checkpoints from before it existed have none).
     #[serde(default)]
     pub roi_head: bool,

@@ -219,8 +219,9 @@
 //!   object, IoU of the moved box: 0.8896 with the moves alone, the
 //!   detector's GIoU-trained boxes are finer than a 5x5 grid of stride-4
 //!   cells), a head twice as wide (0.9054, +5% detection time, 20% slower
-//!   to train), averaging the IoU read in the flip test's mirror image
-//!   (0.9047 for +2 ms).
+//!   to train), 128 instead of 64 candidate cells per training frame
+//!   (0.9027; 0.8979 on the further episodes), averaging the IoU read in
+//!   the flip test's mirror image (0.9047 for +2 ms).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

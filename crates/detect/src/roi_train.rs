@@ -29,7 +29,8 @@ use crate::roi::{self, RoiBox};
 use crate::target::{Suppression, candidates};
 use crate::train::{InMemory, TrainConfig, draw, lr_at, repeat_factors};
 
-/// Candidate cells per training frame.
+/// Candidate cells per training frame (128 made map50 0.9027 against
+/// 0.9046, `results/detect-roi.json`).
 pub const TOP_CELLS: usize = 64;
 /// Largest jitter of an object's edges, relative to its width or height.
 pub const JITTER: f32 = 0.15;
@@ -67,8 +68,18 @@ pub fn train_roi(
     stop: &AtomicBool,
     mut report: impl FnMut(&RoiProgress),
 ) -> Result<()> {
-    if det.meta.space_to_depth || det.meta.stride == 0 {
+    if det.meta.space_to_depth {
         return Err(Error::Config("the second stage needs a detector on averaged or resampled frames".into()));
+    }
+    if (ds.meta.width, ds.meta.height) != (det.meta.frame_width, det.meta.frame_height) {
+        return Err(Error::Dataset(format!(
+            "{} has {}x{} frames; the detector takes {}x{}",
+            ds.dir.display(),
+            ds.meta.width,
+            ds.meta.height,
+            det.meta.frame_width,
+            det.meta.frame_height
+        )));
     }
     let data = InMemory::load(
         ds,
