@@ -11,7 +11,7 @@ use slamdoom_core::Precision;
 use tch::{Device, Tensor, nn};
 
 use crate::ap::Detection;
-use crate::dataset::{AreaResize, downsample_chw, space_to_depth};
+use crate::dataset::{AreaResize, Dataset, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
 use crate::roi::{self, RoiHead};
@@ -145,6 +145,21 @@ impl DetectorMeta {
     /// space-to-depth).
     pub fn in_channels(&self) -> usize {
         if self.space_to_depth { 3 * self.factor * self.factor } else { 3 + usize::from(self.depth) }
+    }
+
+    /// Checks that `ds`'s frames have the size the detector takes.
+    pub fn check_frames(&self, ds: &Dataset) -> Result<()> {
+        if (ds.meta.width, ds.meta.height) == (self.frame_width, self.frame_height) {
+            return Ok(());
+        }
+        Err(Error::Dataset(format!(
+            "{} has {}x{} frames; the detector takes {}x{}",
+            ds.dir.display(),
+            ds.meta.width,
+            ds.meta.height,
+            self.frame_width,
+            self.frame_height
+        )))
     }
 
     /// Checks that the input is a whole number of output cells.

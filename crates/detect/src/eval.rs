@@ -133,16 +133,7 @@ pub fn evaluate_detections(
     split: Option<Split>,
     mut tick: impl FnMut(usize, usize),
 ) -> Result<(EvalReport, Vec<Vec<Detection>>)> {
-    if (ds.meta.width, ds.meta.height) != (det.meta.frame_width, det.meta.frame_height) {
-        return Err(Error::Dataset(format!(
-            "{} has {}x{} frames; the detector takes {}x{}",
-            ds.dir.display(),
-            ds.meta.width,
-            ds.meta.height,
-            det.meta.frame_width,
-            det.meta.frame_height
-        )));
-    }
+    det.meta.check_frames(ds)?;
     let recs = ds.split(split);
     if recs.is_empty() {
         return Err(Error::Dataset(format!("{} has no frames in that split", ds.dir.display())));

@@ -61,6 +61,15 @@ pub struct RoiOutputs {
     pub iou: Tensor,
 }
 
+impl RoiOutputs {
+    /// Each box's IoU logit for its own class, `[N, 1]`.
+    pub fn own_class(&self, boxes: &[RoiBox]) -> Tensor {
+        let classes: Vec<i64> = boxes.iter().map(|b| b.class as i64).collect();
+        let idx = Tensor::from_slice(&classes).view([boxes.len() as i64, 1]).to_device(self.iou.device());
+        self.iou.gather(1, &idx, false)
+    }
+}
+
 /// The head: 1x1 reduction, sampling, two hidden layers, outputs.
 #[derive(Debug)]
 pub struct RoiHead {
@@ -173,8 +182,7 @@ pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>]) -> (Tensor, 
         }
     }
     let t = |v: &[f32]| Tensor::from_slice(v).view([n, 1]).to_device(dev);
-    let classes: Vec<i64> = boxes.iter().map(|b| b.class as i64).collect();
-    let logit = out.iou.gather(1, &Tensor::from_slice(&classes).view([n, 1]).to_device(dev), false);
+    let logit = out.own_class(boxes);
     let w = t(&weight);
     let bce = logit.binary_cross_entropy_with_logits::<Tensor>(&t(&target), None, None, tch::Reduction::None);
     let bce = (bce * &w).sum(Kind::Float) / w.sum(Kind::Float).clamp_min(1.0);
@@ -198,9 +206,7 @@ pub fn apply(head: &RoiHead, features: &Tensor, cands: &mut [Detection], cell: f
     let boxes: Vec<RoiBox> =
         cands.iter().map(|d| RoiBox { image: 0, class: d.class, bbox: d.bbox.scaled(1.0 / cell) }).collect();
     let out = tch::no_grad(|| head.forward(features, &boxes));
-    let classes: Vec<i64> = boxes.iter().map(|b| b.class as i64).collect();
-    let idx = Tensor::from_slice(&classes).view([boxes.len() as i64, 1]).to_device(features.device());
-    let iou = out.iou.gather(1, &idx, false).sigmoid().to_device(tch::Device::Cpu);
+    let iou = out.own_class(&boxes).sigmoid().to_device(tch::Device::Cpu);
     let iou = Vec::<f32>::try_from(&iou.flatten(0, -1)).unwrap_or_default();
     for (c, &q) in cands.iter_mut().zip(&iou) {
         c.score *= q.max(0.0).powf(power as f32);

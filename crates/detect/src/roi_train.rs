@@ -71,16 +71,7 @@ pub fn train_roi(
     if det.meta.space_to_depth {
         return Err(Error::Config("the second stage needs a detector on averaged or resampled frames".into()));
     }
-    if (ds.meta.width, ds.meta.height) != (det.meta.frame_width, det.meta.frame_height) {
-        return Err(Error::Dataset(format!(
-            "{} has {}x{} frames; the detector takes {}x{}",
-            ds.dir.display(),
-            ds.meta.width,
-            ds.meta.height,
-            det.meta.frame_width,
-            det.meta.frame_height
-        )));
-    }
+    det.meta.check_frames(ds)?;
     let data = InMemory::load(
         ds,
         Some(Split::Train),
