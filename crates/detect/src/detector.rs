@@ -15,7 +15,7 @@ use crate::dataset::{AreaResize, Dataset, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
 use crate::roi::{self, RoiHead};
-use crate::target::{Suppression, candidates, decode, suppress};
+use crate::target::{Suppression, candidates, suppress};
 
 /// Where `train` writes and `eval` looks by default.
 pub const DEFAULT_DIR: &str = "runs/detector";
@@ -219,7 +219,7 @@ pub struct Detector {
     pub net: CenterNet,
     /// Its geometry and history.
     pub meta: DetectorMeta,
-    /// Decoding (see [`decode`]).
+    /// Decoding (see [`crate::target::decode`]).
     nms: Suppression,
     /// Exponent of the box quality in the detection score (see
     /// [`crate::model::Outputs::rescored`]; unused without the head).
@@ -443,14 +443,11 @@ impl Detector {
     ) -> Result<Vec<Detection>> {
         let out = self.outputs(rgb, depth, width, height)?;
         let cell = self.meta.cell();
-        match (&self.roi, &out.features) {
-            (Some(r), Some(f)) if self.roi_power > 0.0 => {
-                let mut c = candidates(&out, 0, k, min_score, cell, self.nms);
-                roi::apply(&r.head, f, &mut c, cell, self.roi_power);
-                Ok(suppress(c, k, min_score, self.nms))
-            }
-            _ => Ok(decode(&out, 0, k, min_score, cell, self.nms)),
+        let mut c = candidates(&out, 0, k, min_score, cell, self.nms);
+        if let (Some(r), Some(f)) = (&self.roi, &out.features) {
+            roi::apply(&r.head, f, &mut c, cell, self.roi_power);
         }
+        Ok(suppress(c, k, min_score, self.nms))
     }
 
     /// The second stage, if the detector has one.

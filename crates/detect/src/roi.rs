@@ -1,11 +1,12 @@
-//! A second stage: each candidate box rescored by the features inside it (a small RoI head, as Fast R-CNN's, on the detector's top
-//! pyramid level).
+//! A second stage: each candidate box rescored by the features inside it
+//! (a small RoI head, as Fast R-CNN's, on the detector's top pyramid
+//! level).
 //!
-//! Why: with the quality head, the error breakdown of the default detector
-//! on its 4,887 held-out frames (`results/detect-errors-depth.json`) loses
-//! 1,099 objects (score ≥ 0.3) to a box spanning them and a neighbour of
-//! their class, and 961 of those have a correct box too, ranked lower
-//! (median score 0.16). A cell's quality logit is read at one cell; this
+//! Why: with the quality head, the default detector loses 1,099 of the
+//! objects of its 4,887 held-out frames (score ≥ 0.3) to a box spanning
+//! them and a neighbour of their class, and 961 of those have a correct
+//! box too, ranked lower (median score 0.19; `scripts/detect_merge_rescue.py`
+//! on its `slamdoom detect eval --dump`, `results/detect-merge-rescue.json`). A cell's quality logit is read at one cell; this
 //! head reads a 5x5 grid of bilinear samples spread over the whole box
 //! (enlarged by a quarter, so its edges show), and a box spanning two
 //! objects shows both. It predicts, per class, the IoU the box has with
