@@ -202,7 +202,8 @@
 //!   the detector frozen; on by default, `--roi-iterations 0` skips it):
 //!   of the objects lost to a box spanning them and a same-class
 //!   neighbour, 961 of 1,099 had a correct box too, ranked lower (median
-//!   score 0.16), so the ranking, not the boxes, was at fault. A small head
+//!   score 0.19; `scripts/detect_merge_rescue.py`,
+//!   `results/detect-merge-rescue.json`), so the ranking, not the boxes, was at fault. A small head
 //!   reads each candidate box's features (a 5x5 grid of bilinear samples
 //!   over the box enlarged by a quarter, on the top pyramid level reduced
 //!   to 32 channels; two hidden layers of 192) and predicts its IoU with
