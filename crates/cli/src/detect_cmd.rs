@@ -213,6 +213,10 @@ pub struct TrainArgs {
     /// Peak learning rate of the second stage.
     #[arg(long, default_value_t = TrainConfig::default().roi_lr)]
     roi_lr: f64,
+    /// A new second stage reads the input image over each box too (8x8
+    /// samples of every plane), not only the features.
+    #[arg(long)]
+    roi_pixels: bool,
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -290,6 +294,7 @@ impl TrainArgs {
             ema: self.ema,
             roi_iterations: self.roi_iterations,
             roi_lr: self.roi_lr,
+            roi_pixels: self.roi_pixels,
             precision: self.precision,
             ..TrainConfig::default()
         }
@@ -474,6 +479,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["quality_power"] = det.quality_power().into();
                 j["roi_power"] = det.roi_power().into();
                 j["roi_iterations"] = det.meta.roi_iterations.into();
+                j["roi_pixels"] = det.meta.roi_pixels.into();
                 j["nms"] = match det.nms() {
                     Suppression::Peaks => "peaks".into(),
                     Suppression::Greedy { iou } => iou.into(),

@@ -81,6 +81,11 @@ pub struct DetectorMeta {
     /// [`crate::roi`]; checkpoints from before it existed have none).
     #[serde(default)]
     pub roi_head: bool,
+    /// The second stage reads the network's input image over each box too
+    /// (see [`crate::roi::RoiHead::new`]; checkpoints from before it
+    /// existed read the features only).
+    #[serde(default)]
+    pub roi_pixels: bool,
     /// Training iterations of the second stage done (see
     /// [`crate::roi_train`]).
     #[serde(default)]
@@ -250,10 +255,11 @@ pub struct Roi {
 }
 
 impl Roi {
-    /// A fresh head for `net`'s features on `dev`.
-    fn new(net: &CenterNet, dev: Device) -> Self {
+    /// A fresh head for `net`'s features on `dev`, reading `pixels` planes
+    /// of the input image too (0: none).
+    fn new(net: &CenterNet, dev: Device, pixels: i64) -> Self {
         let vs = nn::VarStore::new(dev);
-        let head = RoiHead::new(&(vs.root() / "roi"), net.head_channels(), net.classes());
+        let head = RoiHead::new(&(vs.root() / "roi"), net.head_channels(), net.classes(), pixels);
         Self { vs, head }
     }
 }
@@ -309,7 +315,8 @@ impl Detector {
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;
         let resize = meta.resizer();
-        let roi = meta.roi_head.then(|| Roi::new(&net, dev));
+        let pixels = if meta.roi_pixels { meta.in_channels() as i64 } else { 0 };
+        let roi = meta.roi_head.then(|| Roi::new(&net, dev, pixels));
         Ok(Self {
             vs,
             net,
@@ -445,7 +452,16 @@ impl Detector {
         let cell = self.meta.cell();
         let mut c = candidates(&out, 0, k, min_score, cell, self.nms);
         if let (Some(r), Some(f)) = (&self.roi, &out.features) {
-            roi::apply(&r.head, f, &mut c, cell, self.roi_power);
+            // `outputs` left the network's input (the frame, not its
+            // mirror) in `chw`.
+            let image = (r.head.pixels() > 0).then(|| {
+                let (iw, ih) = (self.meta.input_width() as i64, self.meta.input_height() as i64);
+                Tensor::from_slice(&self.chw)
+                    .view([1, r.head.pixels(), ih, iw])
+                    .to_device(f.device())
+                    .to_kind(tch::Kind::Float)
+            });
+            roi::apply(&r.head, f, image.as_ref(), &mut c, cell, self.roi_power)?;
         }
         Ok(suppress(c, k, min_score, self.nms))
     }
@@ -455,10 +471,13 @@ impl Detector {
         self.roi.as_ref()
     }
 
-    /// Gives the detector a fresh, untrained second stage (replacing any).
-    pub fn add_roi_head(&mut self) {
-        self.roi = Some(Roi::new(&self.net, self.vs.device()));
+    /// Gives the detector a fresh, untrained second stage (replacing any),
+    /// reading the input image over each box too when `pixels` is true.
+    pub fn add_roi_head(&mut self, pixels: bool) {
+        let planes = if pixels { self.meta.in_channels() as i64 } else { 0 };
+        self.roi = Some(Roi::new(&self.net, self.vs.device(), planes));
         self.meta.roi_head = true;
+        self.meta.roi_pixels = pixels;
         self.meta.roi_iterations = 0;
     }
 
@@ -467,6 +486,7 @@ impl Detector {
     pub fn drop_roi_head(&mut self) {
         self.roi = None;
         self.meta.roi_head = false;
+        self.meta.roi_pixels = false;
         self.meta.roi_iterations = 0;
     }
 

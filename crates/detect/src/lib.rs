@@ -222,7 +222,11 @@
 //!   cells), a head twice as wide (0.9054, +5% detection time, 20% slower
 //!   to train), 128 instead of 64 candidate cells per training frame
 //!   (0.9027; 0.8979 on the further episodes), averaging the IoU read in
-//!   the flip test's mirror image (0.9047 for +2 ms).
+//!   the flip test's mirror image (0.9047 for +2 ms). An option, off by
+//!   default: the head also reading 8x8 samples of the input image over
+//!   the box (`--roi-pixels`: 0.9060, and 0.9013 against 0.9001 on the
+//!   further episodes, for ~3% more detection time;
+//!   `results/detect-roi-pixels.json`).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -20,6 +20,15 @@
 //! are finer than a 5x5 grid of stride-4 features), so the head scores
 //! boxes and leaves them where they are.
 //!
+//! Optionally (`slamdoom detect train --roi-pixels`) the head also reads
+//! an 8x8 grid of bilinear samples of the network's input image (every
+//! plane, RGB-D by default) over the same enlarged box. On the default
+//! detector (`results/detect-roi-pixels.json`): map50 0.9046 → 0.9060 on
+//! the held-out frames (every class up, by 0.0004-0.003), 0.9001 → 0.9013
+//! on 20 further episodes, for about 1 ms (3%) more a detection in f32.
+//! One training of each, a gain as small as that, so it is not the
+//! default.
+//!
 //! It is trained after the detector, on its candidates, with the detector
 //! frozen (see [`crate::roi_train`]), so one detector's map50 with and
 //! without it compares the same boxes.
@@ -29,6 +38,7 @@ use tch::{Kind, Tensor};
 
 use crate::ap::Detection;
 use crate::boxes::{BBox, GtBox};
+use crate::error::{Error, Result};
 
 /// Samples per side of a box's grid.
 pub const SIDE: i64 = 5;
@@ -38,6 +48,9 @@ pub const CONTEXT: f32 = 1.25;
 const REDUCED: i64 = 32;
 /// Width of the two hidden layers.
 const HIDDEN: i64 = 192;
+/// Samples per side of a box's grid on the network's input image, for a
+/// head that reads pixels too ([`RoiHead::new`]'s `pixels`).
+pub const PIXEL_SIDE: i64 = 8;
 /// A candidate overlapping a difficult object of its class by at least
 /// this IoU, and more than any other object of its class, is ignored.
 pub const IGNORE_IOU: f32 = 0.3;
@@ -74,6 +87,8 @@ impl RoiOutputs {
 /// The head: 1x1 reduction, sampling, two hidden layers, outputs.
 #[derive(Debug)]
 pub struct RoiHead {
+    /// Planes of the input image the head samples too (0: features only).
+    pixels: i64,
     reduce: nn::Conv2D,
     fc1: nn::Linear,
     fc2: nn::Linear,
@@ -82,41 +97,62 @@ pub struct RoiHead {
 
 impl RoiHead {
     /// A head under `p` reading `features` channels, for `classes`
-    /// classes. Its outputs start at zero: IoU 0.5 for every box.
-    pub fn new(p: &nn::Path, features: i64, classes: i64) -> Self {
+    /// classes, and, when `pixels` is above 0, a [`PIXEL_SIDE`]²-sample
+    /// grid over the box on the `pixels` planes of the network's input
+    /// image too. Its outputs start at zero: IoU 0.5 for every box.
+    pub fn new(p: &nn::Path, features: i64, classes: i64, pixels: i64) -> Self {
         let zero = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
+        let inputs = REDUCED * SIDE * SIDE + pixels * PIXEL_SIDE * PIXEL_SIDE + 2;
         Self {
+            pixels,
             reduce: nn::conv2d(p / "reduce", features, REDUCED, 1, Default::default()),
-            fc1: nn::linear(p / "fc1", REDUCED * SIDE * SIDE + 2, HIDDEN, Default::default()),
+            fc1: nn::linear(p / "fc1", inputs, HIDDEN, Default::default()),
             fc2: nn::linear(p / "fc2", HIDDEN, HIDDEN, Default::default()),
             out: nn::linear(p / "out", HIDDEN, classes, zero),
         }
     }
 
+    /// Planes of the input image the head reads (0: none).
+    pub fn pixels(&self) -> i64 {
+        self.pixels
+    }
+
     /// The head's outputs for `boxes` on `features` `[B, F, H, W]` (f32),
-    /// in the boxes' order.
-    pub fn forward(&self, features: &Tensor, boxes: &[RoiBox]) -> RoiOutputs {
+    /// in the boxes' order. A head reading pixels takes the network's input
+    /// `image` too (`[B, planes, H·s, W·s]`, bytes as f32, any stride `s`):
+    /// without it, it is an error.
+    pub fn forward(&self, features: &Tensor, image: Option<&Tensor>, boxes: &[RoiBox]) -> Result<RoiOutputs> {
         let reduced = self.reduce.forward(features).relu();
-        let pooled = sample(&reduced, boxes);
+        let mut parts = vec![sample(&reduced, boxes, SIDE)];
         let dev = features.device();
+        if self.pixels > 0 {
+            let Some(image) = image else {
+                return Err(Error::Config("this second stage reads the input image: none was given".into()));
+            };
+            // Bytes to [-0.5, 0.5], as the network reads them, and the
+            // boxes from cells to the image's pixels.
+            let scale = image.size()[3] as f32 / features.size()[3] as f32;
+            let px: Vec<RoiBox> = boxes.iter().map(|b| RoiBox { bbox: b.bbox.scaled(scale), ..*b }).collect();
+            parts.push(sample(&(image / 255.0 - 0.5), &px, PIXEL_SIDE));
+        }
         let sizes: Vec<f32> =
             boxes.iter().flat_map(|b| [b.bbox.width().max(0.25).ln(), b.bbox.height().max(0.25).ln()]).collect();
-        let sizes = Tensor::from_slice(&sizes).view([boxes.len() as i64, 2]).to_device(dev);
-        let x = Tensor::cat(&[pooled, sizes], 1);
-        RoiOutputs { iou: self.out.forward(&self.fc2.forward(&self.fc1.forward(&x).relu()).relu()) }
+        parts.push(Tensor::from_slice(&sizes).view([boxes.len() as i64, 2]).to_device(dev));
+        let x = Tensor::cat(&parts, 1);
+        Ok(RoiOutputs { iou: self.out.forward(&self.fc2.forward(&self.fc1.forward(&x).relu()).relu()) })
     }
 }
 
 /// Bilinear samples of `features` `[B, C, H, W]` on each box's
-/// [`SIDE`] x [`SIDE`] grid (cell centres of the box enlarged by
-/// [`CONTEXT`] about its centre; zero outside the map), `[N, C·SIDE²]` in
-/// the boxes' order, channel-major.
-pub fn sample(features: &Tensor, boxes: &[RoiBox]) -> Tensor {
+/// `side` x `side` grid (cell centres of the box enlarged by [`CONTEXT`]
+/// about its centre; zero outside the map), `[N, C·side²]` in the boxes'
+/// order, channel-major; boxes in `features`' cells.
+pub fn sample(features: &Tensor, boxes: &[RoiBox], side: i64) -> Tensor {
     let s = features.size();
     let (c, h, w) = (s[1], s[2] as f32, s[3] as f32);
     let dev = features.device();
     if boxes.is_empty() {
-        return Tensor::zeros([0, c * SIDE * SIDE], (features.kind(), dev));
+        return Tensor::zeros([0, c * side * side], (features.kind(), dev));
     }
     let mut images: Vec<usize> = boxes.iter().map(|b| b.image).collect();
     images.sort_unstable();
@@ -125,25 +161,25 @@ pub fn sample(features: &Tensor, boxes: &[RoiBox]) -> Tensor {
     let mut order = Vec::with_capacity(boxes.len());
     for &img in &images {
         let mine: Vec<usize> = (0..boxes.len()).filter(|&k| boxes[k].image == img).collect();
-        let mut grid = Vec::with_capacity(mine.len() * (SIDE * SIDE * 2) as usize);
+        let mut grid = Vec::with_capacity(mine.len() * (side * side * 2) as usize);
         for &k in &mine {
             let b = &boxes[k].bbox;
             let (cx, cy) = b.centre();
             let (sw, sh) = (b.width() * CONTEXT, b.height() * CONTEXT);
-            for i in 0..SIDE {
-                let y = cy + sh * ((i as f32 + 0.5) / SIDE as f32 - 0.5);
-                for j in 0..SIDE {
-                    let x = cx + sw * ((j as f32 + 0.5) / SIDE as f32 - 0.5);
+            for i in 0..side {
+                let y = cy + sh * ((i as f32 + 0.5) / side as f32 - 0.5);
+                for j in 0..side {
+                    let x = cx + sw * ((j as f32 + 0.5) / side as f32 - 0.5);
                     // align_corners = false: -1 and 1 are the map's outer edges.
                     grid.extend([2.0 * x / w - 1.0, 2.0 * y / h - 1.0]);
                 }
             }
         }
         let n = mine.len() as i64;
-        let grid = Tensor::from_slice(&grid).view([1, n * SIDE, SIDE, 2]).to_device(dev).to_kind(features.kind());
+        let grid = Tensor::from_slice(&grid).view([1, n * side, side, 2]).to_device(dev).to_kind(features.kind());
         let one = features.get(img as i64).unsqueeze(0);
-        let got = one.grid_sampler_2d(&grid, 0, 0, false); // [1, C, n·SIDE, SIDE]
-        pieces.push(got.view([c, n, SIDE, SIDE]).permute([1, 0, 2, 3]).reshape([n, c * SIDE * SIDE]));
+        let got = one.grid_sampler_2d(&grid, 0, 0, false); // [1, C, n·side, side]
+        pieces.push(got.view([c, n, side, side]).permute([1, 0, 2, 3]).reshape([n, c * side * side]));
         order.extend(mine);
     }
     let pooled = Tensor::cat(&pieces, 0);
@@ -193,25 +229,34 @@ pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>]) -> (Tensor, 
 
 /// Rescores detections `cands` (boxes in frame pixels, `cell` frame pixels
 /// per output cell) of one image whose features are `features` `[1, F, H,
-/// W]`: each score times the head's IoU to the power `power` (0: scores
-/// kept).
+/// W]` (and input `image`, `[1, planes, H·s, W·s]` bytes as f32, which a
+/// head reading pixels needs): each score times the head's IoU to the
+/// power `power` (0: scores kept).
 ///
 /// With the flip test, the features are the image's own: averaging the
 /// IoU with the one read at the mirrored box in the mirror image's
 /// features made map50 0.9047 against 0.9046 for 2 ms more a detection
 /// (the default detector, 4,887 held-out frames), so it is not done.
-pub fn apply(head: &RoiHead, features: &Tensor, cands: &mut [Detection], cell: f32, power: f64) {
+pub fn apply(
+    head: &RoiHead,
+    features: &Tensor,
+    image: Option<&Tensor>,
+    cands: &mut [Detection],
+    cell: f32,
+    power: f64,
+) -> Result<()> {
     if cands.is_empty() || power == 0.0 {
-        return;
+        return Ok(());
     }
     let boxes: Vec<RoiBox> =
         cands.iter().map(|d| RoiBox { image: 0, class: d.class, bbox: d.bbox.scaled(1.0 / cell) }).collect();
-    let out = tch::no_grad(|| head.forward(features, &boxes));
+    let out = tch::no_grad(|| head.forward(features, image, &boxes))?;
     let iou = out.own_class(&boxes).sigmoid().to_device(tch::Device::Cpu);
     let iou = Vec::<f32>::try_from(&iou.flatten(0, -1)).unwrap_or_default();
     for (c, &q) in cands.iter_mut().zip(&iou) {
         c.score *= q.max(0.0).powf(power as f32);
     }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -240,7 +285,7 @@ mod tests {
         // Box x 2..6 (centre 4, 5 cells wide enlarged), y 1..5 (centre 3):
         // grid x = 2, 3, 4, 5, 6 and y = 1, 2, 3, 4, 5.
         let b = RoiBox { image: 0, class: 0, bbox: bb(2.0, 1.0, 6.0, 5.0) };
-        let s = sample(&f, &[b]);
+        let s = sample(&f, &[b], SIDE);
         assert_eq!(s.size(), vec![1, 2 * SIDE * SIDE]);
         let v = Vec::<f32>::try_from(&s.flatten(0, -1)).expect("values");
         let xs: Vec<f32> = v[..5].to_vec();
@@ -251,7 +296,7 @@ mod tests {
         let f2 = Tensor::cat(&[&f, &(&f + 100.0)], 0);
         let corner = RoiBox { image: 1, class: 0, bbox: bb(0.0, 0.0, 2.0, 2.0) };
         let in_second = RoiBox { image: 1, ..b };
-        let s2 = sample(&f2, &[in_second, b, corner]);
+        let s2 = sample(&f2, &[in_second, b, corner], SIDE);
         let first = |k: i64| s2.get(k).double_value(&[0]);
         assert!((first(0) - 101.5).abs() < 1e-4 && (first(1) - 1.5).abs() < 1e-4, "{} {}", first(0), first(1));
         // Box 0..2 enlarged: its first sample is at the map's corner (0, 0),
@@ -279,13 +324,13 @@ mod tests {
     #[test]
     fn a_fresh_head_says_half_and_its_loss_is_the_cross_entropy() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let head = RoiHead::new(&vs.root(), 8, 2);
+        let head = RoiHead::new(&vs.root(), 8, 2, 0);
         let f = Tensor::randn([1, 8, 6, 10], (Kind::Float, Device::Cpu));
         let boxes = [
             RoiBox { image: 0, class: 0, bbox: bb(1.0, 1.0, 5.0, 5.0) },
             RoiBox { image: 0, class: 1, bbox: bb(1.0, 1.0, 5.0, 5.0) },
         ];
-        let out = head.forward(&f, &boxes);
+        let out = head.forward(&f, None, &boxes).expect("features only");
         assert_eq!(out.iou.size(), vec![2, 2]);
         assert!(out.iou.abs().max().double_value(&[]) == 0.0, "zero-initialised outputs");
         // Box 0 is exact on its object (target 1), box 1's class has none
@@ -298,17 +343,43 @@ mod tests {
         // that the exact box's IoU rises and the wrong class's falls.
         let mut opt = tch::nn::Adam::default().build(&vs, 1e-2).expect("optimiser");
         for _ in 0..20 {
-            let (l, _) = loss(&head.forward(&f, &boxes), &boxes, &gts);
+            let (l, _) = loss(&head.forward(&f, None, &boxes).expect("forward"), &boxes, &gts);
             opt.backward_step(&l);
         }
-        let p = head.forward(&f, &boxes).iou.sigmoid();
+        let p = head.forward(&f, None, &boxes).expect("forward").iou.sigmoid();
         assert!(p.double_value(&[0, 0]) > 0.6 && p.double_value(&[1, 1]) < 0.4, "{p}");
         // Applied: scores times the IoU (the fresh head's 0.5).
-        let fresh = RoiHead::new(&nn::VarStore::new(Device::Cpu).root(), 8, 2);
+        let fresh = RoiHead::new(&nn::VarStore::new(Device::Cpu).root(), 8, 2, 0);
         let mut dets = vec![Detection { class: 0, score: 0.8, bbox: bb(4.0, 4.0, 20.0, 20.0) }];
-        apply(&fresh, &f, &mut dets, 4.0, 1.0);
+        apply(&fresh, &f, None, &mut dets, 4.0, 1.0).expect("apply");
         assert!((dets[0].score - 0.4).abs() < 1e-6 && dets[0].bbox == bb(4.0, 4.0, 20.0, 20.0), "{dets:?}");
-        apply(&fresh, &f, &mut dets, 4.0, 0.0);
+        apply(&fresh, &f, None, &mut dets, 4.0, 0.0).expect("apply");
         assert!((dets[0].score - 0.4).abs() < 1e-6, "power 0 keeps the score");
+    }
+
+    #[test]
+    fn a_head_reading_pixels_needs_the_image_and_tells_boxes_apart_by_it() {
+        // Features that say nothing (zeros); the image, at stride 4, is
+        // bright inside box 0 and dark inside box 1: only the pixels can
+        // tell the exact box (target 1) from the empty one (target 0).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let head = RoiHead::new(&vs.root(), 8, 1, 3);
+        assert_eq!(head.pixels(), 3);
+        let f = Tensor::zeros([1, 8, 6, 10], (Kind::Float, Device::Cpu));
+        let img = Tensor::zeros([1, 3, 24, 40], (Kind::Float, Device::Cpu));
+        let _ = img.narrow(2, 4, 16).narrow(3, 4, 16).fill_(255.0);
+        let boxes = [
+            RoiBox { image: 0, class: 0, bbox: bb(1.0, 1.0, 5.0, 5.0) },
+            RoiBox { image: 0, class: 0, bbox: bb(6.0, 1.0, 10.0, 5.0) },
+        ];
+        assert!(head.forward(&f, None, &boxes).is_err(), "no image for a head that reads it");
+        let gts = vec![vec![gt(0, bb(1.0, 1.0, 5.0, 5.0), false)]];
+        let mut opt = tch::nn::Adam::default().build(&vs, 1e-2).expect("optimiser");
+        for _ in 0..30 {
+            let (l, _) = loss(&head.forward(&f, Some(&img), &boxes).expect("forward"), &boxes, &gts);
+            opt.backward_step(&l);
+        }
+        let p = head.forward(&f, Some(&img), &boxes).expect("forward").iou.sigmoid();
+        assert!(p.double_value(&[0, 0]) > 0.7 && p.double_value(&[1, 0]) < 0.3, "{p}");
     }
 }

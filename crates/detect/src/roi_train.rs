@@ -86,7 +86,7 @@ pub fn train_roi(
         return Err(Error::Dataset(format!("{} has no training frames", ds.dir.display())));
     }
     if det.roi().is_none() {
-        det.add_roi_head();
+        det.add_roi_head(cfg.roi_pixels);
     }
     det.net.fuse();
     let power = det.quality_power().unwrap_or(0.0);
@@ -162,7 +162,8 @@ pub fn train_roi(
             0.0
         } else {
             let Some(r) = det.roi() else { return Err(Error::Config("no second stage".into())) };
-            let ro = r.head.forward(&features.to_kind(Kind::Float), &boxes);
+            let image = (r.head.pixels() > 0).then(|| x.to_kind(Kind::Float));
+            let ro = r.head.forward(&features.to_kind(Kind::Float), image.as_ref(), &boxes)?;
             let (total, bce) = roi::loss(&ro, &boxes, &gts);
             if !bce.is_finite() {
                 return Err(Error::NonFinite { iter: det.meta.roi_iterations, loss: bce });

@@ -130,6 +130,12 @@ pub struct TrainConfig {
     pub roi_iterations: u64,
     /// Peak learning rate of the second stage.
     pub roi_lr: f64,
+    /// A new second stage reads the network's input image over each box
+    /// too, not only the features (see [`crate::roi::RoiHead::new`]).
+    /// Default off: on the default detector map50 0.9046 → 0.9060, 0.9001
+    /// → 0.9013 on further episodes, for ~3% more detection time
+    /// (`results/detect-roi-pixels.json`, one training each).
+    pub roi_pixels: bool,
     /// Checkpoint every this many iterations.
     pub checkpoint_every: u64,
     /// Random seed (batches, augmentation, initial weights).
@@ -170,6 +176,7 @@ impl Default for TrainConfig {
             ema: 0.0,
             roi_iterations: 3000,
             roi_lr: 1e-3,
+            roi_pixels: false,
             checkpoint_every: 500,
             seed: 1,
             precision: Precision::default(),
@@ -518,6 +525,7 @@ pub fn train(
             depth: cfg.depth,
             separable: cfg.separable,
             roi_head: false,
+            roi_pixels: false,
             roi_iterations: 0,
             iterations: 0,
             planned_iterations: cfg.iterations,
