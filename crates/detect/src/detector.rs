@@ -152,6 +152,12 @@ impl DetectorMeta {
         if self.space_to_depth { 3 * self.factor * self.factor } else { 3 + usize::from(self.depth) }
     }
 
+    /// Planes of the input image the second stage reads: all of
+    /// [`Self::in_channels`] with `roi_pixels`, else none.
+    pub fn roi_planes(&self) -> i64 {
+        if self.roi_pixels { self.in_channels() as i64 } else { 0 }
+    }
+
     /// Checks that `ds`'s frames have the size the detector takes.
     pub fn check_frames(&self, ds: &Dataset) -> Result<()> {
         if (ds.meta.width, ds.meta.height) == (self.frame_width, self.frame_height) {
@@ -315,8 +321,7 @@ impl Detector {
         weights_channels_last(&vs);
         let flip_test = !meta.space_to_depth;
         let resize = meta.resizer();
-        let pixels = if meta.roi_pixels { meta.in_channels() as i64 } else { 0 };
-        let roi = meta.roi_head.then(|| Roi::new(&net, dev, pixels));
+        let roi = meta.roi_head.then(|| Roi::new(&net, dev, meta.roi_planes()));
         Ok(Self {
             vs,
             net,
@@ -456,10 +461,7 @@ impl Detector {
             // mirror) in `chw`.
             let image = (r.head.pixels() > 0).then(|| {
                 let (iw, ih) = (self.meta.input_width() as i64, self.meta.input_height() as i64);
-                Tensor::from_slice(&self.chw)
-                    .view([1, r.head.pixels(), ih, iw])
-                    .to_device(f.device())
-                    .to_kind(tch::Kind::Float)
+                Tensor::from_slice(&self.chw).view([1, r.head.pixels(), ih, iw]).to_device(f.device())
             });
             roi::apply(&r.head, f, image.as_ref(), &mut c, cell, self.roi_power)?;
         }
@@ -474,10 +476,9 @@ impl Detector {
     /// Gives the detector a fresh, untrained second stage (replacing any),
     /// reading the input image over each box too when `pixels` is true.
     pub fn add_roi_head(&mut self, pixels: bool) {
-        let planes = if pixels { self.meta.in_channels() as i64 } else { 0 };
-        self.roi = Some(Roi::new(&self.net, self.vs.device(), planes));
         self.meta.roi_head = true;
         self.meta.roi_pixels = pixels;
+        self.roi = Some(Roi::new(&self.net, self.vs.device(), self.meta.roi_planes()));
         self.meta.roi_iterations = 0;
     }
 

@@ -40,6 +40,13 @@ pub const STRIDE: i64 = 4;
 /// so that the focal loss starts from few confident background errors.
 const PRIOR_BIAS: f64 = -2.19;
 
+/// Image bytes (u8, or float in [0, 255]) as the network reads them: f32 in
+/// [-0.5, 0.5]. The second stage's pixel samples ([`crate::roi`]) use it
+/// too, so both read the same values.
+pub fn input_scale(x: &Tensor) -> Tensor {
+    x.to_kind(Kind::Float) / 255.0 - 0.5
+}
+
 /// The same NCHW tensor with NHWC strides (PyTorch's `channels_last`):
 /// oneDNN's CPU convolutions run ~30% faster on it (measured on this
 /// network: a training step 637 -> 455 ms, batch-1 inference 8.5 -> 7.5 ms
@@ -261,17 +268,18 @@ pub struct Outputs {
 }
 
 impl Outputs {
-    /// Merges the outputs of a batch of two, an image and its mirror image
-    /// (flip test): the heatmap probabilities, box sizes and centre offsets
-    /// averaged with the mirror's, mirrored back. One image out, as logits
-    /// again.
+    /// Merges the outputs of a batch of 2B, B images followed by their B
+    /// mirror images in the same order (flip test): the heatmap
+    /// probabilities, box sizes and centre offsets averaged with the
+    /// mirror's, mirrored back. B images out, as logits again.
     ///
     /// A centre at `j + o` cells in the mirror (width `w` cells) lies at
     /// `w - j - o = (w - 1 - j) + (1 - o)` in the image: the mirrored
     /// column's offset is `1 - o` from the same cell.
     pub fn merge_flipped(&self) -> Outputs {
-        let mirror = |t: &Tensor| t.get(1).flip([2]).unsqueeze(0);
-        let first = |t: &Tensor| t.get(0).unsqueeze(0);
+        let b = self.heatmap.size()[0] / 2;
+        let mirror = |t: &Tensor| t.narrow(0, b, b).flip([3]);
+        let first = |t: &Tensor| t.narrow(0, 0, b);
         let p = (first(&self.heatmap).sigmoid() + mirror(&self.heatmap).sigmoid()) * 0.5;
         let (off, moff) = (first(&self.offset), mirror(&self.offset));
         let ox = (off.narrow(1, 0, 1) + moff.narrow(1, 0, 1).ones_like() - moff.narrow(1, 0, 1)) * 0.5;
@@ -485,7 +493,7 @@ impl CenterNet {
 
     /// Forward pass on a u8 (or float in [0, 255]) batch `[B, C, H, W]`.
     pub fn forward(&self, x: &Tensor, train: bool) -> Outputs {
-        let x = (x.to_kind(Kind::Float) / 255.0 - 0.5).to_kind(self.kind());
+        let x = input_scale(x).to_kind(self.kind());
         let x = channels_last(&x);
         // A 1x1 convolution in the input's type.
         let one = |c: &nn::Conv2D, x: &Tensor| {
@@ -546,10 +554,11 @@ mod tests {
     use tch::Device;
 
     #[test]
-    fn merging_a_mirrored_pair_gives_the_original_back() {
-        let h = Tensor::randn([1, 5, 6, 8], (Kind::Float, Device::Cpu));
-        let sz = Tensor::rand([1, 2, 6, 8], (Kind::Float, Device::Cpu)) * 5.0;
-        let off = Tensor::rand([1, 2, 6, 8], (Kind::Float, Device::Cpu));
+    fn merging_mirrored_pairs_gives_the_originals_back() {
+        // A batch of three images, then their three mirrors.
+        let h = Tensor::randn([3, 5, 6, 8], (Kind::Float, Device::Cpu));
+        let sz = Tensor::rand([3, 2, 6, 8], (Kind::Float, Device::Cpu)) * 5.0;
+        let off = Tensor::rand([3, 2, 6, 8], (Kind::Float, Device::Cpu));
         let pair = |t: &Tensor| Tensor::cat(&[t.shallow_clone(), t.flip([3])], 0);
         // The mirror's x offsets are 1 - x from the mirrored cell.
         let moff = Tensor::cat(&[off.narrow(1, 0, 1).ones_like() - off.narrow(1, 0, 1), off.narrow(1, 1, 1)], 1);
@@ -564,7 +573,7 @@ mod tests {
             features: None,
         };
         let m = o.merge_flipped();
-        assert_eq!(m.heatmap.size(), vec![1, 5, 6, 8]);
+        assert_eq!(m.heatmap.size(), vec![3, 5, 6, 8]);
         let close = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]) < 1e-4;
         assert!(close(&m.heatmap.sigmoid(), &h.sigmoid()));
         assert!(close(&m.size, &sz) && close(&m.offset, &off));

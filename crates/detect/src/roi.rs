@@ -39,6 +39,7 @@ use tch::{Kind, Tensor};
 use crate::ap::Detection;
 use crate::boxes::{BBox, GtBox};
 use crate::error::{Error, Result};
+use crate::model::input_scale;
 
 /// Samples per side of a box's grid.
 pub const SIDE: i64 = 5;
@@ -119,8 +120,8 @@ impl RoiHead {
 
     /// The head's outputs for `boxes` on `features` `[B, F, H, W]` (f32),
     /// in the boxes' order. A head reading pixels takes the network's input
-    /// `image` too (`[B, planes, H·s, W·s]`, bytes as f32, any stride `s`):
-    /// without it, it is an error.
+    /// `image` too (`[B, planes, H·s, W·s]`, bytes as u8 or f32, any stride
+    /// `s`): without it, it is an error.
     pub fn forward(&self, features: &Tensor, image: Option<&Tensor>, boxes: &[RoiBox]) -> Result<RoiOutputs> {
         let reduced = self.reduce.forward(features).relu();
         let mut parts = vec![sample(&reduced, boxes, SIDE)];
@@ -129,11 +130,11 @@ impl RoiHead {
             let Some(image) = image else {
                 return Err(Error::Config("this second stage reads the input image: none was given".into()));
             };
-            // Bytes to [-0.5, 0.5], as the network reads them, and the
-            // boxes from cells to the image's pixels.
+            // The boxes from cells to the image's pixels, read as the
+            // network reads them.
             let scale = image.size()[3] as f32 / features.size()[3] as f32;
             let px: Vec<RoiBox> = boxes.iter().map(|b| RoiBox { bbox: b.bbox.scaled(scale), ..*b }).collect();
-            parts.push(sample(&(image / 255.0 - 0.5), &px, PIXEL_SIDE));
+            parts.push(sample(&input_scale(image), &px, PIXEL_SIDE));
         }
         let sizes: Vec<f32> =
             boxes.iter().flat_map(|b| [b.bbox.width().max(0.25).ln(), b.bbox.height().max(0.25).ln()]).collect();
@@ -229,8 +230,8 @@ pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>]) -> (Tensor, 
 
 /// Rescores detections `cands` (boxes in frame pixels, `cell` frame pixels
 /// per output cell) of one image whose features are `features` `[1, F, H,
-/// W]` (and input `image`, `[1, planes, H·s, W·s]` bytes as f32, which a
-/// head reading pixels needs): each score times the head's IoU to the
+/// W]` (and input `image`, `[1, planes, H·s, W·s]` bytes as u8 or f32,
+/// which a head reading pixels needs): each score times the head's IoU to the
 /// power `power` (0: scores kept).
 ///
 /// With the flip test, the features are the image's own: averaging the
