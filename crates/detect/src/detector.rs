@@ -184,6 +184,9 @@ impl DetectorMeta {
                 "a depth input plane needs an area-resampled input size (--input), not space-to-depth".into(),
             ));
         }
+        if self.roi_head && self.space_to_depth {
+            return Err(Error::Config("the second stage needs a detector on averaged or resampled frames".into()));
+        }
         if self.stem && !self.space_to_depth {
             return Err(Error::Config("the full-resolution stem needs space-to-depth input".into()));
         }
@@ -453,17 +456,11 @@ impl Detector {
         k: usize,
         min_score: f32,
     ) -> Result<Vec<Detection>> {
-        let out = self.outputs(rgb, depth, width, height)?;
+        let (out, x) = self.run_network(rgb, depth, width, height)?;
         let cell = self.meta.cell();
         let mut c = candidates(&out, 0, k, min_score, cell, self.nms);
         if let (Some(r), Some(f)) = (&self.roi, &out.features) {
-            // `outputs` left the network's input (the frame, not its
-            // mirror) in `chw`.
-            let image = (r.head.pixels() > 0).then(|| {
-                let (iw, ih) = (self.meta.input_width() as i64, self.meta.input_height() as i64);
-                Tensor::from_slice(&self.chw).view([1, r.head.pixels(), ih, iw]).to_device(f.device())
-            });
-            roi::apply(&r.head, f, image.as_ref(), &mut c, cell, self.roi_power)?;
+            roi::apply(&r.head, f, Some(&x), &mut c, cell, self.roi_power)?;
         }
         Ok(suppress(c, k, min_score, self.nms))
     }
@@ -475,11 +472,13 @@ impl Detector {
 
     /// Gives the detector a fresh, untrained second stage (replacing any),
     /// reading the input image over each box too when `pixels` is true.
-    pub fn add_roi_head(&mut self, pixels: bool) {
-        self.meta.roi_head = true;
-        self.meta.roi_pixels = pixels;
-        self.roi = Some(Roi::new(&self.net, self.vs.device(), self.meta.roi_planes()));
-        self.meta.roi_iterations = 0;
+    /// Fails, changing nothing, on a detector that cannot have one.
+    pub fn add_roi_head(&mut self, pixels: bool) -> Result<()> {
+        let meta = DetectorMeta { roi_head: true, roi_pixels: pixels, roi_iterations: 0, ..self.meta.clone() };
+        meta.validate()?;
+        self.roi = Some(Roi::new(&self.net, self.vs.device(), meta.roi_planes()));
+        self.meta = meta;
+        Ok(())
     }
 
     /// Removes the second stage (its training no longer fits a detector
@@ -508,6 +507,19 @@ impl Detector {
     /// batch of one, flip test merged, scores rescored by the box quality.
     /// One output cell spans [`DetectorMeta::cell`] frame pixels.
     pub fn outputs(&mut self, rgb: &[u8], depth: Option<&[u8]>, width: usize, height: usize) -> Result<Outputs> {
+        Ok(self.run_network(rgb, depth, width, height)?.0)
+    }
+
+    /// [`Self::outputs`] and the network's input they came from (the frame,
+    /// not its mirror: `[1, planes, H, W]` bytes), which a second stage
+    /// reading pixels samples.
+    fn run_network(
+        &mut self,
+        rgb: &[u8],
+        depth: Option<&[u8]>,
+        width: usize,
+        height: usize,
+    ) -> Result<(Outputs, Tensor)> {
         if (width, height) != (self.meta.frame_width, self.meta.frame_height) || rgb.len() != width * height * 3 {
             return Err(Error::Config(format!(
                 "the detector takes {}x{} RGB frames, got {width}x{height} ({} bytes)",
@@ -555,6 +567,52 @@ impl Detector {
                 self.net.forward(&x, false)
             }
         });
-        Ok(out.rescored(self.quality_power))
+        Ok((out.rescored(self.quality_power), x))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small detector's description: 64x48 frames averaged by 2, or
+    /// folded into channels with `space_to_depth`.
+    fn meta(space_to_depth: bool) -> DetectorMeta {
+        DetectorMeta {
+            classes: vec!["a".into(), "b".into()],
+            frame_width: 64,
+            frame_height: 48,
+            factor: 2,
+            space_to_depth,
+            width: 0.25,
+            log_size: false,
+            stem: false,
+            input: None,
+            context: false,
+            stride: STRIDE as usize,
+            quality: true,
+            box_head: false,
+            depth: false,
+            separable: false,
+            roi_head: false,
+            roi_pixels: false,
+            roi_iterations: 0,
+            iterations: 0,
+            planned_iterations: 0,
+            dataset: String::new(),
+            train_frames: 0,
+            train_seconds: 0.0,
+            last_loss: f64::NAN,
+        }
+    }
+
+    #[test]
+    fn a_second_stage_needs_averaged_or_resampled_frames() {
+        let mut det = Detector::new(meta(true), Device::Cpu).expect("a space-to-depth detector");
+        let e = det.add_roi_head(true).expect_err("no second stage on space-to-depth input");
+        assert!(e.to_string().contains("second stage"), "{e}");
+        assert!(det.roi().is_none() && !det.meta.roi_head && !det.meta.roi_pixels, "nothing changed");
+        let loaded = DetectorMeta { roi_head: true, ..meta(true) };
+        assert!(loaded.validate().is_err(), "nor in a checkpoint's description");
     }
 }

@@ -121,7 +121,7 @@ impl RoiHead {
     /// The head's outputs for `boxes` on `features` `[B, F, H, W]` (f32),
     /// in the boxes' order. A head reading pixels takes the network's input
     /// `image` too (`[B, planes, H·s, W·s]`, bytes as u8 or f32, any stride
-    /// `s`): without it, it is an error.
+    /// `s`): without it, it is an error; a head reading none ignores it.
     pub fn forward(&self, features: &Tensor, image: Option<&Tensor>, boxes: &[RoiBox]) -> Result<RoiOutputs> {
         let reduced = self.reduce.forward(features).relu();
         let mut parts = vec![sample(&reduced, boxes, SIDE)];
@@ -130,11 +130,9 @@ impl RoiHead {
             let Some(image) = image else {
                 return Err(Error::Config("this second stage reads the input image: none was given".into()));
             };
-            // The boxes from cells to the image's pixels, read as the
-            // network reads them.
-            let scale = image.size()[3] as f32 / features.size()[3] as f32;
-            let px: Vec<RoiBox> = boxes.iter().map(|b| RoiBox { bbox: b.bbox.scaled(scale), ..*b }).collect();
-            parts.push(sample(&input_scale(image), &px, PIXEL_SIDE));
+            // `sample` places a box by its fraction of the map, so boxes in
+            // output cells land on the same place of the image.
+            parts.push(sample(&input_scale(image), boxes, PIXEL_SIDE));
         }
         let sizes: Vec<f32> =
             boxes.iter().flat_map(|b| [b.bbox.width().max(0.25).ln(), b.bbox.height().max(0.25).ln()]).collect();

@@ -68,8 +68,15 @@ pub fn train_roi(
     stop: &AtomicBool,
     mut report: impl FnMut(&RoiProgress),
 ) -> Result<()> {
-    if det.meta.space_to_depth {
-        return Err(Error::Config("the second stage needs a detector on averaged or resampled frames".into()));
+    match det.roi() {
+        None => det.add_roi_head(cfg.roi_pixels)?,
+        Some(_) if det.meta.roi_pixels != cfg.roi_pixels => {
+            let (has, asked) = if det.meta.roi_pixels { ("reads", "without") } else { ("does not read", "with") };
+            return Err(Error::Checkpoint(format!(
+                "the checkpoint's second stage {has} the input pixels: it cannot continue {asked} --roi-pixels"
+            )));
+        }
+        Some(_) => {}
     }
     det.meta.check_frames(ds)?;
     let data = InMemory::load(
@@ -84,9 +91,6 @@ pub fn train_roi(
     )?;
     if data.is_empty() {
         return Err(Error::Dataset(format!("{} has no training frames", ds.dir.display())));
-    }
-    if det.roi().is_none() {
-        det.add_roi_head(cfg.roi_pixels);
     }
     det.net.fuse();
     let power = det.quality_power().unwrap_or(0.0);
@@ -162,8 +166,7 @@ pub fn train_roi(
             0.0
         } else {
             let Some(r) = det.roi() else { return Err(Error::Config("no second stage".into())) };
-            let image = (r.head.pixels() > 0).then(|| x.to_kind(Kind::Float));
-            let ro = r.head.forward(&features.to_kind(Kind::Float), image.as_ref(), &boxes)?;
+            let ro = r.head.forward(&features.to_kind(Kind::Float), Some(&x), &boxes)?;
             let (total, bce) = roi::loss(&ro, &boxes, &gts);
             if !bce.is_finite() {
                 return Err(Error::NonFinite { iter: det.meta.roi_iterations, loss: bce });
