@@ -79,7 +79,8 @@ pub enum DetectCmd {
         /// only (default: Gaussian Soft-NMS, see --soft-nms).
         #[arg(long, conflicts_with = "soft_nms")]
         nms: Option<f32>,
-        /// Decoding: Gaussian Soft-NMS of this sigma (the default, at 0.5).
+        /// Decoding: Gaussian Soft-NMS of this sigma (the default, at 0.3
+        /// for a detector with a second stage, 0.5 for one without).
         #[arg(long)]
         soft_nms: Option<f32>,
         /// Detect at this input size WxH (frames area-resampled to it)
@@ -433,18 +434,21 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
             det.set_precision(precision);
             det.set_input(input)?;
-            det.set_nms(match (nms, soft_nms) {
+            let how = match (nms, soft_nms) {
                 (Some(iou), _) if !(0.0..=1.0).contains(&iou) => {
                     anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {iou}")
                 }
-                (Some(0.0), _) => Suppression::Peaks,
-                (Some(iou), _) => Suppression::Greedy { iou },
+                (Some(0.0), _) => Some(Suppression::Peaks),
+                (Some(iou), _) => Some(Suppression::Greedy { iou }),
                 (None, Some(sigma)) if !(sigma > 0.0 && sigma.is_finite()) => {
                     anyhow::bail!("--soft-nms wants a Gaussian sigma above 0, not {sigma}")
                 }
-                (None, Some(sigma)) => Suppression::Soft { sigma },
-                (None, None) => slamdoom_detect::DEFAULT_DECODING,
-            });
+                (None, Some(sigma)) => Some(Suppression::Soft { sigma }),
+                (None, None) => None,
+            };
+            if let Some(how) = how {
+                det.set_nms(how);
+            }
             if !(quality_power >= 0.0 && quality_power.is_finite()) {
                 anyhow::bail!("--quality-power wants a finite exponent of at least 0, not {quality_power}");
             }

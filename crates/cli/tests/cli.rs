@@ -185,7 +185,11 @@ fn detect_dataset_train_eval() {
         assert!(rep.get(k).is_some(), "{k} missing from {rep}");
     }
     assert_eq!(rep["split"], "all");
-    assert_eq!((rep["nms"]["soft_sigma"].as_f64(), rep["flip_test"].as_bool()), (Some(0.5), Some(true)), "{rep}");
+    // The defaults train a second stage, whose default decoding is
+    // Soft-NMS at sigma 0.3 (0.5 without one).
+    assert!(rep["roi_iterations"].as_u64() > Some(0), "{rep}");
+    let sigma = rep["nms"]["soft_sigma"].as_f64().map(|s| (s * 1e6).round() / 1e6);
+    assert_eq!((sigma, rep["flip_test"].as_bool()), (Some(0.3), Some(true)), "{rep}");
     // The default network reads the depth buffer (the dataset stores it).
     assert_eq!(rep["depth"].as_bool(), Some(true), "{rep}");
     let lines = std::fs::read_to_string(&dump).expect("dump written");

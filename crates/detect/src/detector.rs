@@ -233,8 +233,9 @@ pub struct Detector {
     pub net: CenterNet,
     /// Its geometry and history.
     pub meta: DetectorMeta,
-    /// Decoding (see [`crate::target::decode`]).
-    nms: Suppression,
+    /// Decoding chosen with [`Detector::set_nms`] (`None`: the default for
+    /// the detector, see [`Detector::nms`]).
+    nms: Option<Suppression>,
     /// Exponent of the box quality in the detection score (see
     /// [`crate::model::Outputs::rescored`]; unused without the head).
     quality_power: f64,
@@ -280,7 +281,9 @@ impl Roi {
 /// 0.8982 at powers 0 / 0.25 / 0.5 / 0.75.
 pub const DEFAULT_ROI_POWER: f64 = 0.5;
 
-/// Default decoding: Gaussian Soft-NMS at the paper's σ = 0.5.
+/// Default decoding of a detector without a second stage: Gaussian
+/// Soft-NMS at the paper's σ = 0.5 (see [`DEFAULT_DECODING_ROI`] for one
+/// with it).
 ///
 /// Measured on 4,887 held-out frames. With the 80-episode model: map50
 /// 0.620 with 3x3 peaks (CenterNet's decoding, which drops one of two
@@ -293,6 +296,20 @@ pub const DEFAULT_ROI_POWER: f64 = 0.5;
 /// than its IoU; with the current default detector Soft-NMS makes 0.862
 /// of greedy NMS's 0.850 (`results/detect-soft-sigma.json`).
 pub const DEFAULT_DECODING: Suppression = Suppression::Soft { sigma: 0.5 };
+
+/// Default decoding of a detector with a second stage: Gaussian Soft-NMS
+/// at σ = 0.3.
+///
+/// The stage scores a duplicate box of an object about as high as the box
+/// it duplicates (both fit the object), where the heatmap alone scored the
+/// cells off an object's centre lower, so duplicates want the stronger
+/// decay of a narrower Gaussian. Chosen on the 20 unseen tuning episodes
+/// of `results/detect-roi.json`, then checked on the held-out frames
+/// (`results/detect-soft-sigma-roi.json`): map50 0.9048 / **0.9050** /
+/// 0.9001 / 0.8914 at σ 0.25 / 0.3 / 0.5 / 0.7 there, and 0.9046 →
+/// **0.9109** held out at 0.3 against 0.5, every class up (hg_weapon
+/// 0.843 → 0.860, monster 0.904 → 0.913).
+pub const DEFAULT_DECODING_ROI: Suppression = Suppression::Soft { sigma: 0.3 };
 
 /// Default exponent of the box quality in the score of a detector with the
 /// quality head (score = heatmap × quality^power). Measured with the
@@ -329,7 +346,7 @@ impl Detector {
             vs,
             net,
             meta,
-            nms: DEFAULT_DECODING,
+            nms: None,
             quality_power: DEFAULT_QUALITY_POWER,
             flip_test,
             roi,
@@ -373,9 +390,9 @@ impl Detector {
         self.net.fuse();
     }
 
-    /// Chooses the decoding.
+    /// Chooses the decoding (instead of the default, see [`Detector::nms`]).
     pub fn set_nms(&mut self, how: Suppression) {
-        self.nms = how;
+        self.nms = Some(how);
     }
 
     /// Sets the exponent of the box quality in the detection score (0: the
@@ -414,9 +431,11 @@ impl Detector {
         self.flip_test
     }
 
-    /// The decoding in use (see [`Detector::set_nms`]).
+    /// The decoding in use: the one given to [`Detector::set_nms`], else
+    /// [`DEFAULT_DECODING_ROI`] for a detector with a second stage and
+    /// [`DEFAULT_DECODING`] for one without.
     pub fn nms(&self) -> Suppression {
-        self.nms
+        self.nms.unwrap_or(if self.roi.is_some() { DEFAULT_DECODING_ROI } else { DEFAULT_DECODING })
     }
 
     /// Whether detections compute in bf16.
@@ -458,11 +477,12 @@ impl Detector {
     ) -> Result<Vec<Detection>> {
         let (out, x) = self.run_network(rgb, depth, width, height)?;
         let cell = self.meta.cell();
-        let mut c = candidates(&out, 0, k, min_score, cell, self.nms);
+        let how = self.nms();
+        let mut c = candidates(&out, 0, k, min_score, cell, how);
         if let (Some(r), Some(f)) = (&self.roi, &out.features) {
             roi::apply(&r.head, f, Some(&x), &mut c, cell, self.roi_power)?;
         }
-        Ok(suppress(c, k, min_score, self.nms))
+        Ok(suppress(c, k, min_score, how))
     }
 
     /// The second stage, if the detector has one.
@@ -604,6 +624,20 @@ mod tests {
             train_seconds: 0.0,
             last_loss: f64::NAN,
         }
+    }
+
+    #[test]
+    fn the_default_decoding_follows_the_second_stage_until_one_is_chosen() {
+        let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
+        assert_eq!(det.nms(), DEFAULT_DECODING);
+        det.add_roi_head(false).expect("a second stage");
+        assert_eq!(det.nms(), DEFAULT_DECODING_ROI);
+        assert_ne!(DEFAULT_DECODING_ROI, DEFAULT_DECODING);
+        let greedy = Suppression::Greedy { iou: 0.5 };
+        det.set_nms(greedy);
+        assert_eq!(det.nms(), greedy);
+        det.drop_roi_head();
+        assert_eq!(det.nms(), greedy, "a chosen decoding stays");
     }
 
     #[test]

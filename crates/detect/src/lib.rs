@@ -227,6 +227,12 @@
 //!   the box (`--roi-pixels`: 0.9060, and 0.9013 against 0.9001 on the
 //!   further episodes, for ~3% more detection time;
 //!   `results/detect-roi-pixels.json`).
+//!   With the stage, decoding uses Soft-NMS at σ = 0.3
+//!   ([`DEFAULT_DECODING_ROI`]; 0.5 without one): the stage scores a
+//!   duplicate box of an object about as high as the box it duplicates,
+//!   so duplicates want a stronger decay. On the further episodes σ 0.25 /
+//!   0.3 / 0.5 / 0.7 made 0.9048 / **0.9050** / 0.9001 / 0.8914; held out
+//!   0.9046 → **0.9109**, every class up (`results/detect-soft-sigma-roi.json`).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
@@ -249,7 +255,10 @@ pub mod vis;
 pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
-pub use detector::{DEFAULT_DECODING, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_POWER, Detector, DetectorMeta};
+pub use detector::{
+    DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_POWER, Detector,
+    DetectorMeta,
+};
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};
