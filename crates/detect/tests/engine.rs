@@ -146,7 +146,12 @@ fn the_detector_learns_and_round_trips() {
     let best = |d: &[slamdoom_detect::Detection]| d.iter().map(|x| x.score).fold(0.0, f32::max);
     assert!(!c.is_empty() && best(&c) <= best(&a) + 1e-6, "{c:?} vs {a:?}");
     assert_ne!(c, a, "the second stage rescored");
+    // A detector with a stage decodes with its own default; at the first
+    // stage's decoding and power 0 it gives the first stage's detections.
+    assert_eq!(with_roi.nms(), slamdoom_detect::DEFAULT_DECODING_ROI);
+    assert_eq!(back.nms(), slamdoom_detect::DEFAULT_DECODING);
     with_roi.set_roi_power(0.0);
+    with_roi.set_nms(slamdoom_detect::DEFAULT_DECODING);
     assert_eq!(with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"), a);
     // A checkpoint that says it has a second stage but lacks its weights.
     let lacking = out.join("lacking");
