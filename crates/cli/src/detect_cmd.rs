@@ -79,8 +79,10 @@ pub enum DetectCmd {
         /// only (default: Gaussian Soft-NMS, see --soft-nms).
         #[arg(long, conflicts_with = "soft_nms")]
         nms: Option<f32>,
-        /// Decoding: Gaussian Soft-NMS of this sigma (the default, at 0.3
-        /// for a detector with a second stage, 0.5 for one without).
+        /// Decoding: Gaussian Soft-NMS of this sigma for every class (the
+        /// default: the checkpoint's per-class sigmas from `detect tune`,
+        /// else 0.3 for a detector with a second stage, 0.5 for one
+        /// without).
         #[arg(long)]
         soft_nms: Option<f32>,
         /// Detect at this input size WxH (frames area-resampled to it)
@@ -92,10 +94,12 @@ pub enum DetectCmd {
         /// quality^P; 0: the heatmap alone).
         #[arg(long, default_value_t = slamdoom_detect::DEFAULT_QUALITY_POWER)]
         quality_power: f64,
-        /// Exponent of the second stage's IoU in the detection score, for a
-        /// detector trained with one (score x IoU^P; 0: scores kept).
-        #[arg(long, default_value_t = slamdoom_detect::DEFAULT_ROI_POWER)]
-        roi_power: f64,
+        /// Exponent of the second stage's IoU in every class's detection
+        /// score, for a detector trained with one (score x IoU^P; 0: scores
+        /// kept; default: the checkpoint's per-class decoding from `detect
+        /// tune`, else 0.5).
+        #[arg(long)]
+        roi_power: Option<f64>,
         /// No flip test (on by default: the frame and its mirror image are
         /// detected together, their heatmaps and box sizes averaged).
         #[arg(long)]
@@ -104,6 +108,35 @@ pub enum DetectCmd {
         /// with native bf16).
         #[arg(long, default_value = "auto", value_parser = parse_precision)]
         precision: Precision,
+    },
+    /// Choose each class's Soft-NMS sigma and second-stage power on frames
+    /// apart from the held-out ones, and write them into the checkpoint
+    /// (`detect eval` then decodes with them).
+    Tune {
+        /// Dataset directory of tuning frames, e.g. `slamdoom detect dataset
+        /// --seed 1001 --episodes 20 --val-every 0 --out data/det-tune`
+        /// (episodes neither training nor the held-out split holds).
+        #[arg(long, default_value = "data/det-tune")]
+        data: PathBuf,
+        /// Checkpoint directory.
+        #[arg(long, default_value = slamdoom_detect::DEFAULT_DIR)]
+        model: PathBuf,
+        /// Tune on the dataset's validation episodes only, not on all its
+        /// frames.
+        #[arg(long)]
+        val: bool,
+        /// Soft-NMS sigmas to try, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = slamdoom_detect::TuneGrid::default().sigmas)]
+        sigmas: Vec<f32>,
+        /// Second-stage powers to try, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = slamdoom_detect::TuneGrid::default().powers)]
+        powers: Vec<f64>,
+        /// Print the choice and the scores without writing the checkpoint.
+        #[arg(long)]
+        dry_run: bool,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -453,10 +486,12 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 anyhow::bail!("--quality-power wants a finite exponent of at least 0, not {quality_power}");
             }
             det.set_quality_power(quality_power);
-            if !(roi_power >= 0.0 && roi_power.is_finite()) {
-                anyhow::bail!("--roi-power wants a finite exponent of at least 0, not {roi_power}");
+            if let Some(roi_power) = roi_power {
+                if !(roi_power >= 0.0 && roi_power.is_finite()) {
+                    anyhow::bail!("--roi-power wants a finite exponent of at least 0, not {roi_power}");
+                }
+                det.set_roi_power(roi_power);
             }
-            det.set_roi_power(roi_power);
             if no_flip_test {
                 det.set_flip_test(false);
             }
@@ -481,14 +516,26 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["stride"] = det.meta.stride.into();
                 j["depth"] = det.meta.depth.into();
                 j["quality_power"] = det.quality_power().into();
-                j["roi_power"] = det.roi_power().into();
+                let names = &det.meta.classes;
+                // One value for every class, else one per class by name.
+                let per_class = |v: Vec<serde_json::Value>| match v.first() {
+                    Some(f) if v.iter().all(|x| x == f) => f.clone(),
+                    _ => serde_json::Value::Object(names.iter().cloned().zip(v).collect()),
+                };
+                j["roi_power"] = det
+                    .roi_powers()
+                    .map_or(serde_json::Value::Null, |p| per_class(p.into_iter().map(Into::into).collect()));
                 j["roi_iterations"] = det.meta.roi_iterations.into();
                 j["roi_pixels"] = det.meta.roi_pixels.into();
-                j["nms"] = match det.nms() {
-                    Suppression::Peaks => "peaks".into(),
-                    Suppression::Greedy { iou } => iou.into(),
-                    Suppression::Soft { sigma } => serde_json::json!({ "soft_sigma": sigma }),
+                j["nms"] = match (det.class_sigmas(), det.nms()) {
+                    (Some(s), _) => {
+                        serde_json::json!({ "soft_sigma": per_class(s.into_iter().map(Into::into).collect()) })
+                    }
+                    (None, Suppression::Peaks) => "peaks".into(),
+                    (None, Suppression::Greedy { iou }) => iou.into(),
+                    (None, Suppression::Soft { sigma }) => serde_json::json!({ "soft_sigma": sigma }),
                 };
+                j["tuned_decoding"] = det.meta.decoding.is_some().into();
                 println!("{}", serde_json::to_string_pretty(&j)?);
             } else {
                 println!("map50 {:.4} on {} frames ({})", rep.map50, rep.images, rep.split);
@@ -502,6 +549,65 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                     rep.ap50_class_agnostic, o.recall_small, o.recall_medium, o.recall_large, o.precision
                 );
                 println!("infer {:.2} ms median, {:.2} p95, {} thread(s)", rep.infer_ms, rep.infer_ms_p95, rep.threads);
+            }
+            Ok(())
+        }
+        DetectCmd::Tune { data, model, val, sigmas, powers, dry_run, json } => {
+            let ds = Dataset::open(&data)?;
+            let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
+                .with_context(|| format!("loading the detector from {}", model.display()))?;
+            det.set_precision(Precision::Auto);
+            let grid = slamdoom_detect::TuneGrid { sigmas, powers };
+            let split = if val { Some(Split::Val) } else { None };
+            let same = std::fs::canonicalize(&data).ok() == std::fs::canonicalize(&det.meta.dataset).ok();
+            if same {
+                eprintln!(
+                    "warning: {} is the detector's training dataset: {}",
+                    data.display(),
+                    if val {
+                        "its held-out episodes then score a decoding chosen on them"
+                    } else {
+                        "its training frames score the second stage too well"
+                    }
+                );
+            }
+            let frames = ds.split(split).len();
+            eprintln!("tuning the decoding of {} on {frames} frames of {}", model.display(), data.display());
+            let points = grid.sigmas.len() * if det.roi().is_some() { grid.powers.len() } else { 1 };
+            let pb = bar((frames + points + 2) as u64, "frames, then settings");
+            let rep = slamdoom_detect::tune(&mut det, &ds, split, &grid, |i, _| pb.set_position(i as u64))?;
+            pb.finish_and_clear();
+            if !dry_run {
+                det.meta.decoding = Some(rep.chosen.clone());
+                det.meta.validate()?;
+                det.meta.write(&model)?;
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                let b = &rep.uniform_best;
+                let power = |p: Option<f64>| p.map_or("-".to_string(), |p| format!("{p}"));
+                println!("map50 on {} frames ({}): before {:.4}", rep.images, rep.split, rep.before_map50);
+                println!(
+                    "  best setting for all classes: sigma {} power {}: {:.4}",
+                    b.soft_sigma,
+                    power(b.roi_power),
+                    b.map50
+                );
+                println!("  chosen per class: {:.4}", rep.chosen_map50);
+                for (k, c) in &rep.chosen {
+                    let ap = rep.chosen_ap50[k].map_or("-".to_string(), |a| format!("{a:.4}"));
+                    println!(
+                        "    {k:<10} sigma {:<5} power {:<5} AP50 {ap}",
+                        c.soft_sigma,
+                        power(det.roi().map(|_| c.roi_power))
+                    );
+                }
+            }
+            if dry_run {
+                eprintln!("dry run: {} left as it was", model.display());
+            } else {
+                eprintln!("wrote the per-class decoding into {}", model.join("detector.json").display());
             }
             Ok(())
         }

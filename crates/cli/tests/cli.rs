@@ -218,6 +218,26 @@ fn detect_dataset_train_eval() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
     assert_eq!(rep["nms"].as_f64(), Some(0.5), "greedy NMS on request: {rep}");
+    // Tuning the decoding per class: a dry run reports and leaves the
+    // checkpoint as it was, a run writes the choice, which eval then uses;
+    // a grid that cannot be tried is a clear error.
+    let tune = |extra: &[&str]| run(&[&["detect", "tune", "--data", &s(&data), "--model", &s(&model)], extra].concat());
+    let meta = || std::fs::read_to_string(model.join("detector.json")).expect("detector.json");
+    let before = meta();
+    let out = tune(&["--json", "--dry-run", "--sigmas", "0.3,0.5", "--powers", "0,0.5"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+    assert_eq!(rep["grid"].as_array().map(Vec::len), Some(4), "{rep}");
+    assert_eq!(rep["chosen"].as_object().map(|o| o.len()), Some(5), "{rep}");
+    assert_eq!(meta(), before, "a dry run writes nothing");
+    let out = tune(&["--sigmas", "0.3,0.5", "--powers", "0,0.5"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let eval = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--json", "--all"]);
+    let rep: serde_json::Value = serde_json::from_slice(&eval.stdout).expect("JSON report");
+    assert_eq!(rep["tuned_decoding"].as_bool(), Some(true), "{rep}");
+    let out = tune(&["--sigmas", "0"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sigma"), "{}", String::from_utf8_lossy(&out.stderr));
     // Output stride 2, RGB only: trains, evaluates and says so; another
     // stride is refused with a clear error.
     let model2 = d.join("model2");

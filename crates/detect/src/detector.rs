@@ -4,7 +4,8 @@
 //! A checkpoint directory holds `model.safetensors` (weights, batch-norm
 //! statistics included) and `detector.json` ([`DetectorMeta`]).
 
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use slamdoom_core::Precision;
@@ -15,7 +16,7 @@ use crate::dataset::{AreaResize, Dataset, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
 use crate::roi::{self, RoiHead};
-use crate::target::{Suppression, candidates, suppress};
+use crate::target::{Suppression, candidates, suppress, suppress_per_class};
 
 /// Where `train` writes and `eval` looks by default.
 pub const DEFAULT_DIR: &str = "runs/detector";
@@ -90,6 +91,12 @@ pub struct DetectorMeta {
     /// [`crate::roi_train`]).
     #[serde(default)]
     pub roi_iterations: u64,
+    /// Decoding chosen for each class by name (`slamdoom detect tune`, see
+    /// [`crate::tune`]); `None`: the defaults ([`DEFAULT_DECODING`],
+    /// [`DEFAULT_DECODING_ROI`], [`DEFAULT_ROI_POWER`]). Cleared when the
+    /// detector or its second stage trains further.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decoding: Option<BTreeMap<String, ClassDecoding>>,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -102,6 +109,29 @@ pub struct DetectorMeta {
     pub train_seconds: f64,
     /// Mean total loss over the last logged window.
     pub last_loss: f64,
+}
+
+/// The decoding of one class (see [`DetectorMeta::decoding`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClassDecoding {
+    /// σ of the Gaussian Soft-NMS among the class's boxes.
+    pub soft_sigma: f32,
+    /// Exponent of the second stage's IoU in the class's scores (unused
+    /// without a second stage).
+    pub roi_power: f64,
+}
+
+impl ClassDecoding {
+    /// Checks that σ is above 0 and the power at least 0, both finite.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.soft_sigma > 0.0 && self.soft_sigma.is_finite()) {
+            return Err(Error::Config(format!("Soft-NMS sigma {} (above 0)", self.soft_sigma)));
+        }
+        if !(self.roi_power >= 0.0 && self.roi_power.is_finite()) {
+            return Err(Error::Config(format!("second-stage power {} (at least 0)", self.roi_power)));
+        }
+        Ok(())
+    }
 }
 
 fn one() -> f64 {
@@ -158,6 +188,16 @@ impl DetectorMeta {
         if self.roi_pixels { self.in_channels() as i64 } else { 0 }
     }
 
+    /// Writes `detector.json` into checkpoint directory `dir` atomically (a
+    /// temporary file, then a rename), leaving the weights as they are.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        let tmp = dir.join("detector.json.tmp");
+        let text = serde_json::to_string_pretty(self).map_err(|e| Error::Checkpoint(e.to_string()))?;
+        std::fs::write(&tmp, text).map_err(|e| Error::io(&tmp, e))?;
+        let to = dir.join("detector.json");
+        std::fs::rename(&tmp, &to).map_err(|e| Error::io(&to, e))
+    }
+
     /// Checks that `ds`'s frames have the size the detector takes.
     pub fn check_frames(&self, ds: &Dataset) -> Result<()> {
         if (ds.meta.width, ds.meta.height) == (self.frame_width, self.frame_height) {
@@ -186,6 +226,21 @@ impl DetectorMeta {
         }
         if self.roi_head && self.space_to_depth {
             return Err(Error::Config("the second stage needs a detector on averaged or resampled frames".into()));
+        }
+        if let Some(d) = &self.decoding {
+            let (missing, unknown) = (
+                self.classes.iter().filter(|c| !d.contains_key(*c)).cloned().collect::<Vec<_>>(),
+                d.keys().filter(|k| !self.classes.contains(k)).cloned().collect::<Vec<_>>(),
+            );
+            if !missing.is_empty() || !unknown.is_empty() {
+                return Err(Error::Config(format!(
+                    "the per-class decoding lacks {missing:?} and has unknown classes {unknown:?} (classes: {:?})",
+                    self.classes
+                )));
+            }
+            for (class, c) in d {
+                c.validate().map_err(|e| Error::Config(format!("decoding of {class}: {e}")))?;
+            }
         }
         if self.stem && !self.space_to_depth {
             return Err(Error::Config("the full-resolution stem needs space-to-depth input".into()));
@@ -246,9 +301,10 @@ pub struct Detector {
     flip_test: bool,
     /// The second stage, when the checkpoint has one.
     roi: Option<Roi>,
-    /// Exponent of the second stage's IoU in the detection score (0: the
-    /// scores are kept).
-    roi_power: f64,
+    /// Exponent of the second stage's IoU in every class's detection
+    /// score, set by [`Detector::set_roi_power`] (`None`: the per-class
+    /// decoding's, else [`DEFAULT_ROI_POWER`]).
+    roi_power: Option<f64>,
     chw: Vec<u8>,
     s2d: Vec<u8>,
     resize: Option<AreaResize>,
@@ -350,7 +406,7 @@ impl Detector {
             quality_power: DEFAULT_QUALITY_POWER,
             flip_test,
             roi,
-            roi_power: DEFAULT_ROI_POWER,
+            roi_power: None,
             chw: Vec::new(),
             s2d: Vec::new(),
             resize,
@@ -390,7 +446,8 @@ impl Detector {
         self.net.fuse();
     }
 
-    /// Chooses the decoding (instead of the default, see [`Detector::nms`]).
+    /// Chooses the decoding of every class (instead of the default or the
+    /// per-class one, see [`Detector::nms`]).
     pub fn set_nms(&mut self, how: Suppression) {
         self.nms = Some(how);
     }
@@ -433,9 +490,27 @@ impl Detector {
 
     /// The decoding in use: the one given to [`Detector::set_nms`], else
     /// [`DEFAULT_DECODING_ROI`] for a detector with a second stage and
-    /// [`DEFAULT_DECODING`] for one without.
+    /// [`DEFAULT_DECODING`] for one without, unless the checkpoint has a
+    /// per-class decoding: then Soft-NMS at each class's σ
+    /// ([`Detector::class_sigmas`]).
     pub fn nms(&self) -> Suppression {
         self.nms.unwrap_or(if self.roi.is_some() { DEFAULT_DECODING_ROI } else { DEFAULT_DECODING })
+    }
+
+    /// The checkpoint's decoding of class `class`, if it has one.
+    fn class_decoding(&self, class: usize) -> Option<ClassDecoding> {
+        self.meta.decoding.as_ref()?.get(self.meta.classes.get(class)?).copied()
+    }
+
+    /// The Soft-NMS σ of each class when the checkpoint's per-class
+    /// decoding is in use (it has one and [`Detector::set_nms`] chose
+    /// none), else `None` ([`Detector::nms`] decodes every class).
+    pub fn class_sigmas(&self) -> Option<Vec<f32>> {
+        if self.nms.is_some() || self.meta.decoding.is_none() {
+            return None;
+        }
+        let Suppression::Soft { sigma: default } = self.nms() else { return None };
+        Some((0..self.meta.classes.len()).map(|c| self.class_decoding(c).map_or(default, |d| d.soft_sigma)).collect())
     }
 
     /// Whether detections compute in bf16.
@@ -453,12 +528,9 @@ impl Detector {
         let named: Vec<(String, Tensor)> =
             self.vs.variables().into_iter().chain(second).map(|(k, v)| (k, v.contiguous())).collect();
         Tensor::write_safetensors(&named, &tmp_w)?;
-        let tmp_m = dir.join("detector.json.tmp");
-        let text = serde_json::to_string_pretty(&self.meta).map_err(|e| Error::Checkpoint(e.to_string()))?;
-        std::fs::write(&tmp_m, text).map_err(|e| Error::io(&tmp_m, e))?;
-        let rename = |a: &PathBuf, b: PathBuf| std::fs::rename(a, &b).map_err(|e| Error::io(&b, e));
-        rename(&tmp_w, dir.join("model.safetensors"))?;
-        rename(&tmp_m, dir.join("detector.json"))
+        let w = dir.join("model.safetensors");
+        std::fs::rename(&tmp_w, &w).map_err(|e| Error::io(&w, e))?;
+        self.meta.write(dir)
     }
 
     /// Detects objects in an RGB24 engine frame; boxes in frame pixels,
@@ -475,14 +547,41 @@ impl Detector {
         k: usize,
         min_score: f32,
     ) -> Result<Vec<Detection>> {
+        let powers = self.roi_powers();
+        let with_iou = powers.as_ref().is_some_and(|p| p.iter().any(|&p| p != 0.0));
+        let (mut c, ious) = self.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
+        if let (Some(q), Some(p)) = (ious, powers) {
+            roi::rescore(&mut c, &q, |class| p.get(class).copied().unwrap_or(0.0));
+        }
+        Ok(match self.class_sigmas() {
+            Some(sigmas) => suppress_per_class(c, k, min_score, &sigmas),
+            None => suppress(c, k, min_score, self.nms()),
+        })
+    }
+
+    /// The candidates [`Detector::detect`] rescores and suppresses for one
+    /// frame (see [`crate::target::candidates`]; boxes in frame pixels),
+    /// and, with `with_iou` on a detector with a second stage, the stage's
+    /// IoU of each ([`roi::ious`]) by which `detect` rescores them.
+    #[allow(clippy::too_many_arguments)]
+    pub fn scored_candidates(
+        &mut self,
+        rgb: &[u8],
+        depth: Option<&[u8]>,
+        width: usize,
+        height: usize,
+        k: usize,
+        min_score: f32,
+        with_iou: bool,
+    ) -> Result<(Vec<Detection>, Option<Vec<f32>>)> {
         let (out, x) = self.run_network(rgb, depth, width, height)?;
         let cell = self.meta.cell();
-        let how = self.nms();
-        let mut c = candidates(&out, 0, k, min_score, cell, how);
-        if let (Some(r), Some(f)) = (&self.roi, &out.features) {
-            roi::apply(&r.head, f, Some(&x), &mut c, cell, self.roi_power)?;
-        }
-        Ok(suppress(c, k, min_score, how))
+        let c = candidates(&out, 0, k, min_score, cell, self.nms());
+        let ious = match (&self.roi, &out.features) {
+            (Some(r), Some(f)) if with_iou => Some(roi::ious(&r.head, f, Some(&x), &c, cell)?),
+            _ => None,
+        };
+        Ok((c, ious))
     }
 
     /// The second stage, if the detector has one.
@@ -494,7 +593,8 @@ impl Detector {
     /// reading the input image over each box too when `pixels` is true.
     /// Fails, changing nothing, on a detector that cannot have one.
     pub fn add_roi_head(&mut self, pixels: bool) -> Result<()> {
-        let meta = DetectorMeta { roi_head: true, roi_pixels: pixels, roi_iterations: 0, ..self.meta.clone() };
+        let meta =
+            DetectorMeta { roi_head: true, roi_pixels: pixels, roi_iterations: 0, decoding: None, ..self.meta.clone() };
         meta.validate()?;
         self.roi = Some(Roi::new(&self.net, self.vs.device(), meta.roi_planes()));
         self.meta = meta;
@@ -508,18 +608,29 @@ impl Detector {
         self.meta.roi_head = false;
         self.meta.roi_pixels = false;
         self.meta.roi_iterations = 0;
+        self.meta.decoding = None;
     }
 
-    /// Sets the exponent of the second stage's IoU in the detection score
+    /// Sets the exponent of the second stage's IoU in every class's
+    /// detection score, instead of the per-class decoding's or the default
     /// (0: scores kept; no effect on a detector without one).
     pub fn set_roi_power(&mut self, power: f64) {
-        self.roi_power = power;
+        self.roi_power = Some(power);
     }
 
-    /// The exponent of the second stage's IoU in the score, `None` for a
-    /// detector without one.
-    pub fn roi_power(&self) -> Option<f64> {
-        self.roi.as_ref().map(|_| self.roi_power)
+    /// The exponent of the second stage's IoU in each class's score: the
+    /// one given to [`Detector::set_roi_power`], else the checkpoint's
+    /// per-class decoding's, else [`DEFAULT_ROI_POWER`]; `None` for a
+    /// detector without a second stage.
+    pub fn roi_powers(&self) -> Option<Vec<f64>> {
+        self.roi.as_ref()?;
+        Some(
+            (0..self.meta.classes.len())
+                .map(|c| {
+                    self.roi_power.or_else(|| self.class_decoding(c).map(|d| d.roi_power)).unwrap_or(DEFAULT_ROI_POWER)
+                })
+                .collect(),
+        )
     }
 
     /// The dense outputs [`Detector::detect`] decodes, for one RGB24 engine
@@ -617,6 +728,7 @@ mod tests {
             roi_head: false,
             roi_pixels: false,
             roi_iterations: 0,
+            decoding: None,
             iterations: 0,
             planned_iterations: 0,
             dataset: String::new(),

@@ -233,6 +233,14 @@
 //!   so duplicates want a stronger decay. On the further episodes σ 0.25 /
 //!   0.3 / 0.5 / 0.7 made 0.9048 / **0.9050** / 0.9001 / 0.8914; held out
 //!   0.9046 → **0.9109**, every class up (`results/detect-soft-sigma-roi.json`).
+//! - Decoding per class ([`tune`], `slamdoom detect tune`): a σ and a
+//!   stage power for each class, chosen on the further episodes from a
+//!   7 x 6 grid (0.9050 → 0.9082 there), made **0.9108** against 0.9109
+//!   held out (monster +0.002, hg_weapon −0.002); the best choice for the
+//!   held-out frames themselves, a ceiling no tuning reaches, is 0.9122
+//!   (`results/detect-tune-per-class.json`). The decoding has no more to
+//!   give this detector, so the tool stays a tool: `train` does not run
+//!   it and a checkpoint without a tuned decoding keeps the defaults.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
@@ -250,14 +258,15 @@ pub mod roi;
 pub mod roi_train;
 pub mod target;
 pub mod train;
+pub mod tune;
 pub mod vis;
 
 pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
 pub use detector::{
-    DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_POWER, Detector,
-    DetectorMeta,
+    ClassDecoding, DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_POWER,
+    Detector, DetectorMeta,
 };
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
@@ -265,3 +274,4 @@ pub use generate::{GenConfig, generate};
 pub use roi_train::{RoiProgress, train_roi};
 pub use target::Suppression;
 pub use train::{TrainConfig, train};
+pub use tune::{TuneGrid, TuneReport, tune};

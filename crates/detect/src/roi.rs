@@ -226,36 +226,43 @@ pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>]) -> (Tensor, 
     (bce, v)
 }
 
-/// Rescores detections `cands` (boxes in frame pixels, `cell` frame pixels
-/// per output cell) of one image whose features are `features` `[1, F, H,
-/// W]` (and input `image`, `[1, planes, H·s, W·s]` bytes as u8 or f32,
-/// which a head reading pixels needs): each score times the head's IoU to the
-/// power `power` (0: scores kept).
+/// The head's IoU (in 0..1) of each detection in `cands` (boxes in frame
+/// pixels, `cell` frame pixels per output cell) of one image whose
+/// features are `features` `[1, F, H, W]` (and input `image`, `[1,
+/// planes, H·s, W·s]` bytes as u8 or f32, which a head reading pixels
+/// needs), with the object of the detection's own class.
 ///
 /// With the flip test, the features are the image's own: averaging the
 /// IoU with the one read at the mirrored box in the mirror image's
 /// features made map50 0.9047 against 0.9046 for 2 ms more a detection
 /// (the default detector, 4,887 held-out frames), so it is not done.
-pub fn apply(
+pub fn ious(
     head: &RoiHead,
     features: &Tensor,
     image: Option<&Tensor>,
-    cands: &mut [Detection],
+    cands: &[Detection],
     cell: f32,
-    power: f64,
-) -> Result<()> {
-    if cands.is_empty() || power == 0.0 {
-        return Ok(());
+) -> Result<Vec<f32>> {
+    if cands.is_empty() {
+        return Ok(Vec::new());
     }
     let boxes: Vec<RoiBox> =
         cands.iter().map(|d| RoiBox { image: 0, class: d.class, bbox: d.bbox.scaled(1.0 / cell) }).collect();
     let out = tch::no_grad(|| head.forward(features, image, &boxes))?;
     let iou = out.own_class(&boxes).sigmoid().to_device(tch::Device::Cpu);
-    let iou = Vec::<f32>::try_from(&iou.flatten(0, -1)).unwrap_or_default();
-    for (c, &q) in cands.iter_mut().zip(&iou) {
-        c.score *= q.max(0.0).powf(power as f32);
+    let iou = Vec::<f32>::try_from(&iou.flatten(0, -1))?;
+    Ok(iou.into_iter().map(|q| q.max(0.0)).collect())
+}
+
+/// Multiplies each score in `cands` by its IoU from [`ious`] to the power
+/// of its class (`power(class)`; 0: the score is kept).
+pub fn rescore(cands: &mut [Detection], ious: &[f32], power: impl Fn(usize) -> f64) {
+    for (c, &q) in cands.iter_mut().zip(ious) {
+        let p = power(c.class);
+        if p != 0.0 {
+            c.score *= q.powf(p as f32);
+        }
     }
-    Ok(())
 }
 
 #[cfg(test)]
@@ -350,10 +357,16 @@ mod tests {
         // Applied: scores times the IoU (the fresh head's 0.5).
         let fresh = RoiHead::new(&nn::VarStore::new(Device::Cpu).root(), 8, 2, 0);
         let mut dets = vec![Detection { class: 0, score: 0.8, bbox: bb(4.0, 4.0, 20.0, 20.0) }];
-        apply(&fresh, &f, None, &mut dets, 4.0, 1.0).expect("apply");
+        let q = ious(&fresh, &f, None, &dets, 4.0).expect("ious");
+        assert_eq!(q, vec![0.5]);
+        rescore(&mut dets, &q, |_| 1.0);
         assert!((dets[0].score - 0.4).abs() < 1e-6 && dets[0].bbox == bb(4.0, 4.0, 20.0, 20.0), "{dets:?}");
-        apply(&fresh, &f, None, &mut dets, 4.0, 0.0).expect("apply");
+        rescore(&mut dets, &q, |_| 0.0);
         assert!((dets[0].score - 0.4).abs() < 1e-6, "power 0 keeps the score");
+        // Each class its own power.
+        let mut two = vec![dets[0], Detection { class: 1, ..dets[0] }];
+        rescore(&mut two, &[0.5, 0.25], |c| if c == 0 { 2.0 } else { 0.5 });
+        assert!((two[0].score - 0.1).abs() < 1e-6 && (two[1].score - 0.2).abs() < 1e-6, "{two:?}");
     }
 
     #[test]

@@ -110,6 +110,10 @@ pub fn train_roi(
     let frame_w = ds.meta.width as f32 * bs;
     let mut window = (0f64, 0u32, 0usize, Instant::now());
     let (t_start, seconds_before) = (Instant::now(), det.meta.train_seconds);
+    if det.meta.roi_iterations < cfg.roi_iterations {
+        // A decoding tuned on the stage's scores as they were.
+        det.meta.decoding = None;
+    }
     while det.meta.roi_iterations < cfg.roi_iterations {
         if stop.load(Ordering::Relaxed) {
             break;

@@ -439,14 +439,26 @@ pub fn suppress(mut cands: Vec<Detection>, k: usize, min_score: f32, how: Suppre
             }
             dets
         }
-        Suppression::Soft { sigma } => soft_nms(cands, k, min_score, sigma),
+        Suppression::Soft { sigma } => soft_nms(cands, k, min_score, |_| sigma),
     }
 }
 
+/// Gaussian Soft-NMS of `cands` (any order) with a σ of its own for each
+/// class (`sigmas[class]`; a class past the end takes the last σ): at most
+/// `k` detections scoring at least `min_score`, best first. A box only
+/// decays boxes of its own class, so each class's detections, and its AP,
+/// depend on its own σ alone (see [`crate::tune`]).
+pub fn suppress_per_class(mut cands: Vec<Detection>, k: usize, min_score: f32, sigmas: &[f32]) -> Vec<Detection> {
+    cands.retain(|d| d.score >= min_score);
+    cands.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let last = sigmas.last().copied().unwrap_or(0.5);
+    soft_nms(cands, k, min_score, |c| sigmas.get(c).copied().unwrap_or(last))
+}
+
 /// Gaussian Soft-NMS over `cands`: repeatedly keeps the best remaining
-/// box and decays the others of its class; stops at `k` boxes or when the
-/// best falls under `min_score`.
-fn soft_nms(mut cands: Vec<Detection>, k: usize, min_score: f32, sigma: f32) -> Vec<Detection> {
+/// box and decays the others of its class by the Gaussian of `sigma(its
+/// class)`; stops at `k` boxes or when the best falls under `min_score`.
+fn soft_nms(mut cands: Vec<Detection>, k: usize, min_score: f32, sigma: impl Fn(usize) -> f32) -> Vec<Detection> {
     let mut dets = Vec::new();
     while dets.len() < k && !cands.is_empty() {
         let best = (0..cands.len()).fold(0, |b, j| if cands[j].score > cands[b].score { j } else { b });
@@ -454,6 +466,7 @@ fn soft_nms(mut cands: Vec<Detection>, k: usize, min_score: f32, sigma: f32) -> 
         if m.score < min_score {
             break;
         }
+        let sigma = sigma(m.class);
         for d in cands.iter_mut().filter(|d| d.class == m.class) {
             let o = m.bbox.iou(&d.bbox);
             d.score *= (-o * o / sigma).exp();
@@ -660,14 +673,33 @@ mod tests {
         // B overlaps A by IoU 80/120; C is B's box in another class; D is
         // far away under the floor.
         let cands = vec![det(0, 0.9, 0.0), det(0, 0.8, 2.0), det(1, 0.7, 2.0), det(0, 0.05, 50.0)];
-        let kept = soft_nms(cands.clone(), 10, 0.1, 0.5);
+        let kept = soft_nms(cands.clone(), 10, 0.1, |_| 0.5);
         let got: Vec<(usize, f32)> = kept.iter().map(|d| (d.class, d.score)).collect();
         let b = 0.8 * (-(2.0f32 / 3.0).powi(2) / 0.5).exp();
         assert_eq!(got.len(), 3, "{got:?}");
         assert_eq!((got[0], got[1]), ((0, 0.9), (1, 0.7)), "{got:?}");
         assert!(got[2].0 == 0 && (got[2].1 - b).abs() < 1e-6 && (b - 0.3289).abs() < 1e-3, "{got:?}");
         // At most k boxes.
-        assert_eq!(soft_nms(cands, 1, 0.1, 0.5).len(), 1);
+        assert_eq!(soft_nms(cands, 1, 0.1, |_| 0.5).len(), 1);
+    }
+
+    #[test]
+    fn per_class_soft_nms_decays_each_class_by_its_own_sigma() {
+        let det =
+            |class, score, x0: f32| Detection { class, score, bbox: BBox { x0, y0: 0.0, x1: x0 + 10.0, y1: 10.0 } };
+        // The same overlapping pair (IoU 2/3) in both classes.
+        let cands = vec![det(0, 0.9, 0.0), det(0, 0.8, 2.0), det(1, 0.9, 0.0), det(1, 0.8, 2.0)];
+        let o2 = (2.0f32 / 3.0).powi(2);
+        let second =
+            |dets: &[Detection], class| dets.iter().filter(|d| d.class == class).nth(1).map_or(0.0, |d| d.score);
+        let got = suppress_per_class(cands.clone(), 10, 0.001, &[0.1, 0.7]);
+        assert!((second(&got, 0) - 0.8 * (-o2 / 0.1).exp()).abs() < 1e-6, "{got:?}");
+        assert!((second(&got, 1) - 0.8 * (-o2 / 0.7).exp()).abs() < 1e-6, "{got:?}");
+        // One σ for all classes is plain Soft-NMS; a class past the end of
+        // the list takes its last σ.
+        let plain = suppress(cands.clone(), 10, 0.01, Suppression::Soft { sigma: 0.3 });
+        assert_eq!(suppress_per_class(cands.clone(), 10, 0.01, &[0.3, 0.3]), plain);
+        assert_eq!(suppress_per_class(cands, 10, 0.01, &[0.3]), plain);
     }
 
     #[test]

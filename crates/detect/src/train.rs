@@ -495,6 +495,10 @@ pub fn train(
                     .into(),
             ));
         }
+        if d.meta.iterations < cfg.iterations {
+            // A per-class decoding was tuned on this network's scores.
+            d.meta.decoding = None;
+        }
         if d.roi().is_some() && d.meta.iterations < cfg.iterations {
             // A second stage learnt this network's features as they were.
             tracing::warn!("the detector trains further: its second stage is dropped (train it again)");
@@ -527,6 +531,7 @@ pub fn train(
             roi_head: false,
             roi_pixels: false,
             roi_iterations: 0,
+            decoding: None,
             iterations: 0,
             planned_iterations: cfg.iterations,
             dataset: ds.dir.display().to_string(),

@@ -139,8 +139,8 @@ fn the_detector_learns_and_round_trips() {
     assert!(roi_losses[1] < roi_losses[0], "{roi_losses:?}");
     let mut with_roi = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load with the second stage");
     assert!(with_roi.meta.roi_head && with_roi.meta.roi_iterations == 100);
-    assert_eq!(with_roi.roi_power(), Some(slamdoom_detect::DEFAULT_ROI_POWER));
-    assert_eq!(back.roi_power(), None);
+    assert_eq!(with_roi.roi_powers(), Some(vec![slamdoom_detect::DEFAULT_ROI_POWER; 5]));
+    assert_eq!(back.roi_powers(), None);
     let c = with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
     assert_eq!(c, staged.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"));
     let best = |d: &[slamdoom_detect::Detection]| d.iter().map(|x| x.score).fold(0.0, f32::max);
@@ -153,12 +153,46 @@ fn the_detector_learns_and_round_trips() {
     with_roi.set_roi_power(0.0);
     with_roi.set_nms(slamdoom_detect::DEFAULT_DECODING);
     assert_eq!(with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"), a);
+    // Tuning the decoding per class: the grid point of the defaults and
+    // the decoding before scored as `evaluate` scores them, and the choice,
+    // written into the checkpoint, scored by `evaluate` as tuning said.
+    let mut tuner = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
+    let grid = slamdoom_detect::TuneGrid { sigmas: vec![0.3, 0.6], powers: vec![0.0, 0.5, 1.5] };
+    let t = slamdoom_detect::tune(&mut tuner, &ds, Some(Split::Train), &grid, |_, _| {}).expect("tune");
+    assert_eq!(t.grid.len(), 6);
+    let plain = slamdoom_detect::evaluate(&mut tuner, &ds, Some(Split::Train), |_, _| {}).expect("eval").map50;
+    assert!(plain.is_finite(), "objects to score: {plain}");
+    let at_default = t.grid.iter().find(|p| p.soft_sigma == 0.3 && p.roi_power == Some(0.5)).expect("in the grid");
+    assert_eq!((t.before_map50, at_default.map50), (plain, plain), "{t:?}");
+    assert!(t.grid.iter().all(|p| p.map50 <= t.uniform_best.map50), "{t:?}");
+    assert!(tuner.meta.decoding.is_none(), "tuning leaves the detector as it was");
+    tuner.meta.decoding = Some(t.chosen.clone());
+    tuner.meta.write(&dir).expect("write the decoding");
+    let mut tuned = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load tuned");
+    let sigmas: Vec<f32> = tuned.meta.classes.iter().map(|c| t.chosen[c].soft_sigma).collect();
+    assert_eq!(tuned.class_sigmas(), Some(sigmas));
+    let got = slamdoom_detect::evaluate(&mut tuned, &ds, Some(Split::Train), |_, _| {}).expect("eval").map50;
+    assert_eq!(got, t.chosen_map50, "{t:?}");
+    // An explicit decoding or power overrides the per-class one.
+    tuned.set_nms(slamdoom_detect::Suppression::Soft { sigma: 0.5 });
+    tuned.set_roi_power(0.25);
+    assert_eq!((tuned.class_sigmas(), tuned.roi_powers()), (None, Some(vec![0.25; 5])));
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("detector.json")).expect("meta")).expect("json");
+    m["decoding"].as_object_mut().expect("a decoding per class").remove("monster");
+    let broken = out.join("broken");
+    std::fs::create_dir_all(&broken).expect("mkdir");
+    std::fs::copy(dir.join("model.safetensors"), broken.join("model.safetensors")).expect("copy");
+    std::fs::write(broken.join("detector.json"), m.to_string()).expect("write");
+    let err = slamdoom_detect::Detector::load(&broken, tch::Device::Cpu).err().expect("a class without decoding");
+    assert!(err.to_string().contains("monster"), "{err}");
     // A checkpoint that says it has a second stage but lacks its weights.
     let lacking = out.join("lacking");
     std::fs::create_dir_all(&lacking).expect("mkdir");
     let further = TrainConfig { iterations: 105, ..cfg.clone() };
     let d = slamdoom_detect::train(&ds, &further, &dir, true, tch::Device::Cpu, &stop, |_| {}).expect("resume");
     assert!(d.roi().is_none() && !d.meta.roi_head, "training further drops the second stage");
+    assert!(d.meta.decoding.is_none(), "and the decoding tuned on its scores");
     let m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("detector.json")).expect("meta")).expect("json");
     assert_eq!(m["roi_head"], serde_json::Value::Bool(false));

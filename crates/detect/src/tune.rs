@@ -1,0 +1,221 @@
+//! Choosing the decoding of each class on frames apart from the held-out
+//! ones (`slamdoom detect tune`): its Soft-NMS σ and the power of the
+//! second stage's IoU in its scores.
+//!
+//! Why per class: a box decays only boxes of its own class
+//! ([`crate::target::suppress_per_class`]) and a class's power rescales
+//! only its own scores, so each class's detections, and its AP, depend on
+//! its own two settings alone (but for the cap of [`EVAL_TOP_K`]
+//! detections a frame, which is why the chosen decoding is scored again
+//! as a whole: [`TuneReport::chosen_map50`]). The classes differ: the
+//! stage's IoU ranks crowded monsters differently from isolated pickups.
+//!
+//! How: one pass of the network over the frames keeps each frame's
+//! candidates and the stage's IoU of each ([`Detector::scored_candidates`]);
+//! every grid point is then decoded from those, as
+//! [`Detector::detect`] decodes at that setting, and scored. The network
+//! runs once, not once per grid point.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use crate::ap::{Detection, mean_ap};
+use crate::boxes::GtBox;
+use crate::dataset::{Dataset, Split};
+use crate::detector::{ClassDecoding, DEFAULT_ROI_POWER, Detector};
+use crate::error::{Error, Result};
+use crate::eval::{EVAL_MIN_SCORE, EVAL_TOP_K};
+use crate::roi;
+use crate::target::{Suppression, suppress_per_class};
+
+/// The settings tried: every σ with every power.
+#[derive(Clone, Debug, Serialize)]
+pub struct TuneGrid {
+    /// Soft-NMS σ values.
+    pub sigmas: Vec<f32>,
+    /// Powers of the second stage's IoU (ignored for a detector without
+    /// one).
+    pub powers: Vec<f64>,
+}
+
+impl Default for TuneGrid {
+    fn default() -> Self {
+        Self { sigmas: vec![0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7], powers: vec![0.0, 0.25, 0.5, 0.75, 1.0, 1.5] }
+    }
+}
+
+impl TuneGrid {
+    /// Checks that there is something to try and every value is usable.
+    pub fn validate(&self) -> Result<()> {
+        if self.sigmas.is_empty() || self.powers.is_empty() {
+            return Err(Error::Config("the tuning grid needs at least one sigma and one power".into()));
+        }
+        for &s in &self.sigmas {
+            ClassDecoding { soft_sigma: s, roi_power: 0.0 }.validate()?;
+        }
+        for &p in &self.powers {
+            ClassDecoding { soft_sigma: 1.0, roi_power: p }.validate()?;
+        }
+        Ok(())
+    }
+}
+
+/// One setting of the grid, applied to every class, and its scores.
+#[derive(Clone, Debug, Serialize)]
+pub struct GridPoint {
+    /// Soft-NMS σ.
+    pub soft_sigma: f32,
+    /// Power of the stage's IoU (`None`: no second stage).
+    pub roi_power: Option<f64>,
+    /// Mean AP@0.5.
+    pub map50: f64,
+    /// AP@0.5 per class (`null`: no ground truth of that class).
+    pub ap50: BTreeMap<String, Option<f64>>,
+}
+
+/// What `slamdoom detect tune --json` prints.
+#[derive(Clone, Debug, Serialize)]
+pub struct TuneReport {
+    /// Every grid point with one setting for all classes.
+    pub grid: Vec<GridPoint>,
+    /// The best of those.
+    pub uniform_best: GridPoint,
+    /// The decoding chosen per class: the grid point of its best AP (a
+    /// class without ground truth here keeps the detector's setting).
+    pub chosen: BTreeMap<String, ClassDecoding>,
+    /// AP@0.5 per class with the chosen decoding, decoded as a whole.
+    pub chosen_ap50: BTreeMap<String, Option<f64>>,
+    /// Mean AP@0.5 with the chosen decoding (on the frames it was chosen
+    /// on, so no held-out figure: evaluate it on other frames).
+    pub chosen_map50: f64,
+    /// Mean AP@0.5 with the decoding the detector had before.
+    pub before_map50: f64,
+    /// Frames scored.
+    pub images: usize,
+    /// Which frames: "val" or "all".
+    pub split: String,
+    /// Dataset directory.
+    pub data: String,
+}
+
+/// One frame's candidates and the stage's IoU of each.
+struct Cached {
+    cands: Vec<Detection>,
+    ious: Option<Vec<f32>>,
+}
+
+/// Decodes every cached frame with σ and stage power per class, as
+/// [`Detector::detect`] does.
+fn decode_all(cache: &[Cached], sigmas: &[f32], powers: Option<&[f64]>) -> Vec<Vec<Detection>> {
+    cache
+        .iter()
+        .map(|f| {
+            let mut c = f.cands.clone();
+            if let (Some(q), Some(p)) = (&f.ious, powers) {
+                roi::rescore(&mut c, q, |class| p.get(class).copied().unwrap_or(0.0));
+            }
+            suppress_per_class(c, EVAL_TOP_K, EVAL_MIN_SCORE, sigmas)
+        })
+        .collect()
+}
+
+/// mean AP@0.5 and AP per class of `dets` against `gts`.
+fn score(gts: &[&[GtBox]], dets: &[Vec<Detection>], names: &[String]) -> (f64, BTreeMap<String, Option<f64>>) {
+    let pairs: Vec<(&[GtBox], &[Detection])> = gts.iter().copied().zip(dets.iter().map(|d| d.as_slice())).collect();
+    let (per, m) = mean_ap(&pairs, names.len(), 0.5);
+    (m, names.iter().cloned().zip(per.iter().map(|c| c.ap)).collect())
+}
+
+/// Tunes `det`'s decoding per class on the frames of `split` (`None`:
+/// all) of `ds`, leaving `det` as it was: the caller writes
+/// [`TuneReport::chosen`] into [`crate::DetectorMeta::decoding`] if it
+/// wants it. `tick(done, total)` counts the frames, then the grid points.
+pub fn tune(
+    det: &mut Detector,
+    ds: &Dataset,
+    split: Option<Split>,
+    grid: &TuneGrid,
+    mut tick: impl FnMut(usize, usize),
+) -> Result<TuneReport> {
+    grid.validate()?;
+    det.meta.check_frames(ds)?;
+    let Suppression::Soft { sigma: uniform } = det.nms() else {
+        return Err(Error::Config("tuning chooses Soft-NMS settings: leave the decoding at its default".into()));
+    };
+    let recs = ds.split(split);
+    if recs.is_empty() {
+        return Err(Error::Dataset(format!("{} has no frames in that split", ds.dir.display())));
+    }
+    let names = det.meta.classes.clone();
+    let before_sigmas = det.class_sigmas().unwrap_or_else(|| vec![uniform; names.len()]);
+    let before_powers = det.roi_powers();
+    let staged = before_powers.is_some();
+    let powers: Vec<Option<f64>> = if staged { grid.powers.iter().map(|&p| Some(p)).collect() } else { vec![None] };
+    let total = recs.len() + grid.sigmas.len() * powers.len() + 2;
+    let mut cache = Vec::with_capacity(recs.len());
+    for (i, r) in recs.iter().enumerate() {
+        let rgb = ds.load_rgb(r)?;
+        let depth = if det.meta.depth { Some(ds.load_depth(r)?) } else { None };
+        let (cands, ious) = det.scored_candidates(
+            &rgb,
+            depth.as_deref(),
+            ds.meta.width,
+            ds.meta.height,
+            EVAL_TOP_K,
+            EVAL_MIN_SCORE,
+            true,
+        )?;
+        cache.push(Cached { cands, ious });
+        tick(i + 1, total);
+    }
+    let gts: Vec<&[GtBox]> = recs.iter().map(|r| r.boxes.as_slice()).collect();
+    let mut done = recs.len();
+    let (before_map50, _) = score(&gts, &decode_all(&cache, &before_sigmas, before_powers.as_deref()), &names);
+    done += 1;
+    tick(done, total);
+    let mut points = Vec::with_capacity(grid.sigmas.len() * powers.len());
+    for &sigma in &grid.sigmas {
+        for &power in &powers {
+            let p = power.map(|p| vec![p; names.len()]);
+            let (map50, ap50) = score(&gts, &decode_all(&cache, &vec![sigma; names.len()], p.as_deref()), &names);
+            points.push(GridPoint { soft_sigma: sigma, roi_power: power, map50, ap50 });
+            done += 1;
+            tick(done, total);
+        }
+    }
+    let uniform_best = points
+        .iter()
+        .filter(|p| p.map50.is_finite())
+        .max_by(|a, b| a.map50.total_cmp(&b.map50))
+        .cloned()
+        .ok_or_else(|| Error::Dataset(format!("{} has no objects to tune on", ds.dir.display())))?;
+    let mut chosen = BTreeMap::new();
+    for (c, name) in names.iter().enumerate() {
+        let best = points
+            .iter()
+            .filter_map(|p| p.ap50.get(name).copied().flatten().map(|ap| (ap, p)))
+            .fold(None::<(f64, &GridPoint)>, |b, x| if b.is_none_or(|b| x.0 > b.0) { Some(x) } else { b });
+        let kept = before_powers.as_ref().and_then(|p| p.get(c).copied()).unwrap_or(DEFAULT_ROI_POWER);
+        let d = match best {
+            Some((_, p)) => ClassDecoding { soft_sigma: p.soft_sigma, roi_power: p.roi_power.unwrap_or(kept) },
+            None => ClassDecoding { soft_sigma: before_sigmas[c], roi_power: kept },
+        };
+        chosen.insert(name.clone(), d);
+    }
+    let sigmas: Vec<f32> = names.iter().map(|n| chosen[n].soft_sigma).collect();
+    let p: Vec<f64> = names.iter().map(|n| chosen[n].roi_power).collect();
+    let (chosen_map50, chosen_ap50) = score(&gts, &decode_all(&cache, &sigmas, staged.then_some(&p[..])), &names);
+    tick(total, total);
+    Ok(TuneReport {
+        grid: points,
+        uniform_best,
+        chosen,
+        chosen_ap50,
+        chosen_map50,
+        before_map50,
+        images: recs.len(),
+        split: if split.is_some() { "val".into() } else { "all".into() },
+        data: ds.dir.display().to_string(),
+    })
+}
