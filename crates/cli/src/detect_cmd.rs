@@ -94,12 +94,17 @@ pub enum DetectCmd {
         /// quality^P; 0: the heatmap alone).
         #[arg(long, default_value_t = slamdoom_detect::DEFAULT_QUALITY_POWER)]
         quality_power: f64,
-        /// Exponent of the second stage's IoU in every class's detection
-        /// score, for a detector trained with one (score x IoU^P; 0: scores
-        /// kept; default: the checkpoint's per-class decoding from `detect
-        /// tune`, else 0.5).
-        #[arg(long)]
+        /// Second-stage scoring for every class, for a detector trained with
+        /// one: score x IoU^P (0: scores kept). Default: the checkpoint's
+        /// per-class decoding from `detect tune`, else the odds form of
+        /// --roi-logit 1,2.
+        #[arg(long, conflicts_with = "roi_logit")]
         roi_power: Option<f64>,
+        /// Second-stage scoring for every class, WEIGHT,OFFSET:
+        /// sigmoid(logit score + WEIGHT x logit IoU + OFFSET) (the default
+        /// is 1,2; 0,0 keeps the scores).
+        #[arg(long, value_parser = parse_pair)]
+        roi_logit: Option<(f64, f64)>,
         /// No flip test (on by default: the frame and its mirror image are
         /// detected together, their heatmaps and box sizes averaged).
         #[arg(long)]
@@ -128,9 +133,13 @@ pub enum DetectCmd {
         /// Soft-NMS sigmas to try, comma-separated.
         #[arg(long, value_delimiter = ',', default_values_t = slamdoom_detect::TuneGrid::default().sigmas)]
         sigmas: Vec<f32>,
-        /// Second-stage powers to try, comma-separated.
-        #[arg(long, value_delimiter = ',', default_values_t = slamdoom_detect::TuneGrid::default().powers)]
+        /// Second-stage powers to try (score x IoU^P), comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = slamdoom_detect::TuneGrid::POWERS)]
         powers: Vec<f64>,
+        /// Second-stage logit offsets to try (sigmoid(logit score + logit
+        /// IoU + OFFSET)), comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = slamdoom_detect::TuneGrid::OFFSETS)]
+        offsets: Vec<f64>,
         /// Print the choice and the scores without writing the checkpoint.
         #[arg(long)]
         dry_run: bool,
@@ -251,6 +260,10 @@ pub struct TrainArgs {
     /// samples of every plane), not only the features.
     #[arg(long)]
     roi_pixels: bool,
+    /// What a new second stage learns about each box: iou (its IoU with
+    /// the best object of its class) or hit (whether that IoU reaches 0.5).
+    #[arg(long, default_value = "iou", value_parser = parse_roi_target)]
+    roi_target: slamdoom_detect::RoiTarget,
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -283,6 +296,22 @@ pub struct MaybeSize(pub Option<[usize; 2]>);
 /// Parses a size WxH or `none`.
 pub fn parse_opt_size(s: &str) -> std::result::Result<MaybeSize, String> {
     if s == "none" { Ok(MaybeSize(None)) } else { parse_size(s).map(|v| MaybeSize(Some(v))) }
+}
+
+/// Parses two numbers `A,B`.
+pub fn parse_pair(s: &str) -> std::result::Result<(f64, f64), String> {
+    let bad = || format!("'{s}': expected two numbers A,B, e.g. 1,2");
+    let (a, b) = s.split_once(',').ok_or_else(bad)?;
+    Ok((a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?))
+}
+
+/// Parses a second stage's target: `iou` or `hit`.
+pub fn parse_roi_target(s: &str) -> std::result::Result<slamdoom_detect::RoiTarget, String> {
+    match s {
+        "iou" => Ok(slamdoom_detect::RoiTarget::Iou),
+        "hit" => Ok(slamdoom_detect::RoiTarget::Hit),
+        other => Err(format!("unknown second-stage target {other:?} (iou or hit)")),
+    }
 }
 
 /// Parses f32, bf16 or auto.
@@ -329,6 +358,7 @@ impl TrainArgs {
             roi_iterations: self.roi_iterations,
             roi_lr: self.roi_lr,
             roi_pixels: self.roi_pixels,
+            roi_target: self.roi_target,
             precision: self.precision,
             ..TrainConfig::default()
         }
@@ -413,12 +443,15 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             pb.finish_and_clear();
             let stage1_done = det.meta.iterations >= det.meta.planned_iterations;
             if stage1_done && cfg.roi_iterations > det.meta.roi_iterations && !stop.load(Ordering::Relaxed) {
-                eprintln!("second stage: {} iterations of {batch} frames, the detector frozen", cfg.roi_iterations);
+                eprintln!(
+                    "second stage: {} iterations of {batch} frames, the detector frozen, {:?} target",
+                    cfg.roi_iterations, cfg.roi_target
+                );
                 let pb = bar(cfg.roi_iterations, "second stage");
                 slamdoom_detect::train_roi(&ds, &cfg, out, &mut det, dev, stop, |p| {
                     pb.set_position(p.iter);
                     let line = format!(
-                        "iou loss {:.3} {:.0} boxes/frame {:.0} img/s lr {:.1e}",
+                        "loss {:.3} {:.0} boxes/frame {:.0} img/s lr {:.1e}",
                         p.loss, p.boxes_per_image, p.images_per_s, p.lr
                     );
                     if pb.is_hidden() && p.iter % 500 == 0 {
@@ -458,6 +491,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             input,
             quality_power,
             roi_power,
+            roi_logit,
             no_flip_test,
             precision,
         } => {
@@ -492,6 +526,11 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 }
                 det.set_roi_power(roi_power);
             }
+            if let Some((weight, offset)) = roi_logit {
+                let score = slamdoom_detect::RoiScore::Logit { weight, offset };
+                score.validate().context("--roi-logit wants a finite weight of at least 0 and a finite offset")?;
+                det.set_roi_score(score);
+            }
             if no_flip_test {
                 det.set_flip_test(false);
             }
@@ -522,11 +561,15 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                     Some(f) if v.iter().all(|x| x == f) => f.clone(),
                     _ => serde_json::Value::Object(names.iter().cloned().zip(v).collect()),
                 };
-                j["roi_power"] = det
-                    .roi_powers()
-                    .map_or(serde_json::Value::Null, |p| per_class(p.into_iter().map(Into::into).collect()));
+                let scores =
+                    det.roi_scores().map(|p| p.iter().map(serde_json::to_value).collect::<Result<Vec<_>, _>>());
+                j["roi_score"] = match scores {
+                    Some(v) => per_class(v?),
+                    None => serde_json::Value::Null,
+                };
                 j["roi_iterations"] = det.meta.roi_iterations.into();
                 j["roi_pixels"] = det.meta.roi_pixels.into();
+                j["roi_target"] = serde_json::to_value(det.meta.roi_target)?;
                 j["nms"] = match (det.class_sigmas(), det.nms()) {
                     (Some(s), _) => {
                         serde_json::json!({ "soft_sigma": per_class(s.into_iter().map(Into::into).collect()) })
@@ -552,12 +595,12 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             }
             Ok(())
         }
-        DetectCmd::Tune { data, model, val, sigmas, powers, dry_run, json } => {
+        DetectCmd::Tune { data, model, val, sigmas, powers, offsets, dry_run, json } => {
             let ds = Dataset::open(&data)?;
             let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
             det.set_precision(Precision::Auto);
-            let grid = slamdoom_detect::TuneGrid { sigmas, powers };
+            let grid = slamdoom_detect::TuneGrid::new(sigmas, &powers, &offsets);
             let split = if val { Some(Split::Val) } else { None };
             let same = std::fs::canonicalize(&data).ok() == std::fs::canonicalize(&det.meta.dataset).ok();
             if same {
@@ -573,7 +616,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             }
             let frames = ds.split(split).len();
             eprintln!("tuning the decoding of {} on {frames} frames of {}", model.display(), data.display());
-            let points = grid.sigmas.len() * if det.roi().is_some() { grid.powers.len() } else { 1 };
+            let points = grid.sigmas.len() * if det.roi().is_some() { grid.scores.len() } else { 1 };
             let pb = bar((frames + points + 2) as u64, "frames, then settings");
             let rep = slamdoom_detect::tune(&mut det, &ds, split, &grid, |i, _| pb.set_position(i as u64))?;
             pb.finish_and_clear();
@@ -586,21 +629,25 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {
                 let b = &rep.uniform_best;
-                let power = |p: Option<f64>| p.map_or("-".to_string(), |p| format!("{p}"));
+                let power = |p: Option<slamdoom_detect::RoiScore>| match p {
+                    None => "-".to_string(),
+                    Some(slamdoom_detect::RoiScore::Power(p)) => format!("x IoU^{p}"),
+                    Some(slamdoom_detect::RoiScore::Logit { weight, offset }) => format!("logit {weight},{offset}"),
+                };
                 println!("map50 on {} frames ({}): before {:.4}", rep.images, rep.split, rep.before_map50);
                 println!(
-                    "  best setting for all classes: sigma {} power {}: {:.4}",
+                    "  best setting for all classes: sigma {} scoring {}: {:.4}",
                     b.soft_sigma,
-                    power(b.roi_power),
+                    power(b.roi_score),
                     b.map50
                 );
                 println!("  chosen per class: {:.4}", rep.chosen_map50);
                 for (k, c) in &rep.chosen {
                     let ap = rep.chosen_ap50[k].map_or("-".to_string(), |a| format!("{a:.4}"));
                     println!(
-                        "    {k:<10} sigma {:<5} power {:<5} AP50 {ap}",
+                        "    {k:<10} sigma {:<5} scoring {:<12} AP50 {ap}",
                         c.soft_sigma,
-                        power(det.roi().map(|_| c.roi_power))
+                        power(det.roi().map(|_| c.roi_score))
                     );
                 }
             }

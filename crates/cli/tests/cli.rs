@@ -162,8 +162,14 @@ fn detect_dataset_train_eval() {
     let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model)]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no detector"), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = run(&["detect", "train", "--data", &s(&data), "--out", &s(&model), "--iterations", "20", "--batch", "4"]);
+    // A short second stage (3,000 iterations by default), learning whether
+    // each box reaches IoU 0.5.
+    let args = ["--iterations", "20", "--batch", "4", "--roi-iterations", "150", "--roi-target", "hit"];
+    let out = run(&[&["detect", "train", "--data", &s(&data), "--out", &s(&model)], &args[..]].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = run(&["detect", "train", "--data", &s(&data), "--out", &s(&model), "--roi-target", "best"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("iou or hit"), "{}", String::from_utf8_lossy(&out.stderr));
     let (vis, dump) = (d.join("vis.png"), d.join("dets.jsonl"));
     let out = run(&[
         "detect",
@@ -185,9 +191,9 @@ fn detect_dataset_train_eval() {
         assert!(rep.get(k).is_some(), "{k} missing from {rep}");
     }
     assert_eq!(rep["split"], "all");
-    // The defaults train a second stage, whose default decoding is
-    // Soft-NMS at sigma 0.3 (0.5 without one).
-    assert!(rep["roi_iterations"].as_u64() > Some(0), "{rep}");
+    // The second stage trained as asked; its default decoding is Soft-NMS
+    // at sigma 0.3 (0.5 without one).
+    assert_eq!((rep["roi_iterations"].as_u64(), rep["roi_target"].as_str()), (Some(150), Some("hit")), "{rep}");
     let sigma = rep["nms"]["soft_sigma"].as_f64().map(|s| (s * 1e6).round() / 1e6);
     assert_eq!((sigma, rep["flip_test"].as_bool()), (Some(0.3), Some(true)), "{rep}");
     // The default network reads the depth buffer (the dataset stores it).
@@ -224,13 +230,13 @@ fn detect_dataset_train_eval() {
     let tune = |extra: &[&str]| run(&[&["detect", "tune", "--data", &s(&data), "--model", &s(&model)], extra].concat());
     let meta = || std::fs::read_to_string(model.join("detector.json")).expect("detector.json");
     let before = meta();
-    let out = tune(&["--json", "--dry-run", "--sigmas", "0.3,0.5", "--powers", "0,0.5"]);
+    let out = tune(&["--json", "--dry-run", "--sigmas", "0.3,0.5", "--powers", "0,0.5", "--offsets", "2"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
-    assert_eq!(rep["grid"].as_array().map(Vec::len), Some(4), "{rep}");
+    assert_eq!(rep["grid"].as_array().map(Vec::len), Some(6), "{rep}");
     assert_eq!(rep["chosen"].as_object().map(|o| o.len()), Some(5), "{rep}");
     assert_eq!(meta(), before, "a dry run writes nothing");
-    let out = tune(&["--sigmas", "0.3,0.5", "--powers", "0,0.5"]);
+    let out = tune(&["--sigmas", "0.3,0.5", "--powers", "0,0.5", "--offsets", "2"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let eval = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--json", "--all"]);
     let rep: serde_json::Value = serde_json::from_slice(&eval.stdout).expect("JSON report");
@@ -241,7 +247,20 @@ fn detect_dataset_train_eval() {
     // Output stride 2, RGB only: trains, evaluates and says so; another
     // stride is refused with a clear error.
     let model2 = d.join("model2");
-    let args = ["detect", "train", "--data", &s(&data), "--iterations", "10", "--batch", "4", "--no-depth", "--stride"];
+    let args = [
+        "detect",
+        "train",
+        "--data",
+        &s(&data),
+        "--iterations",
+        "10",
+        "--batch",
+        "4",
+        "--roi-iterations",
+        "50",
+        "--no-depth",
+        "--stride",
+    ];
     let out = run(&[&args[..], &["2", "--out", &s(&model2)]].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model2), "--json", "--all"]);

@@ -15,7 +15,7 @@ use crate::ap::Detection;
 use crate::dataset::{AreaResize, Dataset, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
-use crate::roi::{self, RoiHead};
+use crate::roi::{self, RoiHead, RoiScore, RoiTarget};
 use crate::target::{Suppression, candidates, suppress, suppress_per_class};
 
 /// Where `train` writes and `eval` looks by default.
@@ -87,13 +87,18 @@ pub struct DetectorMeta {
     /// existed read the features only).
     #[serde(default)]
     pub roi_pixels: bool,
+    /// What the second stage learned to say about a box (see
+    /// [`crate::roi::RoiTarget`]; checkpoints from before it existed
+    /// learned the IoU).
+    #[serde(default)]
+    pub roi_target: RoiTarget,
     /// Training iterations of the second stage done (see
     /// [`crate::roi_train`]).
     #[serde(default)]
     pub roi_iterations: u64,
     /// Decoding chosen for each class by name (`slamdoom detect tune`, see
     /// [`crate::tune`]); `None`: the defaults ([`DEFAULT_DECODING`],
-    /// [`DEFAULT_DECODING_ROI`], [`DEFAULT_ROI_POWER`]). Cleared when the
+    /// [`DEFAULT_DECODING_ROI`], [`DEFAULT_ROI_SCORE`]). Cleared when the
     /// detector or its second stage trains further.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub decoding: Option<BTreeMap<String, ClassDecoding>>,
@@ -116,9 +121,9 @@ pub struct DetectorMeta {
 pub struct ClassDecoding {
     /// σ of the Gaussian Soft-NMS among the class's boxes.
     pub soft_sigma: f32,
-    /// Exponent of the second stage's IoU in the class's scores (unused
+    /// How the second stage's IoU enters the class's scores (unused
     /// without a second stage).
-    pub roi_power: f64,
+    pub roi_score: RoiScore,
 }
 
 impl ClassDecoding {
@@ -127,10 +132,7 @@ impl ClassDecoding {
         if !(self.soft_sigma > 0.0 && self.soft_sigma.is_finite()) {
             return Err(Error::Config(format!("Soft-NMS sigma {} (above 0)", self.soft_sigma)));
         }
-        if !(self.roi_power >= 0.0 && self.roi_power.is_finite()) {
-            return Err(Error::Config(format!("second-stage power {} (at least 0)", self.roi_power)));
-        }
-        Ok(())
+        self.roi_score.validate()
     }
 }
 
@@ -301,10 +303,10 @@ pub struct Detector {
     flip_test: bool,
     /// The second stage, when the checkpoint has one.
     roi: Option<Roi>,
-    /// Exponent of the second stage's IoU in every class's detection
-    /// score, set by [`Detector::set_roi_power`] (`None`: the per-class
-    /// decoding's, else [`DEFAULT_ROI_POWER`]).
-    roi_power: Option<f64>,
+    /// How the second stage's IoU enters every class's detection score,
+    /// set by [`Detector::set_roi_score`] (`None`: the per-class
+    /// decoding's, else [`DEFAULT_ROI_SCORE`]).
+    roi_score: Option<RoiScore>,
     chw: Vec<u8>,
     s2d: Vec<u8>,
     resize: Option<AreaResize>,
@@ -330,12 +332,22 @@ impl Roi {
     }
 }
 
-/// Default exponent of the second stage's IoU in the detection score
-/// (score = heatmap × quality × IoU^power). Chosen on 20 episodes that
-/// neither training nor the held-out split holds (`/tmp/dettune` of
-/// `results/detect-roi.json`): map50 0.8895 / 0.8991 / **0.9001** /
-/// 0.8982 at powers 0 / 0.25 / 0.5 / 0.75.
-pub const DEFAULT_ROI_POWER: f64 = 0.5;
+/// How the second stage's IoU enters a detection's score by default: the
+/// odds of heatmap × quality times the stage's odds times e² (see
+/// [`RoiScore::Logit`]), then Soft-NMS at σ 0.3 ([`DEFAULT_DECODING_ROI`]).
+///
+/// Chosen on 20 episodes that neither training nor the held-out split
+/// holds (`/tmp/dettune`), from candidates dumped once
+/// (`examples/dump_candidates.rs`, `scripts/detect_decoding_study.py`;
+/// `results/detect-roi-logit.json`): map50 0.9050 with `score × IoU^0.5`
+/// (the best power there, [`RoiScore::Power`]), 0.9055 / 0.9107 /
+/// **0.9122** / 0.9087 with offsets 0 / 1 / 2 / 3 at weight 1, 0.9116 at
+/// weights 0.75 and 1.25; then held out 0.9109 → **0.9140**, every class
+/// up. Why the offset, which leaves the order before suppression as it
+/// is, helps is measured, not derived: it makes Soft-NMS harsher on
+/// duplicates of confident boxes (without a stage it does not help:
+/// 0.8895 → 0.8882 at offset 2).
+pub const DEFAULT_ROI_SCORE: RoiScore = RoiScore::Logit { weight: 1.0, offset: 2.0 };
 
 /// Default decoding of a detector without a second stage: Gaussian
 /// Soft-NMS at the paper's σ = 0.5 (see [`DEFAULT_DECODING_ROI`] for one
@@ -365,6 +377,10 @@ pub const DEFAULT_DECODING: Suppression = Suppression::Soft { sigma: 0.5 };
 /// 0.9001 / 0.8914 at σ 0.25 / 0.3 / 0.5 / 0.7 there, and 0.9046 →
 /// **0.9109** held out at 0.3 against 0.5, every class up (hg_weapon
 /// 0.843 → 0.860, monster 0.904 → 0.913).
+///
+/// With the odds scoring of [`DEFAULT_ROI_SCORE`] σ 0.3 is still the best
+/// there at offset 2 (0.9114 / **0.9122** / 0.9120 at σ 0.25 / 0.3 / 0.4;
+/// σ 0.5 with offset 3 ties it: `results/detect-roi-logit.json`).
 pub const DEFAULT_DECODING_ROI: Suppression = Suppression::Soft { sigma: 0.3 };
 
 /// Default exponent of the box quality in the score of a detector with the
@@ -406,7 +422,7 @@ impl Detector {
             quality_power: DEFAULT_QUALITY_POWER,
             flip_test,
             roi,
-            roi_power: None,
+            roi_score: None,
             chw: Vec::new(),
             s2d: Vec::new(),
             resize,
@@ -547,11 +563,11 @@ impl Detector {
         k: usize,
         min_score: f32,
     ) -> Result<Vec<Detection>> {
-        let powers = self.roi_powers();
-        let with_iou = powers.as_ref().is_some_and(|p| p.iter().any(|&p| p != 0.0));
+        let scores = self.roi_scores();
+        let with_iou = scores.as_ref().is_some_and(|p| p.iter().any(RoiScore::uses_iou));
         let (mut c, ious) = self.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
-        if let (Some(q), Some(p)) = (ious, powers) {
-            roi::rescore(&mut c, &q, |class| p.get(class).copied().unwrap_or(0.0));
+        if let (Some(q), Some(p)) = (ious, scores) {
+            roi::rescore(&mut c, &q, |class| p.get(class).copied().unwrap_or(RoiScore::Power(0.0)));
         }
         Ok(match self.class_sigmas() {
             Some(sigmas) => suppress_per_class(c, k, min_score, &sigmas),
@@ -607,27 +623,34 @@ impl Detector {
         self.roi = None;
         self.meta.roi_head = false;
         self.meta.roi_pixels = false;
+        self.meta.roi_target = RoiTarget::default();
         self.meta.roi_iterations = 0;
         self.meta.decoding = None;
     }
 
     /// Sets the exponent of the second stage's IoU in every class's
-    /// detection score, instead of the per-class decoding's or the default
-    /// (0: scores kept; no effect on a detector without one).
+    /// detection score (`score × IoU^power`, [`RoiScore::Power`]; 0: scores
+    /// kept), instead of the per-class decoding's or the default.
     pub fn set_roi_power(&mut self, power: f64) {
-        self.roi_power = Some(power);
+        self.roi_score = Some(RoiScore::Power(power));
     }
 
-    /// The exponent of the second stage's IoU in each class's score: the
-    /// one given to [`Detector::set_roi_power`], else the checkpoint's
-    /// per-class decoding's, else [`DEFAULT_ROI_POWER`]; `None` for a
-    /// detector without a second stage.
-    pub fn roi_powers(&self) -> Option<Vec<f64>> {
+    /// Sets how the second stage's IoU enters every class's detection
+    /// score, instead of the per-class decoding's or the default.
+    pub fn set_roi_score(&mut self, score: RoiScore) {
+        self.roi_score = Some(score);
+    }
+
+    /// How the second stage's IoU enters each class's score: as given to
+    /// [`Detector::set_roi_score`], else the checkpoint's per-class
+    /// decoding's, else [`DEFAULT_ROI_SCORE`]; `None` for a detector
+    /// without a second stage.
+    pub fn roi_scores(&self) -> Option<Vec<RoiScore>> {
         self.roi.as_ref()?;
         Some(
             (0..self.meta.classes.len())
                 .map(|c| {
-                    self.roi_power.or_else(|| self.class_decoding(c).map(|d| d.roi_power)).unwrap_or(DEFAULT_ROI_POWER)
+                    self.roi_score.or_else(|| self.class_decoding(c).map(|d| d.roi_score)).unwrap_or(DEFAULT_ROI_SCORE)
                 })
                 .collect(),
         )
@@ -727,6 +750,7 @@ mod tests {
             separable: false,
             roi_head: false,
             roi_pixels: false,
+            roi_target: RoiTarget::default(),
             roi_iterations: 0,
             decoding: None,
             iterations: 0,

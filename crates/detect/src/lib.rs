@@ -236,11 +236,28 @@
 //! - Decoding per class ([`tune`], `slamdoom detect tune`): a σ and a
 //!   stage power for each class, chosen on the further episodes from a
 //!   7 x 6 grid (0.9050 → 0.9082 there), made **0.9108** against 0.9109
-//!   held out (monster +0.002, hg_weapon −0.002); the best choice for the
-//!   held-out frames themselves, a ceiling no tuning reaches, is 0.9122
-//!   (`results/detect-tune-per-class.json`). The decoding has no more to
-//!   give this detector, so the tool stays a tool: `train` does not run
-//!   it and a checkpoint without a tuned decoding keeps the defaults.
+//!   held out (monster +0.002, hg_weapon −0.002); the best such choice for
+//!   the held-out frames themselves, a ceiling no tuning reaches, is
+//!   0.9122 (`results/detect-tune-per-class.json`). So the tool stays a
+//!   tool: `train` does not run it and a checkpoint without a tuned
+//!   decoding keeps the defaults.
+//! - What a better stage could give (`examples/dump_candidates.rs`, then
+//!   `scripts/detect_decoding_study.py`, `results/detect-roi-logit.json`):
+//!   98.0% of the held-out objects have a candidate of their class at IoU
+//!   ≥ 0.5, and with the stage's IoU replaced by the true one map50 would
+//!   be 0.944-0.953 (powers 0.5-2). Among candidates near an object the
+//!   stage alone tells right boxes (IoU ≥ 0.5) from wrong ones better
+//!   (AUC 0.908) than the first stage's score (0.744) or score × IoU^0.5
+//!   (0.804): a product lets the stage lower scores only. So the default
+//!   scoring multiplies the odds instead ([`RoiScore::Logit`],
+//!   [`DEFAULT_ROI_SCORE`]: σ(logit score + logit IoU + 2)): 0.9050 →
+//!   **0.9122** on the further episodes, where it was chosen, and 0.9109 →
+//!   **0.9140** held out, every class up (monster 0.913 → 0.919, other
+//!   0.932 → 0.936). Not kept: a stage trained on 120 fresh episodes
+//!   instead of the detector's training frames (0.9102 held out: the
+//!   detector does not flatter its own training frames enough to matter),
+//!   IoU-guided NMS (the cluster's best-IoU box kept at its best score:
+//!   0.8954 / 0.9017 at τ 0.4 / 0.6 on the further episodes).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
@@ -265,12 +282,13 @@ pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
 pub use detector::{
-    ClassDecoding, DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_POWER,
+    ClassDecoding, DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_SCORE,
     Detector, DetectorMeta,
 };
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};
+pub use roi::{RoiScore, RoiTarget};
 pub use roi_train::{RoiProgress, train_roi};
 pub use target::Suppression;
 pub use train::{TrainConfig, train};

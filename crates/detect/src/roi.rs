@@ -33,6 +33,7 @@
 //! frozen (see [`crate::roi_train`]), so one detector's map50 with and
 //! without it compares the same boxes.
 
+use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
@@ -203,18 +204,47 @@ pub fn iou_target(class: usize, b: &BBox, gts: &[GtBox]) -> Option<f32> {
     if hard >= IGNORE_IOU && hard > easy { None } else { Some(easy) }
 }
 
+/// The IoU a box must reach with an object to count as found at the
+/// evaluation's threshold (AP@0.5).
+pub const HIT_IOU: f32 = 0.5;
+
+/// What the second stage learns to say about a box.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RoiTarget {
+    /// The box's IoU with the best object of its class (IoU-Net): a soft
+    /// target, every box's overlap seen.
+    #[default]
+    Iou,
+    /// Whether that IoU reaches [`HIT_IOU`] (1 or 0, as Fast R-CNN's
+    /// classifier): the probability that AP@0.5 counts the box as found,
+    /// the quantity its ranking wants, at the cost of the overlap's finer
+    /// grades.
+    Hit,
+}
+
+impl RoiTarget {
+    /// The target of a box whose [`iou_target`] is `iou`.
+    pub fn of(self, iou: f32) -> f32 {
+        match self {
+            RoiTarget::Iou => iou,
+            RoiTarget::Hit => f32::from(u8::from(iou >= HIT_IOU)),
+        }
+    }
+}
+
 /// The loss of the head's outputs `out` on `boxes` (in cells) whose images'
 /// ground truth (in cells) is `gts`: binary cross-entropy of each box's
-/// class IoU logit against its [`iou_target`], averaged over the boxes not
-/// ignored. Returns the loss and its value.
-pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>]) -> (Tensor, f64) {
+/// class logit against the `kind` of its [`iou_target`], averaged over the
+/// boxes not ignored. Returns the loss and its value.
+pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>], kind: RoiTarget) -> (Tensor, f64) {
     let dev = out.iou.device();
     let n = boxes.len() as i64;
     let (mut target, mut weight) = (vec![0f32; boxes.len()], vec![0f32; boxes.len()]);
     for (k, b) in boxes.iter().enumerate() {
         let g = gts.get(b.image).map_or(&[][..], |v| v.as_slice());
         if let Some(t) = iou_target(b.class, &b.bbox, g) {
-            (target[k], weight[k]) = (t, 1.0);
+            (target[k], weight[k]) = (kind.of(t), 1.0);
         }
     }
     let t = |v: &[f32]| Tensor::from_slice(v).view([n, 1]).to_device(dev);
@@ -254,14 +284,71 @@ pub fn ious(
     Ok(iou.into_iter().map(|q| q.max(0.0)).collect())
 }
 
-/// Multiplies each score in `cands` by its IoU from [`ious`] to the power
-/// of its class (`power(class)`; 0: the score is kept).
-pub fn rescore(cands: &mut [Detection], ious: &[f32], power: impl Fn(usize) -> f64) {
-    for (c, &q) in cands.iter_mut().zip(ious) {
-        let p = power(c.class);
-        if p != 0.0 {
-            c.score *= q.powf(p as f32);
+/// How the second stage's IoU `q` of a candidate enters its score `s`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RoiScore {
+    /// `s × q^power` (0: the score is kept): the stage can only lower a
+    /// score.
+    Power(f64),
+    /// `σ(logit s + weight · logit q + offset)`: the odds multiplied by the
+    /// stage's odds to the `weight` and by `e^offset`, so a confident stage
+    /// raises a score too. The offset leaves the order of the candidates
+    /// as it is; it makes Soft-NMS harsher on confident duplicates (a score
+    /// near 1 decayed by a factor drops further in the order than a middling
+    /// one). Weight 0 and offset 0 keep the score.
+    Logit {
+        /// Exponent of the stage's odds.
+        weight: f64,
+        /// Added to the logit.
+        offset: f64,
+    },
+}
+
+impl RoiScore {
+    /// The score of a candidate scoring `s` to which the stage gives IoU `q`.
+    pub fn apply(&self, s: f32, q: f32) -> f32 {
+        match *self {
+            RoiScore::Power(0.0) => s,
+            RoiScore::Power(p) => s * q.max(0.0).powf(p as f32),
+            RoiScore::Logit { weight, offset } if weight == 0.0 && offset == 0.0 => s,
+            RoiScore::Logit { weight, offset } => {
+                let logit = |p: f32| {
+                    let p = f64::from(p).clamp(1e-6, 1.0 - 1e-6);
+                    (p / (1.0 - p)).ln()
+                };
+                (1.0 / (1.0 + (-(logit(s) + weight * logit(q) + offset)).exp())) as f32
+            }
         }
+    }
+
+    /// Whether scoring needs the stage's IoU at all.
+    pub fn uses_iou(&self) -> bool {
+        match *self {
+            RoiScore::Power(p) => p != 0.0,
+            RoiScore::Logit { weight, offset } => weight != 0.0 || offset != 0.0,
+        }
+    }
+
+    /// Checks that the numbers are finite and the power or weight at least 0.
+    pub fn validate(&self) -> Result<()> {
+        let ok = match *self {
+            RoiScore::Power(p) => p >= 0.0 && p.is_finite(),
+            RoiScore::Logit { weight, offset } => weight >= 0.0 && weight.is_finite() && offset.is_finite(),
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::Config(format!("second-stage scoring {self:?} (finite, power or weight >= 0)")))
+        }
+    }
+}
+
+/// Rescores each candidate in `cands` by its IoU from [`ious`] as its
+/// class's scoring says (`score(class)`).
+pub fn rescore(cands: &mut [Detection], ious: &[f32], score: impl Fn(usize) -> RoiScore) {
+    for (c, &q) in cands.iter_mut().zip(ious) {
+        c.score = score(c.class).apply(c.score, q);
     }
 }
 
@@ -342,14 +429,14 @@ mod tests {
         // Box 0 is exact on its object (target 1), box 1's class has none
         // (target 0): both at logit 0, each costs ln 2.
         let gts = vec![vec![gt(0, bb(1.0, 1.0, 5.0, 5.0), false)]];
-        let (_, bce) = loss(&out, &boxes, &gts);
+        let (_, bce) = loss(&out, &boxes, &gts, RoiTarget::Iou);
         assert!((bce - std::f64::consts::LN_2).abs() < 1e-5, "{bce}");
         // Half its object (IoU 0.5): -(0.5 ln 0.5 + 0.5 ln 0.5) = ln 2 too;
         // at logit 0 any target costs ln 2, so train one step and check
         // that the exact box's IoU rises and the wrong class's falls.
         let mut opt = tch::nn::Adam::default().build(&vs, 1e-2).expect("optimiser");
         for _ in 0..20 {
-            let (l, _) = loss(&head.forward(&f, None, &boxes).expect("forward"), &boxes, &gts);
+            let (l, _) = loss(&head.forward(&f, None, &boxes).expect("forward"), &boxes, &gts, RoiTarget::Iou);
             opt.backward_step(&l);
         }
         let p = head.forward(&f, None, &boxes).expect("forward").iou.sigmoid();
@@ -359,14 +446,58 @@ mod tests {
         let mut dets = vec![Detection { class: 0, score: 0.8, bbox: bb(4.0, 4.0, 20.0, 20.0) }];
         let q = ious(&fresh, &f, None, &dets, 4.0).expect("ious");
         assert_eq!(q, vec![0.5]);
-        rescore(&mut dets, &q, |_| 1.0);
+        rescore(&mut dets, &q, |_| RoiScore::Power(1.0));
         assert!((dets[0].score - 0.4).abs() < 1e-6 && dets[0].bbox == bb(4.0, 4.0, 20.0, 20.0), "{dets:?}");
-        rescore(&mut dets, &q, |_| 0.0);
+        rescore(&mut dets, &q, |_| RoiScore::Power(0.0));
         assert!((dets[0].score - 0.4).abs() < 1e-6, "power 0 keeps the score");
-        // Each class its own power.
+        // Each class its own scoring.
         let mut two = vec![dets[0], Detection { class: 1, ..dets[0] }];
-        rescore(&mut two, &[0.5, 0.25], |c| if c == 0 { 2.0 } else { 0.5 });
+        rescore(&mut two, &[0.5, 0.25], |c| RoiScore::Power(if c == 0 { 2.0 } else { 0.5 }));
         assert!((two[0].score - 0.1).abs() < 1e-6 && (two[1].score - 0.2).abs() < 1e-6, "{two:?}");
+    }
+
+    #[test]
+    fn hit_targets_are_the_iou_thresholded_at_one_half() {
+        assert_eq!((RoiTarget::Hit.of(0.49), RoiTarget::Hit.of(0.5), RoiTarget::Hit.of(0.9)), (0.0, 1.0, 1.0));
+        assert_eq!(RoiTarget::Iou.of(0.3), 0.3);
+        assert_eq!(RoiTarget::default(), RoiTarget::Iou);
+        // One box at IoU 0.6 (10x10 against 10x6 inside it), logit ln 3
+        // (σ = 0.75): a hit costs -ln 0.75; as an IoU target,
+        // -(0.6 ln 0.75 + 0.4 ln 0.25).
+        let out = RoiOutputs { iou: Tensor::from_slice(&[3f32.ln()]).view([1, 1]) };
+        let boxes = [RoiBox { image: 0, class: 0, bbox: bb(0.0, 0.0, 10.0, 6.0) }];
+        let gts = vec![vec![gt(0, bb(0.0, 0.0, 10.0, 10.0), false)]];
+        let (_, hit) = loss(&out, &boxes, &gts, RoiTarget::Hit);
+        let (_, soft) = loss(&out, &boxes, &gts, RoiTarget::Iou);
+        let (l75, l25) = (0.75f64.ln(), 0.25f64.ln());
+        assert!((hit + l75).abs() < 1e-5, "{hit}");
+        assert!((soft + 0.6 * l75 + 0.4 * l25).abs() < 1e-5, "{soft}");
+        // Below the threshold (IoU 0.4) a hit target is 0: -ln 0.25.
+        let low = [RoiBox { image: 0, class: 0, bbox: bb(0.0, 0.0, 10.0, 4.0) }];
+        let (_, miss) = loss(&out, &low, &gts, RoiTarget::Hit);
+        assert!((miss + l25).abs() < 1e-5, "{miss}");
+    }
+
+    #[test]
+    fn logit_scoring_multiplies_the_odds() {
+        let logit = |w, o| RoiScore::Logit { weight: w, offset: o };
+        // s = 0.2 (odds 1/4), q = 0.8 (odds 4): odds 1 -> 0.5; with offset
+        // ln 3: odds 3 -> 0.75; weight 2: odds 4 -> 0.8.
+        assert!((logit(1.0, 0.0).apply(0.2, 0.8) - 0.5).abs() < 1e-6);
+        assert!((logit(1.0, 3f64.ln()).apply(0.2, 0.8) - 0.75).abs() < 1e-6);
+        assert!((logit(2.0, 0.0).apply(0.2, 0.8) - 0.8).abs() < 1e-6);
+        // A confident stage raises a score; weight and offset 0 keep it.
+        assert!(logit(1.0, 2.0).apply(0.3, 0.7) > 0.3);
+        assert_eq!(logit(0.0, 0.0).apply(0.3, 0.7), 0.3);
+        assert!(!logit(0.0, 0.0).uses_iou() && logit(0.0, 1.0).uses_iou() && !RoiScore::Power(0.0).uses_iou());
+        // The offset keeps the order: a higher logit sum stays higher.
+        let (a, b) = (logit(1.0, 0.0).apply(0.6, 0.5), logit(1.0, 0.0).apply(0.3, 0.7));
+        let (a2, b2) = (logit(1.0, 2.0).apply(0.6, 0.5), logit(1.0, 2.0).apply(0.3, 0.7));
+        assert_eq!(a > b, a2 > b2);
+        // Saturated inputs stay finite.
+        assert!((logit(1.0, 2.0).apply(1.0, 1.0) - 1.0).abs() < 1e-5 && logit(1.0, 2.0).apply(0.0, 0.0) < 1e-5);
+        assert!(RoiScore::Power(-1.0).validate().is_err() && logit(1.0, f64::NAN).validate().is_err());
+        assert!(logit(1.0, -2.0).validate().is_ok());
     }
 
     #[test]
@@ -388,7 +519,7 @@ mod tests {
         let gts = vec![vec![gt(0, bb(1.0, 1.0, 5.0, 5.0), false)]];
         let mut opt = tch::nn::Adam::default().build(&vs, 1e-2).expect("optimiser");
         for _ in 0..30 {
-            let (l, _) = loss(&head.forward(&f, Some(&img), &boxes).expect("forward"), &boxes, &gts);
+            let (l, _) = loss(&head.forward(&f, Some(&img), &boxes).expect("forward"), &boxes, &gts, RoiTarget::Iou);
             opt.backward_step(&l);
         }
         let p = head.forward(&f, Some(&img), &boxes).expect("forward").iou.sigmoid();

@@ -9,7 +9,8 @@
 //! candidates Soft-NMS would rank) plus every non-difficult object's box
 //! with its edges jittered by up to [`JITTER`] of its size (so that
 //! well-placed boxes are seen from the first iteration). The head learns
-//! on those ([`crate::roi::loss`]) with AdamW on its own variables, the
+//! on those ([`crate::roi::loss`], to the target the checkpoint names,
+//! [`crate::roi::RoiTarget`]) with AdamW on its own variables, the
 //! learning rate warmed up over 100 iterations and then cosine-decayed.
 
 use std::path::Path;
@@ -23,10 +24,10 @@ use tch::{Device, Kind, Tensor, nn};
 
 use crate::boxes::{BBox, GtBox};
 use crate::dataset::{Dataset, Split};
-use crate::detector::Detector;
+use crate::detector::{DEFAULT_DECODING, Detector};
 use crate::error::{Error, Result};
 use crate::roi::{self, RoiBox};
-use crate::target::{Suppression, candidates};
+use crate::target::candidates;
 use crate::train::{InMemory, TrainConfig, draw, lr_at, repeat_factors};
 
 /// Candidate cells per training frame (128 made map50 0.9027 against
@@ -44,7 +45,7 @@ pub struct RoiProgress {
     pub iter: u64,
     /// Iterations planned.
     pub of: u64,
-    /// Mean IoU cross-entropy over the window.
+    /// Mean cross-entropy to the stage's target over the window.
     pub loss: f64,
     /// Boxes per frame in the window.
     pub boxes_per_image: f64,
@@ -69,11 +70,20 @@ pub fn train_roi(
     mut report: impl FnMut(&RoiProgress),
 ) -> Result<()> {
     match det.roi() {
-        None => det.add_roi_head(cfg.roi_pixels)?,
+        None => {
+            det.add_roi_head(cfg.roi_pixels)?;
+            det.meta.roi_target = cfg.roi_target;
+        }
         Some(_) if det.meta.roi_pixels != cfg.roi_pixels => {
             let (has, asked) = if det.meta.roi_pixels { ("reads", "without") } else { ("does not read", "with") };
             return Err(Error::Checkpoint(format!(
                 "the checkpoint's second stage {has} the input pixels: it cannot continue {asked} --roi-pixels"
+            )));
+        }
+        Some(_) if det.meta.roi_target != cfg.roi_target => {
+            return Err(Error::Checkpoint(format!(
+                "the checkpoint's second stage learned the {:?} target: it cannot continue on the {:?} target",
+                det.meta.roi_target, cfg.roi_target
             )));
         }
         Some(_) => {}
@@ -147,8 +157,8 @@ pub fn train_roi(
         };
         let mut boxes = Vec::new();
         for (j, g) in gts.iter().enumerate() {
-            let soft = Suppression::Soft { sigma: 0.5 };
-            let cands = candidates(&out, j as i64, TOP_CELLS / 4, MIN_SCORE, 1.0, soft);
+            // Any box-NMS decoding takes the same best cells (its σ is unused here).
+            let cands = candidates(&out, j as i64, TOP_CELLS / 4, MIN_SCORE, 1.0, DEFAULT_DECODING);
             boxes.extend(cands.into_iter().map(|d| RoiBox { image: j, class: d.class, bbox: d.bbox }));
             for o in g.iter().filter(|o| !o.difficult) {
                 let (ow, oh) = (o.bbox.width(), o.bbox.height());
@@ -171,7 +181,7 @@ pub fn train_roi(
         } else {
             let Some(r) = det.roi() else { return Err(Error::Config("no second stage".into())) };
             let ro = r.head.forward(&features.to_kind(Kind::Float), Some(&x), &boxes)?;
-            let (total, bce) = roi::loss(&ro, &boxes, &gts);
+            let (total, bce) = roi::loss(&ro, &boxes, &gts, det.meta.roi_target);
             if !bce.is_finite() {
                 return Err(Error::NonFinite { iter: det.meta.roi_iterations, loss: bce });
             }

@@ -18,6 +18,7 @@ use crate::dataset::{AreaResize, Dataset, Split, downsample_chw, space_to_depth}
 use crate::detector::{Detector, DetectorMeta, check_stride};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
+use crate::roi::RoiTarget;
 use crate::target::{LossWeights, Targets, loss, mask_to_grid};
 
 /// Training settings.
@@ -136,6 +137,9 @@ pub struct TrainConfig {
     /// → 0.9013 on further episodes, for ~3% more detection time
     /// (`results/detect-roi-pixels.json`, one training each).
     pub roi_pixels: bool,
+    /// What a new second stage learns: the IoU (the default) or whether it
+    /// reaches 0.5 (see [`crate::roi::RoiTarget`]).
+    pub roi_target: RoiTarget,
     /// Checkpoint every this many iterations.
     pub checkpoint_every: u64,
     /// Random seed (batches, augmentation, initial weights).
@@ -177,6 +181,7 @@ impl Default for TrainConfig {
             roi_iterations: 3000,
             roi_lr: 1e-3,
             roi_pixels: false,
+            roi_target: RoiTarget::default(),
             checkpoint_every: 500,
             seed: 1,
             precision: Precision::default(),
@@ -530,6 +535,7 @@ pub fn train(
             separable: cfg.separable,
             roi_head: false,
             roi_pixels: false,
+            roi_target: RoiTarget::default(),
             roi_iterations: 0,
             decoding: None,
             iterations: 0,

@@ -1,9 +1,9 @@
 //! Choosing the decoding of each class on frames apart from the held-out
-//! ones (`slamdoom detect tune`): its Soft-NMS σ and the power of the
-//! second stage's IoU in its scores.
+//! ones (`slamdoom detect tune`): its Soft-NMS σ and how the second
+//! stage's IoU enters its scores ([`RoiScore`]).
 //!
 //! Why per class: a box decays only boxes of its own class
-//! ([`crate::target::suppress_per_class`]) and a class's power rescales
+//! ([`crate::target::suppress_per_class`]) and a class's scoring rescales
 //! only its own scores, so each class's detections, and its AP, depend on
 //! its own two settings alone (but for the cap of [`EVAL_TOP_K`]
 //! detections a frame, which is why the chosen decoding is scored again
@@ -23,41 +23,51 @@ use serde::Serialize;
 use crate::ap::{Detection, mean_ap};
 use crate::boxes::GtBox;
 use crate::dataset::{Dataset, Split};
-use crate::detector::{ClassDecoding, DEFAULT_ROI_POWER, Detector};
+use crate::detector::{ClassDecoding, DEFAULT_ROI_SCORE, Detector};
 use crate::error::{Error, Result};
 use crate::eval::{EVAL_MIN_SCORE, EVAL_TOP_K};
-use crate::roi;
+use crate::roi::{self, RoiScore};
 use crate::target::{Suppression, suppress_per_class};
 
-/// The settings tried: every σ with every power.
+/// The settings tried: every σ with every scoring.
 #[derive(Clone, Debug, Serialize)]
 pub struct TuneGrid {
     /// Soft-NMS σ values.
     pub sigmas: Vec<f32>,
-    /// Powers of the second stage's IoU (ignored for a detector without
-    /// one).
-    pub powers: Vec<f64>,
+    /// How the second stage's IoU enters the scores (ignored for a detector
+    /// without one).
+    pub scores: Vec<RoiScore>,
+}
+
+impl TuneGrid {
+    /// The powers tried by default ([`RoiScore::Power`]).
+    pub const POWERS: [f64; 6] = [0.0, 0.25, 0.5, 0.75, 1.0, 1.5];
+    /// The offsets tried by default ([`RoiScore::Logit`] at weight 1).
+    pub const OFFSETS: [f64; 4] = [0.0, 1.0, 2.0, 3.0];
+
+    /// The grid of these σ values, powers and logit offsets (weight 1).
+    pub fn new(sigmas: Vec<f32>, powers: &[f64], offsets: &[f64]) -> Self {
+        let logit = |&offset: &f64| RoiScore::Logit { weight: 1.0, offset };
+        Self { sigmas, scores: powers.iter().map(|&p| RoiScore::Power(p)).chain(offsets.iter().map(logit)).collect() }
+    }
 }
 
 impl Default for TuneGrid {
     fn default() -> Self {
-        Self { sigmas: vec![0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7], powers: vec![0.0, 0.25, 0.5, 0.75, 1.0, 1.5] }
+        Self::new(vec![0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7], &Self::POWERS, &Self::OFFSETS)
     }
 }
 
 impl TuneGrid {
     /// Checks that there is something to try and every value is usable.
     pub fn validate(&self) -> Result<()> {
-        if self.sigmas.is_empty() || self.powers.is_empty() {
-            return Err(Error::Config("the tuning grid needs at least one sigma and one power".into()));
+        if self.sigmas.is_empty() || self.scores.is_empty() {
+            return Err(Error::Config("the tuning grid needs at least one sigma and one scoring".into()));
         }
         for &s in &self.sigmas {
-            ClassDecoding { soft_sigma: s, roi_power: 0.0 }.validate()?;
+            ClassDecoding { soft_sigma: s, roi_score: DEFAULT_ROI_SCORE }.validate()?;
         }
-        for &p in &self.powers {
-            ClassDecoding { soft_sigma: 1.0, roi_power: p }.validate()?;
-        }
-        Ok(())
+        self.scores.iter().try_for_each(RoiScore::validate)
     }
 }
 
@@ -66,8 +76,8 @@ impl TuneGrid {
 pub struct GridPoint {
     /// Soft-NMS σ.
     pub soft_sigma: f32,
-    /// Power of the stage's IoU (`None`: no second stage).
-    pub roi_power: Option<f64>,
+    /// How the stage's IoU enters the scores (`None`: no second stage).
+    pub roi_score: Option<RoiScore>,
     /// Mean AP@0.5.
     pub map50: f64,
     /// AP@0.5 per class (`null`: no ground truth of that class).
@@ -105,15 +115,15 @@ struct Cached {
     ious: Option<Vec<f32>>,
 }
 
-/// Decodes every cached frame with σ and stage power per class, as
+/// Decodes every cached frame with σ and stage scoring per class, as
 /// [`Detector::detect`] does.
-fn decode_all(cache: &[Cached], sigmas: &[f32], powers: Option<&[f64]>) -> Vec<Vec<Detection>> {
+fn decode_all(cache: &[Cached], sigmas: &[f32], scores: Option<&[RoiScore]>) -> Vec<Vec<Detection>> {
     cache
         .iter()
         .map(|f| {
             let mut c = f.cands.clone();
-            if let (Some(q), Some(p)) = (&f.ious, powers) {
-                roi::rescore(&mut c, q, |class| p.get(class).copied().unwrap_or(0.0));
+            if let (Some(q), Some(p)) = (&f.ious, scores) {
+                roi::rescore(&mut c, q, |class| p.get(class).copied().unwrap_or(RoiScore::Power(0.0)));
             }
             suppress_per_class(c, EVAL_TOP_K, EVAL_MIN_SCORE, sigmas)
         })
@@ -149,10 +159,11 @@ pub fn tune(
     }
     let names = det.meta.classes.clone();
     let before_sigmas = det.class_sigmas().unwrap_or_else(|| vec![uniform; names.len()]);
-    let before_powers = det.roi_powers();
-    let staged = before_powers.is_some();
-    let powers: Vec<Option<f64>> = if staged { grid.powers.iter().map(|&p| Some(p)).collect() } else { vec![None] };
-    let total = recs.len() + grid.sigmas.len() * powers.len() + 2;
+    let before_scores = det.roi_scores();
+    let staged = before_scores.is_some();
+    let scorings: Vec<Option<RoiScore>> =
+        if staged { grid.scores.iter().copied().map(Some).collect() } else { vec![None] };
+    let total = recs.len() + grid.sigmas.len() * scorings.len() + 2;
     let mut cache = Vec::with_capacity(recs.len());
     for (i, r) in recs.iter().enumerate() {
         let rgb = ds.load_rgb(r)?;
@@ -171,15 +182,15 @@ pub fn tune(
     }
     let gts: Vec<&[GtBox]> = recs.iter().map(|r| r.boxes.as_slice()).collect();
     let mut done = recs.len();
-    let (before_map50, _) = score(&gts, &decode_all(&cache, &before_sigmas, before_powers.as_deref()), &names);
+    let (before_map50, _) = score(&gts, &decode_all(&cache, &before_sigmas, before_scores.as_deref()), &names);
     done += 1;
     tick(done, total);
-    let mut points = Vec::with_capacity(grid.sigmas.len() * powers.len());
+    let mut points = Vec::with_capacity(grid.sigmas.len() * scorings.len());
     for &sigma in &grid.sigmas {
-        for &power in &powers {
-            let p = power.map(|p| vec![p; names.len()]);
+        for &scoring in &scorings {
+            let p = scoring.map(|p| vec![p; names.len()]);
             let (map50, ap50) = score(&gts, &decode_all(&cache, &vec![sigma; names.len()], p.as_deref()), &names);
-            points.push(GridPoint { soft_sigma: sigma, roi_power: power, map50, ap50 });
+            points.push(GridPoint { soft_sigma: sigma, roi_score: scoring, map50, ap50 });
             done += 1;
             tick(done, total);
         }
@@ -196,15 +207,15 @@ pub fn tune(
             .iter()
             .filter_map(|p| p.ap50.get(name).copied().flatten().map(|ap| (ap, p)))
             .fold(None::<(f64, &GridPoint)>, |b, x| if b.is_none_or(|b| x.0 > b.0) { Some(x) } else { b });
-        let kept = before_powers.as_ref().and_then(|p| p.get(c).copied()).unwrap_or(DEFAULT_ROI_POWER);
+        let kept = before_scores.as_ref().and_then(|p| p.get(c).copied()).unwrap_or(DEFAULT_ROI_SCORE);
         let d = match best {
-            Some((_, p)) => ClassDecoding { soft_sigma: p.soft_sigma, roi_power: p.roi_power.unwrap_or(kept) },
-            None => ClassDecoding { soft_sigma: before_sigmas[c], roi_power: kept },
+            Some((_, p)) => ClassDecoding { soft_sigma: p.soft_sigma, roi_score: p.roi_score.unwrap_or(kept) },
+            None => ClassDecoding { soft_sigma: before_sigmas[c], roi_score: kept },
         };
         chosen.insert(name.clone(), d);
     }
     let sigmas: Vec<f32> = names.iter().map(|n| chosen[n].soft_sigma).collect();
-    let p: Vec<f64> = names.iter().map(|n| chosen[n].roi_power).collect();
+    let p: Vec<RoiScore> = names.iter().map(|n| chosen[n].roi_score).collect();
     let (chosen_map50, chosen_ap50) = score(&gts, &decode_all(&cache, &sigmas, staged.then_some(&p[..])), &names);
     tick(total, total);
     Ok(TuneReport {

@@ -139,13 +139,35 @@ fn the_detector_learns_and_round_trips() {
     assert!(roi_losses[1] < roi_losses[0], "{roi_losses:?}");
     let mut with_roi = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load with the second stage");
     assert!(with_roi.meta.roi_head && with_roi.meta.roi_iterations == 100);
-    assert_eq!(with_roi.roi_powers(), Some(vec![slamdoom_detect::DEFAULT_ROI_POWER; 5]));
-    assert_eq!(back.roi_powers(), None);
+    assert_eq!(with_roi.meta.roi_target, slamdoom_detect::RoiTarget::Iou);
+    // Continuing it on the other target is refused, changing nothing; a
+    // fresh stage learns that target and keeps it.
+    let hit_cfg = TrainConfig { roi_target: slamdoom_detect::RoiTarget::Hit, ..staged_cfg.clone() };
+    let mut other = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
+    let e = slamdoom_detect::train_roi(&ds, &hit_cfg, &dir, &mut other, tch::Device::Cpu, &stop, |_| {})
+        .expect_err("a stage continued on another target");
+    assert!(e.to_string().contains("target"), "{e}");
+    assert_eq!(other.meta.roi_iterations, 100);
+    other.drop_roi_head();
+    let hit_dir = out.join("model-hit");
+    let mut hit_losses = Vec::new();
+    slamdoom_detect::train_roi(&ds, &hit_cfg, &hit_dir, &mut other, tch::Device::Cpu, &stop, |p| {
+        hit_losses.push(p.loss)
+    })
+    .expect("train a hit stage");
+    assert!(hit_losses.len() == 2 && hit_losses[1] < hit_losses[0], "{hit_losses:?}");
+    let hit = slamdoom_detect::Detector::load(&hit_dir, tch::Device::Cpu).expect("load the hit stage");
+    assert_eq!((hit.meta.roi_target, hit.meta.roi_iterations), (slamdoom_detect::RoiTarget::Hit, 100));
+    assert_eq!(with_roi.roi_scores(), Some(vec![slamdoom_detect::DEFAULT_ROI_SCORE; 5]));
+    assert_eq!(back.roi_scores(), None);
     let c = with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
     assert_eq!(c, staged.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"));
-    let best = |d: &[slamdoom_detect::Detection]| d.iter().map(|x| x.score).fold(0.0, f32::max);
-    assert!(!c.is_empty() && best(&c) <= best(&a) + 1e-6, "{c:?} vs {a:?}");
     assert_ne!(c, a, "the second stage rescored");
+    // As a power of the IoU, the stage only lowers scores.
+    with_roi.set_roi_power(0.5);
+    let lowered = with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
+    let best = |d: &[slamdoom_detect::Detection]| d.iter().map(|x| x.score).fold(0.0, f32::max);
+    assert!(!lowered.is_empty() && best(&lowered) <= best(&a) + 1e-6, "{lowered:?} vs {a:?}");
     // A detector with a stage decodes with its own default; at the first
     // stage's decoding and power 0 it gives the first stage's detections.
     assert_eq!(with_roi.nms(), slamdoom_detect::DEFAULT_DECODING_ROI);
@@ -157,12 +179,13 @@ fn the_detector_learns_and_round_trips() {
     // the decoding before scored as `evaluate` scores them, and the choice,
     // written into the checkpoint, scored by `evaluate` as tuning said.
     let mut tuner = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
-    let grid = slamdoom_detect::TuneGrid { sigmas: vec![0.3, 0.6], powers: vec![0.0, 0.5, 1.5] };
+    let grid = slamdoom_detect::TuneGrid::new(vec![0.3, 0.6], &[0.0, 1.5], &[2.0]);
     let t = slamdoom_detect::tune(&mut tuner, &ds, Some(Split::Train), &grid, |_, _| {}).expect("tune");
     assert_eq!(t.grid.len(), 6);
     let plain = slamdoom_detect::evaluate(&mut tuner, &ds, Some(Split::Train), |_, _| {}).expect("eval").map50;
     assert!(plain.is_finite(), "objects to score: {plain}");
-    let at_default = t.grid.iter().find(|p| p.soft_sigma == 0.3 && p.roi_power == Some(0.5)).expect("in the grid");
+    let default = Some(slamdoom_detect::DEFAULT_ROI_SCORE);
+    let at_default = t.grid.iter().find(|p| p.soft_sigma == 0.3 && p.roi_score == default).expect("in the grid");
     assert_eq!((t.before_map50, at_default.map50), (plain, plain), "{t:?}");
     assert!(t.grid.iter().all(|p| p.map50 <= t.uniform_best.map50), "{t:?}");
     assert!(tuner.meta.decoding.is_none(), "tuning leaves the detector as it was");
@@ -176,7 +199,8 @@ fn the_detector_learns_and_round_trips() {
     // An explicit decoding or power overrides the per-class one.
     tuned.set_nms(slamdoom_detect::Suppression::Soft { sigma: 0.5 });
     tuned.set_roi_power(0.25);
-    assert_eq!((tuned.class_sigmas(), tuned.roi_powers()), (None, Some(vec![0.25; 5])));
+    let power = slamdoom_detect::RoiScore::Power(0.25);
+    assert_eq!((tuned.class_sigmas(), tuned.roi_scores()), (None, Some(vec![power; 5])));
     let mut m: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("detector.json")).expect("meta")).expect("json");
     m["decoding"].as_object_mut().expect("a decoding per class").remove("monster");
