@@ -307,11 +307,8 @@ pub fn parse_pair(s: &str) -> std::result::Result<(f64, f64), String> {
 
 /// Parses a second stage's target: `iou` or `hit`.
 pub fn parse_roi_target(s: &str) -> std::result::Result<slamdoom_detect::RoiTarget, String> {
-    match s {
-        "iou" => Ok(slamdoom_detect::RoiTarget::Iou),
-        "hit" => Ok(slamdoom_detect::RoiTarget::Hit),
-        other => Err(format!("unknown second-stage target {other:?} (iou or hit)")),
-    }
+    serde_json::from_value(serde_json::Value::String(s.into()))
+        .map_err(|_| format!("unknown second-stage target '{s}' (iou or hit)"))
 }
 
 /// Parses f32, bf16 or auto.
@@ -444,8 +441,9 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             let stage1_done = det.meta.iterations >= det.meta.planned_iterations;
             if stage1_done && cfg.roi_iterations > det.meta.roi_iterations && !stop.load(Ordering::Relaxed) {
                 eprintln!(
-                    "second stage: {} iterations of {batch} frames, the detector frozen, {:?} target",
-                    cfg.roi_iterations, cfg.roi_target
+                    "second stage: {} iterations of {batch} frames, the detector frozen, {} target",
+                    cfg.roi_iterations,
+                    cfg.roi_target.name()
                 );
                 let pb = bar(cfg.roi_iterations, "second stage");
                 slamdoom_detect::train_roi(&ds, &cfg, out, &mut det, dev, stop, |p| {
@@ -569,7 +567,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 };
                 j["roi_iterations"] = det.meta.roi_iterations.into();
                 j["roi_pixels"] = det.meta.roi_pixels.into();
-                j["roi_target"] = serde_json::to_value(det.meta.roi_target)?;
+                j["roi_target"] = det.meta.roi_target.name().into();
                 j["nms"] = match (det.class_sigmas(), det.nms()) {
                     (Some(s), _) => {
                         serde_json::json!({ "soft_sigma": per_class(s.into_iter().map(Into::into).collect()) })

@@ -224,6 +224,14 @@ pub enum RoiTarget {
 }
 
 impl RoiTarget {
+    /// The target's name, as configs and checkpoints spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            RoiTarget::Iou => "iou",
+            RoiTarget::Hit => "hit",
+        }
+    }
+
     /// The target of a box whose [`iou_target`] is `iou`.
     pub fn of(self, iou: f32) -> f32 {
         match self {
@@ -461,6 +469,9 @@ mod tests {
         assert_eq!((RoiTarget::Hit.of(0.49), RoiTarget::Hit.of(0.5), RoiTarget::Hit.of(0.9)), (0.0, 1.0, 1.0));
         assert_eq!(RoiTarget::Iou.of(0.3), 0.3);
         assert_eq!(RoiTarget::default(), RoiTarget::Iou);
+        for t in [RoiTarget::Iou, RoiTarget::Hit] {
+            assert_eq!(serde_json::to_value(t).ok(), Some(serde_json::Value::from(t.name())));
+        }
         // One box at IoU 0.6 (10x10 against 10x6 inside it), logit ln 3
         // (σ = 0.75): a hit costs -ln 0.75; as an IoU target,
         // -(0.6 ln 0.75 + 0.4 ln 0.25).

@@ -82,8 +82,9 @@ pub fn train_roi(
         }
         Some(_) if det.meta.roi_target != cfg.roi_target => {
             return Err(Error::Checkpoint(format!(
-                "the checkpoint's second stage learned the {:?} target: it cannot continue on the {:?} target",
-                det.meta.roi_target, cfg.roi_target
+                "the checkpoint's second stage learned the {} target: it cannot continue with --roi-target {}",
+                det.meta.roi_target.name(),
+                cfg.roi_target.name()
             )));
         }
         Some(_) => {}
