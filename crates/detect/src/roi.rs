@@ -29,6 +29,13 @@
 //! One training of each, a gain as small as that, so it is not the
 //! default.
 //!
+//! What it learns (`--roi-target`, [`RoiTarget`]): the box's IoU (the
+//! default) or whether that IoU reaches 0.5. Screened on one truncated
+//! base detector (2,500 iterations, 500-iteration stages, 20 unseen
+//! episodes; `results/detect-roi-target-screen.json`): map50 0.7067 for
+//! the hit target against 0.7071, map30 0.8147 against 0.8238, so the IoU
+//! stays the default.
+//!
 //! It is trained after the detector, on its candidates, with the detector
 //! frozen (see [`crate::roi_train`]), so one detector's map50 with and
 //! without it compares the same boxes.
