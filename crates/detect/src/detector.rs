@@ -567,7 +567,7 @@ impl Detector {
         let with_iou = scores.as_ref().is_some_and(|p| p.iter().any(RoiScore::uses_iou));
         let (mut c, ious) = self.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
         if let (Some(q), Some(p)) = (ious, scores) {
-            roi::rescore(&mut c, &q, |class| p.get(class).copied().unwrap_or(RoiScore::Power(0.0)));
+            roi::rescore(&mut c, &q, &p);
         }
         Ok(match self.class_sigmas() {
             Some(sigmas) => suppress_per_class(c, k, min_score, &sigmas),

@@ -360,10 +360,13 @@ impl RoiScore {
 }
 
 /// Rescores each candidate in `cands` by its IoU from [`ious`] as its
-/// class's scoring says (`score(class)`).
-pub fn rescore(cands: &mut [Detection], ious: &[f32], score: impl Fn(usize) -> RoiScore) {
+/// class's scoring in `scores` (indexed by class) says; a class beyond
+/// `scores` keeps its score.
+pub fn rescore(cands: &mut [Detection], ious: &[f32], scores: &[RoiScore]) {
     for (c, &q) in cands.iter_mut().zip(ious) {
-        c.score = score(c.class).apply(c.score, q);
+        if let Some(s) = scores.get(c.class) {
+            c.score = s.apply(c.score, q);
+        }
     }
 }
 
@@ -461,13 +464,13 @@ mod tests {
         let mut dets = vec![Detection { class: 0, score: 0.8, bbox: bb(4.0, 4.0, 20.0, 20.0) }];
         let q = ious(&fresh, &f, None, &dets, 4.0).expect("ious");
         assert_eq!(q, vec![0.5]);
-        rescore(&mut dets, &q, |_| RoiScore::Power(1.0));
+        rescore(&mut dets, &q, &[RoiScore::Power(1.0)]);
         assert!((dets[0].score - 0.4).abs() < 1e-6 && dets[0].bbox == bb(4.0, 4.0, 20.0, 20.0), "{dets:?}");
-        rescore(&mut dets, &q, |_| RoiScore::Power(0.0));
+        rescore(&mut dets, &q, &[RoiScore::Power(0.0)]);
         assert!((dets[0].score - 0.4).abs() < 1e-6, "power 0 keeps the score");
         // Each class its own scoring.
         let mut two = vec![dets[0], Detection { class: 1, ..dets[0] }];
-        rescore(&mut two, &[0.5, 0.25], |c| RoiScore::Power(if c == 0 { 2.0 } else { 0.5 }));
+        rescore(&mut two, &[0.5, 0.25], &[RoiScore::Power(2.0), RoiScore::Power(0.5)]);
         assert!((two[0].score - 0.1).abs() < 1e-6 && (two[1].score - 0.2).abs() < 1e-6, "{two:?}");
     }
 

@@ -123,7 +123,7 @@ fn decode_all(cache: &[Cached], sigmas: &[f32], scores: Option<&[RoiScore]>) -> 
         .map(|f| {
             let mut c = f.cands.clone();
             if let (Some(q), Some(p)) = (&f.ious, scores) {
-                roi::rescore(&mut c, q, |class| p.get(class).copied().unwrap_or(RoiScore::Power(0.0)));
+                roi::rescore(&mut c, q, p);
             }
             suppress_per_class(c, EVAL_TOP_K, EVAL_MIN_SCORE, sigmas)
         })
