@@ -69,6 +69,39 @@ pub enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// The detector network's cost: multiply-adds per pass, median ms of an
+    /// inference pass (one image, and the flip test's two) on one core and
+    /// of a training step (forward, backward, AdamW; batch 16 of 160x120
+    /// crops), next to the same convolutions in PyTorch and the CPU's
+    /// matrix-multiply rate measured in the same call, and what the speed
+    /// targets (8 ms a detection, 30 min of training) would need.
+    Detector {
+        /// Checkpoint to time (default: a fresh network of `slamdoom detect
+        /// train`'s default config; speed does not depend on the weights).
+        #[arg(long)]
+        model: Option<std::path::PathBuf>,
+        /// Timed passes of each kind (a third of them for training steps).
+        #[arg(long, default_value_t = 30)]
+        iters: usize,
+        /// Torch threads for inference (the target is for one core).
+        #[arg(long, default_value_t = 1)]
+        threads: i32,
+        /// Torch threads for training steps (default: all cores, as
+        /// `slamdoom detect train` uses).
+        #[arg(long)]
+        train_threads: Option<i32>,
+        /// Alternating rounds of reference and Rust; the best round of each
+        /// is compared (the machine's speed drifts).
+        #[arg(long, default_value_t = 2)]
+        rounds: usize,
+        /// Arithmetic of both sides: f32, bf16 (mixed) or auto (bf16 on a
+        /// CPU with native bf16).
+        #[arg(long, default_value = "auto", value_parser = crate::detect_cmd::parse_precision)]
+        precision: slamdoom_core::Precision,
+        /// Print JSON (the only output format).
+        #[arg(long)]
+        json: bool,
+    },
     /// Median ms of ORB extraction (the SLAM's features) per frame on frames
     /// the explore policy plays, next to OpenCV's ORB on the same frames in
     /// the same call when the venv's Python imports `cv2` (not part of the
@@ -98,6 +131,17 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         }
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
         BenchCmd::Orb { frames, seed, scenario, json: _ } => bench_orb(frames, seed, &scenario),
+        BenchCmd::Detector { model, iters, threads, train_threads, rounds, precision, json: _ } => {
+            let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
+            crate::bench_detect::run(crate::bench_detect::DetectorBench {
+                model,
+                iters: iters.max(1),
+                threads: threads.max(1),
+                train_threads: train_threads.unwrap_or(cores).max(1),
+                rounds,
+                precision,
+            })
+        }
     }
 }
 

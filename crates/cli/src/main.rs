@@ -4,6 +4,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod bench_detect;
 mod config;
 mod detect_cmd;
 mod encode;

@@ -49,6 +49,32 @@ fn play_records_a_gif_and_prints_stats() {
 }
 
 #[test]
+fn bench_detector_counts_the_network_and_times_it_beside_pytorch() {
+    let out = bin().args(["bench", "detector", "--iters", "1", "--rounds", "1", "--json"]).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    let layers = j["layers"].as_array().expect("layers");
+    assert_eq!(layers.len() as f64, f(&j["convolutions"]));
+    // The layers add up to the pass, and the flip test is two passes.
+    let sum: f64 = layers.iter().map(|l| f(&l["mmacs"])).sum();
+    let pass = f(&j["mmacs_per_pass"]);
+    assert!((sum - pass).abs() < 0.01 * layers.len() as f64, "{sum} vs {pass}");
+    assert_eq!(j["flip_test"], true);
+    assert!((f(&j["mmacs_per_detection"]) - 2.0 * pass).abs() < 0.01);
+    // The default network at 224x168: about half a billion multiply-adds.
+    assert!((400.0..800.0).contains(&pass), "{pass}");
+    for key in [&j["network_ms"]["flip_pair"], &j["pytorch_convs_ms"]["flip_pair"], &j["training"]["network_step_ms"]] {
+        assert!(f(key) > 0.0 && f(key).is_finite(), "{j}");
+    }
+    let rate = f(&j["gmacs_per_s"]);
+    assert!(
+        rate > 0.0 && (f(&j["mmacs_per_detection"]) / 1e3 / rate * 1e3 - f(&j["network_ms"]["flip_pair"])).abs() < 0.01
+    );
+    assert!(j["cpu_capability"].is_string());
+}
+
+#[test]
 fn a_wrong_config_key_is_a_clear_error() {
     let d = tmp("cfg");
     let cfg = d.join("bad.toml");

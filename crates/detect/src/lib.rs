@@ -265,6 +265,7 @@
 
 pub mod ap;
 pub mod boxes;
+pub mod cost;
 pub mod dataset;
 pub mod detector;
 mod error;

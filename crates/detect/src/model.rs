@@ -29,6 +29,7 @@
 //! 0.39 M parameters and ~115 M multiply-adds at 160x120; the default width
 //! 1.5 multiplies every channel count by 1.5.
 
+use serde::Serialize;
 use tch::nn::{self, ModuleT};
 use tch::{Kind, Tensor};
 
@@ -63,6 +64,90 @@ pub fn weights_channels_last(vs: &nn::VarStore) {
             tch::no_grad(|| v.set_data(&channels_last(&v)));
         }
     }
+}
+
+/// One convolution the network ran, as [`record_convs`] saw it: enough to
+/// count its multiply-adds and to run the same convolution elsewhere (the
+/// PyTorch reference of `slamdoom bench detector`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct ConvSpec {
+    /// Input shape, NCHW.
+    pub input: [i64; 4],
+    /// Weight shape: output channels, input channels per group, kernel
+    /// height, kernel width.
+    pub weight: [i64; 4],
+    /// Output shape, NCHW.
+    pub output: [i64; 4],
+    /// Stride (both axes).
+    pub stride: i64,
+    /// Zero padding (both axes).
+    pub padding: i64,
+    /// Dilation (both axes).
+    pub dilation: i64,
+    /// Groups (the input channels for a depthwise convolution).
+    pub groups: i64,
+    /// Whether the convolution adds a bias.
+    pub bias: bool,
+}
+
+impl ConvSpec {
+    /// Multiply-adds: every output element sums input channels per group
+    /// x kernel height x kernel width products.
+    pub fn multiply_adds(&self) -> u64 {
+        let out: i64 = self.output.iter().product();
+        let per: i64 = self.weight[1..].iter().product();
+        (out * per) as u64
+    }
+}
+
+thread_local! {
+    /// The convolutions of this thread's forward passes while
+    /// [`record_convs`] runs (`None`: not recording, the usual case).
+    static RECORDED: std::cell::RefCell<Option<Vec<ConvSpec>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` and returns, beside its result, every convolution the
+/// network's forward passes ran on this thread meanwhile, in order.
+pub fn record_convs<R>(f: impl FnOnce() -> R) -> (R, Vec<ConvSpec>) {
+    let before = RECORDED.with(|r| r.replace(Some(Vec::new())));
+    let out = f();
+    let specs = RECORDED.with(|r| r.replace(before)).unwrap_or_default();
+    (out, specs)
+}
+
+/// Shape of a 4-d tensor as an array (zeros for another rank).
+fn shape4(t: &Tensor) -> [i64; 4] {
+    t.size().try_into().unwrap_or([0; 4])
+}
+
+/// Every convolution of the network goes through here, so that
+/// [`record_convs`] sees it.
+#[allow(clippy::too_many_arguments)]
+fn conv(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    stride: [i64; 2],
+    padding: [i64; 2],
+    dilation: [i64; 2],
+    groups: i64,
+) -> Tensor {
+    let y = x.conv2d(w, b, stride, padding, dilation, groups);
+    RECORDED.with(|r| {
+        if let Some(v) = r.borrow_mut().as_mut() {
+            v.push(ConvSpec {
+                input: shape4(x),
+                weight: shape4(w),
+                output: shape4(&y),
+                stride: stride[0],
+                padding: padding[0],
+                dilation: dilation[0],
+                groups,
+                bias: b.is_some(),
+            });
+        }
+    });
+    y
 }
 
 #[derive(Debug)]
@@ -127,9 +212,9 @@ impl ConvBn {
         let x = dw.as_ref().unwrap_or(x);
         let (s, pad, d, g) = ([self.stride; 2], [self.padding; 2], [self.dilation; 2], self.groups);
         match (&self.fused, train) {
-            (Some((w, b)), false) => x.conv2d(&w.to_kind(x.kind()), Some(b.to_kind(x.kind())), s, pad, d, g).relu(),
+            (Some((w, b)), false) => conv(x, &w.to_kind(x.kind()), Some(&b.to_kind(x.kind())), s, pad, d, g).relu(),
             _ => {
-                let y = x.conv2d::<Tensor>(&self.conv.ws.to_kind(x.kind()), None, s, pad, d, g);
+                let y = conv(x, &self.conv.ws.to_kind(x.kind()), None, s, pad, d, g);
                 self.bn.forward_t(&y, train).relu()
             }
         }
@@ -498,7 +583,7 @@ impl CenterNet {
         // A 1x1 convolution in the input's type.
         let one = |c: &nn::Conv2D, x: &Tensor| {
             let b = c.bs.as_ref().map(|b| b.to_kind(x.kind()));
-            x.conv2d(&c.ws.to_kind(x.kind()), b.as_ref(), [1, 1], [0, 0], [1, 1], 1)
+            conv(x, &c.ws.to_kind(x.kind()), b.as_ref(), [1, 1], [0, 0], [1, 1], 1)
         };
         let x = match &self.stem {
             Some(st) => st.forward(&x, train),

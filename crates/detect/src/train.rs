@@ -1,7 +1,8 @@
 //! Training: the whole training split held in memory at the network's
 //! input size, random batches with flips and brightness jitter, AdamW with
 //! a linear warm-up and a cosine decay, checkpoints every N iterations and
-//! on request (Ctrl-C), resumable; the losses go to `DIR/train.csv`.
+//! on request (Ctrl-C), resumable; the losses go to `DIR/train.csv`, with
+//! where each iteration's time went (batch, forward, losses, backward).
 
 use std::io::Write;
 use std::path::Path;
@@ -186,6 +187,40 @@ impl Default for TrainConfig {
             seed: 1,
             precision: Precision::default(),
         }
+    }
+}
+
+/// The description of a detector `cfg` would train from scratch on
+/// `frame_width` x `frame_height` frames of `classes` (not yet trained:
+/// no iterations, dataset or frames).
+pub fn fresh_meta(cfg: &TrainConfig, classes: Vec<String>, frame_width: usize, frame_height: usize) -> DetectorMeta {
+    DetectorMeta {
+        classes,
+        frame_width,
+        frame_height,
+        factor: cfg.factor,
+        space_to_depth: cfg.space_to_depth,
+        stem: cfg.stem,
+        width: cfg.width,
+        log_size: cfg.log_size,
+        input: cfg.input,
+        context: cfg.context,
+        stride: cfg.stride,
+        quality: cfg.quality_weight > 0.0,
+        box_head: cfg.box_head,
+        depth: cfg.depth,
+        separable: cfg.separable,
+        roi_head: false,
+        roi_pixels: false,
+        roi_target: RoiTarget::default(),
+        roi_iterations: 0,
+        decoding: None,
+        iterations: 0,
+        planned_iterations: cfg.iterations,
+        dataset: String::new(),
+        train_frames: 0,
+        train_seconds: 0.0,
+        last_loss: f64::NAN,
     }
 }
 
@@ -517,34 +552,9 @@ pub fn train(
                 dir.display()
             )));
         }
-        let meta = DetectorMeta {
-            classes: ds.meta.classes.clone(),
-            frame_width: ds.meta.width,
-            frame_height: ds.meta.height,
-            factor: cfg.factor,
-            space_to_depth: cfg.space_to_depth,
-            stem: cfg.stem,
-            width: cfg.width,
-            log_size: cfg.log_size,
-            input: cfg.input,
-            context: cfg.context,
-            stride: cfg.stride,
-            quality: cfg.quality_weight > 0.0,
-            box_head: cfg.box_head,
-            depth: cfg.depth,
-            separable: cfg.separable,
-            roi_head: false,
-            roi_pixels: false,
-            roi_target: RoiTarget::default(),
-            roi_iterations: 0,
-            decoding: None,
-            iterations: 0,
-            planned_iterations: cfg.iterations,
-            dataset: ds.dir.display().to_string(),
-            train_frames: data.len(),
-            train_seconds: 0.0,
-            last_loss: f64::NAN,
-        };
+        let mut meta = fresh_meta(cfg, ds.meta.classes.clone(), ds.meta.width, ds.meta.height);
+        meta.dataset = ds.dir.display().to_string();
+        meta.train_frames = data.len();
         Detector::new(meta, dev)?
     };
     det.meta.planned_iterations = cfg.iterations;
@@ -578,8 +588,11 @@ pub fn train(
         .open(&csv_path)
         .map_err(|e| Error::io(&csv_path, e))?;
     if fresh {
-        writeln!(csv, "iter,loss,heatmap,size,offset,segment,giou,quality,images_per_s,lr")
-            .map_err(|e| Error::io(&csv_path, e))?;
+        writeln!(
+            csv,
+            "iter,loss,heatmap,size,offset,segment,giou,quality,images_per_s,lr,prep_ms,forward_ms,loss_ms,step_ms"
+        )
+        .map_err(|e| Error::io(&csv_path, e))?;
     }
     // The EMA starts from the loaded weights (the average, on resume),
     // then the raw ones are loaded for training.
@@ -591,12 +604,18 @@ pub fn train(
         }
     }
     let mut window = ([0f64; 7], 0u32, Instant::now());
+    // Where an iteration's time goes (ms summed over the window): making
+    // the batch and its targets, the forward pass, the losses, the
+    // backward pass with the optimiser step (on a GPU, which runs
+    // asynchronously, these split at the points it is waited for).
+    let mut split = [0f64; 4];
     let t_start = Instant::now();
     let seconds_before = det.meta.train_seconds;
     while det.meta.iterations < cfg.iterations {
         if stop.load(Ordering::Relaxed) {
             break;
         }
+        let t_prep = Instant::now();
         for j in 0..b {
             let k = draw(&mut rng, data.len(), cum.as_deref());
             let level = &data.levels[if data.levels.len() > 1 { rng.below(data.levels.len()) } else { 0 }];
@@ -657,7 +676,9 @@ pub fn train(
         let x = (x.to_kind(Kind::Float) * g).clamp(0.0, 255.0);
         let lr = lr_at(cfg, det.meta.iterations);
         opt.set_lr(lr);
+        let t_forward = Instant::now();
         let out = det.net.forward(&x, true);
+        let t_loss = Instant::now();
         let weights = LossWeights {
             segment: cfg.seg_weight,
             giou: cfg.giou_weight,
@@ -669,9 +690,17 @@ pub fn train(
         if !total.is_finite() {
             return Err(Error::NonFinite { iter: det.meta.iterations, loss: total });
         }
+        let t_step = Instant::now();
         opt.backward_step(&l.total);
         if let Some(e) = ema.as_mut() {
             e.update();
+        }
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        let t_end = Instant::now();
+        for (acc, d) in
+            split.iter_mut().zip([ms(t_prep, t_forward), ms(t_forward, t_loss), ms(t_loss, t_step), ms(t_step, t_end)])
+        {
+            *acc += d;
         }
         det.meta.iterations += 1;
         let wl = &mut window.0;
@@ -691,9 +720,14 @@ pub fn train(
             report(&TrainProgress { iter: it, of: cfg.iterations, loss: mean, images_per_s: ips, lr });
             det.meta.last_loss = mean[0];
             let [lt, lh, ls, lo, lg, li, lq] = mean;
-            writeln!(csv, "{it},{lt:.5},{lh:.5},{ls:.5},{lo:.5},{lg:.5},{li:.5},{lq:.5},{ips:.1},{lr:.3e}")
-                .map_err(|e| Error::io(&csv_path, e))?;
+            let [tp, tf, tl, ts] = split.map(|v| v / n);
+            writeln!(
+                csv,
+                "{it},{lt:.5},{lh:.5},{ls:.5},{lo:.5},{lg:.5},{li:.5},{lq:.5},{ips:.1},{lr:.3e},{tp:.1},{tf:.1},{tl:.1},{ts:.1}"
+            )
+            .map_err(|e| Error::io(&csv_path, e))?;
             window = ([0f64; 7], 0, Instant::now());
+            split = [0.0; 4];
         }
         if it % cfg.checkpoint_every.max(1) == 0 {
             det.meta.train_seconds = seconds_before + t_start.elapsed().as_secs_f64();

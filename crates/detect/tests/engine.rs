@@ -99,6 +99,14 @@ fn the_detector_learns_and_round_trips() {
     let csv = std::fs::read_to_string(dir.join("train.csv")).expect("train.csv");
     assert_eq!(csv.lines().count(), 3, "{csv}");
     assert!(csv.starts_with("iter,loss,") && csv.contains("\n100,"), "{csv}");
+    // The last four columns split an iteration's ms: batch, forward,
+    // losses, backward + step; together under the window's ms per
+    // iteration (8 images at images_per_s), and the network's passes not 0.
+    let row: Vec<f64> = csv.lines().nth(2).map(|l| l.split(',').filter_map(|v| v.parse().ok()).collect()).expect("row");
+    assert_eq!(row.len(), 14, "{csv}");
+    let per_iter_ms = 8.0 / row[8] * 1e3;
+    let split: f64 = row[10..].iter().sum();
+    assert!(row[11] > 0.0 && row[13] > 0.0 && split <= per_iter_ms * 1.05, "{split} of {per_iter_ms} ms: {csv}");
     let mut back = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
     assert_eq!(back.meta.iterations, 100);
     assert_eq!((back.meta.input, back.meta.context), (Some([224, 168]), true));
