@@ -98,6 +98,10 @@ pub enum BenchCmd {
         /// CPU with native bf16).
         #[arg(long, default_value = "auto", value_parser = crate::detect_cmd::parse_precision)]
         precision: slamdoom_core::Precision,
+        /// A detection is one pass, as `detect eval --no-flip-test` runs it
+        /// (default: the flip test's two).
+        #[arg(long)]
+        no_flip_test: bool,
         /// Print JSON (the only output format).
         #[arg(long)]
         json: bool,
@@ -131,7 +135,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         }
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
         BenchCmd::Orb { frames, seed, scenario, json: _ } => bench_orb(frames, seed, &scenario),
-        BenchCmd::Detector { model, iters, threads, train_threads, rounds, precision, json: _ } => {
+        BenchCmd::Detector { model, iters, threads, train_threads, rounds, precision, no_flip_test, json: _ } => {
             let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
             crate::bench_detect::run(crate::bench_detect::DetectorBench {
                 model,
@@ -140,6 +144,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
                 train_threads: train_threads.unwrap_or(cores).max(1),
                 rounds,
                 precision,
+                flip_test: !no_flip_test,
             })
         }
     }

@@ -36,6 +36,8 @@ pub struct DetectorBench {
     pub rounds: usize,
     /// Arithmetic of both.
     pub precision: Precision,
+    /// A detection runs the flip test (two passes) rather than one pass.
+    pub flip_test: bool,
 }
 
 fn round3(x: f64) -> f64 {
@@ -87,6 +89,9 @@ pub fn run(b: DetectorBench) -> Result<()> {
             None => cost::fresh_detector(cost::default_meta(&cfg))?,
         };
         d.set_precision(b.precision);
+        if !b.flip_test {
+            d.set_flip_test(false);
+        }
         Ok(d)
     };
     let det = load()?;

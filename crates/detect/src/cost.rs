@@ -11,10 +11,10 @@ use std::time::Instant;
 use slamdoom_core::objects::ObjectClass;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
+use crate::Result;
 use crate::detector::{Detector, DetectorMeta};
 use crate::model::{ConvSpec, record_convs};
 use crate::train::{TrainConfig, fresh_meta};
-use crate::{Error, Result};
 
 /// Frame size of `slamdoom detect dataset`'s default.
 const FRAME: [usize; 2] = [320, 240];
@@ -122,9 +122,6 @@ pub fn time_training_step(det: &Detector, batch: i64, size: [usize; 2], iters: u
 pub fn fresh_detector(meta: DetectorMeta) -> Result<Detector> {
     let mut d = Detector::new(meta, Device::Cpu)?;
     d.net.fuse();
-    if d.meta.input_width() == 0 || d.meta.input_height() == 0 {
-        return Err(Error::Config("the detector's input size is empty".into()));
-    }
     Ok(d)
 }
 

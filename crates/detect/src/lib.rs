@@ -47,6 +47,14 @@
 //!   AVX2-only core (AMD Zen 3) the default detector takes 28.8 ms a
 //!   detection against 7.1 with bf16, and its training 67 instead of 25
 //!   minutes, for the same map50 (`results/detect-eval-fresh-clone-zen3.json`).
+//!   On an older AVX2 core (Zen 1, 128-bit units) [`cost`] shows the
+//!   bound: a detection is 1,146 M multiply-adds run at 1.05x the core's
+//!   matrix-multiply rate (59 ms), so 8 ms would need a 7.4x cut; a
+//!   network cut to fit (width 1, detection at 160x120 without the flip
+//!   test, 9,000 iterations on 128x96 crops, no second stage: 27.9 min of
+//!   training) made map50 0.706 at 12.1 ms and 0.645 at 8.8 ms at
+//!   128x96 (`results/detect-eval-fast*.json`): on such a core the three
+//!   targets exclude each other.
 //!
 //! - Box precision was the limit once decoding kept neighbours: with box
 //!   NMS, map30 was 0.866 but map50 0.710, and most misses had a detection

@@ -27,7 +27,9 @@
 //! (c4b, c8b, c16b, the context block, P8, P4, P2, the head, the box head)
 //! is a depthwise 3x3 and a 1x1 instead (MobileNet v1's block). At width 1 (the channels above) about
 //! 0.39 M parameters and ~115 M multiply-adds at 160x120; the default width
-//! 1.5 multiplies every channel count by 1.5.
+//! 1.5 multiplies every channel count by 1.5 (with the context block,
+//! the quality head and the depth plane: 573 M multiply-adds a pass at
+//! 224x168, as [`crate::cost`] counts them from a forward pass).
 
 use serde::Serialize;
 use tch::nn::{self, ModuleT};
