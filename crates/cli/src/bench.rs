@@ -311,7 +311,8 @@ fn rust_pool(cfg: &EnvConfig, workers: usize, steps: usize) -> Result<f64> {
 fn round2(x: f64) -> f64 {
     (x * 100.0).round() / 100.0
 }
-fn round3(x: f64) -> f64 {
+/// `x` rounded to 3 decimals, for JSON reports.
+pub(crate) fn round3(x: f64) -> f64 {
     (x * 1000.0).round() / 1000.0
 }
 

@@ -17,6 +17,8 @@ use slamdoom_detect::model::ConvSpec;
 use slamdoom_detect::{Detector, TrainConfig};
 use slamdoom_doom::PythonEnv;
 
+use crate::bench::round3;
+
 /// The issue's speed targets: ms per detection on one core, minutes of
 /// training.
 const TARGET_INFER_MS: f64 = 8.0;
@@ -38,10 +40,6 @@ pub struct DetectorBench {
     pub precision: Precision,
     /// A detection runs the flip test (two passes) rather than one pass.
     pub flip_test: bool,
-}
-
-fn round3(x: f64) -> f64 {
-    (x * 1e3).round() / 1e3
 }
 
 /// One convolution as the reference and the JSON read it: "3x3/2 d1 g1
