@@ -42,7 +42,7 @@ pub struct DetectorBench {
     pub flip_test: bool,
 }
 
-/// One convolution as the reference and the JSON read it: "3x3/2 d1 g1
+/// One convolution as the JSON names it: "3x3/2 d1 g1
 /// 4->24 at 224x168".
 fn describe(s: &ConvSpec) -> String {
     format!(
