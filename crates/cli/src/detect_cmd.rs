@@ -89,6 +89,12 @@ pub enum DetectCmd {
         /// instead of the one the detector was trained for.
         #[arg(long, value_parser = parse_size)]
         input: Option<[usize; 2]>,
+        /// Multi-scale test: detect at these input sizes WxH too (comma
+        /// separated, e.g. 192x144,256x192), every size's candidates pooled
+        /// before rescoring and suppression; one network pass (or flip
+        /// pair) a size more.
+        #[arg(long, value_parser = parse_size, value_delimiter = ',')]
+        extra_sizes: Vec<[usize; 2]>,
         /// Exponent of the box quality in the detection score, for a
         /// detector trained with the quality head (score = heatmap x
         /// quality^P; 0: the heatmap alone).
@@ -487,6 +493,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             nms,
             soft_nms,
             input,
+            extra_sizes,
             quality_power,
             roi_power,
             roi_logit,
@@ -499,6 +506,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
             det.set_precision(precision);
             det.set_input(input)?;
+            det.set_extra_sizes(&extra_sizes)?;
             let how = match (nms, soft_nms) {
                 (Some(iou), _) if !(0.0..=1.0).contains(&iou) => {
                     anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {iou}")
@@ -550,6 +558,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["precision"] = if det.is_bf16() { "bf16" } else { "f32" }.into();
                 j["flip_test"] = det.flip_test().into();
                 j["input"] = serde_json::json!([det.meta.input_width(), det.meta.input_height()]);
+                j["extra_sizes"] = serde_json::json!(det.extra_sizes());
                 j["stride"] = det.meta.stride.into();
                 j["depth"] = det.meta.depth.into();
                 j["quality_power"] = det.quality_power().into();

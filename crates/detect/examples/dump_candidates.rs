@@ -1,9 +1,10 @@
 //! The candidates a detector decodes, before suppression, for offline
 //! studies of the decoding.
 //!
-//! `cargo run --release -p slamdoom-detect --example dump_candidates -- MODEL_DIR DATA_DIR OUT.jsonl [all]`
+//! `cargo run --release -p slamdoom-detect --example dump_candidates -- MODEL_DIR DATA_DIR OUT.jsonl [all] [input=WxH]`
 //! runs the detector on the held-out frames of DATA_DIR (every frame with
-//! `all`) and writes one JSON line per frame: `{"frame": ..., "c": [[class,
+//! `all`; frames resampled to WxH instead of the checkpoint's detection
+//! size with `input=WxH`, as `slamdoom detect eval --input`) and writes one JSON line per frame: `{"frame": ..., "c": [[class,
 //! score, x0, y0, x1, y1, iou], ...]}`, the candidates
 //! [`Detector::scored_candidates`] gives `detect` (at most 400, score ≥
 //! 0.01, heatmap × quality, boxes in frame pixels) with the second stage's
@@ -20,11 +21,19 @@ use tch::Device;
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [model, data, out, rest @ ..] = args.as_slice() else {
-        return Err("usage: dump_candidates MODEL_DIR DATA_DIR OUT.jsonl [all]".into());
+        return Err("usage: dump_candidates MODEL_DIR DATA_DIR OUT.jsonl [all] [input=WxH]".into());
     };
-    let split = if rest.first().is_some_and(|a| a == "all") { None } else { Some(Split::Val) };
+    let split = if rest.iter().any(|a| a == "all") { None } else { Some(Split::Val) };
+    let input = match rest.iter().find_map(|a| a.strip_prefix("input=")) {
+        Some(s) => {
+            let parsed = s.split_once('x').and_then(|(w, h)| Some([w.parse().ok()?, h.parse().ok()?]));
+            Some(parsed.ok_or_else(|| format!("input= wants WIDTHxHEIGHT, not {s}"))?)
+        }
+        None => None,
+    };
     let ds = Dataset::open(&PathBuf::from(data))?;
     let mut det = Detector::load(&PathBuf::from(model), Device::Cpu)?;
+    det.set_input(input)?;
     det.meta.check_frames(&ds)?;
     let mut w = std::io::BufWriter::new(std::fs::File::create(out)?);
     let recs = ds.split(split);

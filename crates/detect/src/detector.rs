@@ -310,6 +310,17 @@ pub struct Detector {
     chw: Vec<u8>,
     s2d: Vec<u8>,
     resize: Option<AreaResize>,
+    /// Further input sizes a multi-scale test detects at
+    /// ([`Detector::set_extra_sizes`]; empty by default).
+    extra: Vec<ExtraSize>,
+}
+
+/// One further input size of a multi-scale test: the detector's
+/// description at that size and its resampler, swapped in for the
+/// detector's own while it detects at that size.
+struct ExtraSize {
+    meta: DetectorMeta,
+    resize: Option<AreaResize>,
 }
 
 /// The second stage and its variables, kept apart from the detector's so
@@ -426,6 +437,7 @@ impl Detector {
             chw: Vec::new(),
             s2d: Vec::new(),
             resize,
+            extra: Vec::new(),
         })
     }
 
@@ -497,6 +509,41 @@ impl Detector {
         self.resize = meta.resizer();
         self.meta = meta;
         Ok(())
+    }
+
+    /// Detects at these input sizes WxH too (frames area-resampled to
+    /// each), pooling every size's candidates before the second stage's
+    /// rescoring and the suppression: a multi-scale test, one network pass
+    /// (or flip pair) a size more. Empty (the default): the detector's own
+    /// size only. Set after [`Detector::set_input`]. Fails, changing
+    /// nothing, on a size the network cannot take or a detector that does
+    /// not resample its frames.
+    pub fn set_extra_sizes(&mut self, sizes: &[[usize; 2]]) -> Result<()> {
+        let mut extra = Vec::with_capacity(sizes.len());
+        for &[w, h] in sizes {
+            if self.meta.space_to_depth {
+                return Err(Error::Config("a multi-scale test needs a detector that resamples its frames".into()));
+            }
+            let meta = DetectorMeta { input: Some([w, h]), ..self.meta.clone() };
+            meta.validate()?;
+            extra.push(ExtraSize { resize: meta.resizer(), meta });
+        }
+        self.extra = extra;
+        Ok(())
+    }
+
+    /// The further input sizes of a multi-scale test
+    /// ([`Detector::set_extra_sizes`]).
+    pub fn extra_sizes(&self) -> Vec<[usize; 2]> {
+        self.extra.iter().map(|e| [e.meta.input_width(), e.meta.input_height()]).collect()
+    }
+
+    /// Swaps the `i`th further size's geometry and resampler with the
+    /// detector's own (twice: back as it was).
+    fn swap_size(&mut self, i: usize) {
+        let e = &mut self.extra[i];
+        std::mem::swap(&mut self.meta, &mut e.meta);
+        std::mem::swap(&mut self.resize, &mut e.resize);
     }
 
     /// Whether the flip test is on.
@@ -578,9 +625,42 @@ impl Detector {
     /// The candidates [`Detector::detect`] rescores and suppresses for one
     /// frame (see [`crate::target::candidates`]; boxes in frame pixels),
     /// and, with `with_iou` on a detector with a second stage, the stage's
-    /// IoU of each ([`roi::ious`]) by which `detect` rescores them.
+    /// IoU of each ([`roi::ious`]) by which `detect` rescores them. With a
+    /// multi-scale test ([`Detector::set_extra_sizes`]), those of the
+    /// detector's own size first, then those of each further size (at most
+    /// `k` a size).
     #[allow(clippy::too_many_arguments)]
     pub fn scored_candidates(
+        &mut self,
+        rgb: &[u8],
+        depth: Option<&[u8]>,
+        width: usize,
+        height: usize,
+        k: usize,
+        min_score: f32,
+        with_iou: bool,
+    ) -> Result<(Vec<Detection>, Option<Vec<f32>>)> {
+        let (mut c, mut ious) = self.candidates_at_size(rgb, depth, width, height, k, min_score, with_iou)?;
+        for i in 0..self.extra.len() {
+            self.swap_size(i);
+            let more = self.candidates_at_size(rgb, depth, width, height, k, min_score, with_iou);
+            self.swap_size(i);
+            let (more_c, more_ious) = more?;
+            c.extend(more_c);
+            ious = match (ious, more_ious) {
+                (Some(mut q), Some(more_q)) => {
+                    q.extend(more_q);
+                    Some(q)
+                }
+                _ => None,
+            };
+        }
+        Ok((c, ious))
+    }
+
+    /// [`Detector::scored_candidates`] at the current input size alone.
+    #[allow(clippy::too_many_arguments)]
+    fn candidates_at_size(
         &mut self,
         rgb: &[u8],
         depth: Option<&[u8]>,
@@ -658,7 +738,9 @@ impl Detector {
 
     /// The dense outputs [`Detector::detect`] decodes, for one RGB24 engine
     /// frame (and its depth buffer, for a detector trained with depth): a
-    /// batch of one, flip test merged, scores rescored by the box quality.
+    /// batch of one, flip test merged, scores rescored by the box quality;
+    /// at the detector's own input size (a multi-scale test's further
+    /// sizes are not run here).
     /// One output cell spans [`DetectorMeta::cell`] frame pixels.
     pub fn outputs(&mut self, rgb: &[u8], depth: Option<&[u8]>, width: usize, height: usize) -> Result<Outputs> {
         Ok(self.run_network(rgb, depth, width, height)?.0)
@@ -774,6 +856,39 @@ mod tests {
         assert_eq!(det.nms(), greedy);
         det.drop_roi_head();
         assert_eq!(det.nms(), greedy, "a chosen decoding stays");
+    }
+
+    #[test]
+    fn a_multi_scale_test_pools_the_candidates_of_every_size() {
+        let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
+        let (w, h) = (64, 48);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let cands = |d: &mut Detector| d.scored_candidates(&rgb, None, w, h, 30, 0.0, false).expect("candidates").0;
+        let own = cands(&mut det);
+        det.set_extra_sizes(&[[64, 48]]).expect("a further size");
+        assert_eq!(det.extra_sizes(), vec![[64, 48]]);
+        let pooled = cands(&mut det);
+        assert_eq!(det.meta.input, None, "the detector's own size is back");
+        assert_eq!((det.meta.input_width(), det.meta.input_height()), (32, 24));
+        det.set_extra_sizes(&[]).expect("no further size");
+        det.set_input(Some([64, 48])).expect("the frame size");
+        let other = cands(&mut det);
+        assert!(!own.is_empty() && !other.is_empty());
+        assert_ne!(own, other, "the two sizes see different boxes");
+        assert_eq!(pooled.len(), own.len() + other.len());
+        assert_eq!(&pooled[..own.len()], own.as_slice(), "the own size's candidates first");
+        assert_eq!(&pooled[own.len()..], other.as_slice(), "then the further size's");
+    }
+
+    #[test]
+    fn a_multi_scale_test_refuses_sizes_the_frames_do_not_fit() {
+        let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
+        det.set_extra_sizes(&[[64, 48]]).expect("a further size");
+        assert!(det.set_extra_sizes(&[[32, 32]]).is_err(), "another aspect ratio");
+        assert!(det.set_extra_sizes(&[[128, 96]]).is_err(), "larger than the frames");
+        assert_eq!(det.extra_sizes(), vec![[64, 48]], "nothing changed");
+        let mut s2d = Detector::new(meta(true), Device::Cpu).expect("a space-to-depth detector");
+        assert!(s2d.set_extra_sizes(&[[32, 24]]).is_err(), "no resampler");
     }
 
     #[test]
