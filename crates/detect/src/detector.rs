@@ -640,12 +640,27 @@ impl Detector {
         min_score: f32,
         with_iou: bool,
     ) -> Result<(Vec<Detection>, Option<Vec<f32>>)> {
-        let (mut c, mut ious) = self.candidates_at_size(rgb, depth, width, height, k, min_score, with_iou)?;
-        for i in 0..self.extra.len() {
-            self.swap_size(i);
-            let more = self.candidates_at_size(rgb, depth, width, height, k, min_score, with_iou);
-            self.swap_size(i);
-            let (more_c, more_ious) = more?;
+        let mut c = Vec::new();
+        let mut ious = Some(Vec::new());
+        // Size 0 is the detector's own; size i > 0 the (i-1)th further one,
+        // swapped in for the pass and back out after it.
+        for size in 0..=self.extra.len() {
+            if size > 0 {
+                self.swap_size(size - 1);
+            }
+            let found = self.run_network(rgb, depth, width, height).and_then(|(out, x)| {
+                let cell = self.meta.cell();
+                let c = candidates(&out, 0, k, min_score, cell, self.nms());
+                let ious = match (&self.roi, &out.features) {
+                    (Some(r), Some(f)) if with_iou => Some(roi::ious(&r.head, f, Some(&x), &c, cell)?),
+                    _ => None,
+                };
+                Ok((c, ious))
+            });
+            if size > 0 {
+                self.swap_size(size - 1);
+            }
+            let (more_c, more_ious) = found?;
             c.extend(more_c);
             ious = match (ious, more_ious) {
                 (Some(mut q), Some(more_q)) => {
@@ -655,28 +670,6 @@ impl Detector {
                 _ => None,
             };
         }
-        Ok((c, ious))
-    }
-
-    /// [`Detector::scored_candidates`] at the current input size alone.
-    #[allow(clippy::too_many_arguments)]
-    fn candidates_at_size(
-        &mut self,
-        rgb: &[u8],
-        depth: Option<&[u8]>,
-        width: usize,
-        height: usize,
-        k: usize,
-        min_score: f32,
-        with_iou: bool,
-    ) -> Result<(Vec<Detection>, Option<Vec<f32>>)> {
-        let (out, x) = self.run_network(rgb, depth, width, height)?;
-        let cell = self.meta.cell();
-        let c = candidates(&out, 0, k, min_score, cell, self.nms());
-        let ious = match (&self.roi, &out.features) {
-            (Some(r), Some(f)) if with_iou => Some(roi::ious(&r.head, f, Some(&x), &c, cell)?),
-            _ => None,
-        };
         Ok((c, ious))
     }
 
