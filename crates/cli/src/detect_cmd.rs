@@ -115,6 +115,10 @@ pub enum DetectCmd {
         /// detected together, their heatmaps and box sizes averaged).
         #[arg(long)]
         no_flip_test: bool,
+        /// Leave out the checkpoint's relational rescoring (`detect tune
+        /// --relations`): the second stage's scoring alone.
+        #[arg(long)]
+        no_relations: bool,
         /// Inference arithmetic: f32, bf16 (mixed) or auto (bf16 on a CPU
         /// with native bf16).
         #[arg(long, default_value = "auto", value_parser = parse_precision)]
@@ -146,6 +150,19 @@ pub enum DetectCmd {
         /// IoU + OFFSET)), comma-separated.
         #[arg(long, value_delimiter = ',', default_values_t = slamdoom_detect::TuneGrid::OFFSETS)]
         offsets: Vec<f64>,
+        /// Fit the relational rescoring instead (a small MLP scoring each
+        /// candidate from its neighbours' boxes and scores, applied after
+        /// the second stage; see the detect crate's `relate` module) and
+        /// choose its offset; the sigmas are left as they are.
+        #[arg(long)]
+        relations: bool,
+        /// Offsets of the relational rescoring's logit to try,
+        /// comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = [-1.0f32, 0.0, 1.0, 2.0])]
+        relation_offsets: Vec<f32>,
+        /// Passes of the relational rescoring's fit over the candidates.
+        #[arg(long, default_value_t = 8)]
+        relation_epochs: usize,
         /// Print the choice and the scores without writing the checkpoint.
         #[arg(long)]
         dry_run: bool,
@@ -498,6 +515,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             roi_power,
             roi_logit,
             no_flip_test,
+            no_relations,
             precision,
         } => {
             tch::set_num_threads(threads.max(1) as i32);
@@ -539,6 +557,9 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             }
             if no_flip_test {
                 det.set_flip_test(false);
+            }
+            if no_relations {
+                det.set_relations(false);
             }
             let split = if all { None } else { Some(Split::Val) };
             let pb = bar(ds.split(split).len() as u64, "frames");
@@ -602,11 +623,63 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             }
             Ok(())
         }
-        DetectCmd::Tune { data, model, val, sigmas, powers, offsets, dry_run, json } => {
+        DetectCmd::Tune {
+            data,
+            model,
+            val,
+            sigmas,
+            powers,
+            offsets,
+            relations,
+            relation_offsets,
+            relation_epochs,
+            dry_run,
+            json,
+        } => {
             let ds = Dataset::open(&data)?;
             let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
                 .with_context(|| format!("loading the detector from {}", model.display()))?;
             det.set_precision(Precision::Auto);
+            if relations {
+                let split = if val { Some(Split::Val) } else { None };
+                let frames = ds.split(split).len();
+                eprintln!(
+                    "fitting the relational rescoring of {} on {frames} frames of {}",
+                    model.display(),
+                    data.display()
+                );
+                let pb = bar((frames + relation_offsets.len() + 2) as u64, "frames, then the fit and offsets");
+                let (rel, rep) = slamdoom_detect::fit_relations(
+                    &mut det,
+                    &ds,
+                    split,
+                    &relation_offsets,
+                    relation_epochs,
+                    |i, _| pb.set_position(i as u64),
+                )?;
+                pb.finish_and_clear();
+                if json {
+                    println!("{}", serde_json::to_string_pretty(&rep)?);
+                } else {
+                    println!("map50 on {} frames ({}): before {:.4}", rep.images, rep.split, rep.before_map50);
+                    for p in &rep.offsets {
+                        println!("  relations, offset {:>4}: {:.4}", p.offset, p.map50);
+                    }
+                    println!(
+                        "  chosen offset {} ({} candidates, {} passes)",
+                        rep.chosen_offset, rep.candidates, rep.epochs
+                    );
+                }
+                if dry_run {
+                    eprintln!("dry run: {} left as it was", model.display());
+                } else {
+                    det.meta.relations = Some(rel);
+                    det.meta.validate()?;
+                    det.meta.write(&model)?;
+                    eprintln!("wrote the relational rescoring into {}", model.join("detector.json").display());
+                }
+                return Ok(());
+            }
             let grid = slamdoom_detect::TuneGrid::new(sigmas, &powers, &offsets);
             let split = if val { Some(Split::Val) } else { None };
             let same = std::fs::canonicalize(&data).ok() == std::fs::canonicalize(&det.meta.dataset).ok();

@@ -15,6 +15,7 @@ use crate::ap::Detection;
 use crate::dataset::{AreaResize, Dataset, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
+use crate::relate::Relations;
 use crate::roi::{self, RoiHead, RoiScore, RoiTarget};
 use crate::target::{Suppression, candidates, suppress, suppress_per_class};
 
@@ -102,6 +103,11 @@ pub struct DetectorMeta {
     /// detector or its second stage trains further.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub decoding: Option<BTreeMap<String, ClassDecoding>>,
+    /// The relational rescoring of the candidates after the second stage
+    /// (`slamdoom detect tune --relations`, see [`crate::relate`]);
+    /// `None`: none. Cleared with the decoding.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relations: Option<Relations>,
     /// Training iterations done.
     pub iterations: u64,
     /// Iterations planned (the schedule's length).
@@ -229,6 +235,14 @@ impl DetectorMeta {
         if self.roi_head && self.space_to_depth {
             return Err(Error::Config("the second stage needs a detector on averaged or resampled frames".into()));
         }
+        if let Some(r) = &self.relations {
+            if !self.roi_head {
+                return Err(Error::Config(
+                    "the relations rescoring reads a second stage's IoUs: this detector has none".into(),
+                ));
+            }
+            r.validate(self.classes.len())?;
+        }
         if let Some(d) = &self.decoding {
             let (missing, unknown) = (
                 self.classes.iter().filter(|c| !d.contains_key(*c)).cloned().collect::<Vec<_>>(),
@@ -307,6 +321,9 @@ pub struct Detector {
     /// set by [`Detector::set_roi_score`] (`None`: the per-class
     /// decoding's, else [`DEFAULT_ROI_SCORE`]).
     roi_score: Option<RoiScore>,
+    /// Whether the checkpoint's relational rescoring is used (on by
+    /// default; [`Detector::set_relations`]).
+    use_relations: bool,
     chw: Vec<u8>,
     s2d: Vec<u8>,
     resize: Option<AreaResize>,
@@ -434,6 +451,7 @@ impl Detector {
             flip_test,
             roi,
             roi_score: None,
+            use_relations: true,
             chw: Vec::new(),
             s2d: Vec::new(),
             resize,
@@ -611,10 +629,12 @@ impl Detector {
         min_score: f32,
     ) -> Result<Vec<Detection>> {
         let scores = self.roi_scores();
-        let with_iou = scores.as_ref().is_some_and(|p| p.iter().any(RoiScore::uses_iou));
+        let with_iou = self.relations().is_some() || scores.as_ref().is_some_and(|p| p.iter().any(RoiScore::uses_iou));
         let (mut c, ious) = self.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
-        if let (Some(q), Some(p)) = (ious, scores) {
-            roi::rescore(&mut c, &q, &p);
+        match (ious, self.relations(), scores) {
+            (Some(q), Some(r), _) => r.rescore(&mut c, &q),
+            (Some(q), None, Some(p)) => roi::rescore(&mut c, &q, &p),
+            _ => {}
         }
         Ok(match self.class_sigmas() {
             Some(sigmas) => suppress_per_class(c, k, min_score, &sigmas),
@@ -682,8 +702,14 @@ impl Detector {
     /// reading the input image over each box too when `pixels` is true.
     /// Fails, changing nothing, on a detector that cannot have one.
     pub fn add_roi_head(&mut self, pixels: bool) -> Result<()> {
-        let meta =
-            DetectorMeta { roi_head: true, roi_pixels: pixels, roi_iterations: 0, decoding: None, ..self.meta.clone() };
+        let meta = DetectorMeta {
+            roi_head: true,
+            roi_pixels: pixels,
+            roi_iterations: 0,
+            decoding: None,
+            relations: None,
+            ..self.meta.clone()
+        };
         meta.validate()?;
         self.roi = Some(Roi::new(&self.net, self.vs.device(), meta.roi_planes()));
         self.meta = meta;
@@ -699,6 +725,7 @@ impl Detector {
         self.meta.roi_target = RoiTarget::default();
         self.meta.roi_iterations = 0;
         self.meta.decoding = None;
+        self.meta.relations = None;
     }
 
     /// Sets the exponent of the second stage's IoU in every class's
@@ -712,6 +739,22 @@ impl Detector {
     /// score, instead of the per-class decoding's or the default.
     pub fn set_roi_score(&mut self, score: RoiScore) {
         self.roi_score = Some(score);
+    }
+
+    /// Uses the checkpoint's relational rescoring ([`crate::relate`]) or
+    /// not (`false`: the second stage's scoring alone, as before it was
+    /// fitted).
+    pub fn set_relations(&mut self, on: bool) {
+        self.use_relations = on;
+    }
+
+    /// The relational rescoring [`Detector::detect`] applies: the
+    /// checkpoint's, unless switched off ([`Detector::set_relations`]) or
+    /// replaced by a scoring set with [`Detector::set_roi_score`] or
+    /// [`Detector::set_roi_power`].
+    pub fn relations(&self) -> Option<&Relations> {
+        self.roi.as_ref()?;
+        if self.use_relations && self.roi_score.is_none() { self.meta.relations.as_ref() } else { None }
     }
 
     /// How the second stage's IoU enters each class's score: as given to
@@ -828,6 +871,7 @@ mod tests {
             roi_target: RoiTarget::default(),
             roi_iterations: 0,
             decoding: None,
+            relations: None,
             iterations: 0,
             planned_iterations: 0,
             dataset: String::new(),

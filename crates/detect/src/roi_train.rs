@@ -124,6 +124,7 @@ pub fn train_roi(
     if det.meta.roi_iterations < cfg.roi_iterations {
         // A decoding tuned on the stage's scores as they were.
         det.meta.decoding = None;
+        det.meta.relations = None;
     }
     while det.meta.roi_iterations < cfg.roi_iterations {
         if stop.load(Ordering::Relaxed) {

@@ -215,6 +215,7 @@ pub fn fresh_meta(cfg: &TrainConfig, classes: Vec<String>, frame_width: usize, f
         roi_target: RoiTarget::default(),
         roi_iterations: 0,
         decoding: None,
+        relations: None,
         iterations: 0,
         planned_iterations: cfg.iterations,
         dataset: String::new(),
@@ -538,6 +539,7 @@ pub fn train(
         if d.meta.iterations < cfg.iterations {
             // A per-class decoding was tuned on this network's scores.
             d.meta.decoding = None;
+            d.meta.relations = None;
         }
         if d.roi().is_some() && d.meta.iterations < cfg.iterations {
             // A second stage learnt this network's features as they were.

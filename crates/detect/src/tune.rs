@@ -26,6 +26,7 @@ use crate::dataset::{Dataset, Split};
 use crate::detector::{ClassDecoding, DEFAULT_ROI_SCORE, Detector};
 use crate::error::{Error, Result};
 use crate::eval::{EVAL_MIN_SCORE, EVAL_TOP_K};
+use crate::relate::{self, FitFrame, Relations};
 use crate::roi::{self, RoiScore};
 use crate::target::{Suppression, suppress_per_class};
 
@@ -130,6 +131,34 @@ fn decode_all(cache: &[Cached], sigmas: &[f32], scores: Option<&[RoiScore]>) -> 
         .collect()
 }
 
+/// Runs `det` once over the frames `recs` of `ds`, keeping each frame's
+/// candidates and the second stage's IoU of each; `tick(done)` counts the
+/// frames.
+fn cache_candidates(
+    det: &mut Detector,
+    ds: &Dataset,
+    recs: &[&crate::dataset::Record],
+    mut tick: impl FnMut(usize),
+) -> Result<Vec<Cached>> {
+    let mut cache = Vec::with_capacity(recs.len());
+    for (i, r) in recs.iter().enumerate() {
+        let rgb = ds.load_rgb(r)?;
+        let depth = if det.meta.depth { Some(ds.load_depth(r)?) } else { None };
+        let (cands, ious) = det.scored_candidates(
+            &rgb,
+            depth.as_deref(),
+            ds.meta.width,
+            ds.meta.height,
+            EVAL_TOP_K,
+            EVAL_MIN_SCORE,
+            true,
+        )?;
+        cache.push(Cached { cands, ious });
+        tick(i + 1);
+    }
+    Ok(cache)
+}
+
 /// mean AP@0.5 and AP per class of `dets` against `gts`.
 fn score(gts: &[&[GtBox]], dets: &[Vec<Detection>], names: &[String]) -> (f64, BTreeMap<String, Option<f64>>) {
     let pairs: Vec<(&[GtBox], &[Detection])> = gts.iter().copied().zip(dets.iter().map(|d| d.as_slice())).collect();
@@ -164,22 +193,7 @@ pub fn tune(
     let scorings: Vec<Option<RoiScore>> =
         if staged { grid.scores.iter().copied().map(Some).collect() } else { vec![None] };
     let total = recs.len() + grid.sigmas.len() * scorings.len() + 2;
-    let mut cache = Vec::with_capacity(recs.len());
-    for (i, r) in recs.iter().enumerate() {
-        let rgb = ds.load_rgb(r)?;
-        let depth = if det.meta.depth { Some(ds.load_depth(r)?) } else { None };
-        let (cands, ious) = det.scored_candidates(
-            &rgb,
-            depth.as_deref(),
-            ds.meta.width,
-            ds.meta.height,
-            EVAL_TOP_K,
-            EVAL_MIN_SCORE,
-            true,
-        )?;
-        cache.push(Cached { cands, ious });
-        tick(i + 1, total);
-    }
+    let cache = cache_candidates(det, ds, &recs, |i| tick(i, total))?;
     let gts: Vec<&[GtBox]> = recs.iter().map(|r| r.boxes.as_slice()).collect();
     let mut done = recs.len();
     let (before_map50, _) = score(&gts, &decode_all(&cache, &before_sigmas, before_scores.as_deref()), &names);
@@ -229,4 +243,124 @@ pub fn tune(
         split: if split.is_some() { "val".into() } else { "all".into() },
         data: ds.dir.display().to_string(),
     })
+}
+
+/// The relational rescoring's map50 at one offset on the fitting frames.
+#[derive(Clone, Debug, Serialize)]
+pub struct OffsetPoint {
+    /// Added to the rescoring's logit.
+    pub offset: f32,
+    /// Mean AP@0.5 on the fitting frames.
+    pub map50: f64,
+}
+
+/// What `slamdoom detect tune --relations --json` prints.
+#[derive(Clone, Debug, Serialize)]
+pub struct RelationsReport {
+    /// Each offset tried, on the frames it was fitted on.
+    pub offsets: Vec<OffsetPoint>,
+    /// The best of those: the one kept.
+    pub chosen_offset: f32,
+    /// Mean AP@0.5 at it (on the fitting frames: evaluate it on others).
+    pub chosen_map50: f64,
+    /// AP@0.5 per class at it.
+    pub chosen_ap50: BTreeMap<String, Option<f64>>,
+    /// Mean AP@0.5 with the detector's scoring before, on the same frames.
+    pub before_map50: f64,
+    /// Candidates fitted on.
+    pub candidates: usize,
+    /// Passes over them.
+    pub epochs: usize,
+    /// Frames fitted on.
+    pub images: usize,
+    /// Which frames: "val" or "all".
+    pub split: String,
+    /// Dataset directory.
+    pub data: String,
+}
+
+/// Fits `det`'s relational rescoring ([`crate::relate`]) on the frames of
+/// `split` (`None`: all) of `ds` and chooses its offset among `offsets`
+/// there (the detector's Soft-NMS σ per class kept), leaving `det` as it
+/// was: the caller writes the result into
+/// [`crate::DetectorMeta::relations`] if it wants it. `tick(done, total)`
+/// counts the frames, then the fit and the offsets.
+pub fn fit_relations(
+    det: &mut Detector,
+    ds: &Dataset,
+    split: Option<Split>,
+    offsets: &[f32],
+    epochs: usize,
+    mut tick: impl FnMut(usize, usize),
+) -> Result<(Relations, RelationsReport)> {
+    if det.roi().is_none() {
+        return Err(Error::Config(
+            "the relations rescoring reads a second stage's IoUs: this detector has none".into(),
+        ));
+    }
+    if offsets.is_empty() || offsets.iter().any(|o| !o.is_finite()) {
+        return Err(Error::Config("the relations rescoring needs at least one finite offset to try".into()));
+    }
+    det.meta.check_frames(ds)?;
+    let Suppression::Soft { sigma: uniform } = det.nms() else {
+        return Err(Error::Config("tuning chooses Soft-NMS settings: leave the decoding at its default".into()));
+    };
+    let recs = ds.split(split);
+    if recs.is_empty() {
+        return Err(Error::Dataset(format!("{} has no frames in that split", ds.dir.display())));
+    }
+    let names = det.meta.classes.clone();
+    let sigmas = det.class_sigmas().unwrap_or_else(|| vec![uniform; names.len()]);
+    let total = recs.len() + offsets.len() + 2;
+    // The candidates before any relational rescoring: the stage's scoring
+    // as the detector had it, for the comparison.
+    let before_scores = det.roi_scores();
+    let cache = cache_candidates(det, ds, &recs, |i| tick(i, total))?;
+    let gts: Vec<&[GtBox]> = recs.iter().map(|r| r.boxes.as_slice()).collect();
+    let (before_map50, _) = score(&gts, &decode_all(&cache, &sigmas, before_scores.as_deref()), &names);
+    let ious: Vec<&[f32]> = cache.iter().map(|f| f.ious.as_deref().unwrap_or(&[])).collect();
+    let frames: Vec<FitFrame> =
+        cache.iter().zip(&ious).zip(&gts).map(|((f, &ious), &gts)| FitFrame { cands: &f.cands, ious, gts }).collect();
+    let mut rel = relate::fit(&frames, names.len(), epochs, 0x005e_1a7e)?;
+    tick(recs.len() + 1, total);
+    let logits: Vec<Vec<f32>> =
+        frames.iter().map(|f| rel.logits(&relate::features(f.cands, f.ious, names.len()))).collect();
+    let mut points: Vec<(OffsetPoint, BTreeMap<String, Option<f64>>)> = Vec::with_capacity(offsets.len());
+    for (i, &offset) in offsets.iter().enumerate() {
+        let dets: Vec<Vec<Detection>> = cache
+            .iter()
+            .zip(&logits)
+            .map(|(f, z)| {
+                let mut c = f.cands.clone();
+                for (d, &z) in c.iter_mut().zip(z) {
+                    d.score = 1.0 / (1.0 + (-(z + offset)).exp());
+                }
+                suppress_per_class(c, EVAL_TOP_K, EVAL_MIN_SCORE, &sigmas)
+            })
+            .collect();
+        let (map50, ap50) = score(&gts, &dets, &names);
+        points.push((OffsetPoint { offset, map50 }, ap50));
+        tick(recs.len() + 2 + i, total);
+    }
+    let best = points
+        .iter()
+        .filter(|p| p.0.map50.is_finite())
+        .max_by(|a, b| a.0.map50.total_cmp(&b.0.map50))
+        .cloned()
+        .ok_or_else(|| Error::Dataset(format!("{} has no objects to tune on", ds.dir.display())))?;
+    rel.offset = best.0.offset;
+    tick(total, total);
+    let report = RelationsReport {
+        offsets: points.into_iter().map(|p| p.0).collect(),
+        chosen_offset: best.0.offset,
+        chosen_map50: best.0.map50,
+        chosen_ap50: best.1,
+        before_map50,
+        candidates: frames.iter().map(|f| f.cands.len()).sum(),
+        epochs,
+        images: recs.len(),
+        split: if split.is_some() { "val".into() } else { "all".into() },
+        data: ds.dir.display().to_string(),
+    };
+    Ok((rel, report))
 }
