@@ -161,7 +161,7 @@ pub enum DetectCmd {
         #[arg(long, value_delimiter = ',', default_values_t = [-1.0f32, 0.0, 1.0, 2.0])]
         relation_offsets: Vec<f32>,
         /// Passes of the relational rescoring's fit over the candidates.
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 16)]
         relation_epochs: usize,
         /// Print the choice and the scores without writing the checkpoint.
         #[arg(long)]

@@ -266,6 +266,11 @@
 //!   detector does not flatter its own training frames enough to matter),
 //!   IoU-guided NMS (the cluster's best-IoU box kept at its best score:
 //!   0.8954 / 0.9017 at τ 0.4 / 0.6 on the further episodes).
+//! - A rescoring of each candidate by the frame's other candidates
+//!   ([`relate`], `slamdoom detect tune --relations`, fitted on the
+//!   further episodes): 0.9140 → 0.9157 held out (hg_weapon 0.862 →
+//!   0.875, monster 0.919 → 0.915; map30 0.955 → 0.961) for 0.5 ms more a
+//!   detection; an option, not the default.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

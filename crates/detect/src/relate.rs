@@ -10,13 +10,16 @@
 //! NMS from such features is Hosang et al.'s "Learning non-maximum
 //! suppression" (2017) in miniature; here the features are computed by
 //! hand from the candidates' boxes and scores ([`features`]) and a small
-//! MLP (two hidden layers of [`HIDDEN`]) maps them to the probability
-//! that the candidate overlaps an object of its class by IoU ≥ 0.5, the
-//! quantity AP@0.5 ranks by. A detection's score becomes
-//! `σ(logit + offset)`; Soft-NMS then runs as before.
+//! MLP (two hidden layers of [`HIDDEN`]) adds a correction to the default
+//! score's logit z = logit s + logit q + 2, fitted so that σ(z +
+//! correction) is the probability that the candidate overlaps an object
+//! of its class by IoU ≥ 0.5, the quantity AP@0.5 ranks by. Its last
+//! layer starts at zero, so the fit starts from the default scoring. A
+//! detection's score becomes `σ(z + correction + offset)`; Soft-NMS then
+//! runs as before.
 //!
 //! It is fitted as the decoding is tuned, on frames apart from the
-//! training and held-out ones (the tuning episodes of [`crate::tune`]):
+//! training and held-out ones (the tuning episodes of [`mod@crate::tune`]):
 //! neither the frames the detector learnt from nor those that score it
 //! choose it. The MLP is small enough to run in plain Rust at detection
 //! ([`Relations::rescore`]: ~5.5 k multiply-adds a candidate, a few
@@ -55,7 +58,7 @@ const CLUSTER_IOU: f32 = 0.5;
 /// probability.
 const CONFIDENT: f32 = 0.3;
 /// Rows of a fitting batch.
-const BATCH: usize = 4096;
+const BATCH: usize = 1024;
 
 fn logit(p: f32) -> f32 {
     let p = p.clamp(1e-6, 1.0 - 1e-6);
@@ -243,7 +246,8 @@ impl Relations {
         }
     }
 
-    /// The MLP's logit of each candidate (offset not added).
+    /// Each candidate's logit, z plus the MLP's correction (offset not
+    /// added).
     pub fn logits(&self, feats: &[Vec<f32>]) -> Vec<f32> {
         let (mut a, mut b) = (Vec::with_capacity(HIDDEN), Vec::with_capacity(HIDDEN));
         feats
@@ -258,7 +262,7 @@ impl Relations {
                     }
                     std::mem::swap(&mut a, &mut b);
                 }
-                a.first().copied().unwrap_or(0.0)
+                f.get(2).copied().unwrap_or(0.0) + a.first().copied().unwrap_or(0.0)
             })
             .collect()
     }
@@ -278,6 +282,42 @@ impl Relations {
     }
 }
 
+/// Each candidate's target and weight: 1 for the candidate of highest z
+/// (feature 2 of `feats`) among those whose best object of their class,
+/// at IoU ≥ 0.5, is the same non-difficult object (the one AP@0.5 counts
+/// as found), 0 for the others, weight 0 for a candidate on a difficult
+/// object ([`iou_target`]).
+fn hit_targets(cands: &[Detection], feats: &[Vec<f32>], gts: &[GtBox]) -> Vec<(f32, f32)> {
+    let best_object = |c: &Detection| {
+        gts.iter()
+            .enumerate()
+            .filter(|(_, g)| g.class == c.class && !g.difficult)
+            .map(|(k, g)| (k, c.bbox.iou(&g.bbox)))
+            .filter(|&(_, o)| o >= HIT_IOU)
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(k, _)| k)
+    };
+    let objects: Vec<Option<usize>> = cands.iter().map(best_object).collect();
+    let z = |i: usize| feats.get(i).and_then(|f| f.get(2)).copied().unwrap_or(f32::NEG_INFINITY);
+    let mut first: Vec<Option<usize>> = vec![None; gts.len()];
+    for (i, o) in objects.iter().enumerate() {
+        if let Some(k) = *o
+            && first[k].is_none_or(|j| z(i) > z(j))
+        {
+            first[k] = Some(i);
+        }
+    }
+    cands
+        .iter()
+        .zip(&objects)
+        .enumerate()
+        .map(|(i, (c, o))| match iou_target(c.class, &c.bbox, gts) {
+            None => (0.0, 0.0),
+            Some(_) => (f32::from(u8::from(o.is_some_and(|k| first[k] == Some(i)))), 1.0),
+        })
+        .collect()
+}
+
 /// One frame to fit on: its candidates (first-stage scores), the second
 /// stage's IoU of each, and its ground truth (same units as the boxes).
 pub struct FitFrame<'a> {
@@ -292,8 +332,9 @@ pub struct FitFrame<'a> {
 /// Fits the rescoring on `frames` for `classes` classes: binary
 /// cross-entropy against whether each candidate overlaps a non-difficult
 /// object of its class by IoU ≥ 0.5 (candidates on difficult objects
-/// ignored, as [`iou_target`] ignores them), Adam at 2e-3 with a cosine
-/// decay over `epochs` passes of batches of 4,096. The offset is left at 0: the caller chooses it.
+/// ignored, as [`iou_target`] ignores them) of z plus the MLP's
+/// correction, Adam at 2e-3 with a cosine decay over `epochs` passes of
+/// batches of 1,024. The offset is left at 0: the caller chooses it.
 pub fn fit(frames: &[FitFrame], classes: usize, epochs: usize, seed: u64) -> Result<Relations> {
     let f = BASE_FEATURES + classes;
     let (mut xs, mut ys, mut ws) = (Vec::new(), Vec::new(), Vec::new());
@@ -301,12 +342,12 @@ pub fn fit(frames: &[FitFrame], classes: usize, epochs: usize, seed: u64) -> Res
         if fr.cands.len() != fr.ious.len() {
             return Err(Error::Config("every candidate needs the second stage's IoU".into()));
         }
-        for (c, row) in fr.cands.iter().zip(features(fr.cands, fr.ious, classes)) {
-            let t = iou_target(c.class, &c.bbox, fr.gts);
-            xs.extend(row);
-            ys.push(f32::from(u8::from(t.is_some_and(|v| v >= HIT_IOU))));
-            ws.push(f32::from(u8::from(t.is_some())));
+        let feats = features(fr.cands, fr.ious, classes);
+        for (y, w) in hit_targets(fr.cands, &feats, fr.gts) {
+            ys.push(y);
+            ws.push(w);
         }
+        xs.extend(feats.into_iter().flatten());
     }
     let n = ys.len();
     if n == 0 || !ys.iter().zip(&ws).any(|(y, w)| *y > 0.0 && *w > 0.0) {
@@ -316,18 +357,20 @@ pub fn fit(frames: &[FitFrame], classes: usize, epochs: usize, seed: u64) -> Res
     let x = Tensor::from_slice(&xs).view([n as i64, f as i64]);
     let mean = x.mean_dim(0, false, Kind::Float);
     let scale = x.std_dim(0, true, false).clamp_min(1e-3);
+    let base = x.select(1, 2);
     let x = (&x - &mean) / &scale;
     let y = Tensor::from_slice(&ys);
     let w = Tensor::from_slice(&ws);
     let vs = nn::VarStore::new(Device::Cpu);
     let root = vs.root();
     let h = HIDDEN as i64;
+    let zero = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
     let net = nn::seq()
         .add(nn::linear(&root / "l1", f as i64, h, Default::default()))
         .add_fn(|t| t.relu())
         .add(nn::linear(&root / "l2", h, h, Default::default()))
         .add_fn(|t| t.relu())
-        .add(nn::linear(&root / "l3", h, 1, Default::default()));
+        .add(nn::linear(&root / "l3", h, 1, zero));
     let lr = 2e-3;
     let mut opt = nn::Adam::default().build(&vs, lr)?;
     let per_epoch = n.div_ceil(BATCH);
@@ -342,7 +385,7 @@ pub fn fit(frames: &[FitFrame], classes: usize, epochs: usize, seed: u64) -> Res
         for chunk in order.chunks(BATCH) {
             let idx = Tensor::from_slice(chunk);
             let (xb, yb, wb) = (x.index_select(0, &idx), y.index_select(0, &idx), w.index_select(0, &idx));
-            let out = net.forward(&xb).squeeze_dim(1);
+            let out = net.forward(&xb).squeeze_dim(1) + base.index_select(0, &idx);
             let bce = out.binary_cross_entropy_with_logits::<Tensor>(&yb, None, None, tch::Reduction::None);
             let loss = (bce * &wb).sum(Kind::Float) / wb.sum(Kind::Float).clamp_min(1.0);
             opt.set_lr(lr * 0.5 * (1.0 + (std::f64::consts::PI * step / total).cos()));
@@ -416,8 +459,8 @@ mod tests {
         assert_eq!(&f[3][BASE_FEATURES..], &[0.0, 1.0, 0.0, 0.0, 0.0]);
     }
 
-    /// An MLP whose output is feature 2, z: relu(z) - relu(-z).
-    fn passes_z(classes: usize) -> Relations {
+    /// An MLP whose correction is z itself: relu(z) - relu(-z).
+    fn doubles_z(classes: usize) -> Relations {
         let f = BASE_FEATURES + classes;
         let mut w1 = vec![0f32; 2 * f];
         w1[2] = 1.0;
@@ -437,23 +480,29 @@ mod tests {
     }
 
     #[test]
-    fn an_mlp_passing_z_gives_the_default_scoring() {
-        let r = passes_z(5);
+    fn the_logit_is_z_plus_the_correction() {
+        let r = doubles_z(5);
         r.validate(5).expect("valid");
         let (mut c, q) = frame();
-        let want: Vec<f32> = c.iter().zip(&q).map(|(d, &q)| sigmoid(logit(d.score) + logit(q) + 2.0)).collect();
+        let z: Vec<f32> = c.iter().zip(&q).map(|(d, &q)| logit(d.score) + logit(q) + 2.0).collect();
         r.rescore(&mut c, &q);
-        for (d, w) in c.iter().zip(want) {
-            assert!((d.score - w).abs() < 1e-5, "{} vs {w}", d.score);
+        for (d, z) in c.iter().zip(&z) {
+            assert!((d.score - sigmoid(2.0 * z)).abs() < 1e-5, "{} vs {}", d.score, sigmoid(2.0 * z));
         }
+        // With no correction (last layer zero) and offset 0: the default
+        // scoring, σ(logit s + logit q + 2).
+        let mut zero = doubles_z(5);
+        zero.layers[2].weight = vec![0.0, 0.0];
         let mut c2 = frame().0;
-        r.rescore_at(&mut c2, &q, 1.0);
-        assert!((c2[0].score - sigmoid(3.3863 + 1.0)).abs() < 1e-3);
+        zero.rescore_at(&mut c2, &q, 1.0);
+        for (d, z) in c2.iter().zip(&z) {
+            assert!((d.score - sigmoid(z + 1.0)).abs() < 1e-5);
+        }
     }
 
     #[test]
     fn shapes_that_do_not_fit_are_an_error() {
-        let r = passes_z(5);
+        let r = doubles_z(5);
         assert!(r.validate(4).is_err());
         let mut bad = r.clone();
         bad.layers[1].weight.pop();
@@ -474,7 +523,7 @@ mod tests {
         let (c, q) = frame();
         let (c, q) = (c[..3].to_vec(), q[..3].to_vec());
         let frames: Vec<FitFrame> = (0..64).map(|_| FitFrame { cands: &c, ious: &q, gts: &gts }).collect();
-        let r = fit(&frames, 5, 40, 7).expect("fit");
+        let r = fit(&frames, 5, 200, 7).expect("fit");
         r.validate(5).expect("valid");
         let z = r.logits(&features(&c, &q, 5));
         assert!(z[1] > 0.0 && z[2] > 0.0 && z[0] < 0.0, "logits {z:?}");
