@@ -607,6 +607,8 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                     (None, Suppression::Soft { sigma }) => serde_json::json!({ "soft_sigma": sigma }),
                 };
                 j["tuned_decoding"] = det.meta.decoding.is_some().into();
+                // The relational rescoring in use: its offset, else null.
+                j["relations_offset"] = det.relations().map(|r| r.offset).into();
                 println!("{}", serde_json::to_string_pretty(&j)?);
             } else {
                 println!("map50 {:.4} on {} frames ({})", rep.map50, rep.images, rep.split);

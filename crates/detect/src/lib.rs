@@ -269,7 +269,7 @@
 //! - A rescoring of each candidate by the frame's other candidates
 //!   ([`relate`], `slamdoom detect tune --relations`, fitted on the
 //!   further episodes): 0.9140 → 0.9157 held out (hg_weapon 0.862 →
-//!   0.875, monster 0.919 → 0.915; map30 0.955 → 0.961) for 0.5 ms more a
+//!   0.875, monster 0.919 → 0.915; map30 0.955 → 0.961) for 0.5-1.1 ms more a
 //!   detection; an option, not the default.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,

@@ -22,7 +22,7 @@ use serde::Serialize;
 
 use crate::ap::{Detection, mean_ap};
 use crate::boxes::GtBox;
-use crate::dataset::{Dataset, Split};
+use crate::dataset::{Dataset, Record, Split};
 use crate::detector::{ClassDecoding, DEFAULT_ROI_SCORE, Detector};
 use crate::error::{Error, Result};
 use crate::eval::{EVAL_MIN_SCORE, EVAL_TOP_K};
@@ -131,13 +131,35 @@ fn decode_all(cache: &[Cached], sigmas: &[f32], scores: Option<&[RoiScore]>) -> 
         .collect()
 }
 
+/// The frames of `split` (`None`: all) of `ds` that tuning `det` reads,
+/// its class names and each class's Soft-NMS σ now; an error for frames
+/// the detector does not fit, no frames, or a decoding other than
+/// Soft-NMS.
+fn tuning_frames<'a>(
+    det: &Detector,
+    ds: &'a Dataset,
+    split: Option<Split>,
+) -> Result<(Vec<&'a Record>, Vec<String>, Vec<f32>)> {
+    det.meta.check_frames(ds)?;
+    let Suppression::Soft { sigma: uniform } = det.nms() else {
+        return Err(Error::Config("tuning chooses Soft-NMS settings: leave the decoding at its default".into()));
+    };
+    let recs = ds.split(split);
+    if recs.is_empty() {
+        return Err(Error::Dataset(format!("{} has no frames in that split", ds.dir.display())));
+    }
+    let names = det.meta.classes.clone();
+    let sigmas = det.class_sigmas().unwrap_or_else(|| vec![uniform; names.len()]);
+    Ok((recs, names, sigmas))
+}
+
 /// Runs `det` once over the frames `recs` of `ds`, keeping each frame's
 /// candidates and the second stage's IoU of each; `tick(done)` counts the
 /// frames.
 fn cache_candidates(
     det: &mut Detector,
     ds: &Dataset,
-    recs: &[&crate::dataset::Record],
+    recs: &[&Record],
     mut tick: impl FnMut(usize),
 ) -> Result<Vec<Cached>> {
     let mut cache = Vec::with_capacity(recs.len());
@@ -178,16 +200,7 @@ pub fn tune(
     mut tick: impl FnMut(usize, usize),
 ) -> Result<TuneReport> {
     grid.validate()?;
-    det.meta.check_frames(ds)?;
-    let Suppression::Soft { sigma: uniform } = det.nms() else {
-        return Err(Error::Config("tuning chooses Soft-NMS settings: leave the decoding at its default".into()));
-    };
-    let recs = ds.split(split);
-    if recs.is_empty() {
-        return Err(Error::Dataset(format!("{} has no frames in that split", ds.dir.display())));
-    }
-    let names = det.meta.classes.clone();
-    let before_sigmas = det.class_sigmas().unwrap_or_else(|| vec![uniform; names.len()]);
+    let (recs, names, before_sigmas) = tuning_frames(det, ds, split)?;
     let before_scores = det.roi_scores();
     let staged = before_scores.is_some();
     let scorings: Vec<Option<RoiScore>> =
@@ -301,16 +314,7 @@ pub fn fit_relations(
     if offsets.is_empty() || offsets.iter().any(|o| !o.is_finite()) {
         return Err(Error::Config("the relations rescoring needs at least one finite offset to try".into()));
     }
-    det.meta.check_frames(ds)?;
-    let Suppression::Soft { sigma: uniform } = det.nms() else {
-        return Err(Error::Config("tuning chooses Soft-NMS settings: leave the decoding at its default".into()));
-    };
-    let recs = ds.split(split);
-    if recs.is_empty() {
-        return Err(Error::Dataset(format!("{} has no frames in that split", ds.dir.display())));
-    }
-    let names = det.meta.classes.clone();
-    let sigmas = det.class_sigmas().unwrap_or_else(|| vec![uniform; names.len()]);
+    let (recs, names, sigmas) = tuning_frames(det, ds, split)?;
     let total = recs.len() + offsets.len() + 2;
     // The candidates before any relational rescoring: the stage's scoring
     // as the detector had it, for the comparison.
