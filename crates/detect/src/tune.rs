@@ -337,7 +337,7 @@ pub fn fit_relations(
             .map(|(f, z)| {
                 let mut c = f.cands.clone();
                 for (d, &z) in c.iter_mut().zip(z) {
-                    d.score = 1.0 / (1.0 + (-(z + offset)).exp());
+                    d.score = relate::sigmoid(z + offset);
                 }
                 suppress_per_class(c, EVAL_TOP_K, EVAL_MIN_SCORE, &sigmas)
             })
