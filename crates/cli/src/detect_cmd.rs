@@ -95,6 +95,18 @@ pub enum DetectCmd {
         /// pair) a size more.
         #[arg(long, value_parser = parse_size, value_delimiter = ',')]
         extra_sizes: Vec<[usize; 2]>,
+        /// Ensemble test: the candidates of these further checkpoints
+        /// (comma separated; each at its own input size, with its own
+        /// second stage) pooled with the model's before its rescoring and
+        /// suppression; their networks' passes more.
+        #[arg(long, value_delimiter = ',')]
+        ensemble: Vec<PathBuf>,
+        /// Fuse the ensemble's candidates by a vote at this IoU (each
+        /// candidate's score averaged with its best match of each other
+        /// detector, weighted boxes fusion's rule; its box their
+        /// score-weighted mean) instead of pooling them as they are.
+        #[arg(long, requires = "ensemble")]
+        vote: Option<f32>,
         /// Exponent of the box quality in the detection score, for a
         /// detector trained with the quality head (score = heatmap x
         /// quality^P; 0: the heatmap alone).
@@ -163,6 +175,13 @@ pub enum DetectCmd {
         /// Passes of the relational rescoring's fit over the candidates.
         #[arg(long, default_value_t = 16)]
         relation_epochs: usize,
+        /// Ensemble: the candidates of these further checkpoints (comma
+        /// separated) pooled with the model's, as `detect eval
+        /// --ensemble`; what is fitted rescores that ensemble's candidates
+        /// (a fitted relational rescoring applies only with the same
+        /// ensemble).
+        #[arg(long, value_delimiter = ',')]
+        ensemble: Vec<PathBuf>,
         /// Print the choice and the scores without writing the checkpoint.
         #[arg(long)]
         dry_run: bool,
@@ -511,6 +530,8 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             soft_nms,
             input,
             extra_sizes,
+            ensemble,
+            vote,
             quality_power,
             roi_power,
             roi_logit,
@@ -520,11 +541,11 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
         } => {
             tch::set_num_threads(threads.max(1) as i32);
             let ds = Dataset::open(&data)?;
-            let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
-                .with_context(|| format!("loading the detector from {}", model.display()))?;
+            let mut det = load_ensemble(&model, &ensemble)?;
             det.set_precision(precision);
             det.set_input(input)?;
             det.set_extra_sizes(&extra_sizes)?;
+            det.set_vote(vote)?;
             let how = match (nms, soft_nms) {
                 (Some(iou), _) if !(0.0..=1.0).contains(&iou) => {
                     anyhow::bail!("--nms wants an IoU in 0..=1 (0: heatmap peaks only), not {iou}")
@@ -561,6 +582,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             if no_relations {
                 det.set_relations(false);
             }
+            warn_unused_relations(&det, no_relations);
             let split = if all { None } else { Some(Split::Val) };
             let pb = bar(ds.split(split).len() as u64, "frames");
             let (rep, dets) =
@@ -580,6 +602,8 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 j["flip_test"] = det.flip_test().into();
                 j["input"] = serde_json::json!([det.meta.input_width(), det.meta.input_height()]);
                 j["extra_sizes"] = serde_json::json!(det.extra_sizes());
+                j["ensemble"] = serde_json::json!(det.partner_names());
+                j["vote_iou"] = serde_json::json!(det.vote_iou());
                 j["stride"] = det.meta.stride.into();
                 j["depth"] = det.meta.depth.into();
                 j["quality_power"] = det.quality_power().into();
@@ -635,12 +659,12 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             relations,
             relation_offsets,
             relation_epochs,
+            ensemble,
             dry_run,
             json,
         } => {
             let ds = Dataset::open(&data)?;
-            let mut det = slamdoom_detect::Detector::load(&model, tch::Device::Cpu)
-                .with_context(|| format!("loading the detector from {}", model.display()))?;
+            let mut det = load_ensemble(&model, &ensemble)?;
             det.set_precision(Precision::Auto);
             if relations {
                 let split = if val { Some(Split::Val) } else { None };
@@ -740,6 +764,40 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             }
             Ok(())
         }
+    }
+}
+
+/// Loads the detector in `model` and, for an ensemble test, the further
+/// ones in `partners` (see `Detector::add_partner`).
+fn load_ensemble(model: &std::path::Path, partners: &[PathBuf]) -> Result<slamdoom_detect::Detector> {
+    let load = |dir: &std::path::Path| {
+        slamdoom_detect::Detector::load(dir, tch::Device::Cpu)
+            .with_context(|| format!("loading the detector from {}", dir.display()))
+    };
+    let mut det = load(model)?;
+    for dir in partners {
+        det.add_partner(load(dir)?).with_context(|| format!("adding {} to the ensemble", dir.display()))?;
+    }
+    Ok(det)
+}
+
+/// Says so when the checkpoint's relational rescoring is left out because
+/// it was fitted on another ensemble's candidates.
+fn warn_unused_relations(det: &slamdoom_detect::Detector, switched_off: bool) {
+    if let Some(r) = &det.meta.relations
+        && !switched_off
+        && !det.relations_fit_ensemble()
+    {
+        let with = |p: &[String]| if p.is_empty() { "the detector alone".to_string() } else { p.join(", ") };
+        let ours = if det.vote_iou().is_some() {
+            format!("{} fused by a vote", with(&det.partner_names()))
+        } else {
+            with(&det.partner_names())
+        };
+        eprintln!(
+            "warning: the checkpoint's relational rescoring was fitted with {} pooled in, not {ours}: left out",
+            with(&r.partners)
+        );
     }
 }
 

@@ -5,13 +5,14 @@
 //! statistics included) and `detector.json` ([`DetectorMeta`]).
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use slamdoom_core::Precision;
 use tch::{Device, Tensor, nn};
 
 use crate::ap::Detection;
+use crate::boxes::BBox;
 use crate::dataset::{AreaResize, Dataset, downsample_chw, space_to_depth};
 use crate::error::{Error, Result};
 use crate::model::{Arch, CenterNet, Outputs, STRIDE, weights_channels_last};
@@ -330,6 +331,15 @@ pub struct Detector {
     /// Further input sizes a multi-scale test detects at
     /// ([`Detector::set_extra_sizes`]; empty by default).
     extra: Vec<ExtraSize>,
+    /// The checkpoint directory it was loaded from, as given to
+    /// [`Detector::load`] (`None`: built in memory).
+    dir: Option<PathBuf>,
+    /// Further detectors of an ensemble test, whose candidates are pooled
+    /// with this one's ([`Detector::add_partner`]; none by default).
+    partners: Vec<Detector>,
+    /// The IoU at which an ensemble's detectors vote on each candidate
+    /// ([`Detector::set_vote`]; `None`: their candidates are pooled).
+    vote: Option<f32>,
 }
 
 /// One further input size of a multi-scale test: the detector's
@@ -456,6 +466,9 @@ impl Detector {
             s2d: Vec::new(),
             resize,
             extra: Vec::new(),
+            dir: None,
+            partners: Vec::new(),
+            vote: None,
         })
     }
 
@@ -482,7 +495,95 @@ impl Detector {
             return Err(Error::Checkpoint(format!("{} lacks {} (another network?)", w.display(), missing.join(", "))));
         }
         d.net.fuse();
+        d.dir = Some(dir.to_path_buf());
         Ok(d)
+    }
+
+    /// Adds a further detector to an ensemble test: `other`'s candidates
+    /// for each frame (at its own input size, with its own second stage's
+    /// IoUs) are pooled with this one's before the rescoring and the
+    /// suppression, which stay this detector's. The precision, flip test,
+    /// decoding and quality exponent set on this detector afterwards are
+    /// set on the partners too. Fails, adding nothing, on a detector of
+    /// other classes or frames, or one that lacks the second stage (or the
+    /// depth input) this one's rescoring needs.
+    pub fn add_partner(&mut self, other: Detector) -> Result<()> {
+        let (a, b) = (&self.meta, &other.meta);
+        let name = other.dir_name();
+        if a.classes != b.classes {
+            return Err(Error::Config(format!(
+                "the ensemble's detectors must find the same classes: {:?} against {name}'s {:?}",
+                a.classes, b.classes
+            )));
+        }
+        if (a.frame_width, a.frame_height) != (b.frame_width, b.frame_height) {
+            return Err(Error::Config(format!(
+                "the ensemble's detectors must take the same frames: {}x{} against {name}'s {}x{}",
+                a.frame_width, a.frame_height, b.frame_width, b.frame_height
+            )));
+        }
+        if self.roi.is_some() != other.roi.is_some() {
+            return Err(Error::Config(format!(
+                "the ensemble's detectors must all have a second stage or none ({name} {})",
+                if other.roi.is_some() { "has one" } else { "has none" }
+            )));
+        }
+        if b.depth && !a.depth {
+            return Err(Error::Config(format!("{name} reads the depth buffer, which this detector is not given")));
+        }
+        self.partners.push(other);
+        Ok(())
+    }
+
+    /// The names of the ensemble's further detectors
+    /// ([`Detector::add_partner`]): their checkpoint directories.
+    pub fn partner_names(&self) -> Vec<String> {
+        self.partners.iter().map(Detector::dir_name).collect()
+    }
+
+    /// The checkpoint directory this detector was loaded from, or
+    /// `(in memory)`.
+    pub fn dir_name(&self) -> String {
+        self.dir.as_ref().map_or_else(|| "(in memory)".to_string(), |d| d.display().to_string())
+    }
+
+    /// Fuses an ensemble's candidates by a vote ([`vote`]) at this IoU
+    /// after the rescoring and before the suppression, instead of pooling
+    /// them as they are (`None`, the default; no effect without partners).
+    pub fn set_vote(&mut self, iou: Option<f32>) -> Result<()> {
+        if let Some(t) = iou.filter(|t| !(t.is_finite() && *t > 0.0 && *t <= 1.0)) {
+            return Err(Error::Config(format!("a vote's IoU must lie in (0, 1], not {t}")));
+        }
+        self.vote = iou;
+        Ok(())
+    }
+
+    /// The IoU of the ensemble's vote ([`Detector::set_vote`]).
+    pub fn vote_iou(&self) -> Option<f32> {
+        self.vote
+    }
+
+    /// Whether the checkpoint's relational rescoring, if it has one, was
+    /// fitted on the candidates of this detector's ensemble (or of the
+    /// detector alone, without partners), pooled as they are: else
+    /// [`Detector::relations`] leaves it out. It is fitted on pooled
+    /// candidates (`detect tune --relations`), so an ensemble's vote
+    /// ([`Detector::set_vote`]) leaves it out too (held out 0.9251 with
+    /// the vote alone, 0.9041 with both: `results/detect-eval-ensemble-vote-relations.json`).
+    pub fn relations_fit_ensemble(&self) -> bool {
+        self.meta
+            .relations
+            .as_ref()
+            .is_none_or(|r| self.same_partners(&r.partners) && (self.vote.is_none() || self.partners.is_empty()))
+    }
+
+    /// Whether relations fitted with the partners `fitted` fit this
+    /// detector's ensemble: the same checkpoints (compared by their
+    /// canonical paths where they exist), in the same order.
+    fn same_partners(&self, fitted: &[String]) -> bool {
+        let canon = |p: &str| std::fs::canonicalize(p).unwrap_or_else(|_| PathBuf::from(p));
+        let ours = self.partner_names();
+        ours.len() == fitted.len() && ours.iter().zip(fitted).all(|(a, b)| a == b || canon(a) == canon(b))
     }
 
     /// Chooses the inference arithmetic (loading picks f32); the batch
@@ -490,18 +591,21 @@ impl Detector {
     pub fn set_precision(&mut self, p: Precision) {
         self.net.set_bf16(p.uses_bf16(self.vs.device() == Device::Cpu));
         self.net.fuse();
+        self.partners.iter_mut().for_each(|d| d.set_precision(p));
     }
 
     /// Chooses the decoding of every class (instead of the default or the
     /// per-class one, see [`Detector::nms`]).
     pub fn set_nms(&mut self, how: Suppression) {
         self.nms = Some(how);
+        self.partners.iter_mut().for_each(|d| d.set_nms(how));
     }
 
     /// Sets the exponent of the box quality in the detection score (0: the
     /// heatmap alone; no effect on a detector without the quality head).
     pub fn set_quality_power(&mut self, power: f64) {
         self.quality_power = power;
+        self.partners.iter_mut().for_each(|d| d.set_quality_power(power));
     }
 
     /// The exponent of the box quality in the score, `None` for a detector
@@ -514,6 +618,7 @@ impl Detector {
     /// space-to-depth: a folded frame does not mirror by its columns).
     pub fn set_flip_test(&mut self, on: bool) {
         self.flip_test = on && !self.meta.space_to_depth;
+        self.partners.iter_mut().for_each(|d| d.set_flip_test(on));
     }
 
     /// Detects at another input size (area-resampled; `None`: the size it
@@ -630,11 +735,14 @@ impl Detector {
     ) -> Result<Vec<Detection>> {
         let scores = self.roi_scores();
         let with_iou = self.relations().is_some() || scores.as_ref().is_some_and(|p| p.iter().any(RoiScore::uses_iou));
-        let (mut c, ious) = self.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
+        let (mut c, ious, blocks) = self.candidate_blocks(rgb, depth, width, height, k, min_score, with_iou)?;
         match (ious, self.relations(), scores) {
             (Some(q), Some(r), _) => r.rescore(&mut c, &q),
             (Some(q), None, Some(p)) => roi::rescore(&mut c, &q, &p),
             _ => {}
+        }
+        if let Some(iou) = self.vote {
+            vote(&mut c, &blocks, iou);
         }
         Ok(match self.class_sigmas() {
             Some(sigmas) => suppress_per_class(c, k, min_score, &sigmas),
@@ -648,7 +756,8 @@ impl Detector {
     /// IoU of each ([`roi::ious`]) by which `detect` rescores them. With a
     /// multi-scale test ([`Detector::set_extra_sizes`]), those of the
     /// detector's own size first, then those of each further size (at most
-    /// `k` a size).
+    /// `k` a size); with an ensemble ([`Detector::add_partner`]), then
+    /// each partner's.
     #[allow(clippy::too_many_arguments)]
     pub fn scored_candidates(
         &mut self,
@@ -660,6 +769,23 @@ impl Detector {
         min_score: f32,
         with_iou: bool,
     ) -> Result<(Vec<Detection>, Option<Vec<f32>>)> {
+        self.candidate_blocks(rgb, depth, width, height, k, min_score, with_iou).map(|(c, ious, _)| (c, ious))
+    }
+
+    /// [`Detector::scored_candidates`], and how many of them each of the
+    /// ensemble's detectors gave (this one's, its further sizes included,
+    /// then each partner's).
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn candidate_blocks(
+        &mut self,
+        rgb: &[u8],
+        depth: Option<&[u8]>,
+        width: usize,
+        height: usize,
+        k: usize,
+        min_score: f32,
+        with_iou: bool,
+    ) -> Result<(Vec<Detection>, Option<Vec<f32>>, Vec<usize>)> {
         let mut c = Vec::new();
         let mut ious = Some(Vec::new());
         // Size 0 is the detector's own; size i > 0 the (i-1)th further one,
@@ -681,16 +807,15 @@ impl Detector {
                 self.swap_size(size - 1);
             }
             let (more_c, more_ious) = found?;
-            c.extend(more_c);
-            ious = match (ious, more_ious) {
-                (Some(mut q), Some(more_q)) => {
-                    q.extend(more_q);
-                    Some(q)
-                }
-                _ => None,
-            };
+            pool(&mut c, &mut ious, more_c, more_ious);
         }
-        Ok((c, ious))
+        let mut blocks = vec![c.len()];
+        for p in &mut self.partners {
+            let (more_c, more_ious) = p.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
+            blocks.push(more_c.len());
+            pool(&mut c, &mut ious, more_c, more_ious);
+        }
+        Ok((c, ious, blocks))
     }
 
     /// The second stage, if the detector has one.
@@ -749,12 +874,14 @@ impl Detector {
     }
 
     /// The relational rescoring [`Detector::detect`] applies: the
-    /// checkpoint's, unless switched off ([`Detector::set_relations`]) or
+    /// checkpoint's, unless switched off ([`Detector::set_relations`]),
     /// replaced by a scoring set with [`Detector::set_roi_score`] or
-    /// [`Detector::set_roi_power`].
+    /// [`Detector::set_roi_power`], or fitted on another ensemble's pooled
+    /// candidates than this detector's ([`Relations::partners`]).
     pub fn relations(&self) -> Option<&Relations> {
         self.roi.as_ref()?;
-        if self.use_relations && self.roi_score.is_none() { self.meta.relations.as_ref() } else { None }
+        let r = self.meta.relations.as_ref()?;
+        (self.use_relations && self.roi_score.is_none() && self.relations_fit_ensemble()).then_some(r)
     }
 
     /// How the second stage's IoU enters each class's score: as given to
@@ -843,6 +970,71 @@ impl Detector {
     }
 }
 
+/// Fuses an ensemble's candidates as weighted boxes fusion does
+/// (Solovyev et al. 2019), one candidate at a time: `blocks` gives how
+/// many consecutive candidates each of the M detectors gave. Each
+/// candidate is matched, in every other detector's block, to the
+/// candidate of its class it overlaps most, if that IoU reaches `iou`;
+/// its score becomes the sum of its own and its matches' scores over M (a
+/// box only one detector finds keeps 1/M of its score), its box the
+/// score-weighted mean of its own and its matches' boxes. Every candidate
+/// stays: the duplicates the vote leaves are for the suppression.
+pub fn vote(c: &mut [Detection], blocks: &[usize], iou: f32) {
+    if blocks.len() < 2 {
+        return;
+    }
+    let mut starts = Vec::with_capacity(blocks.len() + 1);
+    starts.push(0);
+    for n in blocks {
+        starts.push(starts[starts.len() - 1] + n);
+    }
+    let before: Vec<Detection> = c.to_vec();
+    let m = blocks.len() as f32;
+    for (g, w) in starts.windows(2).enumerate() {
+        for i in w[0]..w[1] {
+            let d = &before[i];
+            let (mut score, mut weight) = (d.score, d.score);
+            let mut b = [d.bbox.x0 * d.score, d.bbox.y0 * d.score, d.bbox.x1 * d.score, d.bbox.y1 * d.score];
+            for (h, other) in starts.windows(2).enumerate() {
+                if h == g {
+                    continue;
+                }
+                let best = before[other[0]..other[1]]
+                    .iter()
+                    .filter(|o| o.class == d.class)
+                    .map(|o| (o.bbox.iou(&d.bbox), o))
+                    .max_by(|a, b| a.0.total_cmp(&b.0));
+                if let Some((overlap, o)) = best
+                    && overlap >= iou
+                {
+                    score += o.score;
+                    weight += o.score;
+                    for (v, e) in b.iter_mut().zip([o.bbox.x0, o.bbox.y0, o.bbox.x1, o.bbox.y1]) {
+                        *v += e * o.score;
+                    }
+                }
+            }
+            if weight > 0.0 {
+                c[i].bbox = BBox { x0: b[0] / weight, y0: b[1] / weight, x1: b[2] / weight, y1: b[3] / weight };
+            }
+            c[i].score = score / m;
+        }
+    }
+}
+
+/// Appends one pass's candidates and IoUs to the pooled ones (the IoUs
+/// become `None` once a pass has none).
+fn pool(c: &mut Vec<Detection>, ious: &mut Option<Vec<f32>>, more_c: Vec<Detection>, more_ious: Option<Vec<f32>>) {
+    c.extend(more_c);
+    *ious = match (ious.take(), more_ious) {
+        (Some(mut q), Some(more_q)) => {
+            q.extend(more_q);
+            Some(q)
+        }
+        _ => None,
+    };
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -915,6 +1107,89 @@ mod tests {
         assert_eq!(pooled.len(), own.len() + other.len());
         assert_eq!(&pooled[..own.len()], own.as_slice(), "the own size's candidates first");
         assert_eq!(&pooled[own.len()..], other.as_slice(), "then the further size's");
+    }
+
+    #[test]
+    fn an_ensemble_pools_its_partners_candidates_after_its_own() {
+        let (w, h) = (64, 48);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let cands = |d: &mut Detector| d.scored_candidates(&rgb, None, w, h, 30, 0.0, true).expect("candidates");
+        let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
+        let mut other = Detector::new(meta(false), Device::Cpu).expect("another");
+        det.add_roi_head(false).expect("a second stage");
+        other.add_roi_head(false).expect("a second stage");
+        let (own, own_q) = cands(&mut det);
+        let (theirs, their_q) = cands(&mut other);
+        assert_ne!(own, theirs, "two initialisations see different boxes");
+        det.add_partner(other).expect("a partner");
+        assert_eq!(det.partner_names(), vec!["(in memory)".to_string()]);
+        let (pooled, pooled_q) = cands(&mut det);
+        assert_eq!(pooled.len(), own.len() + theirs.len());
+        assert_eq!(&pooled[..own.len()], own.as_slice(), "the detector's own candidates first");
+        assert_eq!(&pooled[own.len()..], theirs.as_slice(), "then the partner's");
+        let (own_q, their_q, pooled_q) = (own_q.expect("ious"), their_q.expect("ious"), pooled_q.expect("ious"));
+        assert_eq!(pooled_q, [own_q, their_q].concat(), "each candidate with its own stage's IoU");
+        det.set_flip_test(false);
+        assert!(det.partners.iter().all(|p| !p.flip_test()), "settings reach the partners");
+    }
+
+    #[test]
+    fn a_vote_averages_matched_scores_and_boxes_over_the_ensemble() {
+        let d = |class, score, x0, x1| Detection { class, score, bbox: BBox { x0, y0: 0.0, x1, y1: 10.0 } };
+        let mut c = vec![d(0, 0.8, 0.0, 10.0), d(0, 0.4, 20.0, 30.0), d(0, 0.6, 1.0, 11.0), d(1, 0.9, 0.0, 10.0)];
+        vote(&mut c, &[2, 2], 0.5);
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-5;
+        // IoU of the first with the third: 90 / 110 = 0.818, a match.
+        assert!(close(c[0].score, 0.7) && close(c[2].score, 0.7), "{c:?}");
+        assert!(close(c[0].bbox.x0, 0.6 / 1.4) && close(c[0].bbox.x1, 14.6 / 1.4), "{:?}", c[0].bbox);
+        assert_eq!(c[0].bbox, c[2].bbox, "both ends of a match fuse to one box");
+        assert!(close(c[1].score, 0.2) && c[1].bbox.x0 == 20.0, "unmatched: half its score, its box");
+        assert!(close(c[3].score, 0.45), "another class is no match");
+        let mut c = vec![d(0, 0.8, 0.0, 10.0), d(0, 0.6, 1.0, 11.0)];
+        vote(&mut c, &[1, 1], 0.9);
+        assert!(close(c[0].score, 0.4) && close(c[1].score, 0.3), "below the vote's IoU: no match");
+        let mut one = vec![d(0, 0.8, 0.0, 10.0)];
+        vote(&mut one, &[1], 0.5);
+        assert!(close(one[0].score, 0.8), "a detector alone does not vote");
+        let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
+        assert!(det.set_vote(Some(0.0)).is_err() && det.set_vote(Some(1.5)).is_err() && det.vote_iou().is_none());
+        det.set_vote(Some(0.55)).expect("a vote");
+        assert_eq!(det.vote_iou(), Some(0.55));
+    }
+
+    #[test]
+    fn an_ensemble_refuses_partners_that_do_not_fit_and_relations_fitted_on_another() {
+        let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
+        det.add_roi_head(false).expect("a second stage");
+        let other_classes = DetectorMeta { classes: vec!["a".into()], ..meta(false) };
+        let e = det.add_partner(Detector::new(other_classes, Device::Cpu).expect("a detector")).expect_err("classes");
+        assert!(e.to_string().contains("same classes"), "{e}");
+        let e = det.add_partner(Detector::new(meta(false), Device::Cpu).expect("a detector")).expect_err("no stage");
+        assert!(e.to_string().contains("second stage"), "{e}");
+        assert!(det.partner_names().is_empty(), "nothing added");
+        let f = crate::relate::BASE_FEATURES + 2;
+        let one = crate::relate::Dense { inputs: f, outputs: 1, weight: vec![0.0; f], bias: vec![0.0] };
+        let fitted_with = |partners: Vec<String>| Relations {
+            classes: 2,
+            mean: vec![0.0; f],
+            scale: vec![1.0; f],
+            layers: vec![one.clone()],
+            offset: 0.0,
+            frames: 1,
+            partners,
+        };
+        det.meta.relations = Some(fitted_with(Vec::new()));
+        assert!(det.relations().is_some() && det.relations_fit_ensemble(), "fitted on the detector alone");
+        det.meta.relations = Some(fitted_with(vec!["runs/elsewhere".into()]));
+        assert!(det.relations().is_none() && !det.relations_fit_ensemble(), "fitted on an ensemble");
+        let mut partner = Detector::new(meta(false), Device::Cpu).expect("a detector");
+        partner.add_roi_head(false).expect("a second stage");
+        det.add_partner(partner).expect("a partner");
+        assert!(det.relations().is_none(), "fitted on another ensemble");
+        det.meta.relations = Some(fitted_with(vec!["(in memory)".into()]));
+        assert!(det.relations().is_some(), "fitted on this one");
+        det.set_vote(Some(0.55)).expect("a vote");
+        assert!(det.relations().is_none() && !det.relations_fit_ensemble(), "fitted on pooled candidates, not a vote");
     }
 
     #[test]

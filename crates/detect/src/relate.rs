@@ -223,6 +223,12 @@ pub struct Relations {
     pub offset: f32,
     /// Frames it was fitted on.
     pub frames: usize,
+    /// The further detectors of the ensemble whose candidates it was
+    /// fitted on pooled with the detector's own (their checkpoint
+    /// directories, see `Detector::add_partner`; empty: the detector
+    /// alone). It rescores only that ensemble's candidates.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub partners: Vec<String>,
 }
 
 impl Relations {
@@ -408,6 +414,7 @@ pub fn fit(frames: &[FitFrame], classes: usize, epochs: usize, seed: u64) -> Res
         layers: vec![dense("l1", f, HIDDEN)?, dense("l2", HIDDEN, HIDDEN)?, dense("l3", HIDDEN, 1)?],
         offset: 0.0,
         frames: frames.len(),
+        partners: Vec::new(),
     };
     rel.validate(classes)?;
     Ok(rel)
@@ -476,6 +483,7 @@ mod tests {
             ],
             offset: 0.0,
             frames: 0,
+            partners: Vec::new(),
         }
     }
 

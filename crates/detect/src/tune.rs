@@ -290,6 +290,9 @@ pub struct RelationsReport {
     pub split: String,
     /// Dataset directory.
     pub data: String,
+    /// The ensemble's further detectors whose candidates were pooled with
+    /// the detector's (empty: the detector alone).
+    pub partners: Vec<String>,
 }
 
 /// Fits `det`'s relational rescoring ([`crate::relate`]) on the frames of
@@ -326,6 +329,7 @@ pub fn fit_relations(
     let frames: Vec<FitFrame> =
         cache.iter().zip(&ious).zip(&gts).map(|((f, &ious), &gts)| FitFrame { cands: &f.cands, ious, gts }).collect();
     let mut rel = relate::fit(&frames, names.len(), epochs, 0x005e_1a7e)?;
+    rel.partners = det.partner_names();
     tick(recs.len() + 1, total);
     let logits: Vec<Vec<f32>> =
         frames.iter().map(|f| rel.logits(&relate::features(f.cands, f.ious, names.len()))).collect();
@@ -365,6 +369,7 @@ pub fn fit_relations(
         images: recs.len(),
         split: if split.is_some() { "val".into() } else { "all".into() },
         data: ds.dir.display().to_string(),
+        partners: rel.partners.clone(),
     };
     Ok((rel, report))
 }
