@@ -99,7 +99,7 @@ pub struct DetectorMeta {
     #[serde(default)]
     pub roi_iterations: u64,
     /// Decoding chosen for each class by name (`slamdoom detect tune`, see
-    /// [`crate::tune`]); `None`: the defaults ([`DEFAULT_DECODING`],
+    /// [`crate::tune`](mod@crate::tune)); `None`: the defaults ([`DEFAULT_DECODING`],
     /// [`DEFAULT_DECODING_ROI`], [`DEFAULT_ROI_SCORE`]). Cleared when the
     /// detector or its second stage trains further.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -3,7 +3,7 @@
 //! The paper fine-tuned Faster R-CNN on 2,000 hand-labelled frames (93.21%
 //! AP, 60 ms per image on a GPU). Here the labels buffer gives every frame's
 //! boxes and masks ([`boxes`]), `slamdoom detect dataset` plays episodes and
-//! writes them ([`generate`], [`dataset`]), and a small network learns them.
+//! writes them ([`generate`](mod@generate), [`dataset`]), and a small network learns them.
 //!
 //! # Why a CenterNet-style detector
 //! - Doom's objects are sprites: flat, upright, few distinct looks per
@@ -241,7 +241,7 @@
 //!   so duplicates want a stronger decay. On the further episodes σ 0.25 /
 //!   0.3 / 0.5 / 0.7 made 0.9048 / **0.9050** / 0.9001 / 0.8914; held out
 //!   0.9046 → **0.9109**, every class up (`results/detect-soft-sigma-roi.json`).
-//! - Decoding per class ([`tune`], `slamdoom detect tune`): a σ and a
+//! - Decoding per class ([`tune`](mod@tune), `slamdoom detect tune`): a σ and a
 //!   stage power for each class, chosen on the further episodes from a
 //!   7 x 6 grid (0.9050 → 0.9082 there), made **0.9108** against 0.9109
 //!   held out (monster +0.002, hg_weapon −0.002); the best such choice for
@@ -271,6 +271,30 @@
 //!   further episodes): 0.9140 → 0.9157 held out (hg_weapon 0.862 →
 //!   0.875, monster 0.919 → 0.915; map30 0.955 → 0.961) for 0.5-1.1 ms more a
 //!   detection; an option, not the default.
+//! - On a CPU with native bf16 and AVX-512 (AMD Zen 5) the default
+//!   detector trains in ~20 min and makes **0.9177 at 7.82 ms** a
+//!   detection, stage included (`results/detect-eval-zen5.json`): the
+//!   speed targets hold there, map50 does not (a second seed: 0.9132,
+//!   6.92 ms). A `--box-head` detector
+//!   trained there made the same 0.9177 (7.78 ms).
+//! - Ensembles ([`Detector::add_partner`], `detect eval --ensemble DIR`):
+//!   further checkpoints detect the same frame, each with its own second
+//!   stage's IoUs, and their candidates are pooled before the rescoring
+//!   and Soft-NMS, or fused by a vote ([`detector::vote`], `--vote
+//!   0.55`, weighted boxes fusion's rule applied to each candidate: its
+//!   score averaged over the detectors with its best same-class match in
+//!   each other one's candidates, 0 where none reaches the IoU, its box
+//!   the score-weighted mean; every candidate kept, so Soft-NMS still
+//!   separates neighbours). The default and the box-head detector:
+//!   pooled **0.9207**, with relations fitted on the pooled candidates
+//!   0.9234, by the vote **0.9251** (hg_ammo 0.911, monster 0.930),
+//!   14.5-15 ms a detection (`results/detect-eval-ensemble-*.json`); two
+//!   seeds of the default by the vote 0.9226; all three **0.9267** at
+//!   21.9 ms (pooled 0.9215). On
+//!   the tuning episodes the vote's IoU hardly matters (0.4 / 0.55 / 0.7:
+//!   0.9206 / 0.9205 / 0.9200 against 0.9167 pooled). Relations fitted on
+//!   pooled candidates hurt after a vote (0.9041), so a vote leaves them
+//!   out; `detect tune` fits and decodes pooled candidates only.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

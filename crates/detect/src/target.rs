@@ -447,7 +447,7 @@ pub fn suppress(mut cands: Vec<Detection>, k: usize, min_score: f32, how: Suppre
 /// class (`sigmas[class]`; a class past the end takes the last σ): at most
 /// `k` detections scoring at least `min_score`, best first. A box only
 /// decays boxes of its own class, so each class's detections, and its AP,
-/// depend on its own σ alone (see [`crate::tune`]).
+/// depend on its own σ alone (see [`crate::tune`](mod@crate::tune)).
 pub fn suppress_per_class(mut cands: Vec<Detection>, k: usize, min_score: f32, sigmas: &[f32]) -> Vec<Detection> {
     cands.retain(|d| d.score >= min_score);
     cands.sort_by(|a, b| b.score.total_cmp(&a.score));
