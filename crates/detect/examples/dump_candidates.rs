@@ -41,7 +41,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let rgb = ds.load_rgb(r)?;
         let depth = if det.meta.depth { Some(ds.load_depth(r)?) } else { None };
         let (w_, h_) = (ds.meta.width, ds.meta.height);
-        let (cands, ious) = det.scored_candidates(&rgb, depth.as_deref(), w_, h_, EVAL_TOP_K, EVAL_MIN_SCORE, true)?;
+        let slamdoom_detect::Candidates { dets: cands, ious, .. } =
+            det.scored_candidates(&rgb, depth.as_deref(), w_, h_, EVAL_TOP_K, EVAL_MIN_SCORE, true)?;
         let rows: Vec<[f32; 7]> = cands
             .iter()
             .enumerate()

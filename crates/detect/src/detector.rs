@@ -342,6 +342,21 @@ pub struct Detector {
     vote: Option<f32>,
 }
 
+/// A frame's candidates before the rescoring and the suppression
+/// ([`Detector::scored_candidates`]).
+#[derive(Clone, Debug)]
+pub struct Candidates {
+    /// The candidate boxes: the detector's own (its further sizes
+    /// included), then each ensemble partner's.
+    pub dets: Vec<Detection>,
+    /// The second stage's IoU of each, when asked for and every detector
+    /// has a stage.
+    pub ious: Option<Vec<f32>>,
+    /// How many of `dets` each detector gave, in order (one entry without
+    /// partners): the blocks an ensemble's vote ([`vote`]) matches across.
+    pub blocks: Vec<usize>,
+}
+
 /// One further input size of a multi-scale test: the detector's
 /// description at that size and its resampler, swapped in for the
 /// detector's own while it detects at that size.
@@ -735,7 +750,8 @@ impl Detector {
     ) -> Result<Vec<Detection>> {
         let scores = self.roi_scores();
         let with_iou = self.relations().is_some() || scores.as_ref().is_some_and(|p| p.iter().any(RoiScore::uses_iou));
-        let (mut c, ious, blocks) = self.candidate_blocks(rgb, depth, width, height, k, min_score, with_iou)?;
+        let Candidates { dets: mut c, ious, blocks } =
+            self.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
         match (ious, self.relations(), scores) {
             (Some(q), Some(r), _) => r.rescore(&mut c, &q),
             (Some(q), None, Some(p)) => roi::rescore(&mut c, &q, &p),
@@ -757,7 +773,7 @@ impl Detector {
     /// multi-scale test ([`Detector::set_extra_sizes`]), those of the
     /// detector's own size first, then those of each further size (at most
     /// `k` a size); with an ensemble ([`Detector::add_partner`]), then
-    /// each partner's.
+    /// each partner's ([`Candidates::blocks`] counts them).
     #[allow(clippy::too_many_arguments)]
     pub fn scored_candidates(
         &mut self,
@@ -768,24 +784,7 @@ impl Detector {
         k: usize,
         min_score: f32,
         with_iou: bool,
-    ) -> Result<(Vec<Detection>, Option<Vec<f32>>)> {
-        self.candidate_blocks(rgb, depth, width, height, k, min_score, with_iou).map(|(c, ious, _)| (c, ious))
-    }
-
-    /// [`Detector::scored_candidates`], and how many of them each of the
-    /// ensemble's detectors gave (this one's, its further sizes included,
-    /// then each partner's).
-    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
-    fn candidate_blocks(
-        &mut self,
-        rgb: &[u8],
-        depth: Option<&[u8]>,
-        width: usize,
-        height: usize,
-        k: usize,
-        min_score: f32,
-        with_iou: bool,
-    ) -> Result<(Vec<Detection>, Option<Vec<f32>>, Vec<usize>)> {
+    ) -> Result<Candidates> {
         let mut c = Vec::new();
         let mut ious = Some(Vec::new());
         // Size 0 is the detector's own; size i > 0 the (i-1)th further one,
@@ -811,11 +810,11 @@ impl Detector {
         }
         let mut blocks = vec![c.len()];
         for p in &mut self.partners {
-            let (more_c, more_ious) = p.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
-            blocks.push(more_c.len());
-            pool(&mut c, &mut ious, more_c, more_ious);
+            let more = p.scored_candidates(rgb, depth, width, height, k, min_score, with_iou)?;
+            blocks.push(more.dets.len());
+            pool(&mut c, &mut ious, more.dets, more.ious);
         }
-        Ok((c, ious, blocks))
+        Ok(Candidates { dets: c, ious, blocks })
     }
 
     /// The second stage, if the detector has one.
@@ -1092,7 +1091,7 @@ mod tests {
         let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
         let (w, h) = (64, 48);
         let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
-        let cands = |d: &mut Detector| d.scored_candidates(&rgb, None, w, h, 30, 0.0, false).expect("candidates").0;
+        let cands = |d: &mut Detector| d.scored_candidates(&rgb, None, w, h, 30, 0.0, false).expect("candidates").dets;
         let own = cands(&mut det);
         det.set_extra_sizes(&[[64, 48]]).expect("a further size");
         assert_eq!(det.extra_sizes(), vec![[64, 48]]);
@@ -1113,7 +1112,11 @@ mod tests {
     fn an_ensemble_pools_its_partners_candidates_after_its_own() {
         let (w, h) = (64, 48);
         let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
-        let cands = |d: &mut Detector| d.scored_candidates(&rgb, None, w, h, 30, 0.0, true).expect("candidates");
+        let found = |d: &mut Detector| d.scored_candidates(&rgb, None, w, h, 30, 0.0, true).expect("candidates");
+        let cands = |d: &mut Detector| {
+            let c = found(d);
+            (c.dets, c.ious)
+        };
         let mut det = Detector::new(meta(false), Device::Cpu).expect("a detector");
         let mut other = Detector::new(meta(false), Device::Cpu).expect("another");
         det.add_roi_head(false).expect("a second stage");
@@ -1123,6 +1126,7 @@ mod tests {
         assert_ne!(own, theirs, "two initialisations see different boxes");
         det.add_partner(other).expect("a partner");
         assert_eq!(det.partner_names(), vec!["(in memory)".to_string()]);
+        assert_eq!(found(&mut det).blocks, vec![own.len(), theirs.len()], "each detector's count");
         let (pooled, pooled_q) = cands(&mut det);
         assert_eq!(pooled.len(), own.len() + theirs.len());
         assert_eq!(&pooled[..own.len()], own.as_slice(), "the detector's own candidates first");

@@ -321,8 +321,8 @@ pub use ap::Detection;
 pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
 pub use detector::{
-    ClassDecoding, DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER, DEFAULT_ROI_SCORE,
-    Detector, DetectorMeta,
+    Candidates, ClassDecoding, DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER,
+    DEFAULT_ROI_SCORE, Detector, DetectorMeta,
 };
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};

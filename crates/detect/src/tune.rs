@@ -23,7 +23,7 @@ use serde::Serialize;
 use crate::ap::{Detection, mean_ap};
 use crate::boxes::GtBox;
 use crate::dataset::{Dataset, Record, Split};
-use crate::detector::{ClassDecoding, DEFAULT_ROI_SCORE, Detector};
+use crate::detector::{Candidates, ClassDecoding, DEFAULT_ROI_SCORE, Detector};
 use crate::error::{Error, Result};
 use crate::eval::{EVAL_MIN_SCORE, EVAL_TOP_K};
 use crate::relate::{self, FitFrame, Relations};
@@ -166,7 +166,7 @@ fn cache_candidates(
     for (i, r) in recs.iter().enumerate() {
         let rgb = ds.load_rgb(r)?;
         let depth = if det.meta.depth { Some(ds.load_depth(r)?) } else { None };
-        let (cands, ious) = det.scored_candidates(
+        let Candidates { dets: cands, ious, .. } = det.scored_candidates(
             &rgb,
             depth.as_deref(),
             ds.meta.width,
