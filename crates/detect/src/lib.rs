@@ -290,7 +290,8 @@
 //!   0.9234, by the vote **0.9251** (hg_ammo 0.911, monster 0.930),
 //!   14.5-15 ms a detection (`results/detect-eval-ensemble-*.json`); two
 //!   seeds of the default by the vote 0.9226; all three **0.9267** at
-//!   21.9 ms (pooled 0.9215). On
+//!   21.9 ms (pooled 0.9215); with a second box-head seed (0.9184 alone)
+//!   four make **0.9288** at 31.0 ms, each member adding less. On
 //!   the tuning episodes the vote's IoU hardly matters (0.4 / 0.55 / 0.7:
 //!   0.9206 / 0.9205 / 0.9200 against 0.9167 pooled). Relations fitted on
 //!   pooled candidates hurt after a vote (0.9041), so a vote leaves them
