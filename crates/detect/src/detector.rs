@@ -875,8 +875,9 @@ impl Detector {
     /// The relational rescoring [`Detector::detect`] applies: the
     /// checkpoint's, unless switched off ([`Detector::set_relations`]),
     /// replaced by a scoring set with [`Detector::set_roi_score`] or
-    /// [`Detector::set_roi_power`], or fitted on another ensemble's pooled
-    /// candidates than this detector's ([`Relations::partners`]).
+    /// [`Detector::set_roi_power`], or fitted on other candidates than this
+    /// detector's ensemble gives ([`Detector::relations_fit_ensemble`]:
+    /// another ensemble's, or pooled ones where it votes).
     pub fn relations(&self) -> Option<&Relations> {
         self.roi.as_ref()?;
         let r = self.meta.relations.as_ref()?;
@@ -978,6 +979,9 @@ impl Detector {
 /// box only one detector finds keeps 1/M of its score), its box the
 /// score-weighted mean of its own and its matches' boxes. Every candidate
 /// stays: the duplicates the vote leaves are for the suppression.
+///
+/// # Panics
+/// If `blocks` holds more candidates than `c`.
 pub fn vote(c: &mut [Detection], blocks: &[usize], iou: f32) {
     if blocks.len() < 2 {
         return;
