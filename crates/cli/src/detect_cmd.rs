@@ -177,9 +177,10 @@ pub enum DetectCmd {
         relation_epochs: usize,
         /// Ensemble: the candidates of these further checkpoints (comma
         /// separated) pooled with the model's, as `detect eval
-        /// --ensemble`; what is fitted rescores that ensemble's candidates
-        /// (a fitted relational rescoring applies only with the same
-        /// ensemble).
+        /// --ensemble`; a relational rescoring fitted on them applies only
+        /// with the same ensemble; the grid of decodings only with
+        /// --dry-run (a written decoding would apply to the detector
+        /// alone too).
         #[arg(long, value_delimiter = ',')]
         ensemble: Vec<PathBuf>,
         /// Print the choice and the scores without writing the checkpoint.
@@ -663,6 +664,16 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             dry_run,
             json,
         } => {
+            if !ensemble.is_empty() && !relations && !dry_run {
+                // A per-class decoding is not tagged with the ensemble it
+                // was chosen on, so written into the checkpoint it would
+                // decode the detector alone too.
+                anyhow::bail!(
+                    "detect tune --ensemble chooses a decoding for pooled candidates, which the checkpoint cannot \
+                     tell from its own: add --dry-run to score the grid, or --relations to fit a rescoring tagged \
+                     with the ensemble"
+                );
+            }
             let ds = Dataset::open(&data)?;
             let mut det = load_ensemble(&model, &ensemble)?;
             det.set_precision(Precision::Auto);

@@ -270,6 +270,25 @@ fn detect_dataset_train_eval() {
     let out = tune(&["--sigmas", "0"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("sigma"), "{}", String::from_utf8_lossy(&out.stderr));
+    // An ensemble test (the checkpoint as its own partner), pooled and by
+    // a vote, says so in the JSON; the grid tuned on an ensemble's
+    // candidates is refused unless a dry run, writing nothing.
+    let ens = |extra: &[&str]| {
+        let args = ["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--json", "--all", "--ensemble"];
+        run(&[&args[..], &[&s(&model)], extra].concat())
+    };
+    for (extra, vote) in [(&[][..], None), (&["--vote", "0.55"][..], Some(0.55))] {
+        let out = ens(extra);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
+        assert_eq!(rep["ensemble"].as_array().map(Vec::len), Some(1), "{rep}");
+        assert_eq!(rep["vote_iou"].as_f64().map(|v| (v * 100.0).round() / 100.0), vote, "{rep}");
+    }
+    let before = meta();
+    let out = tune(&["--sigmas", "0.3", "--ensemble", &s(&model)]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--dry-run"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(meta(), before, "a refused tune writes nothing");
     // Output stride 2, RGB only: trains, evaluates and says so; another
     // stride is refused with a clear error.
     let model2 = d.join("model2");
