@@ -59,6 +59,15 @@ pub enum DetectCmd {
         /// (for a dataset made from another scenario).
         #[arg(long)]
         all: bool,
+        /// Evaluate the dataset's training frames instead of its validation
+        /// episodes (how well the detector fits what it learnt from: a gap
+        /// to the held-out map50 is overfitting, none is underfitting).
+        #[arg(long, conflicts_with = "all")]
+        train: bool,
+        /// Evaluate every Nth of those frames only (a quick look at a large
+        /// split; 1: all of them).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+        every: u64,
         /// Torch threads for the timed detections.
         #[arg(long, default_value_t = 1)]
         threads: usize,
@@ -523,6 +532,8 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             data,
             model,
             all,
+            train,
+            every,
             threads,
             json,
             vis,
@@ -541,7 +552,24 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             precision,
         } => {
             tch::set_num_threads(threads.max(1) as i32);
-            let ds = Dataset::open(&data)?;
+            let mut ds = Dataset::open(&data)?;
+            let split = match (all, train) {
+                (true, _) => None,
+                (false, true) => Some(Split::Train),
+                (false, false) => Some(Split::Val),
+            };
+            if every > 1 {
+                // Every Nth frame of the split, in the index's order; the
+                // rest of the records are left out of this evaluation only.
+                let mut n = 0u64;
+                ds.records.retain(|r| {
+                    if split.is_some_and(|s| r.split != s) {
+                        return false;
+                    }
+                    n += 1;
+                    (n - 1).is_multiple_of(every)
+                });
+            }
             let mut det = load_ensemble(&model, &ensemble)?;
             det.set_precision(precision);
             det.set_input(input)?;
@@ -584,7 +612,6 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 det.set_relations(false);
             }
             warn_unused_relations(&det, no_relations);
-            let split = if all { None } else { Some(Split::Val) };
             let pb = bar(ds.split(split).len() as u64, "frames");
             let (rep, dets) =
                 slamdoom_detect::evaluate_detections(&mut det, &ds, split, |i, _| pb.set_position(i as u64))?;
@@ -599,6 +626,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
             }
             if json {
                 let mut j = serde_json::to_value(&rep)?;
+                j["every"] = every.into();
                 j["precision"] = if det.is_bf16() { "bf16" } else { "f32" }.into();
                 j["flip_test"] = det.flip_test().into();
                 j["input"] = serde_json::json!([det.meta.input_width(), det.meta.input_height()]);

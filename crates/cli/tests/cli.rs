@@ -237,6 +237,24 @@ fn detect_dataset_train_eval() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
     assert_eq!(rep["input"], serde_json::json!([224, 168]), "{rep}");
+    // The training frames, all and every second one: said in the JSON.
+    let train_eval = |extra: &[&str]| {
+        let out = run(
+            &[&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--json", "--train"], extra].concat()
+        );
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).expect("JSON report")
+    };
+    let (whole, half) = (train_eval(&[]), train_eval(&["--every", "2"]));
+    assert_eq!(
+        (whole["split"].as_str(), half["split"].as_str(), half["every"].as_u64()),
+        (Some("train"), Some("train"), Some(2))
+    );
+    let n = whole["images"].as_u64().expect("images");
+    assert!(n >= 2, "{whole}");
+    assert_eq!(half["images"].as_u64(), Some(n.div_ceil(2)), "{half}");
+    let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--train", "--all"]);
+    assert!(!out.status.success(), "--train and --all conflict");
     let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model), "--input", "100x75"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("does not fit"), "{}", String::from_utf8_lossy(&out.stderr));

@@ -42,7 +42,7 @@ pub struct EvalReport {
     pub difficult: usize,
     /// Frames evaluated.
     pub images: usize,
-    /// Which frames: "val" or "all".
+    /// Which frames: "val", "train" or "all".
     pub split: String,
     /// Dataset directory.
     pub data: String,
@@ -180,7 +180,11 @@ pub fn evaluate_detections(
         at_03: operating_point(&gts, &dets, 0.3),
         difficult: recs.iter().map(|r| r.boxes.iter().filter(|b| b.difficult).count()).sum(),
         images: recs.len(),
-        split: if split.is_some() { "val".into() } else { "all".into() },
+        split: match split {
+            Some(Split::Val) => "val".into(),
+            Some(Split::Train) => "train".into(),
+            None => "all".into(),
+        },
         data: ds.dir.display().to_string(),
         infer_ms: q(0.5),
         infer_ms_p95: q(0.95),

@@ -271,8 +271,9 @@
 //!   further episodes): 0.9140 → 0.9157 held out (hg_weapon 0.862 →
 //!   0.875, monster 0.919 → 0.915; map30 0.955 → 0.961) for 0.5-1.1 ms more a
 //!   detection; an option, not the default.
-//! - On a CPU with native bf16 and AVX-512 (AMD Zen 5) the default
-//!   detector trains in ~20 min and makes **0.9177 at 7.82 ms** a
+//! - On a CPU with native bf16 and AVX-512 (AMD Zen 5) the detector of
+//!   17,500 iterations (the default until the longer schedule below)
+//!   trains in ~20 min and makes **0.9177 at 7.82 ms** a
 //!   detection, stage included (`results/detect-eval-zen5.json`): the
 //!   speed targets hold there, map50 does not (a second seed: 0.9132,
 //!   6.92 ms). A `--box-head` detector
@@ -296,6 +297,27 @@
 //!   0.9206 / 0.9205 / 0.9200 against 0.9167 pooled). Relations fitted on
 //!   pooled candidates hurt after a vote (0.9041), so a vote leaves them
 //!   out; `detect tune` fits and decodes pooled candidates only.
+//! - Longer training (`detect eval --train --every 4` scores a quarter of
+//!   the training frames): at 17,500 iterations the detector fitted its
+//!   own training frames hardly better than held-out ones (map50 0.921
+//!   against 0.918), so it was underfitting, not overfitting, and the
+//!   Zen 5's bf16 left 10 of the 30 minutes unspent. On the same data,
+//!   from scratch (`results/detect-iterations-zen5.json`): 23,000
+//!   iterations made 0.925 held out (0.920 on the 20 tuning episodes,
+//!   0.932 on training frames), 26,000 **0.928** (0.926, 0.937; every
+//!   class up: health 0.964, hg_ammo 0.916, hg_weapon 0.883, monster
+//!   0.934, other 0.944) in 29.1 min from the command to the checkpoint,
+//!   second stage included. 26,000 is the default now; a second seed
+//!   made 0.927 (two seeds 0.9277 against 0.9155 at 17,500: +0.012).
+//!   Relations fitted on it add 0.0008 held out (0.9290; 0.9258 → 0.9274
+//!   on the tuning episodes), hg_weapon up and monsters down as before. A
+//!   detection costs what it did (7.0-7.9 ms in three alternating timings
+//!   of every length on the same frames, relations 7.3-7.6): the 8 ms
+//!   target holds, narrowly. The two seeds by the vote make **0.934**
+//!   held out, the first result over 0.93, at 15.4 ms and twice the
+//!   training. Loading the frames now runs on every core (45 → 28 s for
+//!   the 20,073 training frames, the same bytes), a margin for the 30
+//!   minutes.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

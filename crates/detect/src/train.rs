@@ -9,13 +9,14 @@ use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use slamdoom_core::Precision;
 use slamdoom_core::rng::Rng;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
 use crate::boxes::{BBox, GtBox};
-use crate::dataset::{AreaResize, Dataset, Split, downsample_chw, space_to_depth};
+use crate::dataset::{AreaResize, Dataset, Record, Split, downsample_chw, space_to_depth};
 use crate::detector::{Detector, DetectorMeta, check_stride};
 use crate::error::{Error, Result};
 use crate::model::STRIDE;
@@ -61,11 +62,15 @@ pub struct TrainConfig {
     pub log_size: bool,
     /// Images per batch.
     pub batch: usize,
-    /// Iterations (batches) in the schedule. Default 17,500: the RGB-D
-    /// network made map50 0.896 at both 17,500 and 19,500 (the previous
-    /// default), and 17,500 trains in 24.7 min (26.2 min with loading) on
-    /// a day this machine ran 19,500 in 29.8 (31.8) min
-    /// (`results/detect-eval-depth-17500.json`, `detect-eval-depth.json`).
+    /// Iterations (batches) in the schedule. Default 26,000: the default
+    /// network does not fit its own training frames (map50 0.921 on a
+    /// quarter of them against 0.918 held out at 17,500 iterations), and
+    /// longer schedules lift both: held out 0.918 / 0.925 / 0.928 at
+    /// 17,500 / 23,000 / 26,000, on 20 further episodes 0.911 / 0.920 /
+    /// 0.926. 26,000 train in 29.1 min (second stage and loading
+    /// included) on a CPU with native bf16 (AMD Zen 5), the most the
+    /// 30-minute target leaves there (`results/detect-iterations-zen5.json`);
+    /// f32 on an AVX2-only CPU takes over 1.5 h.
     pub iterations: u64,
     /// Peak learning rate.
     pub lr: f64,
@@ -164,7 +169,7 @@ impl Default for TrainConfig {
             width: 1.5,
             log_size: false,
             batch: 16,
-            iterations: 17500,
+            iterations: 26000,
             lr: 2e-3,
             warmup: 300,
             weight_decay: 1e-4,
@@ -241,6 +246,14 @@ pub struct TrainProgress {
     pub lr: f64,
 }
 
+/// Frames decoded in parallel between two progress ticks of
+/// [`InMemory::load`].
+const LOAD_CHUNK: usize = 256;
+
+/// One frame as [`InMemory::load`] decodes it: its image at each size, and
+/// its mask's output-cell classes when masks are loaded.
+type LoadedFrame = (Vec<Vec<u8>>, Option<Vec<u8>>);
+
 /// The training images at one input size.
 pub struct Level {
     /// `[N, planes, H, W]` bytes.
@@ -289,7 +302,7 @@ impl InMemory {
         let planes = 3 + usize::from(depth);
         let recs = ds.split(split);
         let frame = (ds.meta.width, ds.meta.height);
-        let mut resizers: Vec<Option<AreaResize>> =
+        let resizers: Vec<Option<AreaResize>> =
             sizes.iter().map(|z| z.map(|[w, h]| AreaResize::new(frame, (w, h)))).collect();
         let mut levels: Vec<Level> = sizes
             .iter()
@@ -304,11 +317,13 @@ impl InMemory {
         let mut boxes = Vec::with_capacity(recs.len());
         let mut grids = Vec::new();
         let cell = factor * masks.unwrap_or(1);
-        let mut chw = Vec::new();
-        for (i, r) in recs.iter().enumerate() {
+        // One frame: its image at every size, and its mask's grid.
+        let one = |resizers: &mut Vec<Option<AreaResize>>, r: &&Record| -> Result<LoadedFrame> {
             let rgb = ds.load_rgb(r)?;
             let d = if depth { Some(ds.load_depth(r)?) } else { None };
-            for (level, resize) in levels.iter_mut().zip(&mut resizers) {
+            let mut images = Vec::with_capacity(resizers.len());
+            for resize in resizers.iter_mut() {
+                let mut chw = Vec::new();
                 match resize {
                     Some(z) => {
                         z.apply(&rgb, &mut chw);
@@ -318,14 +333,31 @@ impl InMemory {
                     }
                     None => downsample_chw(&rgb, frame.0, frame.1, reduce, &mut chw),
                 }
-                level.images.extend_from_slice(&chw);
+                images.push(chw);
             }
-            boxes.push(r.boxes.clone());
-            if masks.is_some() {
-                let m = ds.load_mask(r)?;
-                grids.push(mask_to_grid(&m, frame.0, frame.1, cell, ds.meta.classes.len()));
+            let grid = match masks {
+                Some(_) => Some(mask_to_grid(&ds.load_mask(r)?, frame.0, frame.1, cell, ds.meta.classes.len())),
+                None => None,
+            };
+            Ok((images, grid))
+        };
+        // Decoding the PNGs and resampling them is ~45 s for 20,000 RGB-D
+        // frames on one core, 2.6% of the default training's 30 minutes:
+        // rayon spreads it over the cores, a chunk at a time so that the
+        // progress still ticks and the images keep the index's order.
+        let mut done = 0;
+        for chunk in recs.chunks(LOAD_CHUNK) {
+            let loaded: Vec<_> = chunk.par_iter().map_init(|| resizers.clone(), one).collect();
+            for (r, got) in chunk.iter().zip(loaded) {
+                let (images, grid) = got?;
+                for (level, chw) in levels.iter_mut().zip(images) {
+                    level.images.extend_from_slice(&chw);
+                }
+                boxes.push(r.boxes.clone());
+                grids.extend(grid);
             }
-            tick(i + 1, recs.len());
+            done += chunk.len();
+            tick(done, recs.len());
         }
         Ok(Self { levels, boxes, grids })
     }
