@@ -316,8 +316,10 @@
 //!   target holds, narrowly. The two seeds by the vote make **0.934**
 //!   held out, the first result over 0.93, at 15.4 ms and twice the
 //!   training. Loading the frames now runs on every core (45 → 28 s for
-//!   the 20,073 training frames, the same bytes), a margin for the 30
-//!   minutes.
+//!   the 20,073 training frames; byte-identical weights after a first
+//!   iteration), a margin for the 30 minutes: the default command then
+//!   trained the same weights in 27.6 min (`results/detect-eval-default-zen5.json`:
+//!   0.9282 at 7.04 ms).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -67,7 +67,7 @@ pub struct TrainConfig {
     /// quarter of them against 0.918 held out at 17,500 iterations), and
     /// longer schedules lift both: held out 0.918 / 0.925 / 0.928 at
     /// 17,500 / 23,000 / 26,000, on 20 further episodes 0.911 / 0.920 /
-    /// 0.926. 26,000 train in 29.1 min (second stage and loading
+    /// 0.926. 26,000 train in 27.6-29.1 min (second stage and loading
     /// included) on a CPU with native bf16 (AMD Zen 5), the most the
     /// 30-minute target leaves there (`results/detect-iterations-zen5.json`);
     /// f32 on an AVX2-only CPU takes over 1.5 h.
