@@ -32,6 +32,17 @@ pub enum Split {
     Val,
 }
 
+impl Split {
+    /// The split's name as the index and the reports spell it ("train",
+    /// "val"); a report over every frame says "all" instead.
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+        }
+    }
+}
+
 /// One episode of the dataset.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EpisodeMeta {
@@ -429,6 +440,14 @@ pub fn space_to_depth(chw: &[u8], w: usize, h: usize, f: usize, out: &mut Vec<u8
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_split_is_named_as_the_index_spells_it() {
+        for s in [Split::Train, Split::Val] {
+            assert_eq!(serde_json::to_string(&s).expect("JSON"), format!("\"{}\"", s.name()));
+        }
+        assert_eq!((Split::Train.name(), Split::Val.name()), ("train", "val"));
+    }
 
     #[test]
     fn downsample_averages_blocks_into_planes() {

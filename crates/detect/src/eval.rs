@@ -180,11 +180,7 @@ pub fn evaluate_detections(
         at_03: operating_point(&gts, &dets, 0.3),
         difficult: recs.iter().map(|r| r.boxes.iter().filter(|b| b.difficult).count()).sum(),
         images: recs.len(),
-        split: match split {
-            Some(Split::Val) => "val".into(),
-            Some(Split::Train) => "train".into(),
-            None => "all".into(),
-        },
+        split: split.map_or("all", Split::name).into(),
         data: ds.dir.display().to_string(),
         infer_ms: q(0.5),
         infer_ms_p95: q(0.95),

@@ -253,7 +253,7 @@ pub fn tune(
         chosen_map50,
         before_map50,
         images: recs.len(),
-        split: if split.is_some() { "val".into() } else { "all".into() },
+        split: split.map_or("all", Split::name).into(),
         data: ds.dir.display().to_string(),
     })
 }
@@ -367,7 +367,7 @@ pub fn fit_relations(
         candidates: frames.iter().map(|f| f.cands.len()).sum(),
         epochs,
         images: recs.len(),
-        split: if split.is_some() { "val".into() } else { "all".into() },
+        split: split.map_or("all", Split::name).into(),
         data: ds.dir.display().to_string(),
         partners: rel.partners.clone(),
     };
