@@ -475,8 +475,10 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                 batch,
                 tch::get_num_threads()
             );
+            eprintln!("loading the training frames");
+            let frames = slamdoom_detect::training_frames(&ds, &cfg)?;
             let pb = bar(iterations, "iterations");
-            let mut det = slamdoom_detect::train(&ds, &cfg, out, resume, dev, stop, |p| {
+            let mut det = slamdoom_detect::train_on(&ds, &frames, &cfg, out, resume, dev, stop, |p| {
                 pb.set_position(p.iter);
                 let [t, h, s, o, g, iou, q] = p.loss;
                 let line = format!(
@@ -498,7 +500,7 @@ pub fn run(cmd: DetectCmd, stop: &AtomicBool) -> Result<()> {
                     cfg.roi_target.name()
                 );
                 let pb = bar(cfg.roi_iterations, "second stage");
-                slamdoom_detect::train_roi(&ds, &cfg, out, &mut det, dev, stop, |p| {
+                slamdoom_detect::train_roi_on(&ds, Some(&frames), &cfg, out, &mut det, dev, stop, |p| {
                     pb.set_position(p.iter);
                     let line = format!(
                         "loss {:.3} {:.0} boxes/frame {:.0} img/s lr {:.1e}",

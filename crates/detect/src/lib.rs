@@ -216,7 +216,8 @@
 //!   over the box enlarged by a quarter, on the top pyramid level reduced
 //!   to 32 channels; two hidden layers of 192) and predicts its IoU with
 //!   the best object of its class; a detection scores heatmap × quality ×
-//!   IoU^0.5. Trained 3,000 iterations on the frozen default detector's
+//!   IoU^0.5 (now the odds form below). Trained 3,000 iterations (5,000
+//!   by default now, see the last item) on the frozen default detector's
 //!   candidates (8.4 min here), measured on the same weights
 //!   (`results/detect-roi.json`): map50 0.8958 → **0.9046** on the 4,887
 //!   held-out frames (health 0.942 → 0.954, hg_weapon 0.828 → 0.843,
@@ -320,6 +321,22 @@
 //!   iteration), a margin for the 30 minutes: the default command then
 //!   trained the same weights in 27.6 min (`results/detect-eval-default-zen5.json`:
 //!   0.9282 at 7.04 ms).
+//! - A longer second stage (`results/detect-roi-length-zen5.json`): the
+//!   stage, retrained alone on the frozen 26,000-iteration detector for
+//!   2,000 / 3,000 / 4,000 / 5,000 iterations, made map50 0.9259 / 0.9282
+//!   / 0.9297 / **0.9314** held out (0.9224 / 0.9258 / 0.9266 / 0.9273 on
+//!   the tuning episodes); on the second seed 3,000 → 5,000 made 0.9271
+//!   → 0.9278 (0.9256 → 0.9261). A stage's 1,000 iterations (~42 s) add
+//!   more than the first stage's (~57 s, +0.0012), so the default stage
+//!   is 5,000 iterations: the default command trains in **28 min 40 s**
+//!   and makes **map50 0.9314** at 6.8-7.6 ms a detection
+//!   (`results/detect-eval-default-roi5000-zen5.json`; health 0.966,
+//!   hg_ammo 0.917, hg_weapon 0.893, monster 0.935, other 0.946): the
+//!   three targets met on this CPU, map50 by seed 1 only (seed 2:
+//!   0.9278). The stage trains on the frames the detector's training
+//!   loaded ([`train::training_frames`], [`roi_train::train_roi_on`]), so
+//!   they are decoded once. With `--roi-pixels` the 5,000-iteration stage
+//!   made 0.9302 (0.9259 on the tuning episodes): not taken.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
@@ -353,7 +370,7 @@ pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};
 pub use roi::{RoiScore, RoiTarget};
-pub use roi_train::{RoiProgress, train_roi};
+pub use roi_train::{RoiProgress, train_roi, train_roi_on};
 pub use target::Suppression;
-pub use train::{TrainConfig, train};
+pub use train::{TrainConfig, train, train_on, training_frames};
 pub use tune::{RelationsReport, TuneGrid, TuneReport, fit_relations, tune};

@@ -67,6 +67,25 @@ pub fn train_roi(
     det: &mut Detector,
     dev: Device,
     stop: &AtomicBool,
+    report: impl FnMut(&RoiProgress),
+) -> Result<()> {
+    train_roi_on(ds, None, cfg, dir, det, dev, stop, report)
+}
+
+/// [`train_roi`] on `frames`, `ds`'s training frames as the detector's
+/// training loaded them ([`crate::train::training_frames`]), when they
+/// hold the detection size (the default scales do): decoding the frames
+/// again took ~16 s of the default training's 30 minutes. Without them, or
+/// without that size, the frames load at the detection size.
+#[allow(clippy::too_many_arguments)]
+pub fn train_roi_on(
+    ds: &Dataset,
+    frames: Option<&InMemory>,
+    cfg: &TrainConfig,
+    dir: &Path,
+    det: &mut Detector,
+    dev: Device,
+    stop: &AtomicBool,
     mut report: impl FnMut(&RoiProgress),
 ) -> Result<()> {
     match det.roi() {
@@ -90,16 +109,28 @@ pub fn train_roi(
         Some(_) => {}
     }
     det.meta.check_frames(ds)?;
-    let data = InMemory::load(
-        ds,
-        Some(Split::Train),
-        det.meta.factor,
-        det.meta.reduce(),
-        &[det.meta.input],
-        None,
-        det.meta.depth,
-        |_, _| {},
-    )?;
+    let (w, h) = match det.meta.input {
+        Some([w, h]) => (w, h),
+        None => (ds.meta.width / det.meta.reduce(), ds.meta.height / det.meta.reduce()),
+    };
+    let planes = 3 + usize::from(det.meta.depth);
+    let loaded;
+    let (data, level) = match frames.and_then(|f| f.level(w, h, planes).map(|l| (f, l))) {
+        Some(got) => got,
+        None => {
+            loaded = InMemory::load(
+                ds,
+                Some(Split::Train),
+                det.meta.factor,
+                det.meta.reduce(),
+                &[det.meta.input],
+                None,
+                det.meta.depth,
+                |_, _| {},
+            )?;
+            (&loaded, &loaded.levels[0])
+        }
+    };
     if data.is_empty() {
         return Err(Error::Dataset(format!("{} has no training frames", ds.dir.display())));
     }
@@ -109,8 +140,7 @@ pub fn train_roi(
     let mut opt = nn::AdamW { wd: cfg.weight_decay, ..Default::default() }.build(&r.vs, cfg.roi_lr)?;
     let sched = TrainConfig { iterations: cfg.roi_iterations, lr: cfg.roi_lr, warmup: 100, ..cfg.clone() };
     let mut rng = Rng::new(cfg.seed ^ 0x0051_0e57 ^ det.meta.roi_iterations.wrapping_mul(0x9e37_79b9_7f4a_7c15));
-    let level = &data.levels[0];
-    let (w, h, bs, planes) = (level.w, level.h, level.box_scale, level.planes);
+    let bs = level.box_scale;
     let img = planes * w * h;
     let b = cfg.batch.max(1);
     let stride = det.meta.stride as f32;

@@ -67,10 +67,12 @@ pub struct TrainConfig {
     /// quarter of them against 0.918 held out at 17,500 iterations), and
     /// longer schedules lift both: held out 0.918 / 0.925 / 0.928 at
     /// 17,500 / 23,000 / 26,000, on 20 further episodes 0.911 / 0.920 /
-    /// 0.926. 26,000 train in 27.6-29.1 min (second stage and loading
-    /// included) on a CPU with native bf16 (AMD Zen 5), the most the
-    /// 30-minute target leaves there (`results/detect-iterations-zen5.json`);
-    /// f32 on an AVX2-only CPU takes over 1.5 h.
+    /// 0.926 (with a 3,000-iteration second stage,
+    /// `results/detect-iterations-zen5.json`). 26,000 with the default
+    /// 5,000-iteration second stage train in 28.7 min, loading included,
+    /// on a CPU with native bf16 (AMD Zen 5), the most the 30-minute target
+    /// leaves there (`results/detect-roi-length-zen5.json`); f32 on an
+    /// AVX2-only CPU takes over 1.5 h.
     pub iterations: u64,
     /// Peak learning rate.
     pub lr: f64,
@@ -131,9 +133,13 @@ pub struct TrainConfig {
     pub ema: f64,
     /// Iterations of the second stage (see [`crate::roi_train`]), trained
     /// after the detector with the detector frozen (0: none). Default
-    /// 3,000 (batches of `batch` frames; 8.4 min on an AVX2-only Zen 3 in
-    /// f32): map50 0.8958 → 0.9046 on the default detector's held-out
-    /// frames (`results/detect-roi.json`).
+    /// 5,000 (batches of `batch` frames, ~3.5 min on a CPU with native
+    /// bf16): on the 26,000-iteration detector's held-out frames a fresh
+    /// stage of 2,000 / 3,000 / 4,000 / 5,000 iterations made map50
+    /// 0.9259 / 0.9282 / 0.9297 / 0.9314 (`results/detect-roi-length-zen5.json`),
+    /// where a first stage's 1,000 iterations more add ~0.0012 for a third
+    /// more time. The stage itself: map50 0.8958 → 0.9046 on an earlier
+    /// detector (`results/detect-roi.json`).
     pub roi_iterations: u64,
     /// Peak learning rate of the second stage.
     pub roi_lr: f64,
@@ -184,7 +190,7 @@ impl Default for TrainConfig {
             depth: true,
             repeat_threshold: 0.3,
             ema: 0.0,
-            roi_iterations: 3000,
+            roi_iterations: 5000,
             roi_lr: 1e-3,
             roi_pixels: false,
             roi_target: RoiTarget::default(),
@@ -371,6 +377,11 @@ impl InMemory {
     pub fn is_empty(&self) -> bool {
         self.boxes.is_empty()
     }
+
+    /// The loaded size `w` x `h` with `planes` planes per image, if any.
+    pub fn level(&self, w: usize, h: usize, planes: usize) -> Option<&Level> {
+        self.levels.iter().find(|l| l.w == w && l.h == h && l.planes == planes)
+    }
 }
 
 /// File of the raw (not averaged) weights when training keeps an EMA.
@@ -504,9 +515,16 @@ pub fn train(
     resume: bool,
     dev: Device,
     stop: &AtomicBool,
-    mut report: impl FnMut(&TrainProgress),
+    report: impl FnMut(&TrainProgress),
 ) -> Result<Detector> {
-    tch::manual_seed(cfg.seed as i64);
+    train_on(ds, &training_frames(ds, cfg)?, cfg, dir, resume, dev, stop, report)
+}
+
+/// The frames [`train_on`] trains `cfg`'s detector on: `ds`'s training
+/// split at each of `cfg`'s scales (its input size without scales), with
+/// the masks' cell classes when the segmentation loss is on. Checks the
+/// settings the loading depends on first.
+pub fn training_frames(ds: &Dataset, cfg: &TrainConfig) -> Result<InMemory> {
     let reduce = if cfg.space_to_depth { 1 } else { cfg.factor };
     let seg = cfg.seg_weight > 0.0;
     if (cfg.input.is_some() || cfg.crop.is_some()) && (seg || cfg.space_to_depth) {
@@ -521,16 +539,29 @@ pub fn train(
     }
     let sizes: Vec<Option<[usize; 2]>> =
         if cfg.scales.is_empty() { vec![cfg.input] } else { cfg.scales.iter().copied().map(Some).collect() };
-    let data = InMemory::load(
-        ds,
-        Some(Split::Train),
-        cfg.factor,
-        reduce,
-        &sizes,
-        seg.then_some(cfg.stride),
-        cfg.depth,
-        |_, _| {},
-    )?;
+    InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg.then_some(cfg.stride), cfg.depth, |_, _| {})
+}
+
+/// [`train`] on frames already loaded by [`training_frames`] (`ds` and
+/// `cfg` as they were loaded with), so that the second stage
+/// ([`crate::roi_train::train_roi_on`]) can train on them too instead of
+/// decoding the frames again.
+#[allow(clippy::too_many_arguments)]
+pub fn train_on(
+    ds: &Dataset,
+    data: &InMemory,
+    cfg: &TrainConfig,
+    dir: &Path,
+    resume: bool,
+    dev: Device,
+    stop: &AtomicBool,
+    mut report: impl FnMut(&TrainProgress),
+) -> Result<Detector> {
+    tch::manual_seed(cfg.seed as i64);
+    let seg = cfg.seg_weight > 0.0;
+    if seg && data.grids.len() != data.len() {
+        return Err(Error::Config("the segmentation loss needs frames loaded with their masks".into()));
+    }
     let cells = 2 * STRIDE as usize;
     if let Some([cw, ch]) = cfg.crop {
         for l in &data.levels {

@@ -159,11 +159,33 @@ fn the_detector_learns_and_round_trips() {
     other.drop_roi_head();
     let hit_dir = out.join("model-hit");
     let mut hit_losses = Vec::new();
+    tch::manual_seed(7);
     slamdoom_detect::train_roi(&ds, &hit_cfg, &hit_dir, &mut other, tch::Device::Cpu, &stop, |p| {
         hit_losses.push(p.loss)
     })
     .expect("train a hit stage");
     assert!(hit_losses.len() == 2 && hit_losses[1] < hit_losses[0], "{hit_losses:?}");
+    // On the frames the detector's training loaded (the detection size is
+    // one of the default scales) the stage learns exactly as on frames it
+    // loads itself.
+    let frames = slamdoom_detect::training_frames(&ds, &hit_cfg).expect("frames");
+    assert!(frames.level(224, 168, 4).is_some() && frames.levels.len() == hit_cfg.scales.len());
+    let mut twin = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
+    twin.drop_roi_head();
+    let mut twin_losses = Vec::new();
+    tch::manual_seed(7);
+    slamdoom_detect::train_roi_on(
+        &ds,
+        Some(&frames),
+        &hit_cfg,
+        &out.join("model-hit-twin"),
+        &mut twin,
+        tch::Device::Cpu,
+        &stop,
+        |p| twin_losses.push(p.loss),
+    )
+    .expect("train a hit stage on the loaded frames");
+    assert_eq!(twin_losses, hit_losses);
     let hit = slamdoom_detect::Detector::load(&hit_dir, tch::Device::Cpu).expect("load the hit stage");
     assert_eq!((hit.meta.roi_target, hit.meta.roi_iterations), (slamdoom_detect::RoiTarget::Hit, 100));
     assert_eq!(with_roi.roi_scores(), Some(vec![slamdoom_detect::DEFAULT_ROI_SCORE; 5]));
