@@ -328,15 +328,24 @@
 //!   the tuning episodes); on the second seed 3,000 → 5,000 made 0.9271
 //!   → 0.9278 (0.9256 → 0.9261). A stage's 1,000 iterations (~42 s) add
 //!   more than the first stage's (~57 s, +0.0012), so the default stage
-//!   is 5,000 iterations: the default command trains in **28 min 40 s**
-//!   and makes **map50 0.9314** at 6.8-7.6 ms a detection
+//!   is 5,000 iterations: the default command trained in **28 min 40 s**
+//!   and made **map50 0.9314** at 6.8-7.6 ms a detection
 //!   (`results/detect-eval-default-roi5000-zen5.json`; health 0.966,
-//!   hg_ammo 0.917, hg_weapon 0.893, monster 0.935, other 0.946): the
-//!   three targets met on this CPU, map50 by seed 1 only (seed 2:
-//!   0.9278). The stage trains on the frames the detector's training
+//!   hg_ammo 0.917, hg_weapon 0.893, monster 0.935, other 0.946), map50
+//!   by seed 1 only (seed 2: 0.9278). The stage trains on the frames the detector's training
 //!   loaded ([`train::training_frames`], [`roi_train::train_roi_on`]), so
 //!   they are decoded once. With `--roi-pixels` the 5,000-iteration stage
-//!   made 0.9302 (0.9259 on the tuning episodes): not taken.
+//!   made 0.9302 (0.9259 on the tuning episodes): not taken. Its peak
+//!   learning rate 2e-3 instead of 1e-3, chosen on the tuning episodes
+//!   (0.9273 → 0.9293 and 0.9261 → 0.9269 for the two seeds), made
+//!   0.9314 → 0.9311 and 0.9278 → 0.9288 held out: the default now. The
+//!   default command with it trained the same first stage again in
+//!   **30 min 5 s** on a 5% slower day for the host (28 min 40 s before)
+//!   and made **map50 0.9311** at 7.6 ms
+//!   (`results/detect-eval-default-roi5000-lr2-zen5.json`; health 0.966,
+//!   hg_ammo 0.916, hg_weapon 0.893, monster 0.934, other 0.947; map30
+//!   0.962): map50 and detection time met, training time met on one of
+//!   two days, by 80 s, and missed by 5 s on the other.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -69,10 +69,11 @@ pub struct TrainConfig {
     /// 17,500 / 23,000 / 26,000, on 20 further episodes 0.911 / 0.920 /
     /// 0.926 (with a 3,000-iteration second stage,
     /// `results/detect-iterations-zen5.json`). 26,000 with the default
-    /// 5,000-iteration second stage train in 28.7 min, loading included,
-    /// on a CPU with native bf16 (AMD Zen 5), the most the 30-minute target
-    /// leaves there (`results/detect-roi-length-zen5.json`); f32 on an
-    /// AVX2-only CPU takes over 1.5 h.
+    /// 5,000-iteration second stage train in 28.7-30.1 min, loading
+    /// included, on a CPU with native bf16 (AMD Zen 5; the same work, the
+    /// host's speed differing by 5%), the most the 30-minute target leaves
+    /// there (`results/detect-roi-length-zen5.json`); f32 on an AVX2-only
+    /// CPU takes over 1.5 h.
     pub iterations: u64,
     /// Peak learning rate.
     pub lr: f64,
@@ -141,7 +142,11 @@ pub struct TrainConfig {
     /// more time. The stage itself: map50 0.8958 → 0.9046 on an earlier
     /// detector (`results/detect-roi.json`).
     pub roi_iterations: u64,
-    /// Peak learning rate of the second stage.
+    /// Peak learning rate of the second stage. Default 2e-3: with 5,000
+    /// stage iterations on the two 26,000-iteration detectors, 1e-3 / 2e-3
+    /// made map50 0.9273 / 0.9293 and 0.9261 / 0.9269 on the 20 tuning
+    /// episodes (where it was chosen), 0.9314 / 0.9311 and 0.9278 / 0.9288
+    /// held out (`results/detect-roi-length-zen5.json`).
     pub roi_lr: f64,
     /// A new second stage reads the network's input image over each box
     /// too, not only the features (see [`crate::roi::RoiHead::new`]).
@@ -191,7 +196,7 @@ impl Default for TrainConfig {
             repeat_threshold: 0.3,
             ema: 0.0,
             roi_iterations: 5000,
-            roi_lr: 1e-3,
+            roi_lr: 2e-3,
             roi_pixels: false,
             roi_target: RoiTarget::default(),
             checkpoint_every: 500,
