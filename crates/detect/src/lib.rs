@@ -332,9 +332,9 @@
 //!   and made **map50 0.9314** at 6.8-7.6 ms a detection
 //!   (`results/detect-eval-default-roi5000-zen5.json`; health 0.966,
 //!   hg_ammo 0.917, hg_weapon 0.893, monster 0.935, other 0.946), map50
-//!   by seed 1 only (seed 2: 0.9278). The stage trains on the frames the detector's training
-//!   loaded ([`train::training_frames`], [`roi_train::train_roi_on`]), so
-//!   they are decoded once. With `--roi-pixels` the 5,000-iteration stage
+//!   by seed 1 only (seed 2: 0.9278). The stage trains on the frames the
+//!   detector's training loaded ([`train::training_frames`],
+//!   [`roi_train::train_roi_on`]), so they are decoded once. With `--roi-pixels` the 5,000-iteration stage
 //!   made 0.9302 (0.9259 on the tuning episodes): not taken. Its peak
 //!   learning rate 2e-3 instead of 1e-3, chosen on the tuning episodes
 //!   (0.9273 → 0.9293 and 0.9261 → 0.9269 for the two seeds), made
@@ -345,7 +345,10 @@
 //!   (`results/detect-eval-default-roi5000-lr2-zen5.json`; health 0.966,
 //!   hg_ammo 0.916, hg_weapon 0.893, monster 0.934, other 0.947; map30
 //!   0.962): map50 and detection time met, training time met on one of
-//!   two days, by 80 s, and missed by 5 s on the other.
+//!   two days, by 80 s, and missed by 5 s on the other. Relations fitted
+//!   on it (30 s on the tuning episodes: 0.9293 → 0.9310) add 0.0004 held
+//!   out (0.9315, 7.1 ms; `results/detect-eval-default-lr2-relations-zen5.json`):
+//!   still an option.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -530,21 +530,29 @@ pub fn train(
 /// the masks' cell classes when the segmentation loss is on. Checks the
 /// settings the loading depends on first.
 pub fn training_frames(ds: &Dataset, cfg: &TrainConfig) -> Result<InMemory> {
+    // Before the frames load: a wrong setting would only show after them.
+    check_config(cfg)?;
     let reduce = if cfg.space_to_depth { 1 } else { cfg.factor };
+    let seg = cfg.seg_weight > 0.0;
+    let sizes: Vec<Option<[usize; 2]>> =
+        if cfg.scales.is_empty() { vec![cfg.input] } else { cfg.scales.iter().copied().map(Some).collect() };
+    InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg.then_some(cfg.stride), cfg.depth, |_, _| {})
+}
+
+/// The settings that rule each other out, and the output stride (which
+/// would only show in `Detector::new`).
+fn check_config(cfg: &TrainConfig) -> Result<()> {
     let seg = cfg.seg_weight > 0.0;
     if (cfg.input.is_some() || cfg.crop.is_some()) && (seg || cfg.space_to_depth) {
         return Err(Error::Config(
             "a resampled input size or crops work with neither space-to-depth nor the segmentation loss".into(),
         ));
     }
-    // Before the frames load: a wrong stride would only show in `Detector::new`.
     check_stride(cfg.stride)?;
     if !cfg.scales.is_empty() && cfg.crop.is_none() {
         return Err(Error::Config("training at several scales needs a crop size (--crop)".into()));
     }
-    let sizes: Vec<Option<[usize; 2]>> =
-        if cfg.scales.is_empty() { vec![cfg.input] } else { cfg.scales.iter().copied().map(Some).collect() };
-    InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg.then_some(cfg.stride), cfg.depth, |_, _| {})
+    Ok(())
 }
 
 /// [`train`] on frames already loaded by [`training_frames`] (`ds` and
@@ -562,6 +570,7 @@ pub fn train_on(
     stop: &AtomicBool,
     mut report: impl FnMut(&TrainProgress),
 ) -> Result<Detector> {
+    check_config(cfg)?;
     tch::manual_seed(cfg.seed as i64);
     let seg = cfg.seg_weight > 0.0;
     if seg && data.grids.len() != data.len() {
