@@ -28,7 +28,7 @@ use crate::detector::{DEFAULT_DECODING, Detector};
 use crate::error::{Error, Result};
 use crate::roi::{self, RoiBox};
 use crate::target::candidates;
-use crate::train::{InMemory, TrainConfig, draw, lr_at, repeat_factors};
+use crate::train::{InMemory, TrainConfig, draw, level_geometry, lr_at, repeat_factors};
 
 /// Candidate cells per training frame (128 made map50 0.9027 against
 /// 0.9046, `results/detect-roi.json`).
@@ -109,13 +109,12 @@ pub fn train_roi_on(
         Some(_) => {}
     }
     det.meta.check_frames(ds)?;
-    let (w, h) = match det.meta.input {
-        Some([w, h]) => (w, h),
-        None => (ds.meta.width / det.meta.reduce(), ds.meta.height / det.meta.reduce()),
-    };
+    // The size the frames would load at here.
+    let geometry = level_geometry((ds.meta.width, ds.meta.height), det.meta.input, det.meta.factor, det.meta.reduce());
+    let (w, h, _) = geometry;
     let planes = 3 + usize::from(det.meta.depth);
     let loaded;
-    let (data, level) = match frames.and_then(|f| f.level(w, h, planes).map(|l| (f, l))) {
+    let (data, level) = match frames.and_then(|f| f.level(geometry, planes).map(|l| (f, l))) {
         Some(got) => got,
         None => {
             loaded = InMemory::load(

@@ -279,6 +279,22 @@ pub struct Level {
     pub box_scale: f32,
 }
 
+/// Width, height and box scale (input pixels per frame pixel) of the
+/// images [`InMemory::load`] makes of `frame`-sized frames for one entry of
+/// its `sizes`: area-resampled to `size`, or averaged down by `reduce`
+/// (boxes at `1 / factor`).
+pub fn level_geometry(
+    frame: (usize, usize),
+    size: Option<[usize; 2]>,
+    factor: usize,
+    reduce: usize,
+) -> (usize, usize, f32) {
+    match size {
+        Some([w, h]) => (w, h, w as f32 / frame.0 as f32),
+        None => (frame.0 / reduce, frame.1 / reduce, 1.0 / factor as f32),
+    }
+}
+
 /// Images as the network takes them, at one or more input sizes, and
 /// their boxes.
 pub struct InMemory {
@@ -318,10 +334,7 @@ impl InMemory {
         let mut levels: Vec<Level> = sizes
             .iter()
             .map(|z| {
-                let (w, h, box_scale) = match z {
-                    Some([w, h]) => (*w, *h, *w as f32 / frame.0 as f32),
-                    None => (frame.0 / reduce, frame.1 / reduce, 1.0 / factor as f32),
-                };
+                let (w, h, box_scale) = level_geometry(frame, *z, factor, reduce);
                 Level { images: Vec::with_capacity(recs.len() * planes * w * h), w, h, box_scale, planes }
             })
             .collect();
@@ -383,9 +396,10 @@ impl InMemory {
         self.boxes.is_empty()
     }
 
-    /// The loaded size `w` x `h` with `planes` planes per image, if any.
-    pub fn level(&self, w: usize, h: usize, planes: usize) -> Option<&Level> {
-        self.levels.iter().find(|l| l.w == w && l.h == h && l.planes == planes)
+    /// The loaded images of `w` x `h` pixels at box scale `box_scale`
+    /// (as [`level_geometry`] gives them) with `planes` planes, if any.
+    pub fn level(&self, (w, h, box_scale): (usize, usize, f32), planes: usize) -> Option<&Level> {
+        self.levels.iter().find(|l| l.w == w && l.h == h && l.box_scale == box_scale && l.planes == planes)
     }
 }
 

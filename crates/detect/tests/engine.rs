@@ -169,7 +169,7 @@ fn the_detector_learns_and_round_trips() {
     // one of the default scales) the stage learns exactly as on frames it
     // loads itself.
     let frames = slamdoom_detect::training_frames(&ds, &hit_cfg).expect("frames");
-    assert!(frames.level(224, 168, 4).is_some() && frames.levels.len() == hit_cfg.scales.len());
+    assert!(frames.level((224, 168, 224.0 / 320.0), 4).is_some() && frames.levels.len() == hit_cfg.scales.len());
     let mut twin = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
     twin.drop_roi_head();
     let mut twin_losses = Vec::new();
