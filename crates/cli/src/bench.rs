@@ -72,9 +72,10 @@ pub enum BenchCmd {
     /// The detector network's cost: multiply-adds per pass, median ms of an
     /// inference pass (one image, and the flip test's two) on one core and
     /// of a training step (forward, backward, AdamW; batch 16 of 160x120
-    /// crops), next to the same convolutions in PyTorch and the CPU's
-    /// matrix-multiply rate measured in the same call, and what the speed
-    /// targets (8 ms a detection, 30 min of training) would need.
+    /// crops) and of the AdamW step alone (fused, and libtorch's), next to
+    /// the same convolutions in PyTorch and the CPU's matrix-multiply rate
+    /// measured in the same call, and what the speed targets (8 ms a
+    /// detection, 30 min of training) would need.
     Detector {
         /// Checkpoint to time (default: a fresh network of `slamdoom detect
         /// train`'s default config; speed does not depend on the weights).

@@ -4,7 +4,8 @@
 //! ms of an inference pass (one image, and the flip test's two) and of a
 //! training step, next to the same convolutions run by PyTorch on the same
 //! libtorch and to the CPU's matrix-multiply rate, both measured in the
-//! same call (`reference/detector_convs.py`).
+//! same call (`reference/detector_convs.py`), and the AdamW step alone:
+//! the fused one training uses against libtorch's, alternating.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -107,6 +108,8 @@ pub fn run(b: DetectorBench) -> Result<()> {
     let mut last = serde_json::Value::Null;
     let mut layers = vec![f64::INFINITY; single.len()];
     let mut matmul = [0.0f64; 2];
+    // The AdamW step alone: the fused one training uses, libtorch's.
+    let mut adamw = [f64::INFINITY; 2];
     for round in 1..=b.rounds.max(1) {
         eprintln!("[bench detector] round {round}/{}: PyTorch convolutions, then the Rust network", b.rounds.max(1));
         let r = reference(&py, &req)?;
@@ -127,6 +130,8 @@ pub fn run(b: DetectorBench) -> Result<()> {
         // A throwaway copy: the step changes the weights.
         let scratch = load()?;
         rs[2] = rs[2].min(cost::time_training_step(&scratch, batch, crop, (b.iters / 3).max(3))?);
+        let (fused, torch) = cost::time_optimizer_steps(&scratch, b.iters.max(3))?;
+        adamw = [adamw[0].min(fused), adamw[1].min(torch)];
     }
     let (m1, m2, mt) = (multiply_adds(&single) as f64, multiply_adds(&flip) as f64, multiply_adds(&train) as f64);
     let per_detection = if det.flip_test() { m2 } else { m1 };
@@ -180,6 +185,8 @@ pub fn run(b: DetectorBench) -> Result<()> {
             "crop": crop,
             "gmacs_forward_per_step": round3(mt / 1e9),
             "network_step_ms": round3(rs[2]),
+            "adamw_step_ms": {"fused": round3(adamw[0]), "libtorch": round3(adamw[1]), "ratio": round3(adamw[0] / adamw[1])},
+            "trainable_variables": det.vs.trainable_variables().len(),
             "pytorch_convs_step_ms": round3(pt[2]),
             "ratio_vs_pytorch_convs": round3(rs[2] / pt[2]),
             "matmul_gmacs_per_s": round3(matmul[1]),

@@ -12,6 +12,7 @@ use slamdoom_core::objects::ObjectClass;
 use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
 
 use crate::Result;
+use crate::adamw::{AdamW, FusedAdamW};
 use crate::detector::{Detector, DetectorMeta};
 use crate::model::{ConvSpec, record_convs};
 use crate::train::{TrainConfig, fresh_meta};
@@ -96,7 +97,7 @@ pub fn time_inference(det: &Detector, batch: i64, iters: usize) -> f64 {
 /// trainer adds augmentation, targets and the losses' own arithmetic).
 /// Changes the detector's weights: time a throwaway one.
 pub fn time_training_step(det: &Detector, batch: i64, size: [usize; 2], iters: usize) -> Result<f64> {
-    let mut opt = nn::AdamW::default().build(&det.vs, 1e-4)?;
+    let mut opt = AdamW::new(&det.vs, 1e-4, 0.01)?;
     let x = input(det, batch, size);
     let mut v = Vec::with_capacity(iters);
     for i in 0..iters + 2 {
@@ -109,12 +110,40 @@ pub fn time_training_step(det: &Detector, batch: i64, size: [usize; 2], iters: u
         if let Some(s) = &out.segment {
             loss += s.sum(Kind::Float);
         }
-        opt.backward_step(&(loss * 1e-6));
+        opt.backward_step(&(loss * 1e-6))?;
         if i >= 2 {
             v.push(t0.elapsed().as_secs_f64() * 1e3);
         }
     }
     Ok(median(&mut v))
+}
+
+/// Median ms of one AdamW step over `det`'s trainable variables (the
+/// gradients fixed, random): the fused optimiser training uses, then
+/// libtorch's (tch's `nn::AdamW`), alternating `iters` times each.
+pub fn time_optimizer_steps(det: &Detector, iters: usize) -> Result<(f64, f64)> {
+    let vars = det.vs.trainable_variables();
+    // Gradients in `.grad`, where libtorch's optimiser reads them.
+    let loss = vars
+        .iter()
+        .map(|v| (v * v.randn_like()).sum(Kind::Float))
+        .fold(Tensor::zeros([], (Kind::Float, Device::Cpu)), |a, b| a + b);
+    loss.backward();
+    let grads: Vec<Tensor> = vars.iter().map(|v| v.grad()).collect();
+    let mut fused = FusedAdamW::new(vars, 1e-9, 0.01)?;
+    let mut torch = nn::AdamW { wd: 0.01, ..Default::default() }.build(&det.vs, 1e-9)?;
+    let (mut a, mut b) = (Vec::with_capacity(iters), Vec::with_capacity(iters));
+    for i in 0..iters + 2 {
+        let t0 = Instant::now();
+        fused.step_with(&grads)?;
+        let t1 = Instant::now();
+        torch.step();
+        if i >= 2 {
+            a.push((t1 - t0).as_secs_f64() * 1e3);
+            b.push(t1.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    Ok((median(&mut a), median(&mut b)))
 }
 
 /// A fresh detector of `meta` on the CPU with its batch norms folded, as

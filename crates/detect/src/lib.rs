@@ -354,6 +354,7 @@
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
 #![deny(missing_docs)]
 
+pub mod adamw;
 pub mod ap;
 pub mod boxes;
 pub mod cost;

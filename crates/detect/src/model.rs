@@ -349,8 +349,9 @@ pub struct Outputs {
     /// that class the cell belongs to (`None` without the quality head).
     pub quality: Option<Tensor>,
     /// The features the head reads (the top pyramid level, `[B, F, H/s,
-    /// W/s]`), for a second stage that looks at each box's cells (see
-    /// [`crate::roi`]); `None` where no stage needs them.
+    /// W/s]`, in the network's precision: bf16 from a bf16 network), for
+    /// a second stage that looks at each box's cells (see [`crate::roi`]);
+    /// `None` where no stage needs them.
     pub features: Option<Tensor>,
 }
 
@@ -623,7 +624,7 @@ impl CenterNet {
             offset: reg.narrow(1, 2, 2),
             segment: train.then(|| f32(one(&self.seg, &h))),
             quality: self.quality.as_ref().map(|q| f32(one(q, hb))),
-            features: Some(f32(top)),
+            features: Some(top),
         }
     }
 }

@@ -41,7 +41,7 @@
 //! without it compares the same boxes.
 
 use serde::{Deserialize, Serialize};
-use tch::nn::{self, Module};
+use tch::nn;
 use tch::{Kind, Tensor};
 
 use crate::ap::Detection;
@@ -126,12 +126,33 @@ impl RoiHead {
         self.pixels
     }
 
-    /// The head's outputs for `boxes` on `features` `[B, F, H, W]` (f32),
-    /// in the boxes' order. A head reading pixels takes the network's input
+    /// The head's outputs for `boxes` on `features` `[B, F, H, W]`, in
+    /// the boxes' order. A head reading pixels takes the network's input
     /// `image` too (`[B, planes, H·s, W·s]`, bytes as u8 or f32, any stride
     /// `s`): without it, it is an error; a head reading none ignores it.
+    ///
+    /// It computes in the features' precision: f32, or bf16 as a bf16
+    /// network hands them over, with the convolution and the hidden layers
+    /// in bf16 (the f32 weights cast at use, as the network's own) and the
+    /// sampling and the outputs in f32. In bf16 a second-stage training
+    /// iteration (16 frames, the frozen detector's pass included) took
+    /// 38.5 ms instead of 43.7 (415 against 366 frames/s, the same day),
+    /// and map50 moved by at most 0.0004 on two detectors
+    /// (`results/detect-adamw-roi-bf16-zen5.json`).
     pub fn forward(&self, features: &Tensor, image: Option<&Tensor>, boxes: &[RoiBox]) -> Result<RoiOutputs> {
-        let reduced = self.reduce.forward(features).relu();
+        let kind = features.kind();
+        let at = |t: &Tensor| t.to_kind(kind);
+        let bias = |b: &Option<Tensor>| b.as_ref().map(at);
+        let r = &self.reduce;
+        // Laid out as NCHW before the ReLU, as the sampler's gradient
+        // arrives: the ReLU's backward pass over a channels-last map with
+        // an NCHW gradient took ~3 ms at 16 frames, 0.1 ms with both alike
+        // (the same head in PyTorch, `torch.profiler`).
+        let reduced = features
+            .conv2d(&at(&r.ws), bias(&r.bs).as_ref(), [1, 1], [0, 0], [1, 1], 1) // `nn::conv2d`'s defaults
+            .contiguous()
+            .relu()
+            .to_kind(Kind::Float);
         let mut parts = vec![sample(&reduced, boxes, SIDE)];
         let dev = features.device();
         if self.pixels > 0 {
@@ -145,8 +166,11 @@ impl RoiHead {
         let sizes: Vec<f32> =
             boxes.iter().flat_map(|b| [b.bbox.width().max(0.25).ln(), b.bbox.height().max(0.25).ln()]).collect();
         parts.push(Tensor::from_slice(&sizes).view([boxes.len() as i64, 2]).to_device(dev));
-        let x = Tensor::cat(&parts, 1);
-        Ok(RoiOutputs { iou: self.out.forward(&self.fc2.forward(&self.fc1.forward(&x).relu()).relu()) })
+        let x = Tensor::cat(&parts, 1).to_kind(kind);
+        // `nn::Linear`'s own operation, on the weights cast.
+        let linear = |l: &nn::Linear, x: &Tensor| x.linear(&at(&l.ws), bias(&l.bs).as_ref());
+        let hidden = linear(&self.fc2, &linear(&self.fc1, &x).relu()).relu();
+        Ok(RoiOutputs { iou: linear(&self.out, &hidden).to_kind(Kind::Float) })
     }
 }
 
@@ -154,48 +178,57 @@ impl RoiHead {
 /// `side` x `side` grid (cell centres of the box enlarged by [`CONTEXT`]
 /// about its centre; zero outside the map), `[N, C·side²]` in the boxes'
 /// order, channel-major; boxes in `features`' cells.
+///
+/// One sampler call reads the whole batch: each image's boxes in a row of
+/// the grid, rows padded to the busiest image's count with points far
+/// outside the map (they read zeros and pass no gradient), instead of a
+/// call per image; the samples and the gradients are the same bits (a
+/// retrained second stage's weights were byte-identical), and the second
+/// stage's head, backward pass and step took 14.7 ms instead of 15.7 (one
+/// run of each).
 pub fn sample(features: &Tensor, boxes: &[RoiBox], side: i64) -> Tensor {
     let s = features.size();
-    let (c, h, w) = (s[1], s[2] as f32, s[3] as f32);
+    let (b, c, h, w) = (s[0], s[1], s[2] as f32, s[3] as f32);
     let dev = features.device();
     if boxes.is_empty() {
         return Tensor::zeros([0, c * side * side], (features.kind(), dev));
     }
-    let mut images: Vec<usize> = boxes.iter().map(|b| b.image).collect();
-    images.sort_unstable();
-    images.dedup();
-    let mut pieces = Vec::with_capacity(images.len());
-    let mut order = Vec::with_capacity(boxes.len());
-    for &img in &images {
-        let mine: Vec<usize> = (0..boxes.len()).filter(|&k| boxes[k].image == img).collect();
-        let mut grid = Vec::with_capacity(mine.len() * (side * side * 2) as usize);
-        for &k in &mine {
-            let b = &boxes[k].bbox;
-            let (cx, cy) = b.centre();
-            let (sw, sh) = (b.width() * CONTEXT, b.height() * CONTEXT);
-            for i in 0..side {
-                let y = cy + sh * ((i as f32 + 0.5) / side as f32 - 0.5);
-                for j in 0..side {
-                    let x = cx + sw * ((j as f32 + 0.5) / side as f32 - 0.5);
-                    // align_corners = false: -1 and 1 are the map's outer edges.
-                    grid.extend([2.0 * x / w - 1.0, 2.0 * y / h - 1.0]);
-                }
+    // Each box's place in its image's row.
+    let mut count = vec![0i64; b.max(0) as usize];
+    let rank: Vec<i64> = boxes
+        .iter()
+        .map(|r| {
+            let k = count[r.image];
+            count[r.image] += 1;
+            k
+        })
+        .collect();
+    let most = count.iter().copied().max().unwrap_or(0);
+    let per_box = (side * side * 2) as usize;
+    // Outside [-1, 1] by more than a cell: all four corners are padding.
+    let mut grid = vec![-3f32; b as usize * most as usize * per_box];
+    for (r, &k) in boxes.iter().zip(&rank) {
+        let bb = &r.bbox;
+        let (cx, cy) = bb.centre();
+        let (sw, sh) = (bb.width() * CONTEXT, bb.height() * CONTEXT);
+        let at = (r.image * most as usize + k as usize) * per_box;
+        let cell = &mut grid[at..at + per_box];
+        for i in 0..side {
+            let y = cy + sh * ((i as f32 + 0.5) / side as f32 - 0.5);
+            for j in 0..side {
+                let x = cx + sw * ((j as f32 + 0.5) / side as f32 - 0.5);
+                // align_corners = false: -1 and 1 are the map's outer edges.
+                let q = 2 * (i * side + j) as usize;
+                cell[q] = 2.0 * x / w - 1.0;
+                cell[q + 1] = 2.0 * y / h - 1.0;
             }
         }
-        let n = mine.len() as i64;
-        let grid = Tensor::from_slice(&grid).view([1, n * side, side, 2]).to_device(dev).to_kind(features.kind());
-        let one = features.get(img as i64).unsqueeze(0);
-        let got = one.grid_sampler_2d(&grid, 0, 0, false); // [1, C, n·side, side]
-        pieces.push(got.view([c, n, side, side]).permute([1, 0, 2, 3]).reshape([n, c * side * side]));
-        order.extend(mine);
     }
-    let pooled = Tensor::cat(&pieces, 0);
-    // Row r of `pooled` is box order[r]: put them back in the boxes' order.
-    let mut inverse = vec![0i64; boxes.len()];
-    for (r, &k) in order.iter().enumerate() {
-        inverse[k] = r as i64;
-    }
-    pooled.index_select(0, &Tensor::from_slice(&inverse).to_device(dev))
+    let grid = Tensor::from_slice(&grid).view([b, most * side, side, 2]).to_device(dev).to_kind(features.kind());
+    let got = features.grid_sampler_2d(&grid, 0, 0, false); // [B, C, most·side, side]
+    let rows = got.view([b, c, most, side, side]).permute([0, 2, 1, 3, 4]).reshape([b * most, c * side * side]);
+    let pick: Vec<i64> = boxes.iter().zip(&rank).map(|(r, &k)| r.image as i64 * most + k).collect();
+    rows.index_select(0, &Tensor::from_slice(&pick).to_device(dev))
 }
 
 /// The IoU target of a candidate box `b` of class `class` among the

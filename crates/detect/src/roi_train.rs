@@ -19,9 +19,9 @@ use std::time::Instant;
 
 use serde::Serialize;
 use slamdoom_core::rng::Rng;
-use tch::nn::OptimizerConfig;
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Device, Tensor};
 
+use crate::adamw::AdamW;
 use crate::boxes::{BBox, GtBox};
 use crate::dataset::{Dataset, Split};
 use crate::detector::{DEFAULT_DECODING, Detector};
@@ -136,7 +136,7 @@ pub fn train_roi_on(
     det.net.fuse();
     let power = det.quality_power().unwrap_or(0.0);
     let Some(r) = det.roi() else { return Err(Error::Config("no second stage".into())) };
-    let mut opt = nn::AdamW { wd: cfg.weight_decay, ..Default::default() }.build(&r.vs, cfg.roi_lr)?;
+    let mut opt = AdamW::new(&r.vs, cfg.roi_lr, cfg.weight_decay)?;
     let sched = TrainConfig { iterations: cfg.roi_iterations, lr: cfg.roi_lr, warmup: 100, ..cfg.clone() };
     let mut rng = Rng::new(cfg.seed ^ 0x0051_0e57 ^ det.meta.roi_iterations.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let bs = level.box_scale;
@@ -211,12 +211,12 @@ pub fn train_roi_on(
             0.0
         } else {
             let Some(r) = det.roi() else { return Err(Error::Config("no second stage".into())) };
-            let ro = r.head.forward(&features.to_kind(Kind::Float), Some(&x), &boxes)?;
+            let ro = r.head.forward(features, Some(&x), &boxes)?;
             let (total, bce) = roi::loss(&ro, &boxes, &gts, det.meta.roi_target);
             if !bce.is_finite() {
                 return Err(Error::NonFinite { iter: det.meta.roi_iterations, loss: bce });
             }
-            opt.backward_step(&total);
+            opt.backward_step(&total)?;
             bce
         };
         det.meta.roi_iterations += 1;

@@ -13,8 +13,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use slamdoom_core::Precision;
 use slamdoom_core::rng::Rng;
-use tch::{Device, Kind, Tensor, nn, nn::OptimizerConfig};
+use tch::{Device, Kind, Tensor, nn};
 
+use crate::adamw::AdamW;
 use crate::boxes::{BBox, GtBox};
 use crate::dataset::{AreaResize, Dataset, Record, Split, downsample_chw, space_to_depth};
 use crate::detector::{Detector, DetectorMeta, check_stride};
@@ -428,8 +429,12 @@ impl Ema {
         let d = self.decay * (1.0 - (-(self.updates as f64) / 2000.0).exp());
         tch::no_grad(|| {
             for (v, s) in &mut self.pairs {
-                let _ = s.g_mul_scalar_(d);
-                let _ = s.g_add_(&(v.detach() * (1.0 - d)));
+                // One pass where it can (the same bits as the two
+                // operations below).
+                if !crate::adamw::blend_into(s, v, d) {
+                    let _ = s.g_mul_scalar_(d);
+                    let _ = s.g_add_(&(v.detach() * (1.0 - d)));
+                }
             }
         });
     }
@@ -652,7 +657,7 @@ pub fn train_on(
     };
     det.meta.planned_iterations = cfg.iterations;
     det.net.set_bf16(cfg.precision.uses_bf16(dev == Device::Cpu));
-    let mut opt = nn::AdamW { wd: cfg.weight_decay, ..Default::default() }.build(&det.vs, cfg.lr)?;
+    let mut opt = AdamW::new(&det.vs, cfg.lr, cfg.weight_decay)?;
     let mut rng = Rng::new(cfg.seed ^ det.meta.iterations.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let b = cfg.batch;
     // The network's training input: the whole input grid, or the crop.
@@ -784,7 +789,7 @@ pub fn train_on(
             return Err(Error::NonFinite { iter: det.meta.iterations, loss: total });
         }
         let t_step = Instant::now();
-        opt.backward_step(&l.total);
+        opt.backward_step(&l.total)?;
         if let Some(e) = ema.as_mut() {
             e.update();
         }
