@@ -466,6 +466,27 @@ mod tests {
     }
 
     #[test]
+    fn a_head_handed_bf16_features_computes_in_bf16_and_answers_in_f32() {
+        tch::manual_seed(5);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let head = RoiHead::new(&vs.root(), 8, 2, 0);
+        // Outputs away from the zero they start at.
+        tch::no_grad(|| head.out.ws.shallow_clone().copy_(&head.out.ws.randn_like()));
+        let f = Tensor::randn([2, 8, 6, 10], (Kind::Float, Device::Cpu)).to_kind(Kind::BFloat16);
+        let boxes = [
+            RoiBox { image: 1, class: 0, bbox: bb(1.0, 1.0, 5.0, 4.0) },
+            RoiBox { image: 0, class: 1, bbox: bb(3.0, 2.0, 8.0, 5.0) },
+        ];
+        let wide = head.forward(&f.to_kind(Kind::Float), None, &boxes).expect("f32").iou;
+        let narrow = head.forward(&f, None, &boxes).expect("bf16").iou;
+        assert_eq!(narrow.kind(), Kind::Float, "the outputs are f32 either way");
+        let diff = (&wide - &narrow).abs().max().double_value(&[]);
+        let scale = wide.abs().max().double_value(&[]);
+        assert!(diff > 0.0, "bf16 arithmetic rounds differently from f32");
+        assert!(diff < 0.05 * scale.max(1.0), "bf16 and f32 agree to bf16's precision: {diff} of {scale}");
+    }
+
+    #[test]
     fn a_fresh_head_says_half_and_its_loss_is_the_cross_entropy() {
         let vs = nn::VarStore::new(Device::Cpu);
         let head = RoiHead::new(&vs.root(), 8, 2, 0);
