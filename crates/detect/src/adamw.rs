@@ -134,7 +134,7 @@ impl FusedAdamW {
                 }
                 // The gradient in the variable's own memory order.
                 let laid;
-                let g = if g.kind() == Kind::Float && g.device() == Device::Cpu && g.stride() == s.var.stride() {
+                let g = if g.kind() == Kind::Float && g.device() == Device::Cpu && same_layout(g, &s.var) {
                     g
                 } else {
                     let mut c = s.var.empty_like();
@@ -250,7 +250,7 @@ fn update_scalar(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], k: &Con
 /// so the bits are too.
 pub fn blend_into(avg: &Tensor, value: &Tensor, d: f64) -> bool {
     let Some(n) = dense_f32(avg) else { return false };
-    if dense_f32(value) != Some(n) || avg.stride() != value.stride() || avg.data_ptr() == value.data_ptr() {
+    if dense_f32(value) != Some(n) || !same_layout(avg, value) || avg.data_ptr() == value.data_ptr() {
         return false;
     }
     let (a, b) = (d as f32, (1.0 - d) as f32);
@@ -267,6 +267,15 @@ pub fn blend_into(avg: &Tensor, value: &Tensor, d: f64) -> bool {
         *s = *s * a + v * b;
     }
     true
+}
+
+/// Whether `a` and `b` hold their elements in the same memory order: the
+/// same sizes, and the same strides wherever a size is above 1 (a
+/// dimension of size 1 has no order: a 1x1 convolution's channels-last
+/// weight and its contiguous gradient are alike).
+fn same_layout(a: &Tensor, b: &Tensor) -> bool {
+    let size = a.size();
+    size == b.size() && a.stride().iter().zip(b.stride()).zip(&size).all(|((x, y), &n)| n <= 1 || *x == y)
 }
 
 /// The element count of `t` when it is a dense f32 CPU tensor (its
@@ -379,6 +388,19 @@ mod tests {
         assert_eq!(Vec::<f32>::try_from(&avg).expect("f"), Vec::<f32>::try_from(&want).expect("f"));
         assert!(!blend_into(&avg, &avg, d), "an average is not blended into itself");
         assert!(!blend_into(&avg, &value.to_kind(Kind::Double), d), "f32 only");
+    }
+
+    #[test]
+    fn layouts_differ_only_where_a_dimension_has_an_order() {
+        let t = Tensor::zeros([4, 3, 1, 1], (Kind::Float, Device::Cpu));
+        // The same memory with other strides on the size-1 dimensions.
+        let odd = t.as_strided([4, 3, 1, 1], [3, 1, 7, 9], None);
+        assert_ne!(odd.stride(), t.stride());
+        assert!(same_layout(&odd, &t), "the elements lie in the same order");
+        assert_eq!(dense_f32(&odd), Some(12));
+        let wide = Tensor::zeros([4, 3, 2, 2], (Kind::Float, Device::Cpu));
+        assert!(!same_layout(&crate::model::channels_last(&wide), &wide));
+        assert!(!same_layout(&t, &t.view([4, 3, 1])), "different sizes");
     }
 
     #[test]
