@@ -314,7 +314,10 @@ mod tests {
         b.discounts = vec![0.0; 4];
         b.returns = vec![1.0, -1.0, 0.5, 2.0];
         let mut last = f64::INFINITY;
-        for _ in 0..300 {
+        // 600 updates: after 300 the loss was above 1e-3 in 1 of 10 runs
+        // (0.0018 and 0.0043 seen; the initial weights are random), after
+        // 600 it was below 5e-6 in all 10.
+        for _ in 0..600 {
             last = l.update(&b).expect("update").loss;
         }
         assert!(last < 1e-3, "loss {last}");
