@@ -349,6 +349,22 @@
 //!   on it (30 s on the tuning episodes: 0.9293 → 0.9310) add 0.0004 held
 //!   out (0.9315, 7.1 ms; `results/detect-eval-default-lr2-relations-zen5.json`):
 //!   still an option.
+//! - Both stages train with an AdamW written as one pass over each
+//!   variable's memory ([`adamw`]: 0.355 ms a step against libtorch's
+//!   1.646 ms in the same `bench detector` call), and the second stage's
+//!   head computes in bf16 like the network (415 against 366 frames/s,
+//!   map50 within 0.0004 on two detectors;
+//!   `results/detect-adamw-roi-bf16-zen5.json`). The default seed with
+//!   the new optimiser made 0.9283, where it had made 0.9311: only the
+//!   rounding differs, so that is one seed's run-to-run spread. The
+//!   default command with both trained in 28 min 41 s on a fast stretch
+//!   of the host (30 min 55 s for the same work hours earlier) and made
+//!   0.9279 at 7.65 ms. With the time saved, the stage trains 6,000
+//!   iterations by default: 0.9279 → 0.9284 and 0.9288 → 0.9300 held out
+//!   for two seeds (0.9236 → 0.9243 and 0.9273 → 0.9288 on the tuning
+//!   episodes), ~41 s more (`results/detect-roi-6000-zen5.json`; the
+//!   whole command not rerun: a stage retrained alone has given the
+//!   whole command's weights every time it was checked).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

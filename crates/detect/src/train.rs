@@ -69,12 +69,13 @@ pub struct TrainConfig {
     /// longer schedules lift both: held out 0.918 / 0.925 / 0.928 at
     /// 17,500 / 23,000 / 26,000, on 20 further episodes 0.911 / 0.920 /
     /// 0.926 (with a 3,000-iteration second stage,
-    /// `results/detect-iterations-zen5.json`). 26,000 with the default
-    /// 5,000-iteration second stage train in 28.7-30.1 min, loading
-    /// included, on a CPU with native bf16 (AMD Zen 5; the same work, the
-    /// host's speed differing by 5%), the most the 30-minute target leaves
-    /// there (`results/detect-roi-length-zen5.json`); f32 on an AVX2-only
-    /// CPU takes over 1.5 h.
+    /// `results/detect-iterations-zen5.json`). 26,000 with a 5,000-iteration
+    /// second stage trained in 28.7-31 min, loading included, on a CPU
+    /// with native bf16 (AMD Zen 5; the same work, the host's speed
+    /// differing by up to 7%), the most the 30-minute target leaves there
+    /// (`results/detect-roi-length-zen5.json`,
+    /// `results/detect-adamw-roi-bf16-zen5.json`); the default 6,000-iteration
+    /// stage adds ~41 s; f32 on an AVX2-only CPU takes over 1.5 h.
     pub iterations: u64,
     /// Peak learning rate.
     pub lr: f64,
@@ -135,12 +136,15 @@ pub struct TrainConfig {
     pub ema: f64,
     /// Iterations of the second stage (see [`crate::roi_train`]), trained
     /// after the detector with the detector frozen (0: none). Default
-    /// 5,000 (batches of `batch` frames, ~3.5 min on a CPU with native
+    /// 6,000 (batches of `batch` frames, ~4 min on a CPU with native
     /// bf16): on the 26,000-iteration detector's held-out frames a fresh
     /// stage of 2,000 / 3,000 / 4,000 / 5,000 iterations made map50
     /// 0.9259 / 0.9282 / 0.9297 / 0.9314 (`results/detect-roi-length-zen5.json`),
     /// where a first stage's 1,000 iterations more add ~0.0012 for a third
-    /// more time. The stage itself: map50 0.8958 → 0.9046 on an earlier
+    /// more time; with the bf16 head, 5,000 → 6,000 made 0.9279 → 0.9284
+    /// and 0.9288 → 0.9300 held out for two seeds, 0.9236 → 0.9243 and
+    /// 0.9273 → 0.9288 on the tuning episodes, for ~41 s
+    /// (`results/detect-roi-6000-zen5.json`). The stage itself: map50 0.8958 → 0.9046 on an earlier
     /// detector (`results/detect-roi.json`).
     pub roi_iterations: u64,
     /// Peak learning rate of the second stage. Default 2e-3: with 5,000
@@ -196,7 +200,7 @@ impl Default for TrainConfig {
             depth: true,
             repeat_threshold: 0.3,
             ema: 0.0,
-            roi_iterations: 5000,
+            roi_iterations: 6000,
             roi_lr: 2e-3,
             roi_pixels: false,
             roi_target: RoiTarget::default(),
