@@ -362,9 +362,9 @@
 //!   0.9279 at 7.65 ms. With the time saved, the stage trains 6,000
 //!   iterations by default: 0.9279 → 0.9284 and 0.9288 → 0.9300 held out
 //!   for two seeds (0.9236 → 0.9243 and 0.9273 → 0.9288 on the tuning
-//!   episodes), ~41 s more (`results/detect-roi-6000-zen5.json`; the
-//!   whole command not rerun: a stage retrained alone has given the
-//!   whole command's weights every time it was checked).
+//!   episodes), ~41 s more (`results/detect-roi-6000-zen5.json`): the
+//!   default command trained in 29 min 58 s, the weights byte-identical
+//!   to the stage retrained alone.
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).
