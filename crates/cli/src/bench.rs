@@ -103,6 +103,11 @@ pub enum BenchCmd {
         /// (default: the flip test's two).
         #[arg(long)]
         no_flip_test: bool,
+        /// Also time training steps on WxH crops, as `detect train
+        /// --early-crop` trains the first iterations on, in the same rounds
+        /// (default: the default config's early crop, if any; `none`: not).
+        #[arg(long, value_parser = crate::detect_cmd::parse_opt_size)]
+        early_crop: Option<crate::detect_cmd::MaybeSize>,
         /// Print JSON (the only output format).
         #[arg(long)]
         json: bool,
@@ -136,7 +141,17 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         }
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
         BenchCmd::Orb { frames, seed, scenario, json: _ } => bench_orb(frames, seed, &scenario),
-        BenchCmd::Detector { model, iters, threads, train_threads, rounds, precision, no_flip_test, json: _ } => {
+        BenchCmd::Detector {
+            model,
+            iters,
+            threads,
+            train_threads,
+            rounds,
+            precision,
+            no_flip_test,
+            early_crop,
+            json: _,
+        } => {
             let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
             crate::bench_detect::run(crate::bench_detect::DetectorBench {
                 model,
@@ -146,6 +161,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
                 rounds,
                 precision,
                 flip_test: !no_flip_test,
+                early_crop: early_crop.map(|m| m.0),
             })
         }
     }

@@ -41,6 +41,9 @@ pub struct DetectorBench {
     pub precision: Precision,
     /// A detection runs the flip test (two passes) rather than one pass.
     pub flip_test: bool,
+    /// Crops to time training steps on too (`None`: the default config's
+    /// early crop; `Some(None)`: none).
+    pub early_crop: Option<Option<[usize; 2]>>,
 }
 
 /// One convolution as the JSON names it: "3x3/2 d1 g1
@@ -110,6 +113,9 @@ pub fn run(b: DetectorBench) -> Result<()> {
     let mut matmul = [0.0f64; 2];
     // The AdamW step alone: the fused one training uses, libtorch's.
     let mut adamw = [f64::INFINITY; 2];
+    // A step on the early crop, when there is one.
+    let early = b.early_crop.unwrap_or(cfg.early_crop);
+    let mut early_ms = f64::INFINITY;
     for round in 1..=b.rounds.max(1) {
         eprintln!("[bench detector] round {round}/{}: PyTorch convolutions, then the Rust network", b.rounds.max(1));
         let r = reference(&py, &req)?;
@@ -130,6 +136,9 @@ pub fn run(b: DetectorBench) -> Result<()> {
         // A throwaway copy: the step changes the weights.
         let scratch = load()?;
         rs[2] = rs[2].min(cost::time_training_step(&scratch, batch, crop, (b.iters / 3).max(3))?);
+        if let Some(e) = early {
+            early_ms = early_ms.min(cost::time_training_step(&scratch, batch, e, (b.iters / 3).max(3))?);
+        }
         let (fused, torch) = cost::time_optimizer_steps(&scratch, b.iters.max(3))?;
         adamw = [adamw[0].min(fused), adamw[1].min(torch)];
     }
@@ -142,7 +151,10 @@ pub fn run(b: DetectorBench) -> Result<()> {
     let budget = TARGET_INFER_MS * 1e-3 * rate * 1e9;
     // Training: the network's step (forward, backward, AdamW) times the
     // default iterations plus nothing for the trainer's own work: a floor.
-    let floor_min = rs[2] * cfg.iterations as f64 / 60_000.0;
+    // With early crops, their share of the iterations at their step's cost.
+    let f = if early.is_some() { cfg.early_fraction } else { 0.0 };
+    let step_mean = if early.is_some() { f * early_ms + (1.0 - f) * rs[2] } else { rs[2] };
+    let floor_min = step_mean * cfg.iterations as f64 / 60_000.0;
     let layer_json: Vec<serde_json::Value> = single
         .iter()
         .zip(&layers)
@@ -185,6 +197,12 @@ pub fn run(b: DetectorBench) -> Result<()> {
             "crop": crop,
             "gmacs_forward_per_step": round3(mt / 1e9),
             "network_step_ms": round3(rs[2]),
+            "early_crop": early.map(|e| serde_json::json!({
+                "crop": e,
+                "fraction": cfg.early_fraction,
+                "network_step_ms": round3(early_ms),
+                "ratio_to_crop": round3(early_ms / rs[2]),
+            })),
             "adamw_step_ms": {"fused": round3(adamw[0]), "libtorch": round3(adamw[1]), "ratio": round3(adamw[0] / adamw[1])},
             "trainable_variables": det.vs.trainable_variables().len(),
             "pytorch_convs_step_ms": round3(pt[2]),

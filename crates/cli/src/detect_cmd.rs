@@ -232,6 +232,14 @@ pub struct TrainArgs {
     /// whole images).
     #[arg(long, value_parser = parse_opt_size)]
     crop: Option<MaybeSize>,
+    /// Progressive resizing: train the first --early-fraction of the
+    /// iterations on smaller random WxH crops (e.g. 128x96; default: none,
+    /// --crop throughout).
+    #[arg(long, value_parser = parse_size)]
+    early_crop: Option<[usize; 2]>,
+    /// Share of the iterations, from the first, on --early-crop.
+    #[arg(long, default_value_t = 0.5)]
+    early_fraction: f64,
     /// Scale augmentation: sizes WxH, each training image resampled to one
     /// of them, then cropped to --crop (default 160x120,192x144,224x168,256x192;
     /// `none`: the --input size only).
@@ -385,6 +393,8 @@ impl TrainArgs {
             stem: self.stem,
             input: self.input.map_or(if plain { None } else { d.input }, |m| m.0),
             crop: self.crop.map_or(if plain { None } else { d.crop }, |m| m.0),
+            early_crop: self.early_crop,
+            early_fraction: self.early_fraction,
             scales: match &self.scales {
                 Some(v) => v.iter().filter_map(|m| m.0).collect(),
                 None if plain => Vec::new(),

@@ -50,7 +50,8 @@ fn play_records_a_gif_and_prints_stats() {
 
 #[test]
 fn bench_detector_counts_the_network_and_times_it_beside_pytorch() {
-    let out = bin().args(["bench", "detector", "--iters", "1", "--rounds", "1", "--json"]).output().expect("runs");
+    let args = ["bench", "detector", "--iters", "1", "--rounds", "1", "--early-crop", "128x96", "--json"];
+    let out = bin().args(args).output().expect("runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     let f = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
@@ -64,7 +65,15 @@ fn bench_detector_counts_the_network_and_times_it_beside_pytorch() {
     assert!((f(&j["mmacs_per_detection"]) - 2.0 * pass).abs() < 0.01);
     // The default network at 224x168: about half a billion multiply-adds.
     assert!((400.0..800.0).contains(&pass), "{pass}");
-    for key in [&j["network_ms"]["flip_pair"], &j["pytorch_convs_ms"]["flip_pair"], &j["training"]["network_step_ms"]] {
+    let early = &j["training"]["early_crop"];
+    assert_eq!(early["crop"], serde_json::json!([128, 96]));
+    for key in [
+        &j["network_ms"]["flip_pair"],
+        &j["pytorch_convs_ms"]["flip_pair"],
+        &j["training"]["network_step_ms"],
+        &early["network_step_ms"],
+        &early["ratio_to_crop"],
+    ] {
         assert!(f(key) > 0.0 && f(key).is_finite(), "{j}");
     }
     let rate = f(&j["gmacs_per_s"]);

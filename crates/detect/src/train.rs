@@ -46,6 +46,15 @@ pub struct TrainConfig {
     /// larger `input` with a crop of the old size keeps the training cost
     /// and raises only the inference cost.
     pub crop: Option<[usize; 2]>,
+    /// Progressive resizing: the first `early_fraction` of the iterations
+    /// train on random crops of this smaller size instead of `crop`
+    /// (`None`, the default: `crop` throughout). A step costs about its
+    /// crop's pixels, so 128x96 crops (0.64 of 160x120's) over the first
+    /// half take ~15% out of the first stage.
+    pub early_crop: Option<[usize; 2]>,
+    /// Share of the iterations, from the first, that train on
+    /// `early_crop` (0.5 by default; unused without it).
+    pub early_fraction: f64,
     /// Scale augmentation: sizes the training images are resampled to, one
     /// drawn per image, each cropped to `crop` (empty: the input size
     /// only). Default 160x120, 192x144, 224x168 and 256x192 with 160x120
@@ -179,6 +188,8 @@ impl Default for TrainConfig {
             stem: false,
             input: Some([224, 168]),
             crop: Some([160, 120]),
+            early_crop: None,
+            early_fraction: 0.5,
             scales: vec![[160, 120], [192, 144], [224, 168], [256, 192]],
             context: true,
             stride: STRIDE as usize,
@@ -562,6 +573,16 @@ pub fn training_frames(ds: &Dataset, cfg: &TrainConfig) -> Result<InMemory> {
     InMemory::load(ds, Some(Split::Train), cfg.factor, reduce, &sizes, seg.then_some(cfg.stride), cfg.depth, |_, _| {})
 }
 
+/// The training input's size (width, height) at iteration `i`: `full` (the
+/// crop, or the whole input), or `cfg.early_crop` over the first
+/// `cfg.early_fraction` of `cfg.iterations`.
+pub fn crop_at(cfg: &TrainConfig, full: (usize, usize), i: u64) -> (usize, usize) {
+    match cfg.early_crop {
+        Some([w, h]) if (i as f64) < cfg.iterations as f64 * cfg.early_fraction => (w, h),
+        _ => full,
+    }
+}
+
 /// The settings that rule each other out, and the output stride (which
 /// would only show in `Detector::new`).
 fn check_config(cfg: &TrainConfig) -> Result<()> {
@@ -574,6 +595,20 @@ fn check_config(cfg: &TrainConfig) -> Result<()> {
     check_stride(cfg.stride)?;
     if !cfg.scales.is_empty() && cfg.crop.is_none() {
         return Err(Error::Config("training at several scales needs a crop size (--crop)".into()));
+    }
+    if let Some([ew, eh]) = cfg.early_crop {
+        match cfg.crop {
+            Some([cw, ch]) if ew <= cw && eh <= ch => {}
+            _ => {
+                return Err(Error::Config(format!(
+                    "early crops of {ew}x{eh} need a --crop at least that large (crop {:?})",
+                    cfg.crop
+                )));
+            }
+        }
+        if !(0.0..=1.0).contains(&cfg.early_fraction) {
+            return Err(Error::Config(format!("--early-fraction {} is not in 0..=1", cfg.early_fraction)));
+        }
     }
     Ok(())
 }
@@ -600,7 +635,7 @@ pub fn train_on(
         return Err(Error::Config("the segmentation loss needs frames loaded with their masks".into()));
     }
     let cells = 2 * STRIDE as usize;
-    if let Some([cw, ch]) = cfg.crop {
+    for [cw, ch] in cfg.crop.iter().chain(&cfg.early_crop).copied() {
         for l in &data.levels {
             if cw > l.w || ch > l.h || cw == 0 || ch == 0 || !cw.is_multiple_of(cells) || !ch.is_multiple_of(cells) {
                 return Err(Error::Config(format!(
@@ -664,14 +699,13 @@ pub fn train_on(
     let mut opt = AdamW::new(&det.vs, cfg.lr, cfg.weight_decay)?;
     let mut rng = Rng::new(cfg.seed ^ det.meta.iterations.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let b = cfg.batch;
-    // The network's training input: the whole input grid, or the crop.
-    let (gw, gh) = cfg.crop.map_or((det.meta.input_width(), det.meta.input_height()), |[cw, ch]| (cw, ch));
+    // The network's training input: the whole input grid, or the crop
+    // (the early crop over the first iterations).
+    let full = cfg.crop.map_or((det.meta.input_width(), det.meta.input_height()), |[cw, ch]| (cw, ch));
     let stride = det.meta.stride;
-    let (oh, ow) = (gh / stride, gw / stride);
     let classes = det.meta.classes.len();
     let c_in = det.meta.in_channels();
-    let grid = gh * gw;
-    let mut batch = vec![0u8; b * c_in * grid];
+    let mut batch = Vec::new();
     let mut flipped = Vec::new();
     let mut folded = Vec::new();
     let mut boxes: Vec<Vec<GtBox>> = vec![Vec::new(); b];
@@ -718,6 +752,10 @@ pub fn train_on(
             break;
         }
         let t_prep = Instant::now();
+        let (gw, gh) = crop_at(cfg, full, det.meta.iterations);
+        let (oh, ow) = (gh / stride, gw / stride);
+        let grid = gh * gw;
+        batch.resize(b * c_in * grid, 0);
         for j in 0..b {
             let k = draw(&mut rng, data.len(), cum.as_deref());
             let level = &data.levels[if data.levels.len() > 1 { rng.below(data.levels.len()) } else { 0 }];
@@ -866,6 +904,24 @@ mod tests {
         let mut rng = Rng::new(3);
         let last = (0..10_000).filter(|_| draw(&mut rng, 4, Some(&cum)) == 3).count();
         assert!((last as f64 / 10_000.0 - 0.4).abs() < 0.02, "{last}");
+    }
+
+    #[test]
+    fn early_crops_cover_the_first_fraction_of_the_iterations() {
+        let cfg =
+            TrainConfig { iterations: 10, early_crop: Some([128, 96]), early_fraction: 0.3, ..Default::default() };
+        let sizes: Vec<(usize, usize)> = (0..10).map(|i| crop_at(&cfg, (160, 120), i)).collect();
+        assert_eq!(&sizes[..3], &[(128, 96); 3]);
+        assert_eq!(&sizes[3..], &[(160, 120); 7]);
+        let none = TrainConfig { iterations: 10, ..Default::default() };
+        assert!((0..10).all(|i| crop_at(&none, (160, 120), i) == (160, 120)));
+        // Early crops larger than the crop, or a share outside 0..=1, are
+        // refused before any frame loads.
+        let big = TrainConfig { early_crop: Some([192, 144]), ..Default::default() };
+        assert!(check_config(&big).is_err());
+        let share = TrainConfig { early_crop: Some([128, 96]), early_fraction: 1.5, ..Default::default() };
+        assert!(check_config(&share).is_err());
+        assert!(check_config(&TrainConfig { early_crop: Some([128, 96]), ..Default::default() }).is_ok());
     }
 
     #[test]
