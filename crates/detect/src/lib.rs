@@ -364,7 +364,16 @@
 //!   for two seeds (0.9236 → 0.9243 and 0.9273 → 0.9288 on the tuning
 //!   episodes), ~41 s more (`results/detect-roi-6000-zen5.json`): the
 //!   default command trained in 29 min 58 s, the weights byte-identical
-//!   to the stage retrained alone.
+//!   to the stage retrained alone. Across seeds the default command makes
+//!   map50 0.9284 / 0.9300 / 0.9300 held out for seeds 1 / 2 / 3 (mean
+//!   0.9295; seed 2's stage on an earlier first stage; seed 3 trained in
+//!   34 min 12 s on a slow hour of the host; `results/detect-seeds-zen5.json`).
+//!   Tried and not taken: progressive resizing (`--early-crop 128x96`
+//!   over the first half: ~10% less first-stage time, map50 0.9284 →
+//!   0.9245; `results/detect-early-crop-zen5.json`) and a 3x weight on
+//!   the rarest class in the second stage's loss (0.9284 → 0.9288 held
+//!   out, 0.9243 → 0.9238 on the tuning episodes;
+//!   `results/detect-roi-class-weight-zen5.json`).
 //!
 //! See [`model`] for the network, [`target`] for targets, loss and decoding,
 //! [`ap`] for the metric (PASCAL VOC all-point AP@0.5).

@@ -48,9 +48,14 @@ pub struct TrainConfig {
     pub crop: Option<[usize; 2]>,
     /// Progressive resizing: the first `early_fraction` of the iterations
     /// train on random crops of this smaller size instead of `crop`
-    /// (`None`, the default: `crop` throughout). A step costs about its
-    /// crop's pixels, so 128x96 crops (0.64 of 160x120's) over the first
-    /// half take ~15% out of the first stage.
+    /// (`None`, the default: `crop` throughout). Measured with the
+    /// defaults otherwise (seed 1): a 128x96 network step costs 0.668 of a
+    /// 160x120 one in the same `bench detector` call (a whole iteration
+    /// ~0.8), so the first half on them takes ~10% out of the first
+    /// stage, but map50 fell from 0.9284 to 0.9245 held out (0.9243 →
+    /// 0.9203 on the tuning episodes, every class lower;
+    /// `results/detect-early-crop-zen5.json`), more than the saved time
+    /// buys back in iterations: off.
     pub early_crop: Option<[usize; 2]>,
     /// Share of the iterations, from the first, that train on
     /// `early_crop` (0.5 by default; unused without it).
