@@ -151,10 +151,14 @@ pub fn run(b: DetectorBench) -> Result<()> {
     let budget = TARGET_INFER_MS * 1e-3 * rate * 1e9;
     // Training: the network's step (forward, backward, AdamW) times the
     // default iterations plus nothing for the trainer's own work: a floor.
-    // With early crops, their share of the iterations at their step's cost.
-    let f = if early.is_some() { cfg.early_fraction } else { 0.0 };
-    let step_mean = if early.is_some() { f * early_ms + (1.0 - f) * rs[2] } else { rs[2] };
-    let floor_min = step_mean * cfg.iterations as f64 / 60_000.0;
+    // With early crops, their share of the iterations at their step's
+    // cost; the default config's floor counts them only if it has them.
+    let minutes = |step_ms: f64| step_ms * cfg.iterations as f64 / 60_000.0;
+    let with_early = early.map(|_| minutes(cfg.early_fraction * early_ms + (1.0 - cfg.early_fraction) * rs[2]));
+    let floor_min = match with_early {
+        Some(m) if early == cfg.early_crop => m,
+        _ => minutes(rs[2]),
+    };
     let layer_json: Vec<serde_json::Value> = single
         .iter()
         .zip(&layers)
@@ -202,6 +206,7 @@ pub fn run(b: DetectorBench) -> Result<()> {
                 "fraction": cfg.early_fraction,
                 "network_step_ms": round3(early_ms),
                 "ratio_to_crop": round3(early_ms / rs[2]),
+                "network_minutes_at_default_iterations": with_early.map(round3),
             })),
             "adamw_step_ms": {"fused": round3(adamw[0]), "libtorch": round3(adamw[1]), "ratio": round3(adamw[0] / adamw[1])},
             "trainable_variables": det.vs.trainable_variables().len(),

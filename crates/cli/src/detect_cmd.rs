@@ -238,7 +238,7 @@ pub struct TrainArgs {
     #[arg(long, value_parser = parse_size)]
     early_crop: Option<[usize; 2]>,
     /// Share of the iterations, from the first, on --early-crop.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = TrainConfig::default().early_fraction)]
     early_fraction: f64,
     /// Scale augmentation: sizes WxH, each training image resampled to one
     /// of them, then cropped to --crop (default 160x120,192x144,224x168,256x192;

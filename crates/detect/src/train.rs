@@ -49,7 +49,7 @@ pub struct TrainConfig {
     /// Progressive resizing: the first `early_fraction` of the iterations
     /// train on random crops of this smaller size instead of `crop`
     /// (`None`, the default: `crop` throughout). Measured with the
-    /// defaults otherwise (seed 1): a 128x96 network step costs 0.668 of a
+    /// defaults otherwise (seed 1): a 128x96 network step costs 0.669 of a
     /// 160x120 one in the same `bench detector` call (a whole iteration
     /// ~0.8), so the first half on them takes ~10% out of the first
     /// stage, but map50 fell from 0.9284 to 0.9245 held out (0.9243 →
