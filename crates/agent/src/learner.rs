@@ -13,7 +13,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Reduction, Tensor, nn};
 
-use crate::optim::{RmsProp, RmsPropConfig};
+use crate::optim::{Optimizer, OptimizerConfig};
 use crate::qnet::{Bf16Weights, INPUT, QNet, channels_last, weights_channels_last};
 use crate::replay::Batch;
 use crate::{Error, Result};
@@ -33,10 +33,15 @@ pub struct LearnerConfig {
     pub dueling: bool,
     /// Huber loss threshold (default 1.0).
     pub huber_delta: f64,
-    /// Updates between target-network copies (default 10,000).
-    pub target_update_every: u64,
-    /// The optimiser.
-    pub optimizer: RmsPropConfig,
+    /// Agent (environment) steps between copies of the online network into
+    /// the target network (default 10,000): DeepMind's `target_q`, which
+    /// their code counts in agent steps (`numSteps % target_q`), as Dopamine
+    /// counts its `target_update_period`. At one update per 4 steps, 10,000
+    /// steps are 2,500 updates. The trainer calls
+    /// [`Learner::sync_target_if_due`] with its step count.
+    pub target_update_steps: u64,
+    /// The optimiser (default DeepMind's RMSProp; `kind = "adam"` for Adam).
+    pub optimizer: OptimizerConfig,
     /// Arithmetic of the update's hidden layers (default `auto`: bf16 mixed
     /// precision on a CPU with native bf16, f32 elsewhere). Acting and
     /// evaluation compute in f32 either way.
@@ -51,8 +56,8 @@ impl Default for LearnerConfig {
             double: false,
             dueling: false,
             huber_delta: 1.0,
-            target_update_every: 10_000,
-            optimizer: RmsPropConfig::default(),
+            target_update_steps: 10_000,
+            optimizer: OptimizerConfig::default(),
             precision: Precision::default(),
         }
     }
@@ -79,8 +84,10 @@ pub struct Learner {
     online: QNet,
     target_vs: nn::VarStore,
     target: QNet,
-    opt: RmsProp,
+    opt: Optimizer,
     updates: u64,
+    /// `step / target_update_steps` at the last target copy.
+    synced_period: u64,
     /// The target network's hidden weights in bf16 (mixed precision only),
     /// cast once per target sync.
     target_bf16: Option<Bf16Weights>,
@@ -98,7 +105,7 @@ impl Learner {
         weights_channels_last(&target_vs);
         target_vs.copy(&vs)?;
         target_vs.freeze();
-        let opt = RmsProp::new(&vs, cfg.optimizer.clone());
+        let opt = Optimizer::new(&vs, &cfg.optimizer);
         let mut l = Self {
             cfg,
             device,
@@ -110,6 +117,7 @@ impl Learner {
             target,
             opt,
             updates: 0,
+            synced_period: 0,
             target_bf16: None,
         };
         l.cast_target();
@@ -157,7 +165,8 @@ impl Learner {
         })
     }
 
-    /// One gradient step on a batch; copies the target network when due.
+    /// One gradient step on a batch (the target network is copied by
+    /// [`Learner::sync_target_if_due`], on the trainer's step count).
     pub fn update(&mut self, b: &Batch) -> Result<UpdateStats> {
         let n = b.actions.len();
         let dev = self.device;
@@ -199,11 +208,22 @@ impl Learner {
         let grads = Tensor::f_run_backward(&[&loss], &params, false, false)?;
         self.opt.step_with(&grads);
         self.updates += 1;
-        if self.updates.is_multiple_of(self.cfg.target_update_every) {
-            self.sync_target()?;
-        }
         let td: Vec<f32> = Vec::try_from((&q - &y).abs().detach().to_device(Device::Cpu)).unwrap_or_default();
         Ok(UpdateStats { loss: loss_v, mean_q: q.mean(Kind::Float).double_value(&[]), td_abs: td })
+    }
+
+    /// Copies the online network into the target network when `env_step`
+    /// has crossed a multiple of `target_update_steps` since the last copy
+    /// (the trainer advances by one step per game, so it may step over the
+    /// multiple itself). Returns whether it copied.
+    pub fn sync_target_if_due(&mut self, env_step: u64) -> Result<bool> {
+        let period = env_step / self.cfg.target_update_steps.max(1);
+        if period <= self.synced_period {
+            return Ok(false);
+        }
+        self.synced_period = period;
+        self.sync_target()?;
+        Ok(true)
     }
 
     /// Copies the online weights into the target network.
@@ -253,9 +273,12 @@ impl Learner {
         Ok(())
     }
 
-    /// Number of updates, restored from a trainer state.
-    pub fn set_updates(&mut self, n: u64) {
-        self.updates = n;
+    /// Progress restored from a trainer state: the updates done and the
+    /// environment step of the checkpoint (the target network saved with it
+    /// is the copy of that step's period).
+    pub fn set_progress(&mut self, updates: u64, env_step: u64) {
+        self.updates = updates;
+        self.synced_period = env_step / self.cfg.target_update_steps.max(1);
     }
 
     /// Input planes and actions, for checks against a config.
@@ -286,6 +309,7 @@ fn load_into(vs: &mut nn::VarStore, named: &[(String, Tensor)]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::optim::RmsPropConfig;
     use crate::replay::Batch;
 
     fn batch(n: usize, c: usize) -> Batch {
@@ -305,8 +329,7 @@ mod tests {
     fn target_known_answer_without_bootstrap() {
         // All discounts zero: y = R, so after many updates Q(s, a) -> R.
         let cfg = LearnerConfig {
-            optimizer: RmsPropConfig { lr: 1e-3, ..Default::default() },
-            target_update_every: 1,
+            optimizer: OptimizerConfig::Rmsprop(RmsPropConfig { lr: 1e-3, ..Default::default() }),
             ..Default::default()
         };
         let mut l = Learner::new(cfg, 4, 3, Device::Cpu).expect("learner");
@@ -323,6 +346,45 @@ mod tests {
         assert!(last < 1e-3, "loss {last}");
         let st = l.update(&b).expect("update");
         assert!(st.td_abs.iter().all(|&e| e < 0.1), "{:?}", st.td_abs);
+    }
+
+    /// Whether the target network's weights equal the online network's.
+    fn target_is_online(l: &Learner) -> bool {
+        let online = l.vs.variables();
+        l.target_vs.variables().iter().all(|(k, t)| online.get(k).is_some_and(|o| o.equal(t)))
+    }
+
+    #[test]
+    fn target_is_copied_every_target_update_steps_agent_steps() {
+        // Two games (the step advances by 2), one update per 4 steps, a copy
+        // every 100 steps = 25 updates: the target equals the online network
+        // exactly while no update has happened since the last copy, and the
+        // copies fall at steps 100, 200, 300, 400.
+        let cfg = LearnerConfig { target_update_steps: 100, ..Default::default() };
+        let mut l = Learner::new(cfg, 4, 3, Device::Cpu).expect("learner");
+        let b = batch(4, 4);
+        let (mut since_copy, mut copies) = (0, Vec::new());
+        for step in (2..=400u64).step_by(2) {
+            if step % 4 == 0 {
+                l.update(&b).expect("update");
+                since_copy += 1;
+            }
+            if l.sync_target_if_due(step).expect("sync") {
+                copies.push(step);
+                since_copy = 0;
+            }
+            assert_eq!(target_is_online(&l), since_copy == 0, "step {step}, {since_copy} updates since the copy");
+        }
+        assert_eq!(copies, vec![100, 200, 300, 400]);
+        assert_eq!(l.updates(), 100);
+        // Stepping over a multiple (e.g. from 499 to 501) still copies once;
+        // a resumed learner does not copy again within its period.
+        assert!(!l.sync_target_if_due(499).expect("sync"));
+        assert!(l.sync_target_if_due(501).expect("sync"));
+        assert!(!l.sync_target_if_due(502).expect("sync"));
+        l.set_progress(150, 650);
+        assert!(!l.sync_target_if_due(699).expect("sync"));
+        assert!(l.sync_target_if_due(700).expect("sync"));
     }
 
     #[test]
@@ -369,8 +431,7 @@ mod tests {
         // Gradients reach the f32 weights: the known-answer regression of
         // `target_known_answer_without_bootstrap` converges in bf16 too.
         let cfg = LearnerConfig {
-            optimizer: RmsPropConfig { lr: 1e-3, ..Default::default() },
-            target_update_every: 1,
+            optimizer: OptimizerConfig::Rmsprop(RmsPropConfig { lr: 1e-3, ..Default::default() }),
             precision: Precision::Bf16,
             ..Default::default()
         };

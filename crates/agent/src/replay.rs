@@ -4,15 +4,27 @@
 //!
 //! Layout: one ring per environment stream (so that frames of parallel games
 //! never interleave inside a stack), each slot holding the observation frame
-//! the action was taken at, the action, the reward and two flags:
-//! `first` (the slot starts an episode) and `done` (the episode ended with
-//! this action). The transition of slot t is
-//! (stack(t), a_t, R_t^(n), stack(t+m), done) where R^(n) sums up to n
-//! rewards discounted by gamma, stopping early at `done` (m <= n steps).
+//! the action was taken at, the action, the reward, whether the slot starts
+//! an episode (`first`) and how the episode ended with this action, if it did
+//! ([`EpisodeEnd`]). The transition of slot t is
+//! (stack(t), a_t, R_t^(n), stack(t+m), gamma^m) where R^(n) sums up to n
+//! rewards discounted by gamma and stops early at the episode's end:
+//!
+//! - a **termination** (death, the scenario's goal) at slot T: the rewards up
+//!   to and including r_T, and no bootstrap (gamma^m = 0);
+//! - a **truncation** (time limit, engine crash) at slot T, which says
+//!   nothing about the value of what would have come next (Gymnasium's
+//!   `terminated`/`truncated` split): a slot t < T stops before T and
+//!   bootstraps from stack(T), the last state seen, with gamma^(T-t), which is
+//!   exact; slot T itself, whose next state the engine never shows (ViZDoom
+//!   has no state after the time limit), bootstraps from stack(T) with gamma.
 //!
 //! Stacks never cross an episode start: older positions repeat the first
 //! frame of the episode. A slot is sampleable once the frame n steps later
-//! has been written (or the episode ended before that).
+//! has been written (or the episode ended before that), and, once its ring
+//! has wrapped, only if its whole stack is still in the ring: the oldest
+//! `stack - 1` slots of a wrapped ring are never drawn (their earlier frames
+//! were overwritten by the newest ones).
 //!
 //! Memory per transition: `frame_bytes + 7` bytes (action u8, reward f32,
 //! two flags, plus the sum-tree leaf when prioritised); 84x84 FPV is 7,063 B,
@@ -44,6 +56,33 @@ impl Default for PerConfig {
     }
 }
 
+/// How an episode stood after an action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum EpisodeEnd {
+    /// The episode goes on.
+    Running,
+    /// A real end (death, the scenario's goal): the future is worth 0.
+    Terminated,
+    /// Cut short (time limit, engine crash): the future is unknown, so the
+    /// target bootstraps from the last state seen.
+    Truncated,
+}
+
+impl EpisodeEnd {
+    /// True unless the episode goes on.
+    pub fn is_end(self) -> bool {
+        self != EpisodeEnd::Running
+    }
+
+    fn code(self) -> u8 {
+        match self {
+            EpisodeEnd::Running => 0,
+            EpisodeEnd::Terminated => 1,
+            EpisodeEnd::Truncated => 2,
+        }
+    }
+}
+
 /// One sampled minibatch, ready to become tensors.
 #[derive(Clone, Debug, Default)]
 pub struct Batch {
@@ -55,7 +94,8 @@ pub struct Batch {
     pub actions: Vec<i64>,
     /// n-step discounted returns.
     pub returns: Vec<f32>,
-    /// gamma^m of the bootstrap, 0 where the episode ended within the n steps.
+    /// gamma^m of the bootstrap, 0 where the episode terminated within the n
+    /// steps.
     pub discounts: Vec<f32>,
     /// Importance-sampling weights (all 1 without prioritisation).
     pub weights: Vec<f32>,
@@ -75,10 +115,14 @@ pub struct Replay {
     actions: Vec<u8>,
     rewards: Vec<f32>,
     first: Vec<bool>,
-    done: Vec<bool>,
-    /// Per stream: next physical position, number of slots filled.
+    /// [`EpisodeEnd::code`] of each slot.
+    end: Vec<u8>,
+    /// Per stream: next physical position, number of slots filled, and
+    /// whether the ring has overwritten a slot (its oldest slots may then
+    /// lack the start of their stack).
     head: Vec<usize>,
     len: Vec<usize>,
+    wrapped: Vec<bool>,
     tree: Option<(SumTree, PerConfig)>,
 }
 
@@ -111,9 +155,10 @@ impl Replay {
             actions: vec![0; cap],
             rewards: vec![0.0; cap],
             first: vec![false; cap],
-            done: vec![false; cap],
+            end: vec![0; cap],
             head: vec![0; streams],
             len: vec![0; streams],
+            wrapped: vec![false; streams],
             tree: per.map(|c| (SumTree::new(cap), c)),
         }
     }
@@ -143,36 +188,59 @@ impl Replay {
     }
 
     /// Records one step of stream `stream`: the frame the action was taken
-    /// at, the action, its reward, whether the episode ended with it, and
+    /// at, the action, its reward, how the episode stood after it, and
     /// whether the frame is the first of its episode.
-    pub fn push(&mut self, stream: usize, frame: &[u8], action: usize, reward: f32, done: bool, first: bool) {
+    pub fn push(&mut self, stream: usize, frame: &[u8], action: usize, reward: f32, end: EpisodeEnd, first: bool) {
         assert_eq!(frame.len(), self.frame_bytes, "frame size");
         let pos = self.head[stream];
         let s = self.slot(stream, pos);
+        if self.len[stream] == self.per_stream {
+            self.wrapped[stream] = true;
+        }
         self.frames[s * self.frame_bytes..(s + 1) * self.frame_bytes].copy_from_slice(frame);
         self.actions[s] = action as u8;
         self.rewards[s] = reward;
-        self.done[s] = done;
+        self.end[s] = end.code();
         self.first[s] = first;
         self.head[stream] = (pos + 1) % self.per_stream;
         self.len[stream] = (self.len[stream] + 1).min(self.per_stream);
-        let (n, streams_len) = (self.n_step, self.len[stream]);
+        let (n, stream_len, per) = (self.n_step, self.len[stream], self.per_stream);
+        let (oldest, wrapped, stack) = (self.head[stream], self.wrapped[stream], self.stack);
         if let Some((tree, _)) = self.tree.as_mut() {
             // The new slot is not sampleable yet; the one n steps back now is
             // (and so is any slot whose episode ended after it: its later
             // slots are never read).
             tree.set(s, 0.0);
-            if streams_len > n {
-                let back = (pos + self.per_stream - n) % self.per_stream;
+            if stream_len > n {
+                let back = (pos + per - n) % per;
                 let p = tree.max_priority();
-                tree.set(stream * self.per_stream + back, p);
+                tree.set(stream * per + back, p);
+            }
+            // Once wrapped, the oldest stack - 1 slots (the head is the
+            // oldest now) may have lost the start of their stacks: never draw
+            // them (on the first wrap all of them become so at once).
+            if wrapped {
+                for k in 0..stack - 1 {
+                    tree.set(stream * per + (oldest + k) % per, 0.0);
+                }
             }
         }
     }
 
+    /// Logical index (0 = oldest) of a stream's first sampleable slot: 0
+    /// until the ring wraps, then `stack - 1` (see the module docs).
+    fn first_valid(&self, stream: usize) -> usize {
+        if self.wrapped[stream] { self.stack - 1 } else { 0 }
+    }
+
     /// Number of sampleable slots in a stream.
     fn valid(&self, stream: usize) -> usize {
-        self.len[stream].saturating_sub(self.n_step)
+        self.len[stream].saturating_sub(self.n_step).saturating_sub(self.first_valid(stream))
+    }
+
+    /// Physical position of the oldest slot of a stream.
+    fn oldest(&self, stream: usize) -> usize {
+        (self.head[stream] + self.per_stream - self.len[stream]) % self.per_stream
     }
 
     /// True when a batch can be drawn.
@@ -184,15 +252,19 @@ impl Replay {
     /// major: for each channel, the `stack` frames oldest first.
     fn write_stack(&self, stream: usize, pos: usize, out: &mut [u8]) {
         let plane = self.frame_bytes / self.channels;
-        // Positions of the stack, newest last, stopping at an episode start.
+        // Positions of the stack, newest last, stopping at an episode start
+        // and at the oldest slot in the ring: `older` counts the slots
+        // written before `pos` that are still there (its distance from the
+        // oldest slot, not the ring's fill, which would reach across the
+        // ring to the newest frames once it is full).
         let mut positions = vec![pos; self.stack];
         let mut p = pos;
-        let mut filled = self.len[stream];
+        let mut older = (pos + self.per_stream - self.oldest(stream)) % self.per_stream;
         for k in (0..self.stack - 1).rev() {
             let s = self.slot(stream, p);
-            if !self.first[s] && filled > 1 {
+            if !self.first[s] && older > 0 {
                 p = (p + self.per_stream - 1) % self.per_stream;
-                filled -= 1;
+                older -= 1;
             }
             positions[k] = p;
         }
@@ -206,20 +278,30 @@ impl Replay {
         }
     }
 
-    /// The n-step return, bootstrap discount and next position from slot
-    /// (stream, pos).
+    /// The n-step return, bootstrap discount and the position of the
+    /// bootstrap state from slot (stream, pos), by the rules of the module
+    /// docs.
     fn n_step_target(&self, stream: usize, pos: usize) -> (f32, f32, usize) {
         let mut ret = 0.0;
         let mut g = 1.0;
         let mut p = pos;
-        for _ in 0..self.n_step {
+        for k in 0..self.n_step {
             let s = self.slot(stream, p);
+            let end = self.end[s];
+            if end == EpisodeEnd::Truncated.code() && k > 0 {
+                // Stop before the cut: bootstrap from its state, exactly.
+                return (ret, g, p);
+            }
             ret += g * self.rewards[s];
             g *= self.gamma;
-            p = (p + 1) % self.per_stream;
-            if self.done[s] {
-                return (ret, 0.0, p);
+            if end == EpisodeEnd::Terminated.code() {
+                return (ret, 0.0, (p + 1) % self.per_stream);
             }
+            if end == EpisodeEnd::Truncated.code() {
+                // The cut slot itself: no later state exists; the last seen.
+                return (ret, g, p);
+            }
+            p = (p + 1) % self.per_stream;
         }
         (ret, g, p)
     }
@@ -248,9 +330,9 @@ impl Replay {
                         k -= self.valid(stream);
                         stream += 1;
                     }
-                    // Logical index k (0 = oldest) to a physical position.
-                    let oldest = (self.head[stream] + self.per_stream - self.len[stream]) % self.per_stream;
-                    (stream, (oldest + k) % self.per_stream, 1.0)
+                    // Logical index (0 = oldest) to a physical position.
+                    let k = k + self.first_valid(stream);
+                    (stream, (self.oldest(stream) + k) % self.per_stream, 1.0)
                 }
                 Some((tree, cfg)) => {
                     // Stratified: one draw in each of `size` equal segments.
@@ -308,12 +390,112 @@ mod tests {
         Replay::new(cap, 1, 1, 1, stack, n, 0.5, per)
     }
 
+    fn term(ends: bool) -> EpisodeEnd {
+        if ends { EpisodeEnd::Terminated } else { EpisodeEnd::Running }
+    }
+
+    #[test]
+    fn a_termination_zeroes_the_bootstrap_and_a_truncation_keeps_it() {
+        // gamma 0.5, n = 3, reward 1 a step; one episode of steps 1..=4 that
+        // ends at step 4 either way, then the next episode's steps 5, 6.
+        for cut in [EpisodeEnd::Terminated, EpisodeEnd::Truncated] {
+            let mut r = mem(100, 1, 3, None);
+            for t in 1..=6u8 {
+                let end = if t == 4 { cut } else { EpisodeEnd::Running };
+                r.push(0, &[t], 0, 1.0, end, t == 1 || t == 5);
+            }
+            // Step 1: three full steps either way, bootstrap from step 4.
+            assert_eq!(r.n_step_target(0, 0), (1.75, 0.125, 3), "{cut:?}");
+            if cut == EpisodeEnd::Terminated {
+                // Rewards up to and including the death, no future.
+                assert_eq!(r.n_step_target(0, 1), (1.75, 0.0, 4));
+                assert_eq!(r.n_step_target(0, 2), (1.5, 0.0, 4));
+                assert_eq!(r.n_step_target(0, 3), (1.0, 0.0, 4));
+            } else {
+                // Stop before the cut and bootstrap from its state (step 4's
+                // frame), gamma^(4 - t): the exact target.
+                assert_eq!(r.n_step_target(0, 1), (1.5, 0.25, 3));
+                assert_eq!(r.n_step_target(0, 2), (1.0, 0.5, 3));
+                // The cut step itself: its reward, then its own state (the
+                // last one seen) discounted once.
+                assert_eq!(r.n_step_target(0, 3), (1.0, 0.5, 3));
+            }
+        }
+        // One-step DQN: a time-out's last transition bootstraps, a death's
+        // does not; the sampled batch says so with the stacks it builds.
+        for cut in [EpisodeEnd::Terminated, EpisodeEnd::Truncated] {
+            let mut r = Replay::new(100, 1, 1, 1, 2, 1, 0.5, None);
+            for t in 1..=4u8 {
+                let end = if t == 2 { cut } else { EpisodeEnd::Running };
+                r.push(0, &[t], 0, 1.0, end, t == 1 || t == 3);
+            }
+            let mut rng = Rng::new(5);
+            let b = r.sample(200, &mut rng, 0);
+            for i in 0..200 {
+                let (s, ns) = (&b.states[2 * i..2 * i + 2], &b.next_states[2 * i..2 * i + 2]);
+                match s {
+                    [1, 1] => assert_eq!((ns, b.discounts[i]), (&[1u8, 2][..], 0.5)),
+                    [1, 2] if cut == EpisodeEnd::Terminated => assert_eq!(b.discounts[i], 0.0),
+                    [1, 2] => assert_eq!((ns, b.discounts[i]), (&[1u8, 2][..], 0.5)),
+                    [3, 3] => assert_eq!((ns, b.discounts[i]), (&[3u8, 4][..], 0.5)),
+                    other => panic!("unexpected state {other:?}"),
+                }
+                assert_eq!(b.returns[i], 1.0);
+            }
+        }
+    }
+
+    #[test]
+    fn oldest_slots_after_a_wrap_keep_their_own_frames() {
+        // Ring of 10, stack 4, 25 steps of one episode: slots hold steps
+        // 15..=24. The old code counted the ring's fill instead of a slot's
+        // distance from the oldest, so the stack of step 15 reached across the
+        // ring to steps 22, 23, 24.
+        for per in [None, Some(PerConfig::default())] {
+            let prioritised = per.is_some();
+            let mut r = mem(10, 4, 1, per);
+            for t in 0..25u8 {
+                r.push(0, &[t], 0, 0.0, EpisodeEnd::Running, t == 0);
+            }
+            let pos_of = |t: u8| (t % 10) as usize;
+            let mut out = [0u8; 4];
+            for (t, want) in
+                [(15, [15, 15, 15, 15]), (16, [15, 15, 15, 16]), (17, [15, 15, 16, 17]), (18, [15, 16, 17, 18])]
+            {
+                r.write_stack(0, pos_of(t), &mut out);
+                assert_eq!(out, want, "stack of step {t}");
+            }
+            // Steps 15, 16, 17 lost the start of their stacks: never drawn.
+            // Everything drawn is the exact stack of steps t-3..=t and its
+            // next state t-2..=t+1, frame by frame.
+            let mut rng = Rng::new(4);
+            let mut seen = std::collections::BTreeSet::new();
+            for _ in 0..20 {
+                let b = r.sample(16, &mut rng, 0);
+                for (s, n) in b.states.chunks(4).zip(b.next_states.chunks(4)) {
+                    let t = s[3];
+                    assert!((18..=23).contains(&t), "prioritised {prioritised}: step {t} drawn: {s:?}");
+                    assert_eq!(s, [t - 3, t - 2, t - 1, t], "prioritised {prioritised}");
+                    assert_eq!(n, [t - 2, t - 1, t, t + 1], "prioritised {prioritised}");
+                    seen.insert(t);
+                }
+            }
+            assert_eq!(seen.len(), 6, "prioritised {prioritised}: {seen:?}");
+            // An episode start inside the ring still stops the stack there.
+            r.push(0, &[25], 0, 0.0, EpisodeEnd::Running, true);
+            r.write_stack(0, pos_of(25), &mut out);
+            assert_eq!(out, [25, 25, 25, 25]);
+            r.write_stack(0, pos_of(16), &mut out);
+            assert_eq!(out, [16, 16, 16, 16], "step 16 is the oldest now");
+        }
+    }
+
     #[test]
     fn stacks_are_built_by_index_and_stop_at_episode_starts() {
         let mut r = mem(100, 4, 1, None);
         // Episode A: steps 1..=5 (done at 5); episode B: 6..=8.
         for t in 1..=8u8 {
-            r.push(0, &[t], 0, t as f32, t == 5, t == 1 || t == 6);
+            r.push(0, &[t], 0, t as f32, term(t == 5), t == 1 || t == 6);
         }
         let mut out = [0u8; 4];
         let pos_of = |t: u8| (t - 1) as usize;
@@ -330,7 +512,7 @@ mod tests {
     fn n_step_returns_known_answers() {
         let mut r = mem(100, 1, 3, None);
         for t in 1..=6u8 {
-            r.push(0, &[t], 0, 1.0, t == 4, t == 1 || t == 5);
+            r.push(0, &[t], 0, 1.0, term(t == 4), t == 1 || t == 5);
         }
         // From step 1: 1 + 0.5 + 0.25, bootstrap 0.125 from step 4's frame.
         assert_eq!(r.n_step_target(0, 0), (1.75, 0.125, 3));
@@ -342,7 +524,7 @@ mod tests {
     fn only_slots_with_their_future_written_are_sampled() {
         let mut r = mem(100, 2, 2, None);
         for t in 1..=5u8 {
-            r.push(0, &[t], (t % 3) as usize, 0.0, false, t == 1);
+            r.push(0, &[t], (t % 3) as usize, 0.0, EpisodeEnd::Running, t == 1);
         }
         let mut rng = Rng::new(1);
         let b = r.sample(500, &mut rng, 0);
@@ -358,8 +540,8 @@ mod tests {
     fn ring_wraps_and_streams_do_not_mix() {
         let mut r = Replay::new(20, 2, 1, 1, 3, 1, 0.9, None);
         for t in 0..25u8 {
-            r.push(0, &[t], 0, 0.0, false, t == 0);
-            r.push(1, &[100 + t], 0, 0.0, false, t == 0);
+            r.push(0, &[t], 0, 0.0, EpisodeEnd::Running, t == 0);
+            r.push(1, &[100 + t], 0, 0.0, EpisodeEnd::Running, t == 0);
         }
         assert_eq!(r.len(), 20);
         let mut rng = Rng::new(2);
@@ -375,7 +557,7 @@ mod tests {
     fn prioritised_sampling_prefers_high_td_and_weights_compensate() {
         let mut r = mem(100, 1, 1, Some(PerConfig::default()));
         for t in 0..11u8 {
-            r.push(0, &[t], 0, 0.0, false, t == 0);
+            r.push(0, &[t], 0, 0.0, EpisodeEnd::Running, t == 0);
         }
         // Ten valid slots (0..=9). Make slot 3 ten times more likely.
         let slots: Vec<usize> = (0..10).collect();

@@ -74,11 +74,27 @@ pub struct ReplayConfig {
     pub n_step: usize,
     /// Proportional prioritised replay (default off).
     pub prioritized: Option<PerConfig>,
+    /// What an episode cut short by the time limit (or an engine crash)
+    /// stores (default `bootstrap`: its last transitions bootstrap from the
+    /// last state seen; `terminal`: stored as a death, as DeepMind's 2015
+    /// code and so the paper did).
+    pub truncation: Truncation,
+}
+
+/// How the replay stores an episode cut short rather than ended.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Truncation {
+    /// Not an end of the game's value: bootstrap (Gymnasium's `truncated`).
+    #[default]
+    Bootstrap,
+    /// As a termination: no bootstrap (the 2015 DQN code's rule).
+    Terminal,
 }
 
 impl Default for ReplayConfig {
     fn default() -> Self {
-        Self { capacity: 500_000, n_step: 1, prioritized: None }
+        Self { capacity: 500_000, n_step: 1, prioritized: None, truncation: Truncation::Bootstrap }
     }
 }
 
@@ -164,6 +180,42 @@ impl Config {
         Ok(())
     }
 
+    /// What in the schedules does not fit the run's budget: a target network
+    /// never refreshed, exploration or the importance-sampling exponent
+    /// still annealing at the end, learning starting late. Empty when all
+    /// fit; `slamdoom train` warns with each line.
+    pub fn schedule_problems(&self) -> Vec<String> {
+        let (t, total) = (&self.train, self.train.total_steps);
+        let mut out = Vec::new();
+        let target = self.learner.target_update_steps;
+        if t.learning_starts.saturating_add(target) >= total {
+            out.push(format!(
+                "the target network is never refreshed: learning starts at step {} and the first copy is due \
+                 {target} steps later, past total_steps {total}",
+                t.learning_starts
+            ));
+        }
+        if t.eps_decay_steps > total {
+            let end = slamdoom_agent::schedule::linear(t.eps_start, t.eps_end, t.eps_decay_steps, total);
+            out.push(format!(
+                "exploration decays over {} steps but the run has {total}: epsilon ends at {end:.2}, not {}",
+                t.eps_decay_steps, t.eps_end
+            ));
+        }
+        if let Some(per) = &self.replay.prioritized
+            && per.beta_steps > total
+        {
+            out.push(format!(
+                "prioritised replay's beta reaches 1 after {} steps but the run has {total}",
+                per.beta_steps
+            ));
+        }
+        if t.learning_starts > total / 5 {
+            out.push(format!("learning starts at step {} of {total}: after a fifth of the run", t.learning_starts));
+        }
+        out
+    }
+
     /// The environment configuration with exactly the buffers the input needs.
     pub fn env_config(&self) -> EnvConfig {
         let map = self.input.map.is_some();
@@ -197,18 +249,43 @@ mod tests {
 mod shipped_configs {
     use super::*;
 
-    /// Every TOML in configs/ parses and validates.
+    /// Every TOML in configs/ and configs/screens/ parses, validates, and has
+    /// schedules that fit its budget (a target refresh that happens,
+    /// exploration and beta done by the end, learning from early on).
     #[test]
-    fn all_configs_load() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    fn all_configs_load_with_schedules_that_fit_their_budget() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
         let mut n = 0;
-        for e in std::fs::read_dir(&dir).expect("configs/") {
-            let p = e.expect("entry").path();
-            if p.extension().is_some_and(|x| x == "toml") {
-                Config::load(&p).unwrap_or_else(|err| panic!("{}: {err:#}", p.display()));
-                n += 1;
+        for dir in [root.clone(), root.join("screens")] {
+            for e in std::fs::read_dir(&dir).expect("configs/") {
+                let p = e.expect("entry").path();
+                if p.extension().is_some_and(|x| x == "toml") {
+                    let cfg = Config::load(&p).unwrap_or_else(|err| panic!("{}: {err:#}", p.display()));
+                    let problems = cfg.schedule_problems();
+                    assert!(problems.is_empty(), "{}: {problems:?}", p.display());
+                    n += 1;
+                }
             }
         }
         assert!(n >= 11, "only {n} configs");
+    }
+
+    #[test]
+    fn schedules_that_outlast_the_run_are_reported() {
+        let c: Config =
+            toml::from_str("[train]\ntotal_steps = 30000\nlearning_starts = 5000\neps_decay_steps = 25000\n")
+                .expect("parses");
+        assert_eq!(c.schedule_problems(), Vec::<String>::new(), "10k-step copies from 5k: refreshed at 10k, 20k, 30k");
+        let c: Config = toml::from_str(
+            "[train]\ntotal_steps = 500000\nlearning_starts = 50000\n[replay.prioritized]\nalpha = 0.6\n",
+        )
+        .expect("parses");
+        let p = c.schedule_problems();
+        assert_eq!(p.len(), 2, "{p:?}");
+        assert!(p[0].contains("epsilon ends at 0.55"), "{p:?}");
+        assert!(p[1].contains("beta reaches 1 after 1000000"), "{p:?}");
+        let c: Config = toml::from_str("[train]\ntotal_steps = 12000\nlearning_starts = 2000\neps_decay_steps = 100\n")
+            .expect("parses");
+        assert!(c.schedule_problems()[0].contains("never refreshed"), "{:?}", c.schedule_problems());
     }
 }

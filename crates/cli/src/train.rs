@@ -14,12 +14,12 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use slamdoom_agent::learner::Learner;
-use slamdoom_agent::replay::Replay;
+use slamdoom_agent::replay::{EpisodeEnd, Replay};
 use slamdoom_agent::schedule::linear;
 use slamdoom_core::rng::Rng;
 use slamdoom_doom::EnvPool;
 
-use crate::config::Config;
+use crate::config::{Config, Truncation};
 use crate::encode::{Encoder, FrameStack};
 use crate::eval::evaluate;
 
@@ -115,6 +115,9 @@ pub fn run(a: TrainArgs, stop: Arc<AtomicBool>) -> Result<()> {
     } else if run_dir.join("state.json").exists() {
         bail!("{} already holds a run: pass --resume to continue it, or choose another --out", run_dir.display());
     }
+    for p in cfg.schedule_problems() {
+        tracing::warn!("{p}");
+    }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&cfg)?.as_bytes())?;
     let dev = device(&a.device)?;
@@ -147,7 +150,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         let s = std::fs::read_to_string(dir.join("state.json")).context("reading state.json")?;
         st = serde_json::from_str(&s).context("parsing state.json")?;
         learner.load(&dir.join("model.safetensors"))?;
-        learner.set_updates(st.updates);
+        learner.set_progress(st.updates, st.step);
         tracing::info!(step = st.step, updates = st.updates, "resumed");
     }
     let mut rng = Rng::from_state(st.rng);
@@ -244,12 +247,13 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         // ---- store: the transition of each game (crucial: the frame the
         // action was taken at, not the next one) ----
         for (i, r) in results.into_iter().enumerate() {
+            let end = episode_end(&r, cfg.replay.truncation);
             if r.crashed {
                 tracing::warn!(slot = i, "engine crashed: its episode is cut short");
-                replay.push(i, &frames[i], actions[i], 0.0, true, first[i]);
+                replay.push(i, &frames[i], actions[i], 0.0, end, first[i]);
             } else {
                 let r_scaled = (r.step.reward * t.reward_scale) as f32;
-                replay.push(i, &frames[i], actions[i], r_scaled, r.step.done, first[i]);
+                replay.push(i, &frames[i], actions[i], r_scaled, end, first[i]);
             }
             if let Some(s) = &r.step.stats {
                 st.episodes += 1;
@@ -288,6 +292,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
             }
         }
         st.step += k as u64;
+        learner.sync_target_if_due(st.step)?;
         if st.step >= learn_from && replay.can_sample() {
             owed_updates += k as u64;
             if learn_t0.is_none() {
@@ -364,6 +369,19 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
     eprintln!("run {} at step {} ({} updates, {} episodes)", dir.display(), st.step, st.updates, st.episodes);
     let train_sps = learn_t0.map(|(t0, s0)| (st.step - s0) as f64 / t0.elapsed().as_secs_f64()).unwrap_or(f64::NAN);
     Ok(TrainSummary { steps: st.step, updates: st.updates, episodes: st.episodes, train_sps })
+}
+
+/// How a pool step left its episode, for the replay: a death or the
+/// scenario's goal terminates it; the time limit and an engine crash
+/// truncate it, unless `rule` stores truncations as terminal (as DeepMind's
+/// 2015 code, and so the paper, did).
+pub fn episode_end(r: &slamdoom_doom::PoolStep, rule: Truncation) -> EpisodeEnd {
+    let truncated = r.crashed || r.step.stats.as_ref().is_some_and(|s| s.timed_out && !s.died);
+    match (r.step.done || r.crashed, truncated, rule) {
+        (false, _, _) => EpisodeEnd::Running,
+        (true, true, Truncation::Bootstrap) => EpisodeEnd::Truncated,
+        (true, _, _) => EpisodeEnd::Terminated,
+    }
 }
 
 /// What a finished (or interrupted) training run reports.
@@ -446,4 +464,33 @@ pub fn load_run(dir: &Path, dev: tch::Device) -> Result<(Config, Learner)> {
     let mut l = Learner::new(cfg.learner.clone(), cfg.in_channels(), n, dev)?;
     l.load(&dir.join("model.safetensors"))?;
     Ok((cfg, l))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use slamdoom_doom::{EpisodeStats, PoolStep, Step};
+
+    fn pool_step(done: bool, crashed: bool, stats: Option<EpisodeStats>) -> PoolStep {
+        let step = Step { obs: Default::default(), reward: 0.0, engine_reward: 0.0, done, stats };
+        PoolStep { step, next_obs: None, crashed }
+    }
+
+    #[test]
+    fn deaths_terminate_and_time_outs_and_crashes_truncate() {
+        let died = EpisodeStats { died: true, ..Default::default() };
+        let timed_out = EpisodeStats { timed_out: true, ..Default::default() };
+        let goal = EpisodeStats::default(); // e.g. basic's monster killed
+        let b = Truncation::Bootstrap;
+        assert_eq!(episode_end(&pool_step(false, false, None), b), EpisodeEnd::Running);
+        assert_eq!(episode_end(&pool_step(true, false, Some(died.clone())), b), EpisodeEnd::Terminated);
+        assert_eq!(episode_end(&pool_step(true, false, Some(goal)), b), EpisodeEnd::Terminated);
+        assert_eq!(episode_end(&pool_step(true, false, Some(timed_out.clone())), b), EpisodeEnd::Truncated);
+        assert_eq!(episode_end(&pool_step(true, true, None), b), EpisodeEnd::Truncated);
+        // The 2015 rule stores every end as terminal.
+        let t = Truncation::Terminal;
+        assert_eq!(episode_end(&pool_step(true, false, Some(timed_out)), t), EpisodeEnd::Terminated);
+        assert_eq!(episode_end(&pool_step(true, true, None), t), EpisodeEnd::Terminated);
+        assert_eq!(episode_end(&pool_step(false, false, None), t), EpisodeEnd::Running);
+    }
 }

@@ -142,7 +142,7 @@ fn train_checkpoints_resumes_and_evaluates() {
         &cfg,
         "name = 'tiny'\n[env]\nscenario = 'basic'\nactions = 'all-buttons'\nreward = 'engine'\n\
          [replay]\ncapacity = 2000\n[train]\ntotal_steps = 400\nlearning_starts = 200\neval_every = 0\n\
-         eval_episodes = 2\ncheckpoint_every = 200\nworkers = 2\n[learner]\ntarget_update_every = 50\n",
+         eval_episodes = 2\ncheckpoint_every = 200\nworkers = 2\n[learner]\ntarget_update_steps = 200\n",
     )
     .expect("write");
     let run = d.join("run");

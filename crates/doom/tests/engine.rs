@@ -283,3 +283,43 @@ fn explore_policy_keeps_moving_around_the_level() {
     assert!(late_path > 1000.0, "stopped making progress: {late_path:.0} units in the last 300 steps");
     assert!(extent > 400.0, "stayed in a {extent:.0}-unit box");
 }
+
+/// The two ways a deathmatch game ends are told apart: the time limit
+/// (4,200 tics by default, 1,050 steps at frame skip 4) is a time-out, not a
+/// death, and a death is not a time-out. Training bootstraps from the one
+/// and not from the other, so both flags are checked against the engine.
+#[test]
+fn a_time_out_is_not_a_death_and_a_death_is_not_a_time_out() {
+    let env = Env::new(deathmatch(Buffers::default())).expect("start");
+    assert_eq!(env.info().episode_timeout, 4200, "deathmatch's own time limit");
+    drop(env);
+    // Invulnerable, with a 200-tic limit: 50 steps, then a time-out.
+    let cfg = EnvConfig { god_mode: true, episode_timeout: Some(200), ..deathmatch(Buffers::default()) };
+    let mut env = Env::new(cfg).expect("start");
+    env.reset(4).expect("reset");
+    let attack = env.action_set().index_of("attack").expect("attack");
+    let mut steps = 0;
+    let stats = loop {
+        let s = env.step(attack).expect("step");
+        steps += 1;
+        assert!(steps <= 50, "the 200-tic limit passed without an end");
+        if s.done {
+            break s.stats.expect("stats at the end");
+        }
+    };
+    assert_eq!(steps, 50);
+    assert!(stats.timed_out && !stats.died, "{stats:?}");
+    drop(env);
+    // Standing still in the arena, the monsters kill the player well
+    // before the limit.
+    let mut env = Env::new(deathmatch(Buffers::default())).expect("start");
+    env.reset(4).expect("reset");
+    let stats = loop {
+        let s = env.step(attack).expect("step");
+        if s.done {
+            break s.stats.expect("stats at the end");
+        }
+    };
+    assert!(stats.died && !stats.timed_out, "{stats:?}");
+    assert!(stats.steps < 1050, "died at step {}", stats.steps);
+}
