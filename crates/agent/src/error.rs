@@ -22,6 +22,9 @@ pub enum Error {
     /// A checkpoint does not fit this network.
     #[error("checkpoint does not match: {0}")]
     Checkpoint(String),
+    /// A replay checkpoint is damaged or does not fit this memory.
+    #[error("replay checkpoint: {0}")]
+    Replay(String),
     /// A file operation failed.
     #[error("{path}: {source}")]
     Io {

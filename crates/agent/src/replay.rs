@@ -35,6 +35,13 @@ use slamdoom_core::rng::Rng;
 
 use crate::sumtree::SumTree;
 
+mod persist;
+pub use persist::ReplayIndex;
+
+/// Slots per checkpoint chunk (57 MB of 84x84 FPV frames): a checkpoint
+/// rewrites only the chunks written since the one before.
+const CHUNK_SLOTS: usize = 8192;
+
 /// Prioritised replay settings (Schaul et al. 2016, proportional variant).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -124,6 +131,11 @@ pub struct Replay {
     len: Vec<usize>,
     wrapped: Vec<bool>,
     tree: Option<(SumTree, PerConfig)>,
+    /// Checkpointing: slots per chunk, the chunks written since the last
+    /// save, and the file each chunk was last saved to.
+    chunk_slots: usize,
+    dirty: Vec<bool>,
+    saved: Vec<Option<String>>,
 }
 
 impl Replay {
@@ -160,7 +172,26 @@ impl Replay {
             len: vec![0; streams],
             wrapped: vec![false; streams],
             tree: per.map(|c| (SumTree::new(cap), c)),
+            chunk_slots: CHUNK_SLOTS,
+            dirty: vec![false; streams * per_stream.div_ceil(CHUNK_SLOTS)],
+            saved: vec![None; streams * per_stream.div_ceil(CHUNK_SLOTS)],
         }
+    }
+
+    /// Chunks per stream ring.
+    fn chunks_per_stream(&self) -> usize {
+        self.per_stream.div_ceil(self.chunk_slots)
+    }
+
+    /// The same memory with `slots` slots per checkpoint chunk (tests use
+    /// small chunks to exercise several).
+    #[cfg(test)]
+    fn with_chunk_slots(mut self, slots: usize) -> Self {
+        self.chunk_slots = slots;
+        let n = self.head.len() * self.chunks_per_stream();
+        self.dirty = vec![false; n];
+        self.saved = vec![None; n];
+        self
     }
 
     /// Total slots.
@@ -202,6 +233,8 @@ impl Replay {
         self.rewards[s] = reward;
         self.end[s] = end.code();
         self.first[s] = first;
+        let chunk = stream * self.chunks_per_stream() + pos / self.chunk_slots;
+        self.dirty[chunk] = true;
         self.head[stream] = (pos + 1) % self.per_stream;
         self.len[stream] = (self.len[stream] + 1).min(self.per_stream);
         let (n, stream_len, per) = (self.n_step, self.len[stream], self.per_stream);

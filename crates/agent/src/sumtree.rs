@@ -54,6 +54,24 @@ impl SumTree {
         }
     }
 
+    /// The whole tree (every node's sum, leaves last) and its max priority,
+    /// for an exact checkpoint.
+    pub fn parts(&self) -> (&[f64], f64) {
+        (&self.nodes, self.max_priority)
+    }
+
+    /// A tree of `capacity` leaves restored from [`SumTree::parts`]; `None`
+    /// when the node count does not fit the capacity.
+    pub fn from_parts(capacity: usize, nodes: Vec<f64>, max_priority: f64) -> Option<Self> {
+        let leaves = capacity.max(1).next_power_of_two();
+        (nodes.len() == 2 * leaves && max_priority.is_finite()).then_some(Self {
+            cap: capacity,
+            leaves,
+            nodes,
+            max_priority,
+        })
+    }
+
     /// The leaf where the running sum first exceeds `mass`, for `mass` in
     /// `[0, total)`. Leaves of priority zero are never returned.
     pub fn find(&self, mass: f64) -> usize {

@@ -124,6 +124,10 @@ pub struct TrainConfig {
     pub eval_eps: f64,
     /// Steps between checkpoints (default 50,000).
     pub checkpoint_every: u64,
+    /// Save the replay memory with each checkpoint, so that a resumed run
+    /// samples what the uninterrupted one would have (default true; only
+    /// the chunks written since the last checkpoint are rewritten).
+    pub checkpoint_replay: bool,
     /// Torch intra-op threads (default 0: every core).
     pub threads: usize,
     /// Rewards are multiplied by this before they are stored (default 1.0;
@@ -146,6 +150,7 @@ impl Default for TrainConfig {
             eval_episodes: 10,
             eval_eps: 0.05,
             checkpoint_every: 50_000,
+            checkpoint_replay: true,
             threads: 0,
             reward_scale: 1.0,
         }

@@ -14,7 +14,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use slamdoom_agent::learner::Learner;
-use slamdoom_agent::replay::{EpisodeEnd, Replay};
+use slamdoom_agent::replay::{EpisodeEnd, Replay, ReplayIndex};
 use slamdoom_agent::schedule::linear;
 use slamdoom_core::rng::Rng;
 use slamdoom_doom::EnvPool;
@@ -41,13 +41,20 @@ pub struct TrainArgs {
     /// Continue the run in --out from its last checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Where runs without --out go, as <runs-dir>/<name>-s<seed> (default
+    /// $SLAMDOOM_RUNS, else runs/): keep long runs outside the checkout.
+    #[arg(long)]
+    pub runs_dir: Option<PathBuf>,
     /// auto (CUDA when present), cpu or cuda.
     #[arg(long, default_value = "auto")]
     pub device: String,
 }
 
-/// What a checkpoint records besides the weights.
+/// What a checkpoint records besides the weights. Written last, atomically:
+/// it is the checkpoint's commit, naming the weights and replay files that
+/// belong to it.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct TrainerState {
     /// Environment steps done.
     pub step: u64,
@@ -61,6 +68,28 @@ pub struct TrainerState {
     pub rng: u64,
     /// Evaluations so far (step, mean reward).
     pub evals: Vec<(u64, f64)>,
+    /// Updates owed to the replay ratio at the checkpoint.
+    pub owed_updates: u64,
+    /// Whether learning had started.
+    pub learning: bool,
+    /// Episodes started in each game slot (their seeds continue from here).
+    pub pool_episodes: Vec<u64>,
+    /// The weights of this checkpoint, in `checkpoint/` (older runs: none,
+    /// the run's `model.safetensors`).
+    pub model_file: Option<String>,
+    /// The replay memory of this checkpoint, in `checkpoint/` (none: the
+    /// replay was not saved and a resume refills it).
+    pub replay: Option<ReplayIndex>,
+}
+
+/// The default run directory: `<runs-dir>/<name>-s<seed>`, the runs
+/// directory from `--runs-dir`, else `$SLAMDOOM_RUNS`, else `runs`.
+pub fn default_run_dir(runs_dir: Option<&Path>, name: &str, seed: u64) -> PathBuf {
+    let root = runs_dir
+        .map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("SLAMDOOM_RUNS").filter(|v| !v.is_empty()).map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("runs"));
+    root.join(format!("{name}-s{seed}"))
 }
 
 /// Parses `--device`.
@@ -92,9 +121,72 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
-fn save_checkpoint(dir: &Path, learner: &Learner, st: &TrainerState) -> Result<()> {
-    learner.save(&dir.join("model.safetensors"))?;
-    write_atomic(&dir.join("state.json"), serde_json::to_string_pretty(st)?.as_bytes())
+/// Writes a checkpoint: the weights and the replay chunks written since the
+/// last one into `checkpoint/` under names tagged with the step, then
+/// `state.json` naming them (the commit: a crash before it leaves the last
+/// checkpoint whole), then the run's `model.safetensors` (a link to the
+/// weights, for eval and record), then deletes the files no longer named.
+fn save_checkpoint(
+    dir: &Path,
+    learner: &Learner,
+    st: &mut TrainerState,
+    replay: &mut Replay,
+    save_replay: bool,
+) -> Result<()> {
+    let ck = dir.join("checkpoint");
+    std::fs::create_dir_all(&ck).with_context(|| format!("creating {}", ck.display()))?;
+    let model = format!("model-{}.safetensors", st.step);
+    learner.save(&ck.join(&model))?;
+    st.model_file = Some(model.clone());
+    st.replay = if save_replay { Some(replay.save(&ck, st.step).context("saving the replay memory")?) } else { None };
+    write_atomic(&dir.join("state.json"), serde_json::to_string_pretty(st)?.as_bytes())?;
+    let tmp = dir.join("model.safetensors.tmp");
+    let _ = std::fs::remove_file(&tmp);
+    if std::fs::hard_link(ck.join(&model), &tmp).is_err() {
+        std::fs::copy(ck.join(&model), &tmp).with_context(|| format!("copying the weights to {}", tmp.display()))?;
+    }
+    std::fs::rename(&tmp, dir.join("model.safetensors")).context("placing model.safetensors")?;
+    let keep: std::collections::HashSet<&str> =
+        st.replay.iter().flat_map(ReplayIndex::files).chain(std::iter::once(model.as_str())).collect();
+    for e in std::fs::read_dir(&ck).with_context(|| format!("listing {}", ck.display()))? {
+        let e = e?;
+        let name = e.file_name();
+        if name.to_str().is_none_or(|n| !keep.contains(n)) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+    Ok(())
+}
+
+/// Drops the rows of a CSV log whose first column (the step) is past
+/// `step`: after a resume from a checkpoint at `step`, what an interrupted
+/// run logged after it is logged again.
+fn truncate_log(path: &Path, step: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let mut kept = String::with_capacity(text.len());
+    for (i, line) in text.lines().enumerate() {
+        let s = line.split(',').next().and_then(|v| v.parse::<u64>().ok());
+        if i == 0 || s.is_none_or(|s| s <= step) {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    if kept.len() != text.len() {
+        write_atomic(path, kept.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Resident memory of this process in MiB (Linux; NaN elsewhere).
+fn rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
 /// Runs `slamdoom train`.
@@ -106,7 +198,7 @@ pub fn run(a: TrainArgs, stop: Arc<AtomicBool>) -> Result<()> {
     if let Some(n) = a.steps {
         cfg.train.total_steps = n;
     }
-    let run_dir = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-s{}", cfg.name, cfg.seed)));
+    let run_dir = a.out.clone().unwrap_or_else(|| default_run_dir(a.runs_dir.as_deref(), &cfg.name, cfg.seed));
     if a.resume {
         let saved = Config::load(&run_dir.join("config.toml")).context("--resume needs the run's config.toml")?;
         let total = cfg.train.total_steps;
@@ -142,6 +234,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
     let t = &cfg.train;
     let k = t.workers;
     let mut pool = EnvPool::new(cfg.env_config(), k, cfg.seed).context("starting the engines")?;
+    let ck = dir.join("checkpoint");
     let n_actions = pool.num_actions();
     let channels = cfg.input.channels();
     let mut learner = Learner::new(cfg.learner.clone(), cfg.in_channels(), n_actions, dev)?;
@@ -149,8 +242,12 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
     if resume {
         let s = std::fs::read_to_string(dir.join("state.json")).context("reading state.json")?;
         st = serde_json::from_str(&s).context("parsing state.json")?;
-        learner.load(&dir.join("model.safetensors"))?;
+        let model = st.model_file.as_ref().map_or_else(|| dir.join("model.safetensors"), |m| ck.join(m));
+        learner.load(&model)?;
         learner.set_progress(st.updates, st.step);
+        pool.continue_episodes(&st.pool_episodes);
+        truncate_log(&dir.join("train.csv"), st.step)?;
+        truncate_log(&dir.join("episodes.csv"), st.step)?;
         tracing::info!(step = st.step, updates = st.updates, "resumed");
     }
     let mut rng = Rng::from_state(st.rng);
@@ -164,8 +261,22 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         cfg.learner.gamma as f32,
         cfg.replay.prioritized.clone(),
     );
-    // After a resume the replay is empty: refill before updating again.
-    let learn_from = if resume { st.step + t.learning_starts.min(20_000) } else { t.learning_starts };
+    // A resume restores the replay memory the checkpoint saved (and cuts
+    // the episodes it was in the middle of: their games are gone); from a
+    // checkpoint without one, the memory is refilled before updating again.
+    let learn_from = match st.replay.clone().filter(|_| resume) {
+        Some(idx) => {
+            let t0 = Instant::now();
+            replay
+                .load(&ck, &idx)
+                .context("restoring the replay memory (delete state.json's \"replay\" to refill it instead)")?;
+            replay.cut_episodes();
+            tracing::info!(slots = replay.len(), secs = t0.elapsed().as_secs_f64(), "replay memory restored");
+            if st.learning { 0 } else { t.learning_starts }
+        }
+        None if resume => st.step + t.learning_starts.min(20_000),
+        None => t.learning_starts,
+    };
 
     let mut encoders: Vec<Encoder> =
         (0..k).map(|i| Encoder::new(&cfg.input, cfg.seed.wrapping_add(i as u64 * 7919))).collect::<Result<_>>()?;
@@ -181,8 +292,11 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
 
     let mut ep_csv =
         open_csv(&dir.join("episodes.csv"), "step,episode,slot,reward,kills,steps,final_health,died", resume)?;
-    let mut tr_csv =
-        open_csv(&dir.join("train.csv"), "step,updates,sps,loss,mean_q,epsilon,recent_reward,env_s,learn_s", resume)?;
+    let mut tr_csv = open_csv(
+        &dir.join("train.csv"),
+        "step,updates,sps,loss,mean_q,epsilon,recent_reward,env_s,learn_s,rss_mib,engine_restarts",
+        resume,
+    )?;
     let mut tb = crate::tboard::EventWriter::create(dir)?;
     let pb = ProgressBar::new(t.total_steps).with_position(st.step);
     pb.set_style(
@@ -194,7 +308,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
     let mut actions = vec![0usize; k];
     let mut recent: std::collections::VecDeque<f64> = Default::default();
     let mut acc = Acc::default();
-    let mut owed_updates = 0u64;
+    let mut owed_updates = st.owed_updates;
     let mut learn_t0: Option<(Instant, u64)> = None;
     // Overlap the update with the engines' step only when torch runs one
     // thread: with several, its OpenMP threads and the engine processes
@@ -307,7 +421,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
             let (l, q) = if acc.n > 0 { (acc.loss / acc.n as f64, acc.q / acc.n as f64) } else { (f64::NAN, f64::NAN) };
             writeln!(
                 tr_csv,
-                "{},{},{:.1},{:.5},{:.4},{:.4},{:.3},{:.2},{:.2}",
+                "{},{},{:.1},{:.5},{:.4},{:.4},{:.3},{:.2},{:.2},{:.0},{}",
                 st.step,
                 learner.updates(),
                 sps,
@@ -316,7 +430,9 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
                 st.epsilon,
                 rr,
                 acc.env_s,
-                acc.learn_s
+                acc.learn_s,
+                rss_mib(),
+                pool.restarts()
             )?;
             tr_csv.flush()?;
             tb.scalar("charts/sps", st.step, sps)?;
@@ -357,12 +473,28 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
             next_ckpt += t.checkpoint_every;
             st.updates = learner.updates();
             st.rng = rng.state();
-            save_checkpoint(dir, &learner, &st)?;
+            st.owed_updates = owed_updates;
+            st.learning = learn_t0.is_some() || st.learning;
+            st.pool_episodes = pool.episodes_started().to_vec();
+            let t0 = Instant::now();
+            save_checkpoint(dir, &learner, &mut st, &mut replay, t.checkpoint_replay)?;
+            tracing::debug!(secs = t0.elapsed().as_secs_f64(), "checkpoint");
         }
     }
     st.updates = learner.updates();
     st.rng = rng.state();
-    save_checkpoint(dir, &learner, &st)?;
+    st.owed_updates = owed_updates;
+    st.learning = learn_t0.is_some() || st.learning;
+    st.pool_episodes = pool.episodes_started().to_vec();
+    let t_ck = Instant::now();
+    save_checkpoint(dir, &learner, &mut st, &mut replay, t.checkpoint_replay)?;
+    if t.checkpoint_replay {
+        eprintln!(
+            "checkpoint with the replay memory ({} slots) in {:.1} s",
+            replay.len(),
+            t_ck.elapsed().as_secs_f64()
+        );
+    }
     pb.finish_and_clear();
     drop(pool);
     crate::plot::learning_curve(dir).context("plotting the learning curve")?;
@@ -439,7 +571,9 @@ fn say(pb: &ProgressBar, line: String) {
 }
 
 fn open_csv(path: &Path, header: &str, append: bool) -> Result<std::io::BufWriter<std::fs::File>> {
-    let exists = path.exists();
+    // A run killed before its first flush leaves an empty file: it gets
+    // its header on resume too.
+    let has_rows = std::fs::metadata(path).is_ok_and(|m| m.len() > 0);
     let f = std::fs::OpenOptions::new()
         .create(true)
         .append(append)
@@ -448,8 +582,9 @@ fn open_csv(path: &Path, header: &str, append: bool) -> Result<std::io::BufWrite
         .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
     let mut w = std::io::BufWriter::new(f);
-    if !(append && exists) {
+    if !(append && has_rows) {
         writeln!(w, "{header}")?;
+        w.flush()?;
     }
     Ok(w)
 }

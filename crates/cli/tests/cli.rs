@@ -156,6 +156,25 @@ fn train_checkpoints_resumes_and_evaluates() {
         serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).expect("state")).expect("json");
     assert_eq!(state["step"], 400);
     assert!(state["updates"].as_u64().expect("updates") > 0);
+    // The checkpoint holds the weights and the replay memory it names, and
+    // nothing of the earlier checkpoint at step 200.
+    let ck = run.join("checkpoint");
+    assert_eq!(state["model_file"], "model-400.safetensors");
+    let mut named: Vec<String> = state["replay"]["chunks"]
+        .as_array()
+        .expect("replay chunks")
+        .iter()
+        .filter_map(|c| c.as_str().map(str::to_owned))
+        .collect();
+    assert!(!named.is_empty());
+    named.push("model-400.safetensors".into());
+    let mut files: Vec<String> = std::fs::read_dir(&ck)
+        .expect("checkpoint dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    named.sort();
+    assert_eq!(files, named);
     // A second run into the same directory without --resume is refused.
     let out = bin().args(["train", "--config"]).arg(&cfg).arg("--out").arg(&run).output().expect("runs");
     assert!(!out.status.success());
@@ -168,6 +187,11 @@ fn train_checkpoints_resumes_and_evaluates() {
         .output()
         .expect("runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("replay memory restored"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).expect("state")).expect("json");
     assert_eq!(state["step"], 600);
@@ -176,6 +200,59 @@ fn train_checkpoints_resumes_and_evaluates() {
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("eval json");
     assert_eq!(rep["episodes"], 2);
     assert_eq!(rep["per_episode"].as_array().map(Vec::len), Some(2));
+    let _ = std::fs::remove_dir_all(d);
+}
+
+/// A run killed with SIGKILL between checkpoints resumes from the last one
+/// with its replay memory, its logs cut back to it, and finishes.
+#[test]
+fn a_run_killed_mid_training_resumes_from_its_last_checkpoint() {
+    let d = tmp("kill9");
+    let cfg = d.join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        "name = 'tiny'\n[env]\nscenario = 'basic'\nactions = 'all-buttons'\nreward = 'engine'\n\
+         [replay]\ncapacity = 2000\n[train]\ntotal_steps = 1400\nlearning_starts = 200\neval_every = 0\n\
+         eval_episodes = 1\ncheckpoint_every = 400\nworkers = 2\n[learner]\ntarget_update_steps = 200\n",
+    )
+    .expect("write");
+    let run = d.join("run");
+    let mut child = bin()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&run)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let step = |run: &std::path::Path| -> u64 {
+        std::fs::read_to_string(run.join("state.json"))
+            .ok()
+            .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+            .and_then(|v| v["step"].as_u64())
+            .unwrap_or(0)
+    };
+    let deadline = Instant::now() + Duration::from_secs(300);
+    while step(&run) < 400 {
+        assert!(Instant::now() < deadline, "no checkpoint within 300 s");
+        assert!(child.try_wait().expect("wait").is_none(), "training ended early");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+    let _ = child.wait();
+    let at = step(&run);
+    assert!(at < 1400, "killed after the end");
+    let out = bin().args(["train", "--resume", "--config"]).arg(&cfg).arg("--out").arg(&run).output().expect("runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("replay memory restored"), "{err}");
+    assert_eq!(step(&run), 1400);
+    // train.csv has one row per 1,000 steps logged, none repeated.
+    let csv = std::fs::read_to_string(run.join("train.csv")).expect("train.csv");
+    let steps: Vec<u64> = csv.lines().skip(1).filter_map(|l| l.split(',').next()?.parse().ok()).collect();
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
+    assert!(csv.lines().next().is_some_and(|h| h.ends_with("rss_mib,engine_restarts")));
     let _ = std::fs::remove_dir_all(d);
 }
 

@@ -87,6 +87,22 @@ impl EnvPool {
         &self.envs
     }
 
+    /// Episodes started so far in each slot (their seeds are
+    /// [`episode_seed`] of the root, the slot and this count).
+    pub fn episodes_started(&self) -> &[u64] {
+        &self.episodes
+    }
+
+    /// Continues each slot's seed sequence after `started` episodes (a
+    /// resumed run's games then get the seeds the interrupted run would
+    /// have given next, not the first ones again). Extra entries are
+    /// ignored; missing slots keep their count.
+    pub fn continue_episodes(&mut self, started: &[u64]) {
+        for (e, &s) in self.episodes.iter_mut().zip(started) {
+            *e = s;
+        }
+    }
+
     fn next_seed(&mut self, slot: usize) -> u64 {
         let s = episode_seed(self.root_seed, slot, self.episodes[slot]);
         self.episodes[slot] += 1;
