@@ -14,22 +14,41 @@ use crate::config::Config;
 use crate::encode::{Encoder, FrameStack, PLANE};
 use crate::gif_out::{Canvas, GifWriter};
 
-/// Mean and standard deviation.
+/// Mean, standard deviation and the mean's 95% confidence interval.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Stat {
     /// Mean.
     pub mean: f64,
     /// Population standard deviation.
     pub std: f64,
+    /// 95% confidence interval of the mean, [low, high]: Student's t over
+    /// the games (mean ± t(0.975, n-1) s / sqrt n, s the sample deviation).
+    pub ci95: [f64; 2],
 }
 
 impl Stat {
-    fn of(v: impl Iterator<Item = f64> + Clone) -> Self {
-        let n = v.clone().count().max(1) as f64;
+    /// The statistics of a sample.
+    pub fn of(v: impl Iterator<Item = f64> + Clone) -> Self {
+        let count = v.clone().count();
+        let n = count.max(1) as f64;
         let mean = v.clone().sum::<f64>() / n;
-        let var = v.map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-        Self { mean, std: var.sqrt() }
+        let ss = v.map(|x| (x - mean).powi(2)).sum::<f64>();
+        let half = if count > 1 { t975(count as f64 - 1.0) * (ss / (n - 1.0)).sqrt() / n.sqrt() } else { f64::NAN };
+        Self { mean, std: (ss / n).sqrt(), ci95: [mean - half, mean + half] }
     }
+}
+
+/// The 0.975 quantile of Student's t with `df` degrees of freedom, by the
+/// Cornish-Fisher expansion around the normal's 1.959964 (within 0.1% of
+/// the tables from 4 degrees of freedom up: 2.7764 at 4, 2.0423 at 30,
+/// 1.9842 at 99).
+pub fn t975(df: f64) -> f64 {
+    let z: f64 = 1.959_963_985;
+    let (z3, z5, z7, z9) = (z.powi(3), z.powi(5), z.powi(7), z.powi(9));
+    z + (z3 + z) / (4.0 * df)
+        + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * df * df)
+        + (3.0 * z7 + 19.0 * z5 + 17.0 * z3 - 15.0 * z) / (384.0 * df.powi(3))
+        + (79.0 * z9 + 776.0 * z7 + 1482.0 * z5 - 1920.0 * z3 - 945.0 * z) / (92160.0 * df.powi(4))
 }
 
 /// Result of an evaluation.
@@ -62,6 +81,20 @@ pub fn evaluate(
     seed: u64,
     record: Option<&Path>,
 ) -> Result<EvalReport> {
+    evaluate_with_rng(cfg, learner, episodes, eps, seed, seed, record)
+}
+
+/// [`evaluate`] with the action RNG seeded apart from the games: the same
+/// test games (seeds `seed + i`) played with other random draws.
+pub fn evaluate_with_rng(
+    cfg: &Config,
+    learner: Option<&Learner>,
+    episodes: u32,
+    eps: f64,
+    seed: u64,
+    rng_seed: u64,
+    record: Option<&Path>,
+) -> Result<EvalReport> {
     let mut env = Env::new(cfg.env_config()).context("starting the evaluation engine")?;
     let n = env.num_actions();
     let channels = cfg.input.channels();
@@ -69,7 +102,7 @@ pub fn evaluate(
     let mut frame = vec![0u8; enc.frame_bytes()];
     let mut stack = FrameStack::new(cfg.input.stack, channels);
     let mut state = vec![0u8; cfg.in_channels() * PLANE];
-    let mut rng = Rng::new(seed ^ 0x6576_616c);
+    let mut rng = Rng::new(rng_seed ^ 0x6576_616c);
     let mut per = Vec::new();
     let mut gif = match record {
         Some(p) => Some(GifWriter::create(p, 320 + 168 * usize::from(cfg.input.map.is_some()), 240, 8)?),
@@ -190,9 +223,36 @@ pub fn run(a: EvalArgs) -> Result<()> {
         println!("{text}");
     } else {
         println!(
-            "{} episodes: reward {:.3} ± {:.3}, kills {:.2} ± {:.2}, steps lived {:.1} ± {:.1}",
-            rep.episodes, rep.reward.mean, rep.reward.std, rep.kills.mean, rep.kills.std, rep.steps.mean, rep.steps.std
+            "{} episodes: reward {:.3} ± {:.3} (95% CI {:.3} to {:.3}), kills {:.2} ± {:.2}, steps lived {:.1} ± {:.1}",
+            rep.episodes,
+            rep.reward.mean,
+            rep.reward.std,
+            rep.reward.ci95[0],
+            rep.reward.ci95[1],
+            rep.kills.mean,
+            rep.kills.std,
+            rep.steps.mean,
+            rep.steps.std
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn t_quantiles_and_intervals_known_answers() {
+        for (df, table) in [(4.0, 2.7764), (9.0, 2.2622), (30.0, 2.0423), (99.0, 1.9842), (1e9, 1.9600)] {
+            assert!((t975(df) - table).abs() / table < 1e-3, "t(0.975, {df}) = {} vs {table}", t975(df));
+        }
+        // 1..=5: mean 3, sample sd sqrt(2.5), half-width 2.7764 * 1.5811 / 2.2361.
+        let s = Stat::of([1.0, 2.0, 3.0, 4.0, 5.0].into_iter());
+        assert_eq!(s.mean, 3.0);
+        assert!((s.std - 2f64.sqrt()).abs() < 1e-12);
+        let half = 2.7764 * 2.5f64.sqrt() / 5f64.sqrt();
+        assert!((s.ci95[1] - 3.0 - half).abs() < 3e-3 && (3.0 - s.ci95[0] - half).abs() < 3e-3, "{:?}", s.ci95);
+        assert!(Stat::of([2.0].into_iter()).ci95[0].is_nan(), "one game has no interval");
+    }
 }

@@ -14,6 +14,7 @@ mod gif_out;
 mod play;
 mod plot;
 mod slam_cmd;
+mod table;
 mod tboard;
 mod train;
 
@@ -37,6 +38,10 @@ enum Cmd {
     Train(train::TrainArgs),
     /// Evaluate a trained run (or random play) over test games.
     Eval(eval::EvalArgs),
+    /// The paper's Table 1 from our runs: train and evaluate its rows
+    /// (resuming what was interrupted), then write table.md/.csv/.png and
+    /// the learning-curve panels.
+    Table(table::TableArgs),
     /// Record one greedy episode of a trained run as a GIF (FPV | map).
     Record {
         /// Run directory.
@@ -102,6 +107,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Train(a) => train::run(a, ctrl_c()?),
         Cmd::Detect { what } => detect_cmd::run(what, &*ctrl_c()?),
         Cmd::Eval(a) => eval::run(a),
+        Cmd::Table(a) => table::run(a, &*ctrl_c()?),
         Cmd::Record { run, out, seed } => {
             let (cfg, l) = train::load_run(&run, tch::Device::cuda_if_available())?;
             let rep = eval::evaluate(&cfg, Some(&l), 1, 0.05, seed, Some(&out))?;

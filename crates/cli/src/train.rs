@@ -85,11 +85,16 @@ pub struct TrainerState {
 /// The default run directory: `<runs-dir>/<name>-s<seed>`, the runs
 /// directory from `--runs-dir`, else `$SLAMDOOM_RUNS`, else `runs`.
 pub fn default_run_dir(runs_dir: Option<&Path>, name: &str, seed: u64) -> PathBuf {
-    let root = runs_dir
+    runs_root(runs_dir).join(format!("{name}-s{seed}"))
+}
+
+/// The runs directory: `runs_dir` when given, else `$SLAMDOOM_RUNS`, else
+/// `runs`.
+pub fn runs_root(runs_dir: Option<&Path>) -> PathBuf {
+    runs_dir
         .map(Path::to_path_buf)
         .or_else(|| std::env::var_os("SLAMDOOM_RUNS").filter(|v| !v.is_empty()).map(PathBuf::from))
-        .unwrap_or_else(|| PathBuf::from("runs"));
-    root.join(format!("{name}-s{seed}"))
+        .unwrap_or_else(|| PathBuf::from("runs"))
 }
 
 /// Parses `--device`.
@@ -207,26 +212,39 @@ pub fn run(a: TrainArgs, stop: Arc<AtomicBool>) -> Result<()> {
     } else if run_dir.join("state.json").exists() {
         bail!("{} already holds a run: pass --resume to continue it, or choose another --out", run_dir.display());
     }
+    run_config(&cfg, &run_dir, a.resume, device(&a.device)?, &stop)?;
+    Ok(())
+}
+
+/// Trains `cfg` in `run_dir` (continuing its checkpoint when `resume`),
+/// then, once the budget is reached, evaluates the agent over the config's
+/// evaluation games into `eval.json` and `episode.gif`.
+pub fn run_config(
+    cfg: &Config,
+    run_dir: &Path,
+    resume: bool,
+    dev: tch::Device,
+    stop: &AtomicBool,
+) -> Result<TrainSummary> {
     for p in cfg.schedule_problems() {
         tracing::warn!("{p}");
     }
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&cfg)?.as_bytes())?;
-    let dev = device(&a.device)?;
-    tch::set_num_threads(torch_threads(&cfg));
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(cfg)?.as_bytes())?;
+    tch::set_num_threads(torch_threads(cfg));
     tch::manual_seed(cfg.seed as i64);
-    let sum = train(&cfg, &run_dir, a.resume, dev, &stop)?;
+    let sum = train(cfg, run_dir, resume, dev, stop)?;
     if sum.steps >= cfg.train.total_steps {
-        let (_, trained) = load_run(&run_dir, dev)?;
+        let (_, trained) = load_run(run_dir, dev)?;
         let (n, eps) = (cfg.train.eval_episodes, cfg.train.eval_eps);
-        let rep = evaluate(&cfg, Some(&trained), n, eps, 1_000_000, Some(&run_dir.join("episode.gif")))?;
+        let rep = evaluate(cfg, Some(&trained), n, eps, 1_000_000, Some(&run_dir.join("episode.gif")))?;
         std::fs::write(run_dir.join("eval.json"), serde_json::to_string_pretty(&rep)?)?;
         eprintln!(
             "final eval ({} episodes): reward {:.3} ± {:.3}, kills {:.2}, steps lived {:.1}; wrote eval.json, episode.gif",
             rep.episodes, rep.reward.mean, rep.reward.std, rep.kills.mean, rep.steps.mean
         );
     }
-    Ok(())
+    Ok(sum)
 }
 
 /// The loop itself.

@@ -256,6 +256,69 @@ fn a_run_killed_mid_training_resumes_from_its_last_checkpoint() {
     let _ = std::fs::remove_dir_all(d);
 }
 
+/// `slamdoom table` on a tiny budget: trains and evaluates the rows it has
+/// configs for, lists the others as not run, writes the table's files, and
+/// skips finished runs when run again.
+#[test]
+fn table_trains_evaluates_and_writes_the_table() {
+    let d = tmp("table");
+    let configs = d.join("configs");
+    std::fs::create_dir_all(&configs).expect("dir");
+    std::fs::write(configs.join("random.toml"), "name = 'random'\n").expect("write");
+    std::fs::write(
+        configs.join("baseline.toml"),
+        "name = 'baseline'\n[replay]\ncapacity = 2000\n[train]\ntotal_steps = 600\nlearning_starts = 100\n\
+         eps_decay_steps = 300\neval_every = 0\neval_episodes = 1\ncheckpoint_every = 300\n\
+         [learner]\ntarget_update_steps = 200\n",
+    )
+    .expect("write");
+    let (runs, out) = (d.join("runs"), d.join("table"));
+    let table = || {
+        bin()
+            .args(["table", "--rows", "random,baseline", "--budget", "600", "--games", "2", "--configs"])
+            .arg(&configs)
+            .arg("--runs-dir")
+            .arg(&runs)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("runs")
+    };
+    let o = table();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("baseline seed 1: training"), "{err}");
+    let csv = std::fs::read_to_string(out.join("table.csv")).expect("table.csv");
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some(
+            "row,paper_reward,reward_mean,reward_ci_low,reward_ci_high,steps_lived_mean,kills_mean,budget,seeds,games"
+        )
+    );
+    let row = |name: &str| csv.lines().find(|l| l.starts_with(&format!("{name},"))).map(|l| l.split(',').count());
+    for (name, cells) in [("random", 10), ("baseline", 10), ("osm", 10), ("rsm", 10)] {
+        assert_eq!(row(name), Some(cells), "{name} in {csv}");
+    }
+    assert!(csv.contains("\nosm,9.50,,,,,,,,\n"), "{csv}");
+    let baseline = csv.lines().find(|l| l.starts_with("baseline,")).expect("baseline");
+    assert!(baseline.ends_with(",600,1,2"), "{baseline}");
+    let random = csv.lines().find(|l| l.starts_with("random,")).expect("random");
+    assert!(random.ends_with(",0,1,2"), "{random}");
+    let md = std::fs::read_to_string(out.join("table.md")).expect("table.md");
+    assert!(md.contains("| rsm | 6.91 | not run |"), "{md}");
+    for f in ["table.png", "curves-reward.png", "curves-length.png"] {
+        assert!(std::fs::metadata(out.join(f)).is_ok_and(|m| m.len() > 1000), "{f} missing");
+    }
+    // Again: nothing to train, the same table.
+    let o = table();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(!err.contains("training"), "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("table.csv")).expect("csv"), csv);
+    let _ = std::fs::remove_dir_all(d);
+}
+
 /// The detector commands end to end on a tiny dataset: dataset, train,
 /// eval --json --vis; and their clear errors on missing inputs.
 #[test]
