@@ -254,7 +254,25 @@ impl Learner {
         Ok(())
     }
 
-    /// Loads what [`Learner::save`] wrote; the shapes must match.
+    /// Writes only the online network's weights, in f16, to one safetensors
+    /// file (atomically): a compact agent to publish and evaluate (a third
+    /// of the f32 weights alone; no target network, no optimiser state).
+    pub fn export(&self, path: &Path) -> Result<()> {
+        let named: Vec<(String, Tensor)> = self
+            .vs
+            .variables()
+            .into_iter()
+            .map(|(k, t)| (format!("online/{k}"), t.to_device(Device::Cpu).to_kind(Kind::Half).contiguous()))
+            .collect();
+        let tmp = path.with_extension("safetensors.tmp");
+        Tensor::write_safetensors(&named, &tmp)?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::Io { path: path.to_path_buf(), source: e })?;
+        Ok(())
+    }
+
+    /// Loads what [`Learner::save`] wrote, or what [`Learner::export`]
+    /// wrote (the online weights alone: the target network becomes their
+    /// copy and the optimiser starts afresh); the shapes must match.
     pub fn load(&mut self, path: &Path) -> Result<()> {
         if !path.exists() {
             return Err(Error::MissingCheckpoint(path.to_path_buf()));
@@ -267,8 +285,13 @@ impl Learner {
                 .collect()
         };
         load_into(&mut self.vs, &pick("online/"))?;
-        load_into(&mut self.target_vs, &pick("target/"))?;
-        self.opt.load_state(&pick("opt/")).map_err(Error::Checkpoint)?;
+        let target = pick("target/");
+        if target.is_empty() {
+            self.target_vs.copy(&self.vs)?;
+        } else {
+            load_into(&mut self.target_vs, &target)?;
+            self.opt.load_state(&pick("opt/")).map_err(Error::Checkpoint)?;
+        }
         self.cast_target();
         Ok(())
     }
@@ -465,6 +488,16 @@ mod tests {
         let (la, lc) = (a.update(&b).expect("a").loss, c.update(&b).expect("c").loss);
         assert!((la - lc).abs() < 1e-9);
         assert_eq!(a.greedy(s, 4), c.greedy(s, 4));
+        // The exported f16 agent acts as the f32 one, within f16's rounding.
+        let agent = dir.join("agent.safetensors");
+        c.export(&agent).expect("export");
+        let mut e = Learner::new(LearnerConfig { dueling: true, ..Default::default() }, 8, 5, Device::Cpu).expect("e");
+        e.load(&agent).expect("load exported");
+        let x = c.states(s, 4);
+        let (qc, qe) = tch::no_grad(|| (c.online.forward(&x), e.online.forward(&x)));
+        let scale = qc.abs().max().double_value(&[]);
+        assert!((&qc - &qe).abs().max().double_value(&[]) <= 0.01 * scale + 1e-4);
+        assert!(std::fs::metadata(&agent).expect("agent").len() * 5 < std::fs::metadata(&path).expect("ckpt").len());
         // Shape mismatch and missing file are clear errors.
         let mut wrong = Learner::new(LearnerConfig::default(), 4, 5, Device::Cpu).expect("wrong");
         assert!(matches!(wrong.load(&path), Err(Error::Checkpoint(_))));

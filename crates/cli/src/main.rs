@@ -1,6 +1,6 @@
 //! `slamdoom`: the command line of the system.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 mod bench;
@@ -53,6 +53,17 @@ enum Cmd {
         /// Episode seed.
         #[arg(long, default_value_t = 1_000_000)]
         seed: u64,
+    },
+    /// Publish a trained run as a compact agent: its resolved config and its
+    /// online weights in f16 (a few MB), which `eval --run` and `record
+    /// --run` load like a run.
+    Export {
+        /// Run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// Output directory (e.g. models/osm).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Overlay the learning curves of runs in one PNG.
     Plot {
@@ -112,6 +123,19 @@ fn run(cli: Cli) -> Result<()> {
             let (cfg, l) = train::load_run(&run, tch::Device::cuda_if_available())?;
             let rep = eval::evaluate(&cfg, Some(&l), 1, 0.05, seed, Some(&out))?;
             eprintln!("recorded {} (reward {:.2}, {} steps)", out.display(), rep.reward.mean, rep.steps.mean);
+            Ok(())
+        }
+        Cmd::Export { run, out } => {
+            let (cfg, l) = train::load_run(&run, tch::Device::Cpu)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            std::fs::write(out.join("config.toml"), toml::to_string_pretty(&cfg)?)?;
+            l.export(&out.join("model.safetensors"))?;
+            for f in ["table-eval.json", "eval.json"] {
+                if let Ok(text) = std::fs::read_to_string(run.join(f)) {
+                    std::fs::write(out.join(f), text)?;
+                }
+            }
+            eprintln!("wrote {} (config.toml, model.safetensors in f16)", out.display());
             Ok(())
         }
         Cmd::Plot { runs, out } => {

@@ -80,6 +80,11 @@ pub struct TableArgs {
     /// Print the rows and their configs, then exit.
     #[arg(long)]
     pub list: bool,
+    /// Torch threads of each run (default: the config's). Two tables on
+    /// other rows can share 2 cores with one thread each (the update then
+    /// overlaps the engines).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// auto, cpu or cuda.
     #[arg(long, default_value = "auto")]
     pub device: String,
@@ -353,13 +358,16 @@ fn run_one(
                 a.budget,
                 dir.display()
             );
-            let cfg = if resume {
+            let mut cfg = if resume {
                 let mut saved = Config::load(&dir.join("config.toml"))?;
                 saved.train.total_steps = a.budget;
                 saved
             } else {
                 cfg
             };
+            if let Some(t) = a.threads {
+                cfg.train.threads = t;
+            }
             let sum = crate::train::run_config(&cfg, &dir, resume, dev, stop)?;
             if sum.steps < a.budget || stop.load(Ordering::Relaxed) {
                 return Ok(None);

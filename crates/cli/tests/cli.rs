@@ -200,6 +200,19 @@ fn train_checkpoints_resumes_and_evaluates() {
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("eval json");
     assert_eq!(rep["episodes"], 2);
     assert_eq!(rep["per_episode"].as_array().map(Vec::len), Some(2));
+    // The exported agent (f16 online weights + config) evaluates like the run.
+    let agent = d.join("agent");
+    let out = bin().args(["export", "--run"]).arg(&run).arg("--out").arg(&agent).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (small, full) = (
+        std::fs::metadata(agent.join("model.safetensors")).expect("agent weights").len(),
+        std::fs::metadata(run.join("model.safetensors")).expect("run weights").len(),
+    );
+    assert!(small * 5 < full, "{small} vs {full} bytes");
+    let out = bin().args(["eval", "--episodes", "2", "--json", "--run"]).arg(&agent).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let again: serde_json::Value = serde_json::from_slice(&out.stdout).expect("eval json");
+    assert_eq!(again["episodes"], 2);
     let _ = std::fs::remove_dir_all(d);
 }
 
