@@ -134,17 +134,31 @@ fn killing_the_parent_with_sigkill_leaves_no_engine_behind() {
     }
 }
 
+/// A training config on `basic` small enough for a test, in `dir/tiny.toml`.
+fn tiny_basic_config(
+    dir: &std::path::Path,
+    total_steps: u64,
+    checkpoint_every: u64,
+    eval_games: u32,
+) -> std::path::PathBuf {
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "name = 'tiny'\n[env]\nscenario = 'basic'\nactions = 'all-buttons'\nreward = 'engine'\n\
+             [replay]\ncapacity = 2000\n[train]\ntotal_steps = {total_steps}\nlearning_starts = 200\n\
+             eval_every = 0\neval_episodes = {eval_games}\ncheckpoint_every = {checkpoint_every}\nworkers = 2\n\
+             [learner]\ntarget_update_steps = 200\n"
+        ),
+    )
+    .expect("write");
+    cfg
+}
+
 #[test]
 fn train_checkpoints_resumes_and_evaluates() {
     let d = tmp("train");
-    let cfg = d.join("tiny.toml");
-    std::fs::write(
-        &cfg,
-        "name = 'tiny'\n[env]\nscenario = 'basic'\nactions = 'all-buttons'\nreward = 'engine'\n\
-         [replay]\ncapacity = 2000\n[train]\ntotal_steps = 400\nlearning_starts = 200\neval_every = 0\n\
-         eval_episodes = 2\ncheckpoint_every = 200\nworkers = 2\n[learner]\ntarget_update_steps = 200\n",
-    )
-    .expect("write");
+    let cfg = tiny_basic_config(&d, 400, 200, 2);
     let run = d.join("run");
     let out = bin().args(["train", "--config"]).arg(&cfg).arg("--out").arg(&run).output().expect("runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -221,14 +235,7 @@ fn train_checkpoints_resumes_and_evaluates() {
 #[test]
 fn a_run_killed_mid_training_resumes_from_its_last_checkpoint() {
     let d = tmp("kill9");
-    let cfg = d.join("tiny.toml");
-    std::fs::write(
-        &cfg,
-        "name = 'tiny'\n[env]\nscenario = 'basic'\nactions = 'all-buttons'\nreward = 'engine'\n\
-         [replay]\ncapacity = 2000\n[train]\ntotal_steps = 1400\nlearning_starts = 200\neval_every = 0\n\
-         eval_episodes = 1\ncheckpoint_every = 400\nworkers = 2\n[learner]\ntarget_update_steps = 200\n",
-    )
-    .expect("write");
+    let cfg = tiny_basic_config(&d, 1400, 400, 1);
     let run = d.join("run");
     let mut child = bin()
         .args(["train", "--config"])
