@@ -57,7 +57,7 @@ pub struct TableArgs {
     #[arg(long, default_value = "all")]
     pub rows: String,
     /// Environment steps per run.
-    #[arg(long, default_value_t = 500_000)]
+    #[arg(long, default_value_t = 750_000)]
     pub budget: u64,
     /// Seeds per requested row (seeds 1..=K).
     #[arg(long, default_value_t = 1)]
@@ -551,13 +551,13 @@ mod tests {
     #[test]
     fn every_row_with_a_config_fits_the_default_budget_and_shares_the_learner() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
-        let base = row_config(&dir.join("baseline.toml"), 1, 500_000).expect("baseline");
+        let base = row_config(&dir.join("baseline.toml"), 1, 750_000).expect("baseline");
         for &(row, _) in &ROWS {
             let p = dir.join(format!("{row}.toml"));
             if !p.exists() || row == "random" {
                 continue;
             }
-            let cfg = row_config(&p, 1, 500_000).unwrap_or_else(|e| panic!("{row}: {e:#}"));
+            let cfg = row_config(&p, 1, 750_000).unwrap_or_else(|e| panic!("{row}: {e:#}"));
             if row == "baseline-paper-learner" {
                 continue;
             }
@@ -576,8 +576,8 @@ mod tests {
             assert_eq!(t, base.train, "{row}: training loop");
         }
         // A budget scales the schedules with it.
-        let half = row_config(&dir.join("baseline.toml"), 2, 250_000).expect("half");
+        let half = row_config(&dir.join("baseline.toml"), 2, 375_000).expect("half");
         assert_eq!(half.train.eps_decay_steps * 2, base.train.eps_decay_steps);
-        assert_eq!((half.seed, half.train.total_steps), (2, 250_000));
+        assert_eq!((half.seed, half.train.total_steps), (2, 375_000));
     }
 }
