@@ -47,7 +47,7 @@
 //! it. Measured on
 //! deathmatch, seeds 1-3, 2,000 steps: ATE 50.6 / 213.3 / 155.9 without
 //! either, 46.3 / 30.3 / 22.3 with both; tracked 0.60 / 0.86 / 0.85 →
-//! 0.86 / 0.96 / 0.98 (`results/README.md`). Both are on by default
+//! 0.86 / 0.96 / 0.98 (`results/slam.md`). Both are on by default
 //! (`TrackerConfig::scan`).
 //!
 //! Relocalisation ([`reloc`]) matches a frame against a thinned database

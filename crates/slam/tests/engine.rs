@@ -175,7 +175,7 @@ fn rotation_in_place_full_circle_keeps_yaw() {
         "{steps} steps, {turned:.1} deg: final yaw error {err:.3} deg, worst {worst:.3}, position {drift:.2}, tracked {tracked}/{steps}"
     );
     // Measured: 3.1 deg after 369 deg (0.11 deg per step, one sign): a bias
-    // of the tracker that is not in the focal length (see results/README.md).
+    // of the tracker that is not in the focal length (see results/slam.md).
     assert!(err.abs() < 5.0, "final yaw error {err} deg");
     assert!(worst < 6.0, "worst yaw error {worst} deg");
     assert!(drift < 10.0, "position drifted {drift} units while turning in place");
