@@ -82,6 +82,17 @@ pub struct TrainerState {
     pub replay: Option<ReplayIndex>,
 }
 
+impl TrainerState {
+    /// Takes in the loop's progress before a checkpoint.
+    fn record(&mut self, learner: &Learner, rng: &Rng, owed_updates: u64, learning: bool, pool: &EnvPool) {
+        self.updates = learner.updates();
+        self.rng = rng.state();
+        self.owed_updates = owed_updates;
+        self.learning |= learning;
+        self.pool_episodes = pool.episodes_started().to_vec();
+    }
+}
+
 /// The default run directory: `<runs-dir>/<name>-s<seed>`, the runs
 /// directory from `--runs-dir`, else `$SLAMDOOM_RUNS`, else `runs`.
 pub fn default_run_dir(runs_dir: Option<&Path>, name: &str, seed: u64) -> PathBuf {
@@ -489,21 +500,13 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         }
         if st.step >= next_ckpt {
             next_ckpt += t.checkpoint_every;
-            st.updates = learner.updates();
-            st.rng = rng.state();
-            st.owed_updates = owed_updates;
-            st.learning = learn_t0.is_some() || st.learning;
-            st.pool_episodes = pool.episodes_started().to_vec();
+            st.record(&learner, &rng, owed_updates, learn_t0.is_some(), &pool);
             let t0 = Instant::now();
             save_checkpoint(dir, &learner, &mut st, &mut replay, t.checkpoint_replay)?;
             tracing::debug!(secs = t0.elapsed().as_secs_f64(), "checkpoint");
         }
     }
-    st.updates = learner.updates();
-    st.rng = rng.state();
-    st.owed_updates = owed_updates;
-    st.learning = learn_t0.is_some() || st.learning;
-    st.pool_episodes = pool.episodes_started().to_vec();
+    st.record(&learner, &rng, owed_updates, learn_t0.is_some(), &pool);
     let t_ck = Instant::now();
     save_checkpoint(dir, &learner, &mut st, &mut replay, t.checkpoint_replay)?;
     if t.checkpoint_replay {
