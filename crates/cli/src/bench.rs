@@ -112,6 +112,27 @@ pub enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// The reconstructed map source (detector, tracker, fusion, incremental
+    /// projection, rendering) for several games at once, each on its own
+    /// thread beside its engine as training runs them: images/s over all
+    /// games and per-stage median ms.
+    Perception {
+        /// Frames per game.
+        #[arg(long, default_value_t = 500)]
+        steps: usize,
+        /// Games in parallel.
+        #[arg(long, default_value_t = 2)]
+        games: usize,
+        /// Detector checkpoint directory.
+        #[arg(long, default_value = "models/detector")]
+        detector: std::path::PathBuf,
+        /// Scenario.
+        #[arg(long, default_value = "deathmatch")]
+        scenario: String,
+        /// Print JSON (the only output format).
+        #[arg(long)]
+        json: bool,
+    },
     /// Median ms of ORB extraction (the SLAM's features) per frame on frames
     /// the explore policy plays, next to OpenCV's ORB on the same frames in
     /// the same call when the venv's Python imports `cv2` (not part of the
@@ -141,6 +162,9 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         }
         BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
         BenchCmd::Orb { frames, seed, scenario, json: _ } => bench_orb(frames, seed, &scenario),
+        BenchCmd::Perception { steps, games, detector, scenario, json: _ } => {
+            crate::perception_cmd::bench(steps, games, &detector, &scenario)
+        }
         BenchCmd::Detector {
             model,
             iters,

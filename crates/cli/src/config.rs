@@ -47,11 +47,20 @@ pub struct InputConfig {
     pub render: RenderConfig,
     /// Frames per stack (default 4).
     pub stack: usize,
+    /// The reconstructed map's detector and fusion (used only by
+    /// `kind = "reconstructed"` and `"reconstructed-localisation"`).
+    pub perception: slamdoom_perception::PerceptionConfig,
 }
 
 impl Default for InputConfig {
     fn default() -> Self {
-        Self { fpv: true, map: None, render: RenderConfig::agent(), stack: 4 }
+        Self {
+            fpv: true,
+            map: None,
+            render: RenderConfig::agent(),
+            stack: 4,
+            perception: slamdoom_perception::PerceptionConfig::default(),
+        }
     }
 }
 
@@ -221,10 +230,17 @@ impl Config {
         out
     }
 
-    /// The environment configuration with exactly the buffers the input needs.
+    /// The environment configuration with exactly the buffers the input
+    /// needs: the oracle maps the labels (visible objects) and the sectors;
+    /// the reconstructed ones the depth, and the sectors only to start each
+    /// episode (they never read them).
     pub fn env_config(&self) -> EnvConfig {
         let map = self.input.map.is_some();
-        EnvConfig { buffers: Buffers { labels: map, sectors: map, ..Buffers::default() }, ..self.env.clone() }
+        let rsm = self.input.map.is_some_and(|m| m.is_reconstructed());
+        EnvConfig {
+            buffers: Buffers { labels: map && !rsm, sectors: map, depth: rsm, ..Buffers::default() },
+            ..self.env.clone()
+        }
     }
 
     /// Input planes of the network.

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use slamdoom_core::Observation;
 use slamdoom_core::image::{resize_area, rgb_to_gray};
-use slamdoom_semmap::{EpisodeInfo, MapSource, Renderer, new_source};
+use slamdoom_semmap::{EpisodeInfo, MapSource, Renderer};
 
 use crate::config::InputConfig;
 
@@ -16,16 +16,24 @@ pub struct Encoder {
     fpv: bool,
     map: Option<(Box<dyn MapSource>, Renderer)>,
     gray: Vec<u8>,
+    heavy: bool,
 }
 
 impl Encoder {
-    /// An encoder for this input; `seed` drives noisy map sources.
-    pub fn new(cfg: &InputConfig, seed: u64) -> Result<Self> {
+    /// An encoder for this input; `frame_skip` is the env's (the
+    /// reconstructed map's motion prior needs it), `seed` drives noisy and
+    /// reconstructed map sources.
+    pub fn new(cfg: &InputConfig, frame_skip: u32, seed: u64) -> Result<Self> {
         let map = match &cfg.map {
-            Some(kind) => Some((new_source(kind, seed)?, Renderer::new(cfg.input_render())?)),
+            Some(kind) => Some((
+                slamdoom_perception::new_source(kind, &cfg.perception, frame_skip, seed)
+                    .with_context(|| format!("building the {} map source", kind.name()))?,
+                Renderer::new(cfg.input_render())?,
+            )),
             None => None,
         };
-        Ok(Self { fpv: cfg.fpv, map, gray: Vec::new() })
+        let heavy = cfg.map.is_some_and(|m| m.is_reconstructed());
+        Ok(Self { fpv: cfg.fpv, map, gray: Vec::new(), heavy })
     }
 
     /// Bytes per step.
@@ -43,8 +51,22 @@ impl Encoder {
         Ok(())
     }
 
+    /// The action about to be taken (its name): the next observation
+    /// encoded is its outcome (the reconstructed map's motion prior).
+    pub fn set_action(&mut self, name: &str) {
+        if let Some((src, _)) = self.map.as_mut() {
+            src.set_action(name);
+        }
+    }
+
+    /// Whether encoding does real work per frame (a reconstructed map), so
+    /// that a trainer with several games encodes them in parallel.
+    pub fn is_heavy(&self) -> bool {
+        self.heavy
+    }
+
     /// Writes the planes of `obs` into `out` (`frame_bytes()` long).
-    pub fn encode(&mut self, obs: &Observation, out: &mut [u8]) {
+    pub fn encode(&mut self, obs: &Observation, out: &mut [u8]) -> Result<()> {
         let mut off = 0;
         if self.fpv {
             rgb_to_gray(&obs.rgb, &mut self.gray);
@@ -52,9 +74,10 @@ impl Encoder {
             off = PLANE;
         }
         if let Some((src, r)) = self.map.as_mut() {
-            let m = src.update(obs);
+            let m = src.update(obs)?;
             r.render_gray_into(m, &mut out[off..off + PLANE]);
         }
+        Ok(())
     }
 }
 

@@ -98,7 +98,8 @@ pub fn evaluate_with_rng(
     let mut env = Env::new(cfg.env_config()).context("starting the evaluation engine")?;
     let n = env.num_actions();
     let channels = cfg.input.channels();
-    let mut enc = Encoder::new(&cfg.input, seed)?;
+    let mut enc = Encoder::new(&cfg.input, cfg.env.frame_skip, seed)?;
+    let names: Vec<String> = env.action_set().actions.iter().map(|a| a.name.clone()).collect();
     let mut frame = vec![0u8; enc.frame_bytes()];
     let mut stack = FrameStack::new(cfg.input.stack, channels);
     let mut state = vec![0u8; cfg.in_channels() * PLANE];
@@ -111,7 +112,7 @@ pub fn evaluate_with_rng(
     for ep in 0..episodes {
         let mut obs = env.reset(seed + ep as u64)?;
         enc.reset(&obs)?;
-        enc.encode(&obs, &mut frame);
+        enc.encode(&obs, &mut frame)?;
         stack.reset(&frame);
         let stats = loop {
             let a = match learner {
@@ -124,12 +125,13 @@ pub fn evaluate_with_rng(
             if let (Some(g), 0) = (gif.as_mut(), ep) {
                 g.push(&record_frame(&obs, &frame, channels, cfg.input.fpv))?;
             }
+            enc.set_action(&names[a]);
             let s = env.step(a)?;
             if let Some(st) = s.stats {
                 break st;
             }
             obs = s.obs;
-            enc.encode(&obs, &mut frame);
+            enc.encode(&obs, &mut frame)?;
             stack.push(&frame);
         };
         per.push(stats);

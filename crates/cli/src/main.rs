@@ -11,6 +11,7 @@ mod encode;
 mod eval;
 mod fusion_cmd;
 mod gif_out;
+mod perception_cmd;
 mod play;
 mod plot;
 mod slam_cmd;
@@ -94,6 +95,12 @@ enum Cmd {
         #[command(subcommand)]
         what: detect_cmd::DetectCmd,
     },
+    /// The reconstructed map (detector + SLAM + fusion): evaluation against
+    /// the engine's ground truth.
+    Perception {
+        #[command(subcommand)]
+        what: perception_cmd::PerceptionCmd,
+    },
 }
 
 fn main() {
@@ -115,6 +122,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Bench { what } => bench::run(what),
         Cmd::Fusion { what } => fusion_cmd::run(what),
         Cmd::Slam { what } => slam_cmd::run(what),
+        Cmd::Perception { what } => perception_cmd::run(what),
         Cmd::Train(a) => train::run(a, ctrl_c()?),
         Cmd::Detect { what } => detect_cmd::run(what, &*ctrl_c()?),
         Cmd::Eval(a) => eval::run(a),

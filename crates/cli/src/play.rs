@@ -204,7 +204,7 @@ pub fn run(a: PlayArgs) -> Result<()> {
         let mut stopped = false;
         let stats = loop {
             if let Some(v) = view.as_mut() {
-                v.source.update(&obs);
+                v.source.update(&obs)?;
             }
             if let Some(g) = gif.as_mut().filter(|_| t.is_multiple_of(a.record_every)) {
                 match view.as_mut() {

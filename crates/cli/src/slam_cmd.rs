@@ -118,7 +118,7 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
 }
 
 /// Seeds from `a-b` or `a,b,c`.
-fn parse_seeds(list: &str) -> Result<Vec<u64>> {
+pub(crate) fn parse_seeds(list: &str) -> Result<Vec<u64>> {
     let bad = || anyhow::anyhow!("--seeds wants a range like 1-5 or a list like 1,3,7, not '{list}'");
     let seeds: Vec<u64> = if let Some((a, b)) = list.split_once('-') {
         let (a, b): (u64, u64) = (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?);

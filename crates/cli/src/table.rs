@@ -573,6 +573,11 @@ mod tests {
             assert_eq!(l, base.learner, "{row}: learner");
             assert_eq!(r, base.replay, "{row}: replay");
             t.eval_episodes = base.train.eval_episodes;
+            if row.starts_with("rsm") {
+                // Torch threads set speed, not learning: the reconstructed
+                // rows run one so that each game's detector has a core.
+                t.threads = base.train.threads;
+            }
             assert_eq!(t, base.train, "{row}: training loop");
         }
         // A budget scales the schedules with it.

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use slamdoom_agent::learner::Learner;
 use slamdoom_agent::replay::{EpisodeEnd, Replay, ReplayIndex};
 use slamdoom_agent::schedule::linear;
+use slamdoom_core::Observation;
 use slamdoom_core::rng::Rng;
 use slamdoom_doom::EnvPool;
 
@@ -259,6 +260,34 @@ pub fn run_config(
 }
 
 /// The loop itself.
+/// Encodes each game's next observation (`true`: the first of an episode,
+/// which resets the encoder first). Games whose encoders do real work per
+/// frame (a reconstructed map: detector, tracker, fusion) run on a thread
+/// each, beside one another, as the engines do; cheap ones in turn.
+fn encode_all(encoders: &mut [Encoder], next: &[(Observation, bool)], frames: &mut [Vec<u8>]) -> Result<()> {
+    fn one(e: &mut Encoder, (obs, new): &(Observation, bool), f: &mut [u8]) -> Result<()> {
+        if *new {
+            e.reset(obs)?;
+        }
+        e.encode(obs, f)
+    }
+    if encoders.len() < 2 || !encoders.iter().any(Encoder::is_heavy) {
+        for ((e, n), f) in encoders.iter_mut().zip(next).zip(frames.iter_mut()) {
+            one(e, n, f)?;
+        }
+        return Ok(());
+    }
+    std::thread::scope(|s| {
+        let handles: Vec<_> = encoders
+            .iter_mut()
+            .zip(next)
+            .zip(frames.iter_mut())
+            .map(|((e, n), f)| s.spawn(move || one(e, n, f)))
+            .collect();
+        handles.into_iter().try_for_each(|h| h.join().map_err(|_| anyhow::anyhow!("an encoder thread panicked"))?)
+    })
+}
+
 pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &AtomicBool) -> Result<TrainSummary> {
     let t = &cfg.train;
     let k = t.workers;
@@ -307,16 +336,18 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         None => t.learning_starts,
     };
 
-    let mut encoders: Vec<Encoder> =
-        (0..k).map(|i| Encoder::new(&cfg.input, cfg.seed.wrapping_add(i as u64 * 7919))).collect::<Result<_>>()?;
+    let mut encoders: Vec<Encoder> = (0..k)
+        .map(|i| Encoder::new(&cfg.input, cfg.env.frame_skip, cfg.seed.wrapping_add(i as u64 * 7919)))
+        .collect::<Result<_>>()?;
+    let action_names: Vec<String> = pool.envs()[0].action_set().actions.iter().map(|a| a.name.clone()).collect();
     let fb = encoders[0].frame_bytes();
     let mut frames = vec![vec![0u8; fb]; k];
     let mut stacks: Vec<FrameStack> = (0..k).map(|_| FrameStack::new(cfg.input.stack, channels)).collect();
     let mut first = vec![true; k];
-    for (i, obs) in pool.reset_all()?.iter().enumerate() {
-        encoders[i].reset(obs)?;
-        encoders[i].encode(obs, &mut frames[i]);
-        stacks[i].reset(&frames[i]);
+    let firsts: Vec<(Observation, bool)> = pool.reset_all()?.into_iter().map(|o| (o, true)).collect();
+    encode_all(&mut encoders, &firsts, &mut frames)?;
+    for (i, f) in frames.iter().enumerate() {
+        stacks[i].reset(f);
     }
 
     let mut ep_csv =
@@ -376,6 +407,9 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         }
         // ---- step the engines; learn while they run ----
         let t_env = Instant::now();
+        for (e, &a) in encoders.iter_mut().zip(&actions) {
+            e.set_action(&action_names[a]);
+        }
         pool.send_step(&actions)?;
         if overlap {
             learn(&mut owed_updates, &mut learner, &mut replay, &mut rng, &mut acc, st.step, t.train_every, dir)?;
@@ -389,6 +423,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         acc.learn_s += t_learn.elapsed().as_secs_f64();
         // ---- store: the transition of each game (crucial: the frame the
         // action was taken at, not the next one) ----
+        let mut nexts = Vec::with_capacity(k);
         for (i, r) in results.into_iter().enumerate() {
             let end = episode_end(&r, cfg.replay.truncation);
             if r.crashed {
@@ -420,19 +455,19 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
                     recent.pop_front();
                 }
             }
-            match r.next_obs {
-                Some(obs) => {
-                    encoders[i].reset(&obs)?;
-                    encoders[i].encode(&obs, &mut frames[i]);
-                    stacks[i].reset(&frames[i]);
-                    first[i] = true;
-                }
-                None => {
-                    encoders[i].encode(&r.step.obs, &mut frames[i]);
-                    stacks[i].push(&frames[i]);
-                    first[i] = false;
-                }
+            nexts.push(match r.next_obs {
+                Some(obs) => (obs, true),
+                None => (r.step.obs, false),
+            });
+        }
+        encode_all(&mut encoders, &nexts, &mut frames)?;
+        for (i, (_, new)) in nexts.drain(..).enumerate() {
+            if new {
+                stacks[i].reset(&frames[i]);
+            } else {
+                stacks[i].push(&frames[i]);
             }
+            first[i] = new;
         }
         st.step += k as u64;
         learner.sync_target_if_due(st.step)?;

@@ -164,6 +164,12 @@ impl Fusion {
         Ok(FrameStats { pixels, blocks_touched, blocks: self.map.len(), skipped: false })
     }
 
+    /// The block columns the frames integrated since the last call changed
+    /// (see [`VoxelMap::take_dirty_columns`]), for [`crate::WallTiles`].
+    pub fn take_dirty_columns(&mut self) -> Vec<(i32, i32)> {
+        self.map.take_dirty_columns()
+    }
+
     /// The top-down wall grid of the map so far.
     pub fn project(&self) -> Result<WallGrid> {
         project(&self.map, &self.cfg.project)

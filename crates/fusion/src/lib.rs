@@ -15,6 +15,8 @@
 //! 3. [`project`](mod@project): occupied voxels between 40 and 56 units above the
 //!    locally observed floor make the cells of a [`WallGrid`], which also
 //!    turns into `slamdoom_semmap::Segment`s for a `SemanticMap`.
+//!    [`WallTiles`] keeps the same projection up to date frame by frame,
+//!    redoing only the tiles a frame touched (what a per-step map needs).
 //! 4. [`eval`](mod@eval): drives the engine with the explore policy, fuses with the
 //!    ground-truth pose and scores the walls against the oracle's.
 //!
@@ -65,6 +67,7 @@ mod error;
 pub mod eval;
 mod fusion;
 pub mod hash;
+pub mod incremental;
 pub mod project;
 pub mod voxel;
 
@@ -74,5 +77,6 @@ pub use depth::{
 };
 pub use error::{Error, Result};
 pub use fusion::{FrameStats, Fusion, FusionConfig};
+pub use incremental::WallTiles;
 pub use project::{ProjectConfig, WallGrid, project};
 pub use voxel::{Block, BlockKey, VoxelConfig, VoxelMap};

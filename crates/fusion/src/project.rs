@@ -286,7 +286,7 @@ pub fn project(map: &VoxelMap, cfg: &ProjectConfig) -> Result<WallGrid> {
 }
 
 /// Max filter over a (2r+1)^2 window, separable.
-fn max_filter(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+pub(crate) fn max_filter(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     if r == 0 {
         return src.to_vec();
     }
@@ -308,7 +308,7 @@ fn max_filter(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
 }
 
 /// Min filter over a (2r+1)^2 window, separable (i32::MAX = empty).
-fn min_filter(src: &[i32], w: usize, h: usize, r: usize) -> Vec<i32> {
+pub(crate) fn min_filter(src: &[i32], w: usize, h: usize, r: usize) -> Vec<i32> {
     if r == 0 {
         return src.to_vec();
     }

@@ -187,6 +187,11 @@ pub struct VoxelMap {
     index: FxHashMap<u64, u32>,
     keys: Vec<BlockKey>,
     blocks: Vec<Block>,
+    /// The slots of each (x, y) column of blocks, in allocation order.
+    columns: FxHashMap<(i32, i32), Vec<u32>>,
+    /// The (x, y) columns whose blocks changed since the last
+    /// [`VoxelMap::take_dirty_columns`].
+    dirty: crate::hash::FxHashSet<(i32, i32)>,
 }
 
 impl VoxelMap {
@@ -194,7 +199,15 @@ impl VoxelMap {
     pub fn new(cfg: VoxelConfig) -> Result<Self> {
         cfg.validate()?;
         let inv = (1.0 / cfg.voxel_size) as f32;
-        Ok(Self { cfg, inv, index: FxHashMap::default(), keys: Vec::new(), blocks: Vec::new() })
+        Ok(Self {
+            cfg,
+            inv,
+            index: FxHashMap::default(),
+            keys: Vec::new(),
+            blocks: Vec::new(),
+            columns: FxHashMap::default(),
+            dirty: Default::default(),
+        })
     }
 
     /// Its parameters.
@@ -243,6 +256,24 @@ impl VoxelMap {
         self.index.clear();
         self.keys.clear();
         self.blocks.clear();
+        self.columns.clear();
+        self.dirty.clear();
+    }
+
+    /// The blocks of column (`x`, `y`) (block coordinates), bottom to top
+    /// in no particular order but always the same (allocation order).
+    pub fn column(&self, x: i32, y: i32) -> impl Iterator<Item = (BlockKey, &Block)> + '_ {
+        self.columns.get(&(x, y)).into_iter().flatten().map(|&i| (self.keys[i as usize], &self.blocks[i as usize]))
+    }
+
+    /// The (x, y) block columns changed since the last call (every column
+    /// with a block whose occupancy or floor marks a frame updated), sorted;
+    /// the incremental projection ([`crate::incremental`]) re-projects only
+    /// these.
+    pub fn take_dirty_columns(&mut self) -> Vec<(i32, i32)> {
+        let mut d: Vec<(i32, i32)> = self.dirty.drain().collect();
+        d.sort_unstable();
+        d
     }
 
     /// The block at `key`, if allocated.
@@ -292,9 +323,11 @@ impl VoxelMap {
             return i;
         }
         let i = self.blocks.len() as u32;
+        let key = BlockKey::unpack(packed);
         self.index.insert(packed, i);
-        self.keys.push(BlockKey::unpack(packed));
+        self.keys.push(key);
         self.blocks.push(Block::new());
+        self.columns.entry((key.x, key.y)).or_default().push(i);
         i
     }
 
@@ -316,6 +349,10 @@ impl VoxelMap {
             }
         }
         work.sort_unstable();
+        for &(_, _, k) in &work {
+            let key = BlockKey::unpack(k);
+            self.dirty.insert((key.x, key.y));
+        }
         // Pair each touched block with its run of work items, without
         // unsafe: walk the blocks and the sorted work together.
         type Job<'a> = (&'a mut Block, &'a [(u32, u32, u64)]);

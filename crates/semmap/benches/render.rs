@@ -56,7 +56,7 @@ fn observation() -> Observation {
 fn map() -> (OracleSource, SemanticMap) {
     let mut oracle = OracleSource::new();
     oracle.reset(&EpisodeInfo::new(level())).expect("level has lines");
-    let m = oracle.update(&observation()).clone();
+    let m = oracle.update(&observation()).expect("update").clone();
     (oracle, m)
 }
 
@@ -72,7 +72,9 @@ fn bench(c: &mut Criterion) {
     let mut rgb = vec![0u8; 256 * 256 * 3];
     c.bench_function("rgb 256x256 fixed view", |b| b.iter(|| people.render_rgb_into(black_box(&m), &mut rgb)));
     let obs = observation();
-    c.bench_function("oracle update (320x240 labels)", |b| b.iter(|| oracle.update(black_box(&obs)).objects.len()));
+    c.bench_function("oracle update (320x240 labels)", |b| {
+        b.iter(|| oracle.update(black_box(&obs)).expect("update").objects.len())
+    });
 }
 
 criterion_group!(benches, bench);

@@ -8,6 +8,10 @@ pub enum Error {
     /// A configuration value is out of range.
     #[error("invalid semantic-map configuration: {0}")]
     Config(String),
+    /// A source that processes frames failed on one (a missing buffer, a
+    /// failing model).
+    #[error("the map source failed: {0}")]
+    Source(String),
     /// The episode's level has no lines to build walls and bounds from.
     #[error("the level has no sector lines (were sectors enabled in the env's Buffers?)")]
     NoGeometry,

@@ -27,7 +27,7 @@
 //! let mut source = new_source(&MapSourceKind::Oracle, 1)?;
 //! source.reset(&EpisodeInfo::new(Arc::new(vec![room])))?;
 //! let obs = Observation { pose: Pose { x: 256.0, y: 256.0, z: 0.0, yaw: 0.0 }, ..Observation::default() };
-//! let map = source.update(&obs);
+//! let map = source.update(&obs)?;
 //! assert_eq!(map.walls.len(), 4);
 //!
 //! let mut renderer = Renderer::new(RenderConfig::agent())?;

@@ -45,8 +45,16 @@ pub trait MapSource: Send {
     /// the level has no lines.
     fn reset(&mut self, episode: &EpisodeInfo) -> Result<()>;
 
-    /// Takes one observation and returns the map after it.
-    fn update(&mut self, obs: &Observation) -> &SemanticMap;
+    /// Takes one observation and returns the map after it. Only a source
+    /// that processes the frame itself can fail (a buffer it needs is
+    /// missing, its model failed); the oracle ones never do.
+    fn update(&mut self, obs: &Observation) -> Result<&SemanticMap>;
+
+    /// The action the agent takes next (its name in the action set): the
+    /// observation passed to the next `update` is its outcome. Sources that
+    /// track the agent's motion use it as a motion prior; the others
+    /// ignore it (the default).
+    fn set_action(&mut self, _action: &str) {}
 
     /// The map as of the last `update` (or `reset`).
     fn map(&self) -> &SemanticMap;
@@ -110,13 +118,13 @@ impl MapSource for OracleSource {
         Ok(())
     }
 
-    fn update(&mut self, obs: &Observation) -> &SemanticMap {
+    fn update(&mut self, obs: &Observation) -> Result<&SemanticMap> {
         self.map.agent = obs.pose;
         self.map.objects.clear();
         if self.objects {
             visible_objects(obs, &mut self.map.objects);
         }
-        &self.map
+        Ok(&self.map)
     }
 
     fn map(&self) -> &SemanticMap {
@@ -205,14 +213,14 @@ impl MapSource for NoisySource {
         Ok(())
     }
 
-    fn update(&mut self, obs: &Observation) -> &SemanticMap {
-        let truth = self.oracle.update(obs);
+    fn update(&mut self, obs: &Observation) -> Result<&SemanticMap> {
+        let truth = self.oracle.update(obs)?;
         self.map.agent = truth.agent;
         self.map.objects.clear();
         self.map.objects.extend_from_slice(&truth.objects);
         let d = match self.target {
             NoiseTarget::PlayerObjects | NoiseTarget::Objects => self.offset(),
-            NoiseTarget::Walls => return &self.map,
+            NoiseTarget::Walls => return Ok(&self.map),
         };
         if self.target == NoiseTarget::PlayerObjects {
             self.map.agent.x += d[0];
@@ -222,7 +230,7 @@ impl MapSource for NoisySource {
             o.x += d[0];
             o.y += d[1];
         }
-        &self.map
+        Ok(&self.map)
     }
 
     fn map(&self) -> &SemanticMap {
@@ -258,9 +266,22 @@ pub enum MapSourceKind {
         #[serde(default = "default_sigma")]
         sigma: f64,
     },
+    /// Built from the agent's own camera, no ground truth: detector, RGB-D
+    /// SLAM and depth fusion (the paper's RSM). Built by the
+    /// `slamdoom-perception` crate's factory, not [`new_source`].
+    Reconstructed,
+    /// Reconstructed walls and agent only (the paper's RSM
+    /// (localisation)).
+    ReconstructedLocalisation,
 }
 
 impl MapSourceKind {
+    /// Whether the agent's own perception builds this map (it needs the
+    /// depth buffer and a detector).
+    pub fn is_reconstructed(&self) -> bool {
+        matches!(self, MapSourceKind::Reconstructed | MapSourceKind::ReconstructedLocalisation)
+    }
+
     /// Short name for logs and run names, e.g. `noisy-walls`.
     pub fn name(&self) -> String {
         match self {
@@ -271,16 +292,27 @@ impl MapSourceKind {
                 NoiseTarget::Objects => "noisy-objects".into(),
                 NoiseTarget::Walls => "noisy-walls".into(),
             },
+            MapSourceKind::Reconstructed => "reconstructed".into(),
+            MapSourceKind::ReconstructedLocalisation => "reconstructed-localisation".into(),
         }
     }
 }
 
-/// Builds the source a config names; `seed` fixes any randomness it has.
+/// Builds the ground-truth source a config names; `seed` fixes any
+/// randomness it has. The reconstructed kinds need a detector and a
+/// tracker, which this crate does not know: they are built by
+/// `slamdoom_perception::new_source`, and refused here.
 pub fn new_source(kind: &MapSourceKind, seed: u64) -> Result<Box<dyn MapSource>> {
     Ok(match *kind {
         MapSourceKind::Oracle => Box::new(OracleSource::new()),
         MapSourceKind::OracleLocalisation => Box::new(OracleSource::localisation()),
         MapSourceKind::Noisy { target, sigma } => Box::new(NoisySource::new(target, sigma, seed)?),
+        MapSourceKind::Reconstructed | MapSourceKind::ReconstructedLocalisation => {
+            return Err(Error::Config(format!(
+                "the {} map is built by slamdoom_perception::new_source (detector + SLAM + fusion)",
+                kind.name()
+            )));
+        }
     })
 }
 
@@ -336,7 +368,7 @@ mod tests {
     fn oracle_draws_walls_agent_and_classified_labels() {
         let mut s = OracleSource::new();
         s.reset(&level()).expect("level has lines");
-        let m = s.update(&obs(3)).clone();
+        let m = s.update(&obs(3)).expect("update").clone();
         assert_eq!(m.walls.len(), 6);
         assert_eq!(m.agent, obs(3).pose);
         assert_eq!(
@@ -349,7 +381,7 @@ mod tests {
         assert_eq!((m.extent.min_x, m.extent.max_y), (0.0, 512.0));
         let mut loc = OracleSource::localisation();
         loc.reset(&level()).expect("reset");
-        let ml = loc.update(&obs(3));
+        let ml = loc.update(&obs(3)).expect("update");
         assert!(ml.objects.is_empty());
         assert_eq!((&ml.walls, ml.agent), (&m.walls, m.agent));
     }
@@ -382,7 +414,11 @@ mod tests {
                 oracle.reset(&level()).expect("reset");
                 noisy.reset(&level()).expect("reset");
                 for t in 0..20 {
-                    assert_eq!(noisy.update(&obs(t)), oracle.update(&obs(t)), "{target:?} step {t}");
+                    assert_eq!(
+                        noisy.update(&obs(t)).expect("update"),
+                        oracle.update(&obs(t)).expect("update"),
+                        "{target:?} step {t}"
+                    );
                 }
             }
         }
@@ -401,7 +437,7 @@ mod tests {
         let (mut dx, mut dy) = (Vec::new(), Vec::new());
         for t in 0..5000 {
             let truth = obs(t % 50);
-            let m = s.update(&truth);
+            let m = s.update(&truth).expect("update");
             let (ax, ay) = (m.agent.x - truth.pose.x, m.agent.y - truth.pose.y);
             assert_eq!(m.agent.yaw, truth.pose.yaw, "headings are exact");
             // Every object moved by the agent's offset (up to rounding).
@@ -430,7 +466,7 @@ mod tests {
         let mut d = Vec::new();
         for t in 0..4000 {
             let truth = obs(0);
-            let m = s.update(&truth);
+            let m = s.update(&truth).expect("update");
             assert_eq!(m.agent, truth.pose);
             assert_eq!(m.walls.len(), 6);
             let off = m.objects[0].x - 300.0;
@@ -456,10 +492,10 @@ mod tests {
             let walls = s.map().walls.clone();
             // Constant within the episode; agent and objects exact.
             for t in 0..3 {
-                let m = s.update(&obs(t));
+                let m = s.update(&obs(t)).expect("update");
                 assert_eq!(m.walls, walls);
                 assert_eq!(m.agent, obs(t).pose);
-                assert_eq!(m.objects, oracle.update(&obs(t)).objects);
+                assert_eq!(m.objects, oracle.update(&obs(t)).expect("update").objects);
             }
             // Shared vertices move together: the walls stay connected.
             assert_eq!(walls[0].b, walls[1].a);
@@ -485,7 +521,7 @@ mod tests {
         let run = |seed| {
             let mut s = NoisySource::new(NoiseTarget::PlayerObjects, 10.0, seed).expect("valid");
             s.reset(&level()).expect("reset");
-            (0..10).map(|t| s.update(&obs(t)).agent).collect::<Vec<_>>()
+            (0..10).map(|t| s.update(&obs(t)).expect("update").agent).collect::<Vec<_>>()
         };
         assert_eq!(run(5), run(5));
         assert_ne!(run(5), run(6));
@@ -505,7 +541,13 @@ mod tests {
             MapSourceKind::Noisy { target: NoiseTarget::PlayerObjects, sigma: 64.0 }
         );
         assert!(parse("kind = \"noisy\"\nsigmaa = 2.0").is_err(), "unknown fields are rejected");
-        assert!(parse("kind = \"reconstructed\"").is_err());
+        assert_eq!(parse("kind = \"reconstructed\"").expect("rsm"), MapSourceKind::Reconstructed);
+        assert_eq!(
+            parse("kind = \"reconstructed-localisation\"").expect("rsm-loc"),
+            MapSourceKind::ReconstructedLocalisation
+        );
+        assert!(parse("kind = \"reconstructed\"\ndetector = 1").is_err(), "its settings live elsewhere");
+        assert!(new_source(&MapSourceKind::Reconstructed, 1).is_err(), "built by the perception crate");
         let json = serde_json::to_string(&MapSourceKind::Noisy { target: NoiseTarget::Objects, sigma: 3.0 })
             .expect("serialises");
         assert_eq!(json, r#"{"kind":"noisy","target":"objects","sigma":3.0}"#);
@@ -519,7 +561,7 @@ mod tests {
         ] {
             let mut src = new_source(&kind, 1).expect("builds");
             src.reset(&level()).expect("reset");
-            let n = src.update(&obs(0)).objects.len();
+            let n = src.update(&obs(0)).expect("update").objects.len();
             assert_eq!(n, if kind == MapSourceKind::OracleLocalisation { 0 } else { 2 }, "{}", kind.name());
             assert_eq!(src.map().walls.len(), 6);
         }

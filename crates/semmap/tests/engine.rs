@@ -54,7 +54,7 @@ fn oracle_walls_agree_with_depth_back_projected_through_the_true_pose() {
     let mut dists = Vec::new();
     let mut steps = 0;
     for _ in 0..100 {
-        let map = oracle.update(&obs);
+        let map = oracle.update(&obs).expect("update");
         assert_eq!(map.agent, obs.pose);
         wall_pixel_distances(&obs, map, &k, &mut dists);
         let s = env.step(policy.act(&obs)).expect("step");
@@ -98,7 +98,7 @@ fn arrow_follows_the_engine_yaw_through_a_quarter_turn() {
     let left = env.action_set().index_of("turn_left").expect("turn_left");
     let mut r = Renderer::new(RenderConfig::agent()).expect("valid");
     let yaw0 = obs.pose.yaw;
-    let map = oracle.update(&obs).clone();
+    let map = oracle.update(&obs).expect("update").clone();
     let img = r.render_gray(&map);
     let a0 = arrow_angle(&mut r, &map, &img);
     let err0 = wrap_angle(a0 - yaw0).abs().to_degrees();
@@ -111,7 +111,7 @@ fn arrow_follows_the_engine_yaw_through_a_quarter_turn() {
     }
     let turned = wrap_angle(obs.pose.yaw - yaw0).to_degrees();
     assert!(turned < 100.0, "turned {turned:.1} deg");
-    let map = oracle.update(&obs).clone();
+    let map = oracle.update(&obs).expect("update").clone();
     let img = r.render_gray(&map);
     let a1 = arrow_angle(&mut r, &map, &img);
     let err1 = wrap_angle(a1 - obs.pose.yaw).abs().to_degrees();
@@ -140,7 +140,7 @@ fn visible_objects_land_on_their_cells_in_their_grey() {
     let mut r = Renderer::new(RenderConfig::agent()).expect("valid");
     let (mut exact, mut covered, mut in_box, mut projected) = (0, 0, 0, 0);
     for _ in 0..27 {
-        let map = oracle.update(&obs);
+        let map = oracle.update(&obs).expect("update");
         let buf = obs.labels_buffer.as_ref().expect("labels buffer");
         // Every classified label whose value reaches the buffer is on the map.
         for l in obs.labels.iter().filter(|l| l.class.is_some() && buf.contains(&l.value)) {

@@ -1,0 +1,448 @@
+//! `slamdoom perception ...` and `slamdoom bench perception`: the
+//! reconstructed map scored against ground truth, and its speed.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Subcommand;
+use serde::Serialize;
+use slamdoom_core::{Observation, Pose};
+use slamdoom_detect::LabelRule;
+use slamdoom_detect::boxes::boxes_from_labels;
+use slamdoom_doom::policy::{ExplorePolicy, Policy};
+use slamdoom_doom::{Buffers, Env, EnvConfig};
+use slamdoom_perception::score::{
+    OBJECT_RADIUS, ObjectMatches, TrueObject, anchor, ate_rmse, match_objects, segments_to_map_frame,
+};
+use slamdoom_perception::{PerceptionConfig, ReconstructedSource};
+use slamdoom_semmap::{
+    EpisodeInfo, MapObject, MapSource, RenderConfig, Renderer, SemanticMap, level_extent, visible_objects,
+    walls_from_sectors,
+};
+
+/// What to run.
+#[derive(Subcommand, Debug)]
+pub enum PerceptionCmd {
+    /// Drive the explore policy (god mode, one long episode, as `slam eval`
+    /// does), build the reconstructed map from the camera alone and score
+    /// it against the oracle's: trajectory, walls, objects, stage timings;
+    /// one JSON object per seed.
+    Eval {
+        /// Scenario name (any .cfg the vizdoom wheel ships) or path to a .cfg.
+        #[arg(long, default_value = "deathmatch")]
+        scenario: String,
+        /// Steps to play.
+        #[arg(long, default_value_t = 1000)]
+        steps: usize,
+        /// Episode seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Several seeds (e.g. `1-3`), one run each, and their means.
+        #[arg(long)]
+        seeds: Option<String>,
+        /// Detector checkpoint directory.
+        #[arg(long, default_value = "models/detector")]
+        detector: PathBuf,
+        /// Print JSON (the only format).
+        #[arg(long)]
+        json: bool,
+        /// Write the oracle map and the reconstructed one side by side.
+        #[arg(long)]
+        png: Option<PathBuf>,
+    },
+}
+
+/// One evaluation run's scores.
+#[derive(Clone, Debug, Serialize)]
+pub struct PerceptionReport {
+    /// Scenario.
+    pub scenario: String,
+    /// Episode seed.
+    pub seed: u64,
+    /// Steps played.
+    pub steps: usize,
+    /// Planar RMSE of the tracked pose, aligned by the first pose, units.
+    pub ate_rmse: f64,
+    /// Frames the tracker called tracked.
+    pub tracked_fraction: f64,
+    /// Frames whose depth was fused (the others: not tracked, or the view
+    /// height was settling).
+    pub fused_fraction: f64,
+    /// Times the tracker lost its map and the source started a new one.
+    pub restarts: usize,
+    /// Walls against the oracle's (`fusion eval`'s scores, 1-cell
+    /// tolerance), in the map's frame.
+    pub wall_iou: f64,
+    /// Reconstructed wall cells near an oracle wall.
+    pub wall_precision: f64,
+    /// Oracle wall cells in the explored area near a reconstructed one.
+    pub wall_recall: f64,
+    /// Mean symmetric chamfer distance, units.
+    pub chamfer: f64,
+    /// Reconstructed objects matched to a visible true one of their class
+    /// within 32 units.
+    pub object_precision: f64,
+    /// Visible true objects (not difficult) matched.
+    pub object_recall: f64,
+    /// Mean distance of the matches, units.
+    pub object_error: Option<f64>,
+    /// Reconstructed objects, over all frames.
+    pub objects_reconstructed: usize,
+    /// Visible true objects asked for, over all frames.
+    pub objects_required: usize,
+    /// Median ms of the detector.
+    pub detect_ms: f64,
+    /// Median ms of the labels and the tracker.
+    pub track_ms: f64,
+    /// Median ms of the fusion.
+    pub integrate_ms: f64,
+    /// Median ms of the incremental projection and the objects.
+    pub project_ms: f64,
+    /// Median ms of rendering the agent's 84x84 egocentric map.
+    pub render_ms: f64,
+    /// Median ms of the whole source per frame (render included).
+    pub total_ms: f64,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The environment the evaluation plays: god mode, one long episode, and
+/// every buffer (the ground truth is for the scores; the source reads only
+/// RGB and depth).
+fn eval_env(scenario: &str, steps: usize) -> EnvConfig {
+    EnvConfig {
+        scenario: scenario.into(),
+        buffers: Buffers { depth: true, labels: true, objects: false, sectors: true },
+        god_mode: true,
+        episode_timeout: Some((steps as u32 + 50) * 4 + 100),
+        ..EnvConfig::default()
+    }
+}
+
+/// The visible true objects of a frame with their difficult flags (the
+/// detector evaluation's rule).
+fn true_objects(obs: &Observation) -> Vec<TrueObject> {
+    let mut vis = Vec::new();
+    visible_objects(obs, &mut vis);
+    let boxes = boxes_from_labels(obs, &LabelRule::default());
+    // Both walk the label list in order, keeping the classified labels that
+    // reach the buffer: the same objects in the same order.
+    if boxes.len() != vis.len() {
+        return vis.into_iter().map(|object| TrueObject { object, difficult: false }).collect();
+    }
+    vis.into_iter().zip(boxes).map(|(object, b)| TrueObject { object, difficult: b.difficult }).collect()
+}
+
+/// Runs one evaluation.
+pub fn evaluate(
+    scenario: &str,
+    steps: usize,
+    seed: u64,
+    cfg: &PerceptionConfig,
+    png: Option<&Path>,
+) -> Result<PerceptionReport> {
+    let mut env = Env::new(eval_env(scenario, steps)).context("starting the engine")?;
+    let set = env.action_set().clone();
+    let mut policy = ExplorePolicy::new(&set, seed).context("the explore policy needs the paper's action set")?;
+    let mut src = ReconstructedSource::new(cfg, true, env.config().frame_skip, seed)?;
+    let mut render = Renderer::new(RenderConfig { egocentric: true, ..RenderConfig::agent() })?;
+    let mut plane = vec![0u8; 84 * 84];
+    let mut obs = env.reset(seed)?;
+    let sectors = obs.sectors.clone().context("the engine sent no sectors")?;
+    let oracle_walls = walls_from_sectors(&sectors);
+    src.reset(&EpisodeInfo::new(sectors.clone()))?;
+    let start = obs.pose;
+    let (mut pairs, mut objects) = (Vec::new(), ObjectMatches::default());
+    let (mut det, mut trk, mut int, mut prj, mut ren, mut tot) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut tracked, mut restarts, mut fused) = (0usize, 0usize, 0usize);
+    let mut anchor_pose = start;
+    let mut last_truth = start;
+    let pb = indicatif::ProgressBar::new(steps as u64 + 1);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("perception eval {elapsed_precise} [{bar:30}] {pos}/{len} frames")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    for step in 0..=steps {
+        if step > 0 {
+            let a = policy.act(&obs);
+            src.set_action(&set.actions[a].name);
+            let s = env.step(a)?;
+            if s.done {
+                bail!("the episode ended at step {step} (god mode should keep it going)");
+            }
+            obs = s.obs;
+        }
+        let t0 = Instant::now();
+        src.step(&obs)?;
+        let t1 = Instant::now();
+        render.render_gray_into(src.map(), &mut plane);
+        let t2 = Instant::now();
+        let rep = src.report().clone();
+        if rep.restarted {
+            // A new map starts where the tracker gave up: align it there.
+            restarts += 1;
+            anchor_pose = obs.pose;
+        }
+        tracked += usize::from(rep.tracked);
+        fused += usize::from(rep.fused);
+        if std::env::var_os("SLAMDOOM_PERCEPTION_DEBUG").is_some() {
+            let e = src.pose();
+            eprintln!(
+                "{step} z {:.2} truth z {:.2} fused {} tracked {}",
+                e.z,
+                obs.pose.z - start.z,
+                rep.fused,
+                rep.tracked
+            );
+            if let Some(buf) = obs.labels_buffer.as_deref() {
+                // Walls and flats against the engine's buffer.
+                let mut c = [[0usize; 2]; 2];
+                for (&t, &m) in buf.iter().zip(src.labels()) {
+                    if t <= 1 && m <= 1 {
+                        c[t as usize][m as usize] += 1;
+                    }
+                }
+                eprintln!(
+                    "  wall->wall {} wall->flat {} flat->wall {} flat->flat {}",
+                    c[0][0], c[0][1], c[1][0], c[1][1]
+                );
+            }
+        }
+        det.push(rep.times.detect_ms);
+        trk.push(rep.times.track_ms);
+        int.push(rep.times.integrate_ms);
+        prj.push(rep.times.project_ms);
+        ren.push((t2 - t1).as_secs_f64() * 1e3);
+        tot.push((t2 - t0).as_secs_f64() * 1e3);
+        let est = anchor(&anchor_pose, &src.pose());
+        pairs.push((est, obs.pose));
+        let world: Vec<MapObject> = src
+            .map()
+            .objects
+            .iter()
+            .map(|o| {
+                let p = anchor(&anchor_pose, &Pose { x: o.x, y: o.y, z: 0.0, yaw: 0.0 });
+                MapObject { class: o.class, x: p.x, y: p.y }
+            })
+            .collect();
+        objects.add(&match_objects(&world, &true_objects(&obs), OBJECT_RADIUS));
+        last_truth = obs.pose;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    env.close();
+    let grid = src.wall_grid();
+    let walls = slamdoom_fusion::eval::score(&grid, &segments_to_map_frame(&anchor_pose, &oracle_walls), 1);
+    if let Some(p) = png {
+        write_side_by_side(&src, &anchor_pose, &sectors, &oracle_walls, &last_truth, p)?;
+    }
+    Ok(PerceptionReport {
+        scenario: scenario.into(),
+        seed,
+        steps,
+        ate_rmse: ate_rmse(&pairs),
+        tracked_fraction: tracked as f64 / pairs.len().max(1) as f64,
+        fused_fraction: fused as f64 / pairs.len().max(1) as f64,
+        restarts,
+        wall_iou: walls.wall_iou,
+        wall_precision: walls.wall_precision,
+        wall_recall: walls.wall_recall,
+        chamfer: walls.chamfer,
+        object_precision: objects.precision(),
+        object_recall: objects.recall(),
+        object_error: objects.mean_error(),
+        objects_reconstructed: objects.reconstructed,
+        objects_required: objects.required,
+        detect_ms: median(&mut det),
+        track_ms: median(&mut trk),
+        integrate_ms: median(&mut int),
+        project_ms: median(&mut prj),
+        render_ms: median(&mut ren),
+        total_ms: median(&mut tot),
+    })
+}
+
+/// The oracle map (left) and the reconstructed one moved into the world by
+/// its first pose (right), the whole level north up in both, 512 px each.
+fn write_side_by_side(
+    src: &ReconstructedSource,
+    anchor_pose: &Pose,
+    sectors: &slamdoom_core::Sectors,
+    oracle: &[slamdoom_semmap::Segment],
+    truth: &Pose,
+    out: &Path,
+) -> Result<()> {
+    let extent = level_extent(sectors).unwrap_or_default();
+    let moved: Vec<slamdoom_semmap::Segment> = src
+        .all_walls()
+        .iter()
+        .map(|s| {
+            let a = anchor(anchor_pose, &Pose { x: s.a[0], y: s.a[1], z: 0.0, yaw: 0.0 });
+            let b = anchor(anchor_pose, &Pose { x: s.b[0], y: s.b[1], z: 0.0, yaw: 0.0 });
+            slamdoom_semmap::Segment::new([a.x, a.y], [b.x, b.y])
+        })
+        .collect();
+    let objects = |m: &SemanticMap| -> Vec<MapObject> {
+        m.objects
+            .iter()
+            .map(|o| {
+                let p = anchor(anchor_pose, &Pose { x: o.x, y: o.y, z: 0.0, yaw: 0.0 });
+                MapObject { class: o.class, x: p.x, y: p.y }
+            })
+            .collect()
+    };
+    let left = SemanticMap { extent, walls: oracle.to_vec(), agent: *truth, objects: Vec::new() };
+    let right =
+        SemanticMap { extent, walls: moved, agent: anchor(anchor_pose, &src.pose()), objects: objects(src.map()) };
+    let mut r = Renderer::new(RenderConfig { size: 512, arrow_px: 30.0, blob_px: 9, ..RenderConfig::people() })?;
+    let (a, b) = (r.render_rgb(&left), r.render_rgb(&right));
+    let (w, h) = (a.width * 2 + 8, a.height);
+    let mut img = image::RgbImage::from_pixel(w as u32, h as u32, image::Rgb([255, 255, 255]));
+    for (img_x, pic) in [(0usize, &a), (a.width + 8, &b)] {
+        for y in 0..pic.height {
+            for x in 0..pic.width {
+                let i = 3 * (y * pic.width + x);
+                img.put_pixel(
+                    (img_x + x) as u32,
+                    y as u32,
+                    image::Rgb([pic.data[i], pic.data[i + 1], pic.data[i + 2]]),
+                );
+            }
+        }
+    }
+    img.save(out).with_context(|| format!("writing {}", out.display()))?;
+    Ok(())
+}
+
+/// Runs a `slamdoom perception` command.
+pub fn run(cmd: PerceptionCmd) -> Result<()> {
+    match cmd {
+        PerceptionCmd::Eval { scenario, steps, seed, seeds, detector, json: _, png } => {
+            let cfg = PerceptionConfig { detector, ..PerceptionConfig::default() };
+            let list = match seeds {
+                Some(s) => crate::slam_cmd::parse_seeds(&s)?,
+                None => vec![seed],
+            };
+            let mut reports = Vec::new();
+            for &s in &list {
+                let png = png.as_ref().map(|p| if list.len() > 1 { with_seed(p, s) } else { p.clone() });
+                let r = evaluate(&scenario, steps, s, &cfg, png.as_deref())?;
+                println!("{}", serde_json::to_string(&r)?);
+                reports.push(r);
+            }
+            if reports.len() > 1 {
+                let mean = |f: fn(&PerceptionReport) -> f64| reports.iter().map(f).sum::<f64>() / reports.len() as f64;
+                let j = serde_json::json!({
+                    "scenario": scenario,
+                    "seeds": list,
+                    "steps": steps,
+                    "mean": {
+                        "ate_rmse": mean(|r| r.ate_rmse),
+                        "wall_iou": mean(|r| r.wall_iou),
+                        "wall_precision": mean(|r| r.wall_precision),
+                        "wall_recall": mean(|r| r.wall_recall),
+                        "chamfer": mean(|r| r.chamfer),
+                        "object_precision": mean(|r| r.object_precision),
+                        "object_recall": mean(|r| r.object_recall),
+                        "object_error": mean(|r| r.object_error.unwrap_or(f64::NAN)),
+                        "total_ms": mean(|r| r.total_ms),
+                    }
+                });
+                println!("{}", serde_json::to_string(&j)?);
+            }
+            Ok(())
+        }
+    }
+}
+
+fn with_seed(p: &Path, seed: u64) -> PathBuf {
+    let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or("perception");
+    p.with_file_name(format!("{stem}-seed{seed}.png"))
+}
+
+/// `slamdoom bench perception`: the whole source for `games` games at once,
+/// each on its own thread beside its engine (as training runs them).
+pub fn bench(steps: usize, games: usize, detector: &Path, scenario: &str) -> Result<()> {
+    let cfg = PerceptionConfig { detector: detector.to_path_buf(), ..PerceptionConfig::default() };
+    tch::set_num_threads(1);
+    let t0 = Instant::now();
+    let results: Vec<Result<Vec<[f64; 5]>>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..games)
+            .map(|g| {
+                let cfg = &cfg;
+                s.spawn(move || -> Result<Vec<[f64; 5]>> {
+                    let seed = 1 + g as u64;
+                    let mut env = Env::new(EnvConfig {
+                        buffers: Buffers { depth: true, labels: false, objects: false, sectors: true },
+                        ..eval_env(scenario, steps)
+                    })?;
+                    let set = env.action_set().clone();
+                    let mut policy = ExplorePolicy::new(&set, seed).context("explore policy")?;
+                    let mut src = ReconstructedSource::new(cfg, true, env.config().frame_skip, seed)?;
+                    let mut render = Renderer::new(RenderConfig { egocentric: true, ..RenderConfig::agent() })?;
+                    let mut plane = vec![0u8; 84 * 84];
+                    let mut obs = env.reset(seed)?;
+                    let mut times = Vec::with_capacity(steps);
+                    for step in 0..steps {
+                        if step > 0 {
+                            let a = policy.act(&obs);
+                            src.set_action(&set.actions[a].name);
+                            obs = env.step(a)?.obs;
+                        }
+                        src.step(&obs)?;
+                        let t = Instant::now();
+                        render.render_gray_into(src.map(), &mut plane);
+                        let r = src.report().times;
+                        times.push([
+                            r.detect_ms,
+                            r.track_ms,
+                            r.integrate_ms,
+                            r.project_ms,
+                            t.elapsed().as_secs_f64() * 1e3,
+                        ]);
+                    }
+                    env.close();
+                    Ok(times)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a game thread panicked"))))
+            .collect()
+    });
+    let wall = t0.elapsed().as_secs_f64();
+    let mut all = Vec::new();
+    for r in results {
+        all.extend(r?);
+    }
+    let col = |k: usize| {
+        let mut v: Vec<f64> = all.iter().map(|t| t[k]).collect();
+        crate::bench::round3(median(&mut v))
+    };
+    let j = serde_json::json!({
+        "scenario": scenario,
+        "games": games,
+        "steps_per_game": steps,
+        "torch_threads": 1,
+        "images": all.len(),
+        "wall_s": crate::bench::round3(wall),
+        "images_per_s": crate::bench::round3(all.len() as f64 / wall),
+        "note": "engine stepping included in wall time; per-stage figures are medians per frame",
+        "detect_ms": col(0),
+        "track_ms": col(1),
+        "integrate_ms": col(2),
+        "project_ms": col(3),
+        "render_ms": col(4),
+    });
+    println!("{}", serde_json::to_string_pretty(&j)?);
+    Ok(())
+}

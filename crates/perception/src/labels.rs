@@ -1,0 +1,126 @@
+//! A labels buffer made without ground truth, for the tracker.
+//!
+//! The tracker reads ViZDoom's labels buffer with four meanings: 0 a wall,
+//! 1 a floor or ceiling, 2..=254 an object, 255 no depth (the player's
+//! weapon). The reconstructed map may not read the engine's buffer, so
+//! this one is made from what the agent has: the depth buffer tells walls
+//! from flats, and the detector's boxes mark objects (every pixel inside a
+//! box, background included, as the fusion's box mask does).
+//!
+//! Walls from flats: the z-depth of a vertical surface is the same all
+//! down an image column, so a wall is a long vertical run of one depth
+//! byte; a floor's byte changes as the row does. Near the camera a floor
+//! keeps its byte over several rows, though (the per-pixel test of
+//! [`slamdoom_fusion::classify`] calls only 52% of flat pixels flats), so
+//! a run is judged by the height it spans in the world, `rows * z / fy`:
+//! a floor's run spans `7.14 h / z` units (h its distance below the eye),
+//! at most 4.5 units because the nearest floor visible is at `z >= 1.6 h`,
+//! while a wall's spans what is visible of the wall. Runs spanning at
+//! least [`WALL_RUN_UNITS`] are walls.
+
+use slamdoom_core::DepthModel;
+use slamdoom_core::depth::WALL_SATURATION;
+use slamdoom_detect::BBox;
+
+/// Label of wall pixels.
+pub const WALL: u8 = 0;
+/// Label of floor and ceiling pixels.
+pub const FLAT: u8 = 1;
+/// Label of pixels inside a detection box.
+pub const OBJECT: u8 = 2;
+/// Label of pixels without depth (the weapon, depth 0).
+pub const NO_DEPTH: u8 = 255;
+
+/// World height a run of one depth byte must span to be a wall, units
+/// (a floor's never exceeds 4.5; see the module docs).
+pub const WALL_RUN_UNITS: f64 = 6.0;
+
+/// Writes the labels of a `width x height` frame into `out`: objects where
+/// `boxes` cover, else by surface from `depth` (module docs). `fy` is the
+/// camera's vertical focal length in pixels. Bytes above the wall
+/// saturation (127) can only be flats; a saturated byte stays a wall, as
+/// in the engine's buffer.
+pub fn labels_from_depth(depth: &[u8], width: usize, height: usize, fy: f64, boxes: &[BBox], out: &mut Vec<u8>) {
+    out.clear();
+    out.resize(width * height, WALL);
+    let model = DepthModel;
+    for u in 0..width {
+        let mut v = 0;
+        while v < height {
+            let d = depth[v * width + u];
+            let mut end = v + 1;
+            while end < height && depth[end * width + u] == d {
+                end += 1;
+            }
+            let label = match d {
+                0 => NO_DEPTH,
+                WALL_SATURATION => WALL,
+                d if d > WALL_SATURATION => FLAT,
+                d if (end - v) as f64 * model.wall(d) / fy >= WALL_RUN_UNITS => WALL,
+                _ => FLAT,
+            };
+            for r in v..end {
+                out[r * width + u] = label;
+            }
+            v = end;
+        }
+    }
+    for b in boxes {
+        let (x0, x1) = (b.x0.max(0.0) as usize, (b.x1.max(0.0) as usize).min(width));
+        let (y0, y1) = (b.y0.max(0.0) as usize, (b.y1.max(0.0) as usize).min(height));
+        for v in y0..y1 {
+            for l in &mut out[v * width + x0.min(x1)..v * width + x1] {
+                if *l != NO_DEPTH {
+                    *l = OBJECT;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn walls_flats_objects_and_the_weapon_get_their_labels() {
+        // 8x8: columns 0-3 a wall at byte 30 (z = 223: 8 rows span 9.3
+        // units at fy 192), columns 4-7 a floor whose byte changes every
+        // two rows (two rows at byte 10 span 0.8 units); the bottom-left
+        // 2x2 the weapon (depth 0); one box over (5..7, 1..3).
+        let (w, h) = (8, 8);
+        let mut depth = vec![0u8; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                depth[v * w + u] = if u < 4 { 30 } else { 10 + (v / 2) as u8 };
+            }
+        }
+        for v in 6..8 {
+            depth[v * w] = 0;
+            depth[v * w + 1] = 0;
+        }
+        let boxes = [BBox { x0: 5.0, y0: 1.0, x1: 7.0, y1: 3.0 }];
+        let mut out = Vec::new();
+        labels_from_depth(&depth, w, h, 192.0, &boxes, &mut out);
+        assert_eq!(out[3 * w + 2], WALL);
+        assert_eq!(out[5 * w + 3], WALL);
+        assert_eq!(out[7 * w + 5], FLAT);
+        assert_eq!(out[4], FLAT);
+        assert_eq!(out[7 * w], NO_DEPTH);
+        assert_eq!(out[6 * w + 1], NO_DEPTH);
+        assert_eq!(out[w + 5], OBJECT);
+        assert_eq!(out[2 * w + 6], OBJECT);
+        assert_eq!(out[2 * w + 7], FLAT, "the box ends before x1");
+        assert_eq!(out[3 * w + 6], FLAT, "and before y1");
+        // The bottom-left wall column: six rows of byte 30 above the weapon
+        // span 7 units, still a wall; three rows would not.
+        assert_eq!(out[5 * w], WALL);
+        let short: Vec<u8> = [30, 30, 30, 9, 9, 9, 9, 9].to_vec();
+        labels_from_depth(&short, 1, 8, 192.0, &[], &mut out);
+        assert_eq!(out, vec![FLAT; 8], "3 rows at z 223 span 3.5 units; 5 rows at z 73 span 1.9");
+        // A saturated wall is a wall, flats beyond saturation are flats.
+        let sat = vec![WALL_SATURATION, WALL_SATURATION, 200, 201];
+        labels_from_depth(&sat, 1, 4, 192.0, &[], &mut out);
+        assert_eq!(out, vec![WALL, WALL, FLAT, FLAT]);
+    }
+}
