@@ -44,6 +44,10 @@ pub enum PerceptionCmd {
         /// Detector checkpoint directory.
         #[arg(long, default_value = "models/detector")]
         detector: PathBuf,
+        /// Boxes scoring at least this become objects on the map (default:
+        /// the source's, 0.5).
+        #[arg(long)]
+        object_score: Option<f32>,
         /// Print JSON (the only format).
         #[arg(long)]
         json: bool,
@@ -103,6 +107,11 @@ pub struct PerceptionReport {
     pub render_ms: f64,
     /// Median ms of the whole source per frame (render included).
     pub total_ms: f64,
+    /// Ms of one full re-projection of the final map (what the incremental
+    /// projection replaces per frame).
+    pub full_project_ms: f64,
+    /// The incremental wall grid equals the full projection at the end.
+    pub incremental_equals_full: bool,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -240,6 +249,7 @@ pub fn evaluate(
     pb.finish_and_clear();
     env.close();
     let grid = src.wall_grid();
+    let (full_project_ms, incremental_equals_full) = src.time_full_projection()?;
     let walls = slamdoom_fusion::eval::score(&grid, &segments_to_map_frame(&anchor_pose, &oracle_walls), 1);
     if let Some(p) = png {
         write_side_by_side(&src, &anchor_pose, &sectors, &oracle_walls, &last_truth, p)?;
@@ -267,6 +277,8 @@ pub fn evaluate(
         project_ms: median(&mut prj),
         render_ms: median(&mut ren),
         total_ms: median(&mut tot),
+        full_project_ms,
+        incremental_equals_full,
     })
 }
 
@@ -325,8 +337,11 @@ fn write_side_by_side(
 /// Runs a `slamdoom perception` command.
 pub fn run(cmd: PerceptionCmd) -> Result<()> {
     match cmd {
-        PerceptionCmd::Eval { scenario, steps, seed, seeds, detector, json: _, png } => {
-            let cfg = PerceptionConfig { detector, ..PerceptionConfig::default() };
+        PerceptionCmd::Eval { scenario, steps, seed, seeds, detector, object_score, json: _, png } => {
+            let mut cfg = PerceptionConfig { detector, ..PerceptionConfig::default() };
+            if let Some(s) = object_score {
+                cfg.object_score = s;
+            }
             let list = match seeds {
                 Some(s) => crate::slam_cmd::parse_seeds(&s)?,
                 None => vec![seed],

@@ -550,3 +550,47 @@ fn detect_errors_script_gives_known_answers() {
     );
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// Bounds of the 300-step perception test. Measured on seed 1 (the
+/// tracker's loop closing runs on a thread, so runs vary a little): ATE
+/// 6.1, wall IoU 0.70, object precision 0.89 and recall 0.85; the bounds
+/// leave room for that and stop a real regression.
+const PERCEPTION_MAX_ATE: f64 = 15.0;
+const PERCEPTION_MIN_WALL_IOU: f64 = 0.5;
+const PERCEPTION_MIN_OBJECT_PRECISION: f64 = 0.75;
+const PERCEPTION_MIN_OBJECT_RECALL: f64 = 0.7;
+
+/// The reconstructed map with the published detector, 300 steps of
+/// deathmatch: scores within the bounds measured for it (results/perception.md
+/// gives the 1,000-step figures).
+#[test]
+fn perception_eval_scores_the_reconstructed_map_against_the_oracle() {
+    let d = tmp("perception");
+    let png = d.join("maps.png");
+    let detector = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/detector");
+    let out = bin()
+        .args(["perception", "eval", "--steps", "300", "--seed", "1", "--json", "--detector"])
+        .arg(&detector)
+        .arg("--png")
+        .arg(&png)
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let f = |k: &str| j[k].as_f64().unwrap_or(f64::NAN);
+    assert_eq!(j["steps"], 300);
+    assert!(f("ate_rmse") < PERCEPTION_MAX_ATE, "{j}");
+    assert!(f("tracked_fraction") > 0.9, "{j}");
+    assert!(f("wall_iou") > PERCEPTION_MIN_WALL_IOU, "{j}");
+    assert!(f("object_precision") > PERCEPTION_MIN_OBJECT_PRECISION, "{j}");
+    assert!(f("object_recall") > PERCEPTION_MIN_OBJECT_RECALL, "{j}");
+    assert!(f("object_error") < 32.0, "{j}");
+    assert!(f("objects_required") > 100.0, "{j}");
+    assert_eq!(j["incremental_equals_full"], true, "{j}");
+    for k in ["detect_ms", "track_ms", "integrate_ms", "project_ms", "render_ms"] {
+        assert!(f(k) > 0.0, "{k}: {j}");
+    }
+    let bytes = std::fs::read(&png).expect("png written");
+    assert!(bytes.starts_with(b"\x89PNG"), "a PNG");
+    let _ = std::fs::remove_dir_all(d);
+}

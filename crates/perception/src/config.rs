@@ -26,7 +26,9 @@ pub struct PerceptionConfig {
     /// keypoints and the fusion's depth (default 0.2: a missed mask costs
     /// more than masking a little background).
     pub mask_score: f32,
-    /// Boxes scoring at least this become objects on the map (default 0.4).
+    /// Boxes scoring at least this become objects on the map (default 0.5:
+    /// chosen on deathmatch seed 4, which the reported seeds 1-3 are not;
+    /// 0.4 / 0.6 gave precision 0.834 / 0.868 and recall 0.855 / 0.841).
     pub object_score: f32,
     /// At most this many boxes a frame (default 32).
     pub top_k: usize,
@@ -47,7 +49,7 @@ impl Default for PerceptionConfig {
             precision: Precision::Auto,
             flip_test: false,
             mask_score: 0.2,
-            object_score: 0.4,
+            object_score: 0.5,
             top_k: 32,
             walls_within: Some(800.0),
             fusion: FusionConfig::default(),

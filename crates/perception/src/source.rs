@@ -124,6 +124,16 @@ impl ReconstructedSource {
         self.tiles.grid()
     }
 
+    /// Milliseconds a full re-projection of the map so far takes (what
+    /// the incremental one saves), and whether it equals the incremental
+    /// grid.
+    pub fn time_full_projection(&self) -> Result<(f64, bool)> {
+        let t = Instant::now();
+        let full = self.fusion.project()?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        Ok((ms, full == self.tiles.grid()))
+    }
+
     /// Every wall segment so far.
     pub fn all_walls(&self) -> Vec<slamdoom_semmap::Segment> {
         let mut out = Vec::new();
