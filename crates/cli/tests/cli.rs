@@ -553,7 +553,7 @@ fn detect_errors_script_gives_known_answers() {
 
 /// Bounds of the 300-step perception test. Measured on seed 1 (the
 /// tracker's loop closing runs on a thread, so runs vary a little): ATE
-/// 6.1, wall IoU 0.70, object precision 0.89 and recall 0.85; the bounds
+/// 5.1, wall IoU 0.74, object precision 0.89 and recall 0.85; the bounds
 /// leave room for that and stop a real regression.
 const PERCEPTION_MAX_ATE: f64 = 15.0;
 const PERCEPTION_MIN_WALL_IOU: f64 = 0.5;

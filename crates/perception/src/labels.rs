@@ -4,8 +4,14 @@
 //! 1 a floor or ceiling, 2..=254 an object, 255 no depth (the player's
 //! weapon). The reconstructed map may not read the engine's buffer, so
 //! this one is made from what the agent has: the depth buffer tells walls
-//! from flats, and the detector's boxes mark objects (every pixel inside a
-//! box, background included, as the fusion's box mask does).
+//! from flats, and the detector's boxes mark objects: inside a box, the
+//! pixels at the object's own depth byte (a sprite has one z-depth; see
+//! [`crate::place::object_byte`]), or the whole box when no byte stands
+//! out. Marking whole boxes, background included, cost the tracker most of
+//! its accuracy (deathmatch seeds 2 and 3, 1,000 steps: ATE 17.6 and 24.5
+//! against 4.3 and 4.8; results/perception.md): the pixels behind an
+//! object lost their keypoints and its wall scan, and became blockers at a
+//! sprite's depth.
 //!
 //! Walls from flats: the z-depth of a vertical surface is the same all
 //! down an image column, so a wall is a long vertical run of one depth
@@ -68,10 +74,17 @@ pub fn labels_from_depth(depth: &[u8], width: usize, height: usize, fy: f64, box
     for b in boxes {
         let (x0, x1) = (b.x0.max(0.0) as usize, (b.x1.max(0.0) as usize).min(width));
         let (y0, y1) = (b.y0.max(0.0) as usize, (b.y1.max(0.0) as usize).min(height));
+        // Only the object's own pixels when its depth byte is found (a
+        // sprite has one z-depth): the background inside the box keeps its
+        // surface, so the tracker keeps its keypoints, its wall scan and its
+        // blockers at their true depth.
+        let byte = crate::place::object_byte(b, depth, width, height);
         for v in y0..y1 {
-            for l in &mut out[v * width + x0.min(x1)..v * width + x1] {
-                if *l != NO_DEPTH {
-                    *l = OBJECT;
+            for u in x0.min(x1)..x1 {
+                let i = v * width + u;
+                let on = byte.is_none_or(|o| depth[i] == o || depth[i] == o.saturating_add(1));
+                if on && out[i] != NO_DEPTH {
+                    out[i] = OBJECT;
                 }
             }
         }
@@ -118,6 +131,24 @@ mod tests {
         let short: Vec<u8> = [30, 30, 30, 9, 9, 9, 9, 9].to_vec();
         labels_from_depth(&short, 1, 8, 192.0, &[], &mut out);
         assert_eq!(out, vec![FLAT; 8], "3 rows at z 223 span 3.5 units; 5 rows at z 73 span 1.9");
+        // A box over a sprite (byte 20, 3x10 pixels) in front of a wall
+        // (byte 40, z = 294: runs of 10 rows span 15 units): only the
+        // sprite's pixels are the object's.
+        let (w, h) = (8, 40);
+        let mut d = vec![40u8; w * h];
+        for v in 10..20 {
+            for u in 3..6 {
+                d[v * w + u] = 20;
+            }
+        }
+        let b = [BBox { x0: 2.0, y0: 8.0, x1: 7.0, y1: 24.0 }];
+        labels_from_depth(&d, w, h, 192.0, &b, &mut out);
+        for v in 0..h {
+            for u in 0..w {
+                let want = if (10..20).contains(&v) && (3..6).contains(&u) { OBJECT } else { WALL };
+                assert_eq!(out[v * w + u], want, "({u}, {v})");
+            }
+        }
         // A saturated wall is a wall, flats beyond saturation are flats.
         let sat = vec![WALL_SATURATION, WALL_SATURATION, 200, 201];
         labels_from_depth(&sat, 1, 4, 192.0, &[], &mut out);

@@ -25,21 +25,8 @@ pub const NEAR_SHARE: f64 = 0.25;
 /// too few pixels with depth.
 pub fn place(bbox: &BBox, depth: &[u8], k: &Intrinsics, model: &DepthModel, pose: &Pose) -> Option<(f64, f64)> {
     let (w, h) = (k.width, k.height);
-    let (x0, x1) = ((bbox.x0.max(0.0) as usize).min(w), (bbox.x1.max(0.0).ceil() as usize).min(w));
-    let (y0, y1) = ((bbox.y0.max(0.0) as usize).min(h), (bbox.y1.max(0.0).ceil() as usize).min(h));
-    let mut hist = [0usize; 256];
-    for v in y0..y1 {
-        for &d in &depth[v * w + x0..v * w + x1] {
-            hist[d as usize] += 1;
-        }
-    }
-    hist[0] = 0; // the weapon, or nothing
-    let top = *hist.iter().max()?;
-    if top < MIN_PIXELS {
-        return None;
-    }
-    let need = ((top as f64 * NEAR_SHARE).ceil() as usize).max(MIN_PIXELS);
-    let byte = (1..256).find(|&d| hist[d] >= need)? as u8;
+    let byte = object_byte(bbox, depth, w, h)?;
+    let (x0, x1, y0, y1) = clip(bbox, w, h);
     // The object's pixels: its byte and the next (a sprite edge can round
     // either way); their mean column is its bearing.
     let (mut n, mut su) = (0usize, 0f64);
@@ -57,6 +44,33 @@ pub fn place(bbox: &BBox, depth: &[u8], k: &Intrinsics, model: &DepthModel, pose
     let z = model.sprite(byte);
     let (forward, left, _) = k.back_project(u, (y0 + y1) as f64 / 2.0, z);
     Some(pose.to_world(forward, left))
+}
+
+/// The box clipped to a `w x h` frame: column and row ranges.
+fn clip(bbox: &BBox, w: usize, h: usize) -> (usize, usize, usize, usize) {
+    let (x0, x1) = ((bbox.x0.max(0.0) as usize).min(w), (bbox.x1.max(0.0).ceil() as usize).min(w));
+    let (y0, y1) = ((bbox.y0.max(0.0) as usize).min(h), (bbox.y1.max(0.0).ceil() as usize).min(h));
+    (x0, x1, y0, y1)
+}
+
+/// The depth byte of the object in `bbox` (module docs: the nearest byte
+/// holding at least [`NEAR_SHARE`] of the box's most frequent one); `None`
+/// when the box holds too few pixels with depth.
+pub fn object_byte(bbox: &BBox, depth: &[u8], w: usize, h: usize) -> Option<u8> {
+    let (x0, x1, y0, y1) = clip(bbox, w, h);
+    let mut hist = [0usize; 256];
+    for v in y0..y1 {
+        for &d in &depth[v * w + x0..v * w + x1] {
+            hist[d as usize] += 1;
+        }
+    }
+    hist[0] = 0; // the weapon, or nothing
+    let top = *hist.iter().max()?;
+    if top < MIN_PIXELS {
+        return None;
+    }
+    let need = ((top as f64 * NEAR_SHARE).ceil() as usize).max(MIN_PIXELS);
+    (1..256).find(|&d| hist[d] >= need).map(|d| d as u8)
 }
 
 #[cfg(test)]

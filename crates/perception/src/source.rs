@@ -201,6 +201,9 @@ impl ReconstructedSource {
             let lt: Vec<[u16; 4]> = boxes.iter().map(to_ltwh).collect();
             let z = self.height.update(pose.z);
             let df = DepthFrame { depth, width: w, height: h, pose: Pose { z, ..pose } };
+            // Whole boxes out of the fusion (only the sprite's pixels, as the
+            // tracker gets them, leak object edges into the walls: wall
+            // precision 0.755 against 0.800 on deathmatch seed 1).
             report.fused = !self.fusion.integrate(&df, Mask::Boxes(&lt))?.skipped;
         }
         let t3 = Instant::now();
