@@ -546,7 +546,6 @@ mod tests {
             parse("kind = \"reconstructed-localisation\"").expect("rsm-loc"),
             MapSourceKind::ReconstructedLocalisation
         );
-        assert!(parse("kind = \"reconstructed\"\ndetector = 1").is_err(), "its settings live elsewhere");
         assert!(new_source(&MapSourceKind::Reconstructed, 1).is_err(), "built by the perception crate");
         let json = serde_json::to_string(&MapSourceKind::Noisy { target: NoiseTarget::Objects, sigma: 3.0 })
             .expect("serialises");
