@@ -148,14 +148,22 @@ impl ReconstructedSource {
             .map_err(|source| Error::Detector { path: self.cfg.detector.clone(), source })
     }
 
-    fn start_map(&mut self, width: usize, height: usize) {
+    /// Forgets the map: fusion, walls, held height, and the tracker's map
+    /// (it restarts at the origin).
+    fn clear_map(&mut self) {
         self.height.reset();
         self.fusion.clear();
         self.tiles.clear();
-        let start = Pose::default();
-        match self.tracker.as_mut() {
-            Some((t, w, h)) if (*w, *h) == (width, height) => t.reset(start),
-            _ => self.tracker = Some((Tracker::new(self.tracker_cfg, width, height, start), width, height)),
+        if let Some((t, _, _)) = self.tracker.as_mut() {
+            t.reset(Pose::default());
+        }
+    }
+
+    /// A new map for frames of this size (a new tracker if the size changed).
+    fn start_map(&mut self, width: usize, height: usize) {
+        self.clear_map();
+        if self.tracker.as_ref().is_none_or(|&(_, w, h)| (w, h) != (width, height)) {
+            self.tracker = Some((Tracker::new(self.tracker_cfg, width, height, Pose::default()), width, height));
         }
     }
 
@@ -272,12 +280,7 @@ impl MapSource for ReconstructedSource {
         self.turns.reset();
         self.pending = None;
         self.map = SemanticMap::default();
-        if let Some((t, _, _)) = self.tracker.as_mut() {
-            t.reset(Pose::default());
-        }
-        self.fusion.clear();
-        self.tiles.clear();
-        self.height.reset();
+        self.clear_map();
         Ok(())
     }
 
