@@ -3,6 +3,7 @@
 use anyhow::{Context, Result};
 use slamdoom_core::Observation;
 use slamdoom_core::image::{resize_area, rgb_to_gray};
+use slamdoom_perception::{EpisodeScorer, EpisodeScores, ReconstructedSource};
 use slamdoom_semmap::{EpisodeInfo, MapSource, Renderer};
 
 use crate::config::InputConfig;
@@ -10,13 +11,29 @@ use crate::config::InputConfig;
 /// Pixels of one 84x84 plane.
 pub const PLANE: usize = 84 * 84;
 
+/// Where the map plane comes from.
+enum Source {
+    /// Any source, behind the trait.
+    Plain(Box<dyn MapSource>),
+    /// The reconstructed map, with its episode scored against the ground
+    /// truth the observations carry (for the logs only: the source never
+    /// reads it).
+    Reconstructed(Box<Scored>),
+}
+
+/// A reconstructed source and the scores of its episodes.
+struct Scored {
+    src: ReconstructedSource,
+    scorer: Option<EpisodeScorer>,
+    finished: Option<EpisodeScores>,
+}
+
 /// Turns observations into u8 planes: grey FPV (resized by area averaging)
 /// and/or the rendered semantic map.
 pub struct Encoder {
     fpv: bool,
-    map: Option<(Box<dyn MapSource>, Renderer)>,
+    map: Option<(Source, Renderer)>,
     gray: Vec<u8>,
-    heavy: bool,
 }
 
 impl Encoder {
@@ -25,15 +42,21 @@ impl Encoder {
     /// reconstructed map sources.
     pub fn new(cfg: &InputConfig, frame_skip: u32, seed: u64) -> Result<Self> {
         let map = match &cfg.map {
-            Some(kind) => Some((
-                slamdoom_perception::new_source(kind, &cfg.perception, frame_skip, seed)
-                    .with_context(|| format!("building the {} map source", kind.name()))?,
-                Renderer::new(cfg.input_render())?,
-            )),
+            Some(kind) => {
+                let what = || format!("building the {} map source", kind.name());
+                let src = match ReconstructedSource::of_kind(kind, &cfg.perception, frame_skip, seed)
+                    .with_context(what)?
+                {
+                    Some(src) => Source::Reconstructed(Box::new(Scored { src, scorer: None, finished: None })),
+                    None => Source::Plain(
+                        slamdoom_perception::new_source(kind, &cfg.perception, frame_skip, seed).with_context(what)?,
+                    ),
+                };
+                Some((src, Renderer::new(cfg.input_render())?))
+            }
             None => None,
         };
-        let heavy = cfg.map.is_some_and(|m| m.is_reconstructed());
-        Ok(Self { fpv: cfg.fpv, map, gray: Vec::new(), heavy })
+        Ok(Self { fpv: cfg.fpv, map, gray: Vec::new() })
     }
 
     /// Bytes per step.
@@ -43,26 +66,45 @@ impl Encoder {
 
     /// Call with the first observation of every episode.
     pub fn reset(&mut self, obs: &Observation) -> Result<()> {
-        if let Some((src, _)) = self.map.as_mut() {
-            let info = EpisodeInfo::from_observation(obs)
-                .context("the map needs sectors on an episode's first observation")?;
-            src.reset(&info)?;
+        let Some((src, _)) = self.map.as_mut() else { return Ok(()) };
+        let info =
+            EpisodeInfo::from_observation(obs).context("the map needs sectors on an episode's first observation")?;
+        match src {
+            Source::Plain(s) => s.reset(&info)?,
+            Source::Reconstructed(r) => {
+                if let Some(sc) = r.scorer.take().filter(|sc| sc.frames() > 0) {
+                    r.finished = Some(sc.finish(&r.src));
+                }
+                r.scorer = EpisodeScorer::new(obs);
+                r.src.reset(&info)?;
+            }
         }
         Ok(())
+    }
+
+    /// The scores of the reconstructed map's last finished episode, once
+    /// (`None` for other sources, or when none finished since the last call).
+    pub fn take_scores(&mut self) -> Option<EpisodeScores> {
+        match self.map.as_mut() {
+            Some((Source::Reconstructed(r), _)) => r.finished.take(),
+            _ => None,
+        }
     }
 
     /// The action about to be taken (its name): the next observation
     /// encoded is its outcome (the reconstructed map's motion prior).
     pub fn set_action(&mut self, name: &str) {
-        if let Some((src, _)) = self.map.as_mut() {
-            src.set_action(name);
+        match self.map.as_mut() {
+            Some((Source::Plain(s), _)) => s.set_action(name),
+            Some((Source::Reconstructed(r), _)) => r.src.set_action(name),
+            None => {}
         }
     }
 
     /// Whether encoding does real work per frame (a reconstructed map), so
     /// that a trainer with several games encodes them in parallel.
     pub fn is_heavy(&self) -> bool {
-        self.heavy
+        matches!(self.map, Some((Source::Reconstructed(_), _)))
     }
 
     /// Writes the planes of `obs` into `out` (`frame_bytes()` long).
@@ -74,7 +116,16 @@ impl Encoder {
             off = PLANE;
         }
         if let Some((src, r)) = self.map.as_mut() {
-            let m = src.update(obs)?;
+            let m = match src {
+                Source::Plain(s) => s.update(obs)?,
+                Source::Reconstructed(r) => {
+                    r.src.step(obs)?;
+                    if let Some(sc) = r.scorer.as_mut() {
+                        sc.observe(&r.src, obs);
+                    }
+                    r.src.map()
+                }
+            };
             r.render_gray_into(m, &mut out[off..off + PLANE]);
         }
         Ok(())

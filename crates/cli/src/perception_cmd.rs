@@ -8,18 +8,11 @@ use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 use serde::Serialize;
 use slamdoom_core::{Observation, Pose};
-use slamdoom_detect::LabelRule;
-use slamdoom_detect::boxes::boxes_from_labels;
 use slamdoom_doom::policy::{ExplorePolicy, Policy};
 use slamdoom_doom::{Buffers, Env, EnvConfig};
-use slamdoom_perception::score::{
-    OBJECT_RADIUS, ObjectMatches, TrueObject, anchor, ate_rmse, match_objects, segments_to_map_frame,
-};
-use slamdoom_perception::{PerceptionConfig, ReconstructedSource};
-use slamdoom_semmap::{
-    EpisodeInfo, MapObject, MapSource, RenderConfig, Renderer, SemanticMap, level_extent, visible_objects,
-    walls_from_sectors,
-};
+use slamdoom_perception::score::anchor;
+use slamdoom_perception::{EpisodeScorer, EpisodeScores, PerceptionConfig, ReconstructedSource};
+use slamdoom_semmap::{EpisodeInfo, MapObject, MapSource, RenderConfig, Renderer, SemanticMap, level_extent};
 
 /// What to run.
 #[derive(Subcommand, Debug)]
@@ -66,35 +59,9 @@ pub struct PerceptionReport {
     pub seed: u64,
     /// Steps played.
     pub steps: usize,
-    /// Planar RMSE of the tracked pose, aligned by the first pose, units.
-    pub ate_rmse: f64,
-    /// Frames the tracker called tracked.
-    pub tracked_fraction: f64,
-    /// Frames whose depth was fused (the others: not tracked, or the view
-    /// height was settling).
-    pub fused_fraction: f64,
-    /// Times the tracker lost its map and the source started a new one.
-    pub restarts: usize,
-    /// Walls against the oracle's (`fusion eval`'s scores, 1-cell
-    /// tolerance), in the map's frame.
-    pub wall_iou: f64,
-    /// Reconstructed wall cells near an oracle wall.
-    pub wall_precision: f64,
-    /// Oracle wall cells in the explored area near a reconstructed one.
-    pub wall_recall: f64,
-    /// Mean symmetric chamfer distance, units.
-    pub chamfer: f64,
-    /// Reconstructed objects matched to a visible true one of their class
-    /// within 32 units.
-    pub object_precision: f64,
-    /// Visible true objects (not difficult) matched.
-    pub object_recall: f64,
-    /// Mean distance of the matches, units.
-    pub object_error: Option<f64>,
-    /// Reconstructed objects, over all frames.
-    pub objects_reconstructed: usize,
-    /// Visible true objects asked for, over all frames.
-    pub objects_required: usize,
+    /// Trajectory, walls and objects against the ground truth.
+    #[serde(flatten)]
+    pub scores: EpisodeScores,
     /// Median ms of the detector.
     pub detect_ms: f64,
     /// Median ms of the labels and the tracker.
@@ -135,20 +102,6 @@ fn eval_env(scenario: &str, steps: usize) -> EnvConfig {
     }
 }
 
-/// The visible true objects of a frame with their difficult flags (the
-/// detector evaluation's rule).
-fn true_objects(obs: &Observation) -> Vec<TrueObject> {
-    let mut vis = Vec::new();
-    visible_objects(obs, &mut vis);
-    let boxes = boxes_from_labels(obs, &LabelRule::default());
-    // Both walk the label list in order, keeping the classified labels that
-    // reach the buffer: the same objects in the same order.
-    if boxes.len() != vis.len() {
-        return vis.into_iter().map(|object| TrueObject { object, difficult: false }).collect();
-    }
-    vis.into_iter().zip(boxes).map(|(object, b)| TrueObject { object, difficult: b.difficult }).collect()
-}
-
 /// Runs one evaluation.
 pub fn evaluate(
     scenario: &str,
@@ -164,16 +117,12 @@ pub fn evaluate(
     let mut render = Renderer::new(RenderConfig { egocentric: true, ..RenderConfig::agent() })?;
     let mut plane = vec![0u8; 84 * 84];
     let mut obs = env.reset(seed)?;
+    let mut scorer = EpisodeScorer::new(&obs).context("the engine sent no sectors")?;
     let sectors = obs.sectors.clone().context("the engine sent no sectors")?;
-    let oracle_walls = walls_from_sectors(&sectors);
     src.reset(&EpisodeInfo::new(sectors.clone()))?;
-    let start = obs.pose;
-    let (mut pairs, mut objects) = (Vec::new(), ObjectMatches::default());
     let (mut det, mut trk, mut int, mut prj, mut ren, mut tot) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut tracked, mut restarts, mut fused) = (0usize, 0usize, 0usize);
-    let mut anchor_pose = start;
-    let mut last_truth = start;
+    let start = obs.pose;
     let pb = indicatif::ProgressBar::new(steps as u64 + 1);
     pb.set_style(
         indicatif::ProgressStyle::with_template("perception eval {elapsed_precise} [{bar:30}] {pos}/{len} frames")
@@ -194,36 +143,10 @@ pub fn evaluate(
         let t1 = Instant::now();
         render.render_gray_into(src.map(), &mut plane);
         let t2 = Instant::now();
+        scorer.observe(&src, &obs);
         let rep = src.report().clone();
-        if rep.restarted {
-            // A new map starts where the tracker gave up: align it there.
-            restarts += 1;
-            anchor_pose = obs.pose;
-        }
-        tracked += usize::from(rep.tracked);
-        fused += usize::from(rep.fused);
         if std::env::var_os("SLAMDOOM_PERCEPTION_DEBUG").is_some() {
-            let e = src.pose();
-            eprintln!(
-                "{step} z {:.2} truth z {:.2} fused {} tracked {}",
-                e.z,
-                obs.pose.z - start.z,
-                rep.fused,
-                rep.tracked
-            );
-            if let Some(buf) = obs.labels_buffer.as_deref() {
-                // Walls and flats against the engine's buffer.
-                let mut c = [[0usize; 2]; 2];
-                for (&t, &m) in buf.iter().zip(src.labels()) {
-                    if t <= 1 && m <= 1 {
-                        c[t as usize][m as usize] += 1;
-                    }
-                }
-                eprintln!(
-                    "  wall->wall {} wall->flat {} flat->wall {} flat->flat {}",
-                    c[0][0], c[0][1], c[1][0], c[1][1]
-                );
-            }
+            debug_frame(step, &src, &obs, &start);
         }
         det.push(rep.times.detect_ms);
         trk.push(rep.times.track_ms);
@@ -231,46 +154,19 @@ pub fn evaluate(
         prj.push(rep.times.project_ms);
         ren.push((t2 - t1).as_secs_f64() * 1e3);
         tot.push((t2 - t0).as_secs_f64() * 1e3);
-        let est = anchor(&anchor_pose, &src.pose());
-        pairs.push((est, obs.pose));
-        let world: Vec<MapObject> = src
-            .map()
-            .objects
-            .iter()
-            .map(|o| {
-                let p = anchor(&anchor_pose, &Pose { x: o.x, y: o.y, z: 0.0, yaw: 0.0 });
-                MapObject { class: o.class, x: p.x, y: p.y }
-            })
-            .collect();
-        objects.add(&match_objects(&world, &true_objects(&obs), OBJECT_RADIUS));
-        last_truth = obs.pose;
         pb.inc(1);
     }
     pb.finish_and_clear();
     env.close();
-    let grid = src.wall_grid();
     let (full_project_ms, incremental_equals_full) = src.time_full_projection()?;
-    let walls = slamdoom_fusion::eval::score(&grid, &segments_to_map_frame(&anchor_pose, &oracle_walls), 1);
     if let Some(p) = png {
-        write_side_by_side(&src, &anchor_pose, &sectors, &oracle_walls, &last_truth, p)?;
+        write_side_by_side(&src, &scorer, &sectors, &obs.pose, p)?;
     }
     Ok(PerceptionReport {
         scenario: scenario.into(),
         seed,
         steps,
-        ate_rmse: ate_rmse(&pairs),
-        tracked_fraction: tracked as f64 / pairs.len().max(1) as f64,
-        fused_fraction: fused as f64 / pairs.len().max(1) as f64,
-        restarts,
-        wall_iou: walls.wall_iou,
-        wall_precision: walls.wall_precision,
-        wall_recall: walls.wall_recall,
-        chamfer: walls.chamfer,
-        object_precision: objects.precision(),
-        object_recall: objects.recall(),
-        object_error: objects.mean_error(),
-        objects_reconstructed: objects.reconstructed,
-        objects_required: objects.required,
+        scores: scorer.finish(&src),
         detect_ms: median(&mut det),
         track_ms: median(&mut trk),
         integrate_ms: median(&mut int),
@@ -282,17 +178,40 @@ pub fn evaluate(
     })
 }
 
+/// `SLAMDOOM_PERCEPTION_DEBUG`: the held height against the truth, and
+/// the labels made from depth against the engine's buffer.
+fn debug_frame(step: usize, src: &ReconstructedSource, obs: &Observation, start: &Pose) {
+    let rep = src.report();
+    eprintln!(
+        "{step} z {:.2} truth z {:.2} fused {} tracked {}",
+        src.pose().z,
+        obs.pose.z - start.z,
+        rep.fused,
+        rep.tracked
+    );
+    if let Some(buf) = obs.labels_buffer.as_deref() {
+        let mut c = [[0usize; 2]; 2];
+        for (&t, &m) in buf.iter().zip(src.labels()) {
+            if t <= 1 && m <= 1 {
+                c[t as usize][m as usize] += 1;
+            }
+        }
+        eprintln!("  wall->wall {} wall->flat {} flat->wall {} flat->flat {}", c[0][0], c[0][1], c[1][0], c[1][1]);
+    }
+}
+
 /// The oracle map (left) and the reconstructed one moved into the world by
 /// its first pose (right), the whole level north up in both, 512 px each.
 fn write_side_by_side(
     src: &ReconstructedSource,
-    anchor_pose: &Pose,
+    scorer: &EpisodeScorer,
     sectors: &slamdoom_core::Sectors,
-    oracle: &[slamdoom_semmap::Segment],
     truth: &Pose,
     out: &Path,
 ) -> Result<()> {
     let extent = level_extent(sectors).unwrap_or_default();
+    let anchor_pose = &scorer.anchor();
+    let oracle = scorer.oracle_walls();
     let moved: Vec<slamdoom_semmap::Segment> = src
         .all_walls()
         .iter()
@@ -302,15 +221,7 @@ fn write_side_by_side(
             slamdoom_semmap::Segment::new([a.x, a.y], [b.x, b.y])
         })
         .collect();
-    let objects = |m: &SemanticMap| -> Vec<MapObject> {
-        m.objects
-            .iter()
-            .map(|o| {
-                let p = anchor(anchor_pose, &Pose { x: o.x, y: o.y, z: 0.0, yaw: 0.0 });
-                MapObject { class: o.class, x: p.x, y: p.y }
-            })
-            .collect()
-    };
+    let objects = |m: &SemanticMap| -> Vec<MapObject> { m.objects.iter().map(|o| scorer.to_world(o)).collect() };
     let left = SemanticMap { extent, walls: oracle.to_vec(), agent: *truth, objects: Vec::new() };
     let right =
         SemanticMap { extent, walls: moved, agent: anchor(anchor_pose, &src.pose()), objects: objects(src.map()) };
@@ -360,14 +271,14 @@ pub fn run(cmd: PerceptionCmd) -> Result<()> {
                     "seeds": list,
                     "steps": steps,
                     "mean": {
-                        "ate_rmse": mean(|r| r.ate_rmse),
-                        "wall_iou": mean(|r| r.wall_iou),
-                        "wall_precision": mean(|r| r.wall_precision),
-                        "wall_recall": mean(|r| r.wall_recall),
-                        "chamfer": mean(|r| r.chamfer),
-                        "object_precision": mean(|r| r.object_precision),
-                        "object_recall": mean(|r| r.object_recall),
-                        "object_error": mean(|r| r.object_error.unwrap_or(f64::NAN)),
+                        "ate_rmse": mean(|r| r.scores.ate_rmse),
+                        "wall_iou": mean(|r| r.scores.wall_iou),
+                        "wall_precision": mean(|r| r.scores.wall_precision),
+                        "wall_recall": mean(|r| r.scores.wall_recall),
+                        "chamfer": mean(|r| r.scores.chamfer),
+                        "object_precision": mean(|r| r.scores.object_precision.unwrap_or(f64::NAN)),
+                        "object_recall": mean(|r| r.scores.object_recall.unwrap_or(f64::NAN)),
+                        "object_error": mean(|r| r.scores.object_error.unwrap_or(f64::NAN)),
                         "total_ms": mean(|r| r.total_ms),
                     }
                 });

@@ -306,6 +306,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         pool.continue_episodes(&st.pool_episodes);
         truncate_log(&dir.join("train.csv"), st.step)?;
         truncate_log(&dir.join("episodes.csv"), st.step)?;
+        truncate_log(&dir.join("perception.csv"), st.step)?;
         tracing::info!(step = st.step, updates = st.updates, "resumed");
     }
     let mut rng = Rng::from_state(st.rng);
@@ -358,6 +359,10 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         resume,
     )?;
     let mut tb = crate::tboard::EventWriter::create(dir)?;
+    let mut pe_csv = match encoders.iter().any(Encoder::is_heavy) {
+        true => Some(open_csv(&dir.join("perception.csv"), PERCEPTION_HEADER, resume)?),
+        false => None,
+    };
     let pb = ProgressBar::new(t.total_steps).with_position(st.step);
     pb.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} {msg}")
@@ -461,6 +466,13 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
             });
         }
         encode_all(&mut encoders, &nexts, &mut frames)?;
+        if let Some(csv) = pe_csv.as_mut() {
+            for (i, e) in encoders.iter_mut().enumerate() {
+                if let Some(s) = e.take_scores() {
+                    log_perception(csv, &mut tb, st.step, i, &s)?;
+                }
+            }
+        }
         for (i, (_, new)) in nexts.drain(..).enumerate() {
             if new {
                 stacks[i].reset(&frames[i]);
@@ -507,6 +519,9 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
             }
             tb.flush()?;
             ep_csv.flush()?;
+            if let Some(csv) = pe_csv.as_mut() {
+                csv.flush()?;
+            }
             let msg = format!("eps {:.2} loss {l:.4} Q {q:.3} R20 {rr:.2} upd {}", st.epsilon, learner.updates());
             if pb.is_hidden() && st.step % 10_000 < k as u64 * 500 {
                 // No terminal (CI, a log file): a plain line every ~10k steps.
@@ -622,6 +637,56 @@ fn learn(
 }
 
 /// Prints a line above the progress bar, or plainly when there is no bar.
+/// The columns of `perception.csv`: one row per finished episode of a
+/// reconstructed map, scored against the ground truth on the observations
+/// (the objects' columns empty when the engine sent no labels buffer).
+const PERCEPTION_HEADER: &str = "step,slot,frames,ate_rmse,tracked_fraction,fused_fraction,restarts,wall_iou,\
+wall_precision,wall_recall,chamfer,object_precision,object_recall,object_error";
+
+/// One episode's perception scores to `perception.csv` and TensorBoard's
+/// `perception/`.
+fn log_perception(
+    csv: &mut impl Write,
+    tb: &mut crate::tboard::EventWriter,
+    step: u64,
+    slot: usize,
+    s: &slamdoom_perception::EpisodeScores,
+) -> Result<()> {
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
+    writeln!(
+        csv,
+        "{step},{slot},{},{:.3},{:.4},{:.4},{},{:.4},{:.4},{:.4},{:.3},{},{},{}",
+        s.frames,
+        s.ate_rmse,
+        s.tracked_fraction,
+        s.fused_fraction,
+        s.restarts,
+        s.wall_iou,
+        s.wall_precision,
+        s.wall_recall,
+        s.chamfer,
+        opt(s.object_precision),
+        opt(s.object_recall),
+        opt(s.object_error)
+    )?;
+    for (tag, v) in [
+        ("perception/ate_rmse", Some(s.ate_rmse)),
+        ("perception/tracked_fraction", Some(s.tracked_fraction)),
+        ("perception/restarts", Some(s.restarts as f64)),
+        ("perception/wall_iou", Some(s.wall_iou)),
+        ("perception/wall_precision", Some(s.wall_precision)),
+        ("perception/wall_recall", Some(s.wall_recall)),
+        ("perception/object_precision", s.object_precision),
+        ("perception/object_recall", s.object_recall),
+        ("perception/object_error", s.object_error),
+    ] {
+        if let Some(v) = v {
+            tb.scalar(tag, step, v)?;
+        }
+    }
+    Ok(())
+}
+
 fn say(pb: &ProgressBar, line: String) {
     if pb.is_hidden() { eprintln!("{line}") } else { pb.println(line) }
 }

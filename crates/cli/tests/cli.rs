@@ -594,3 +594,48 @@ fn perception_eval_scores_the_reconstructed_map_against_the_oracle() {
     assert!(bytes.starts_with(b"\x89PNG"), "a PNG");
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// Training on the reconstructed map: two games, each encoded on its own
+/// thread, short episodes; every finished episode's perception scores are
+/// logged to `perception.csv` (the trajectory and walls against the
+/// ground truth on the observations; no labels buffer in training, so the
+/// objects' columns stay empty).
+#[test]
+fn training_on_the_reconstructed_map_logs_its_perception_scores() {
+    let d = tmp("rsm-train");
+    let detector = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/detector");
+    let cfg = d.join("rsm-tiny.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "name = 'rsm-tiny'\n[env]\nscenario = 'deathmatch'\nepisode_timeout = 240\n\
+             [input]\nfpv = true\n[input.map]\nkind = 'reconstructed'\n[input.render]\negocentric = true\n\
+             [input.perception]\ndetector = '{}'\n[replay]\ncapacity = 1000\n\
+             [train]\ntotal_steps = 240\nlearning_starts = 100\neval_every = 0\neval_episodes = 1\n\
+             checkpoint_every = 240\nworkers = 2\nthreads = 1\n[learner]\ntarget_update_steps = 100\n",
+            detector.display()
+        ),
+    )
+    .expect("write");
+    let run = d.join("run");
+    let out = bin().args(["train", "--config"]).arg(&cfg).arg("--out").arg(&run).output().expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let csv = std::fs::read_to_string(run.join("perception.csv")).expect("perception.csv");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).expect(name);
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    // 240 tics are 60 steps: each game finishes at least one episode.
+    assert!(rows.len() >= 2, "{csv}");
+    for r in &rows {
+        let f = |name: &str| r[col(name)].parse::<f64>().unwrap_or(f64::NAN);
+        assert!(f("frames") >= 30.0, "{csv}");
+        assert!(f("ate_rmse") < PERCEPTION_MAX_ATE, "{csv}");
+        assert!(f("tracked_fraction") > 0.8, "{csv}");
+        assert!((0.0..=1.0).contains(&f("wall_iou")), "{csv}");
+        assert_eq!(r[col("object_precision")], "", "{csv}");
+    }
+    let slots: std::collections::BTreeSet<&str> = rows.iter().map(|r| r[col("slot")]).collect();
+    assert_eq!(slots.len(), 2, "{csv}");
+    let _ = std::fs::remove_dir_all(d);
+}

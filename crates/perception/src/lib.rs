@@ -15,7 +15,8 @@
 //!    ([`place`]) and the tracked pose.
 //!
 //! [`score`] holds what evaluation compares the map with (aligned by the
-//! first pose), and [`new_source`] builds any map source a config names,
+//! first pose), [`EpisodeScorer`] scores an episode with it (evaluation
+//! and training both), and [`new_source`] builds any map source a config names,
 //! the ground-truth ones included.
 //!
 //! ```no_run
@@ -39,10 +40,12 @@ pub mod height;
 pub mod labels;
 pub mod place;
 pub mod score;
+pub mod scorer;
 mod source;
 
 pub use config::PerceptionConfig;
 pub use error::{Error, Result};
+pub use scorer::{EpisodeScorer, EpisodeScores};
 pub use source::{FrameReport, ReconstructedSource, StageTimes, tracker_config};
 
 use slamdoom_semmap::{MapSource, MapSourceKind};
@@ -57,9 +60,8 @@ pub fn new_source(
     frame_skip: u32,
     seed: u64,
 ) -> Result<Box<dyn MapSource>> {
-    Ok(match kind {
-        MapSourceKind::Reconstructed => Box::new(ReconstructedSource::new(cfg, true, frame_skip, seed)?),
-        MapSourceKind::ReconstructedLocalisation => Box::new(ReconstructedSource::new(cfg, false, frame_skip, seed)?),
-        other => slamdoom_semmap::new_source(other, seed)?,
+    Ok(match ReconstructedSource::of_kind(kind, cfg, frame_skip, seed)? {
+        Some(src) => Box::new(src),
+        None => slamdoom_semmap::new_source(kind, seed)?,
     })
 }

@@ -103,6 +103,21 @@ impl ReconstructedSource {
         })
     }
 
+    /// The source a reconstructed `kind` names (`None` for the other kinds).
+    pub fn of_kind(
+        kind: &slamdoom_semmap::MapSourceKind,
+        cfg: &PerceptionConfig,
+        frame_skip: u32,
+        seed: u64,
+    ) -> Result<Option<Self>> {
+        use slamdoom_semmap::MapSourceKind::{Reconstructed, ReconstructedLocalisation};
+        Ok(match kind {
+            Reconstructed => Some(Self::new(cfg, true, frame_skip, seed)?),
+            ReconstructedLocalisation => Some(Self::new(cfg, false, frame_skip, seed)?),
+            _ => None,
+        })
+    }
+
     /// The labels buffer the tracker was given for the last frame (see
     /// [`crate::labels`]).
     pub fn labels(&self) -> &[u8] {
@@ -189,19 +204,20 @@ impl ReconstructedSource {
         }
         let fy = Intrinsics::vizdoom(w, h).fy;
         labels_from_depth(depth, w, h, fy, &boxes, &mut self.labels);
-        let frame = Frame { width: w, height: h, rgb: &obs.rgb, depth, labels: Some(&self.labels) };
+        // Held outside `self` while the frame borrows it (a restart below
+        // clears the map through `&mut self`).
+        let labels = std::mem::take(&mut self.labels);
+        let frame = Frame { width: w, height: h, rgb: &obs.rgb, depth, labels: Some(&labels) };
         let hint = self.pending.take().map(|a| self.turns.hint(&a));
-        let (tracker, _, _) = self.tracker.as_mut().ok_or(Error::Config("no tracker".into()))?;
-        let mut out = tracker.track(&frame, hint)?;
+        let no_tracker = || Error::Config("no tracker".into());
+        let mut out = self.tracker.as_mut().ok_or_else(no_tracker)?.0.track(&frame, hint)?;
         if out.state == TrackState::Unknown {
             // The tracker gave up on its map: start a new one here.
             report.restarted = true;
-            tracker.reset(Pose::default());
-            self.fusion.clear();
-            self.tiles.clear();
-            self.height.reset();
-            out = tracker.track(&frame, None)?;
+            self.clear_map();
+            out = self.tracker.as_mut().ok_or_else(no_tracker)?.0.track(&frame, None)?;
         }
+        self.labels = labels;
         report.tracked = out.state == TrackState::Ok;
         let pose = out.pose;
         let t2 = Instant::now();
