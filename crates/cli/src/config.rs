@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use slamdoom_agent::learner::LearnerConfig;
 use slamdoom_agent::replay::PerConfig;
 use slamdoom_doom::{Buffers, EnvConfig};
-use slamdoom_semmap::{MapSourceKind, RenderConfig};
+pub use slamdoom_encode::InputConfig;
 
 /// A whole experiment.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -31,44 +31,6 @@ pub struct Config {
     pub replay: ReplayConfig,
     /// The training loop.
     pub train: TrainConfig,
-}
-
-/// The network's input.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct InputConfig {
-    /// Stack the 84x84 grey first-person view (default true; false is the
-    /// paper's "OSM (no FPV)").
-    pub fpv: bool,
-    /// Semantic map source (default none: the DQN baseline). E.g.
-    /// `[input.map] kind = "oracle"`.
-    pub map: Option<MapSourceKind>,
-    /// How the map is drawn for the network (84x84, fixed or egocentric).
-    pub render: RenderConfig,
-    /// Frames per stack (default 4).
-    pub stack: usize,
-    /// The reconstructed map's detector and fusion (used only by
-    /// `kind = "reconstructed"` and `"reconstructed-localisation"`).
-    pub perception: slamdoom_perception::PerceptionConfig,
-}
-
-impl Default for InputConfig {
-    fn default() -> Self {
-        Self {
-            fpv: true,
-            map: None,
-            render: RenderConfig::agent(),
-            stack: 4,
-            perception: slamdoom_perception::PerceptionConfig::default(),
-        }
-    }
-}
-
-impl InputConfig {
-    /// Planes stored per step (FPV and/or map).
-    pub fn channels(&self) -> usize {
-        usize::from(self.fpv) + usize::from(self.map.is_some())
-    }
 }
 
 /// Replay memory settings.

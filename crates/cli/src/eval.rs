@@ -11,8 +11,8 @@ use slamdoom_core::rng::Rng;
 use slamdoom_doom::{Env, EpisodeStats};
 
 use crate::config::Config;
-use crate::encode::{Encoder, FrameStack, PLANE};
 use crate::gif_out::{Canvas, GifWriter};
+use slamdoom_encode::{Encoder, FrameStack, PLANE};
 
 /// Mean, standard deviation and the mean's 95% confidence interval.
 #[derive(Clone, Debug, Default, Serialize)]

@@ -7,7 +7,6 @@ mod bench;
 mod bench_detect;
 mod config;
 mod detect_cmd;
-mod encode;
 mod eval;
 mod fusion_cmd;
 mod gif_out;

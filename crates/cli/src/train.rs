@@ -21,8 +21,8 @@ use slamdoom_core::rng::Rng;
 use slamdoom_doom::EnvPool;
 
 use crate::config::{Config, Truncation};
-use crate::encode::{Encoder, FrameStack};
 use crate::eval::evaluate;
+use slamdoom_encode::{Encoder, FrameStack};
 
 /// Arguments of `slamdoom train`.
 #[derive(Args, Debug)]
@@ -269,7 +269,7 @@ fn encode_all(encoders: &mut [Encoder], next: &[(Observation, bool)], frames: &m
         if *new {
             e.reset(obs)?;
         }
-        e.encode(obs, f)
+        Ok(e.encode(obs, f)?)
     }
     if encoders.len() < 2 || !encoders.iter().any(Encoder::is_heavy) {
         for ((e, n), f) in encoders.iter_mut().zip(next).zip(frames.iter_mut()) {
@@ -313,7 +313,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
     let mut replay = Replay::new(
         cfg.replay.capacity,
         k,
-        channels * crate::encode::PLANE,
+        channels * slamdoom_encode::PLANE,
         channels,
         cfg.input.stack,
         cfg.replay.n_step,
@@ -339,7 +339,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
 
     let mut encoders: Vec<Encoder> = (0..k)
         .map(|i| Encoder::new(&cfg.input, cfg.env.frame_skip, cfg.seed.wrapping_add(i as u64 * 7919)))
-        .collect::<Result<_>>()?;
+        .collect::<Result<_, _>>()?;
     let action_names: Vec<String> = pool.envs()[0].action_set().actions.iter().map(|a| a.name.clone()).collect();
     let fb = encoders[0].frame_bytes();
     let mut frames = vec![vec![0u8; fb]; k];
@@ -368,7 +368,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let sb = cfg.in_channels() * crate::encode::PLANE;
+    let sb = cfg.in_channels() * slamdoom_encode::PLANE;
     let mut states = vec![0u8; k * sb];
     let mut actions = vec![0usize; k];
     let mut recent: std::collections::VecDeque<f64> = Default::default();

@@ -1,12 +1,92 @@
-//! Observation -> the network's per-step planes, and frame stacks for acting.
+//! What a slamdoom agent sees: each observation turned into u8 planes of
+//! 84x84 (the grey first-person view, resized by area averaging, and the
+//! semantic map rendered from the configured source), and the frame
+//! stacks an agent acts on.
+//!
+//! The trainer, the evaluator and the Python environments all encode
+//! through [`Encoder`], so an agent sees the same input wherever it runs.
+//!
+//! ```no_run
+//! use slamdoom_encode::{Encoder, InputConfig, PLANE};
+//! let cfg: InputConfig = toml::from_str("[map]\nkind = 'oracle'\n").unwrap();
+//! let mut enc = Encoder::new(&cfg, 4, 1)?;
+//! let mut planes = vec![0u8; enc.frame_bytes()];
+//! assert_eq!(planes.len(), 2 * PLANE);
+//! # let obs: slamdoom_core::Observation = unimplemented!();
+//! enc.reset(&obs)?; // an episode's first observation
+//! enc.encode(&obs, &mut planes)?;
+//! # Ok::<(), slamdoom_encode::Error>(())
+//! ```
+#![deny(missing_docs)]
 
-use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
 use slamdoom_core::Observation;
 use slamdoom_core::image::{resize_area, rgb_to_gray};
 use slamdoom_perception::{EpisodeScorer, EpisodeScores, ReconstructedSource};
-use slamdoom_semmap::{EpisodeInfo, MapSource, Renderer};
+use slamdoom_semmap::{EpisodeInfo, MapSource, MapSourceKind, RenderConfig, Renderer};
 
-use crate::config::InputConfig;
+/// What can go wrong encoding.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The map source could not be built.
+    #[error("building the {kind} map source: {source}")]
+    Build {
+        /// The source's name.
+        kind: String,
+        /// Why.
+        #[source]
+        source: Box<slamdoom_perception::Error>,
+    },
+    /// The reconstructed map refused a frame.
+    #[error(transparent)]
+    Perception(Box<slamdoom_perception::Error>),
+    /// The semantic map layer refused something.
+    #[error(transparent)]
+    Map(#[from] slamdoom_semmap::Error),
+    /// The first observation of an episode carried no sectors.
+    #[error("the map needs sectors on an episode's first observation (enable the sectors buffer)")]
+    NoSectors,
+}
+
+impl From<slamdoom_perception::Error> for Error {
+    fn from(e: slamdoom_perception::Error) -> Self {
+        Error::Perception(Box::new(e))
+    }
+}
+
+/// The crate's result type.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// The network's input.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InputConfig {
+    /// Stack the 84x84 grey first-person view (default true; false is the
+    /// paper's "OSM (no FPV)").
+    pub fpv: bool,
+    /// Semantic map source (default none: the DQN baseline). E.g.
+    /// `[input.map] kind = "oracle"`.
+    pub map: Option<MapSourceKind>,
+    /// How the map is drawn for the network (84x84, fixed or egocentric).
+    pub render: RenderConfig,
+    /// Frames per stack (default 4).
+    pub stack: usize,
+    /// The reconstructed map's detector and fusion (used only by
+    /// `kind = "reconstructed"` and `"reconstructed-localisation"`).
+    pub perception: slamdoom_perception::PerceptionConfig,
+}
+
+impl Default for InputConfig {
+    fn default() -> Self {
+        Self {
+            fpv: true,
+            map: None,
+            render: RenderConfig::agent(),
+            stack: 4,
+            perception: slamdoom_perception::PerceptionConfig::default(),
+        }
+    }
+}
 
 /// Pixels of one 84x84 plane.
 pub const PLANE: usize = 84 * 84;
@@ -43,13 +123,11 @@ impl Encoder {
     pub fn new(cfg: &InputConfig, frame_skip: u32, seed: u64) -> Result<Self> {
         let map = match &cfg.map {
             Some(kind) => {
-                let what = || format!("building the {} map source", kind.name());
-                let src = match ReconstructedSource::of_kind(kind, &cfg.perception, frame_skip, seed)
-                    .with_context(what)?
-                {
+                let what = |source| Error::Build { kind: kind.name(), source: Box::new(source) };
+                let src = match ReconstructedSource::of_kind(kind, &cfg.perception, frame_skip, seed).map_err(what)? {
                     Some(src) => Source::Reconstructed(Box::new(Scored { src, scorer: None, finished: None })),
                     None => Source::Plain(
-                        slamdoom_perception::new_source(kind, &cfg.perception, frame_skip, seed).with_context(what)?,
+                        slamdoom_perception::new_source(kind, &cfg.perception, frame_skip, seed).map_err(what)?,
                     ),
                 };
                 Some((src, Renderer::new(cfg.input_render())?))
@@ -67,8 +145,7 @@ impl Encoder {
     /// Call with the first observation of every episode.
     pub fn reset(&mut self, obs: &Observation) -> Result<()> {
         let Some((src, _)) = self.map.as_mut() else { return Ok(()) };
-        let info =
-            EpisodeInfo::from_observation(obs).context("the map needs sectors on an episode's first observation")?;
+        let info = EpisodeInfo::from_observation(obs).ok_or(Error::NoSectors)?;
         match src {
             Source::Plain(s) => s.reset(&info)?,
             Source::Reconstructed(r) => {
@@ -133,6 +210,11 @@ impl Encoder {
 }
 
 impl InputConfig {
+    /// Planes stored per step (FPV and/or map).
+    pub fn channels(&self) -> usize {
+        usize::from(self.fpv) + usize::from(self.map.is_some())
+    }
+
     /// The render settings for the network's map plane (always 84x84).
     pub fn input_render(&self) -> slamdoom_semmap::RenderConfig {
         slamdoom_semmap::RenderConfig { size: 84, ..self.render.clone() }
@@ -176,5 +258,34 @@ impl FrameStack {
                 out[dst..dst + PLANE].copy_from_slice(&f[c * PLANE..(c + 1) * PLANE]);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stack_is_channel_major_oldest_first_and_starts_full_of_its_first_frame() {
+        // Two channels (FPV, map); frames are filled with 10 * t + channel.
+        let frame = |t: u8| [vec![10 * t; PLANE], vec![10 * t + 1; PLANE]].concat();
+        let mut s = FrameStack::new(3, 2);
+        s.reset(&frame(0));
+        s.push(&frame(1));
+        let mut out = vec![0u8; 3 * 2 * PLANE];
+        s.write(&mut out);
+        let firsts: Vec<u8> = out.chunks(PLANE).map(|c| c[0]).collect();
+        assert_eq!(firsts, vec![0, 0, 10, 1, 1, 11]);
+        assert!(out.chunks(PLANE).all(|c| c.iter().all(|&v| v == c[0])));
+    }
+
+    #[test]
+    fn the_planes_are_the_fpv_then_the_map() {
+        let cfg: InputConfig = toml::from_str("fpv = true\n[map]\nkind = 'oracle'\n").expect("parses");
+        assert_eq!(cfg.channels(), 2);
+        assert_eq!(Encoder::new(&cfg, 4, 1).expect("oracle source").frame_bytes(), 2 * PLANE);
+        let fpv_only = InputConfig::default();
+        assert_eq!(Encoder::new(&fpv_only, 4, 1).expect("no source").frame_bytes(), PLANE);
+        assert!(!Encoder::new(&fpv_only, 4, 1).expect("no source").is_heavy());
     }
 }
