@@ -1,6 +1,7 @@
 # slamdoom: the two commands.
 #   make run    train + evaluate the default agent (provisions everything first)
 #   make test   the test suite against the real engine (provisions first)
+#   make python build and install the Python package (python/) into the venv
 # Everything else is a step of those two.
 
 SHELL := /bin/bash
@@ -17,12 +18,13 @@ CARGO ?= cargo
 BIN = $(if $(CARGO_TARGET_DIR),$(CARGO_TARGET_DIR),$(ROOT)/target)/release/slamdoom
 RUN ?= runs/default
 
-.PHONY: help setup build run test lint bench-env clean-venv
+.PHONY: help setup build run test python lint bench-env clean-venv
 
 help:
 	@echo "make run    - train and evaluate the default agent; leaves $(RUN)/ (plots, GIF, eval JSON)"
 	@echo "make test   - run the test suite (starts real ViZDoom engines)"
 	@echo "make setup  - only provision the Python venv ($(SLAMDOOM_VENV))"
+	@echo "make python - build the Python package (Gymnasium envs) and install it into the venv"
 
 setup:
 	@bash $(ROOT)/scripts/provision.sh
@@ -41,6 +43,12 @@ test: setup
 	$(CARGO) clippy --locked --workspace --all-targets -- -D warnings
 	@echo "[make] cargo test (release profile: the engine tests step real games)"
 	$(CARGO) test --locked --release --workspace
+	@$(MAKE) --no-print-directory python
+	@echo "[make] pytest python/tests (the Python package against the real engine)"
+	cd / && $(SLAMDOOM_VENV)/bin/python -m pytest -q -p no:cacheprovider $(ROOT)/python/tests
+
+python: setup
+	@bash $(ROOT)/scripts/python-package.sh
 
 bench-env: build
 	$(BIN) bench env --steps 2000 --workers 2 --json

@@ -109,6 +109,13 @@ impl EnvPool {
         s
     }
 
+    /// Restarts the seed sequence at `root_seed` (episode 0 of every slot):
+    /// what follows is what a pool made with this seed would play.
+    pub fn reseed(&mut self, root_seed: u64) {
+        self.root_seed = root_seed;
+        self.episodes.iter_mut().for_each(|e| *e = 0);
+    }
+
     /// Starts a new episode in every slot.
     pub fn reset_all(&mut self) -> Result<Vec<Observation>> {
         for i in 0..self.envs.len() {

@@ -168,6 +168,16 @@ impl Encoder {
         }
     }
 
+    /// The agent's pose on the map (the engine's for the ground-truth
+    /// sources, the tracked one, in the map's own frame, for the
+    /// reconstructed ones); `None` without a map.
+    pub fn map_pose(&self) -> Option<slamdoom_core::Pose> {
+        match self.map.as_ref()? {
+            (Source::Plain(s), _) => Some(s.map().agent),
+            (Source::Reconstructed(r), _) => Some(r.src.pose()),
+        }
+    }
+
     /// The action about to be taken (its name): the next observation
     /// encoded is its outcome (the reconstructed map's motion prior).
     pub fn set_action(&mut self, name: &str) {

@@ -1,0 +1,499 @@
+//! `slamdoom._native`: the Rust side of the Python package. Two classes,
+//! both configured by one JSON spec (`{"env": EnvConfig, "input":
+//! InputConfig, "raw": bool}`, the same serde structs the TOML configs
+//! use, unknown keys refused):
+//!
+//! - `Game`: one ViZDoom game in its worker process and its [`Encoder`]
+//!   (84x84 grey FPV and the rendered semantic map);
+//! - `Pool`: `num_envs` games stepped together over
+//!   [`slamdoom_doom::EnvPool`] (engines in parallel, finished episodes
+//!   reset in the same step, crashed engines restarted), the reconstructed
+//!   maps encoded on a thread per game.
+//!
+//! The Python wrappers in `python/slamdoom/` turn these into Gymnasium's
+//! `Env` and `VectorEnv`. Every call that waits on an engine releases the
+//! GIL. Errors reach Python as `RuntimeError` (engine, map) or
+//! `ValueError` (a bad spec) with the Rust message.
+
+use std::sync::Mutex;
+
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+use serde::Deserialize;
+use slamdoom_core::Observation;
+use slamdoom_doom::{Env, EnvConfig, EnvPool, EpisodeStats, PoolStep};
+use slamdoom_encode::{Encoder, InputConfig};
+
+/// What `Game` and `Pool` are built from.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Spec {
+    /// The game (scenario, resolution, frame skip, actions, reward).
+    #[serde(default)]
+    env: EnvConfig,
+    /// What the agent sees (`fpv`, `map`, `render`, `perception`; `stack`
+    /// is ignored: Python stacks frames with its own wrappers).
+    #[serde(default)]
+    input: InputConfig,
+    /// Also hand back the raw RGB frame (height x width x 3).
+    #[serde(default)]
+    raw: bool,
+}
+
+impl Spec {
+    fn parse(json: &str) -> PyResult<Self> {
+        let spec: Spec = serde_json::from_str(json).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        spec.env.validate().map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(spec)
+    }
+
+    /// The engine's settings with the buffers the input needs (as the
+    /// trainer asks for them: the labels only for an oracle's visible
+    /// objects, depth only for the reconstructed map).
+    fn env_config(&self) -> EnvConfig {
+        let mut cfg = self.env.clone();
+        let map = self.input.map.is_some();
+        let rsm = self.input.map.is_some_and(|m| m.is_reconstructed());
+        cfg.buffers.sectors |= map;
+        cfg.buffers.labels |= map && !rsm;
+        cfg.buffers.depth |= rsm;
+        cfg
+    }
+
+    fn encoder(&self, seed: u64) -> PyResult<Encoder> {
+        Encoder::new(&self.input, self.env.frame_skip, seed).map_err(runtime)
+    }
+}
+
+fn runtime(e: impl std::fmt::Display) -> PyErr {
+    PyRuntimeError::new_err(e.to_string())
+}
+
+/// One encoded observation, in Rust, before it becomes Python objects.
+struct Encoded {
+    planes: Vec<u8>,
+    rgb: Option<(Vec<u8>, usize, usize)>,
+    vars: [f64; 4],
+    pose: Option<[f64; 4]>,
+}
+
+fn encode(enc: &mut Encoder, obs: &Observation, new_episode: bool, raw: bool) -> Result<Encoded, String> {
+    if new_episode {
+        enc.reset(obs).map_err(|e| e.to_string())?;
+    }
+    let mut planes = vec![0u8; enc.frame_bytes()];
+    enc.encode(obs, &mut planes).map_err(|e| e.to_string())?;
+    Ok(Encoded {
+        planes,
+        rgb: raw.then(|| (obs.rgb.clone(), obs.height, obs.width)),
+        vars: [obs.vars.kills, obs.vars.health, obs.vars.ammo, obs.vars.armor],
+        pose: enc.map_pose().map(|p| [p.x, p.y, p.z, p.yaw]),
+    })
+}
+
+/// One step's outcome in Rust.
+struct Outcome {
+    obs: Encoded,
+    reward: f64,
+    terminated: bool,
+    truncated: bool,
+    stats: Option<EpisodeStats>,
+    crashed: bool,
+    /// With autoreset: the terminal observation (`obs` is then the next
+    /// episode's first).
+    final_obs: Option<Encoded>,
+}
+
+fn ends(done: bool, stats: Option<&EpisodeStats>, crashed: bool) -> (bool, bool) {
+    match (done, stats) {
+        (false, _) => (false, false),
+        // A crashed engine's episode is cut short: truncated.
+        _ if crashed => (false, true),
+        (true, Some(s)) => (!s.timed_out, s.timed_out),
+        (true, None) => (false, true),
+    }
+}
+
+fn obs_dict<'py>(py: Python<'py>, e: &Encoded, planes_per_obs: usize) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let plane = slamdoom_encode::PLANE;
+    let mut off = 0;
+    for (i, name) in ["fpv", "map"].iter().enumerate() {
+        if i < planes_per_obs.min(2) && off + plane <= e.planes.len() {
+            d.set_item(*name, PyBytes::new(py, &e.planes[off..off + plane]))?;
+            off += plane;
+        }
+    }
+    if let Some((rgb, h, w)) = &e.rgb {
+        d.set_item("rgb", PyBytes::new(py, rgb))?;
+        d.set_item("rgb_shape", (*h, *w, 3usize))?;
+    }
+    Ok(d)
+}
+
+fn info_dict<'py>(py: Python<'py>, e: &Encoded, stats: Option<&EpisodeStats>) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("kills", e.vars[0])?;
+    d.set_item("health", e.vars[1])?;
+    d.set_item("ammo", e.vars[2])?;
+    d.set_item("armor", e.vars[3])?;
+    if let Some(p) = e.pose {
+        d.set_item("pose", (p[0], p[1], p[2], p[3]))?;
+    }
+    if let Some(s) = stats {
+        let ep = PyDict::new(py);
+        ep.set_item("reward", s.reward)?;
+        ep.set_item("kills", s.kills)?;
+        ep.set_item("steps", s.steps)?;
+        ep.set_item("final_health", s.final_health)?;
+        ep.set_item("died", s.died)?;
+        ep.set_item("timed_out", s.timed_out)?;
+        d.set_item("episode", ep)?;
+    }
+    Ok(d)
+}
+
+fn outcome_tuple<'py>(py: Python<'py>, o: &Outcome, planes: usize) -> PyResult<Bound<'py, PyAny>> {
+    let info = info_dict(py, &o.obs, o.stats.as_ref())?;
+    if o.crashed {
+        info.set_item("engine_restarted", true)?;
+    }
+    let fin = match &o.final_obs {
+        Some(f) => Some((obs_dict(py, f, planes)?, info_dict(py, f, o.stats.as_ref())?)),
+        None => None,
+    };
+    (obs_dict(py, &o.obs, planes)?, o.reward, o.terminated, o.truncated, info, fin)
+        .into_pyobject(py)
+        .map(|b| b.into_any())
+}
+
+struct GameInner {
+    env: Option<Env>,
+    enc: Encoder,
+    spec: Spec,
+    done: bool,
+}
+
+/// One game: `Game(spec_json)`; `reset(seed)` and `step(action)` return
+/// Python dicts of bytes (the wrapper makes arrays of them).
+#[pyclass(module = "slamdoom._native")]
+struct Game {
+    inner: Mutex<GameInner>,
+    planes: usize,
+    num_actions: usize,
+    action_names: Vec<String>,
+}
+
+impl Game {
+    fn with<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut GameInner) -> PyResult<T> + Send) -> PyResult<T> {
+        py.detach(|| {
+            let mut g = self.inner.lock().map_err(|_| runtime("a previous call panicked"))?;
+            f(&mut g)
+        })
+    }
+}
+
+#[pymethods]
+impl Game {
+    #[new]
+    fn new(py: Python<'_>, spec_json: &str) -> PyResult<Self> {
+        let spec = Spec::parse(spec_json)?;
+        let planes = spec.input.channels();
+        let enc = spec.encoder(0)?;
+        let cfg = spec.env_config();
+        let env = py.detach(|| Env::new(cfg)).map_err(runtime)?;
+        let set = env.action_set();
+        let (num_actions, action_names) = (set.actions.len(), set.actions.iter().map(|a| a.name.clone()).collect());
+        Ok(Self {
+            inner: Mutex::new(GameInner { env: Some(env), enc, spec, done: true }),
+            planes,
+            num_actions,
+            action_names,
+        })
+    }
+
+    /// Number of discrete actions.
+    #[getter]
+    fn num_actions(&self) -> usize {
+        self.num_actions
+    }
+
+    /// The actions' names, in order.
+    #[getter]
+    fn action_names(&self) -> Vec<String> {
+        self.action_names.clone()
+    }
+
+    /// Starts an episode with this engine seed: `(obs, info)`. The map
+    /// source is rebuilt with the seed too (the noisy maps draw from it),
+    /// so the same seed gives the same episode.
+    fn reset<'py>(&self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyAny>> {
+        let e = self.with(py, |g| {
+            g.enc = g.spec.encoder(seed)?;
+            let env = g.env.as_mut().ok_or_else(|| runtime("the game is closed"))?;
+            let obs = env.reset(seed).map_err(runtime)?;
+            g.done = false;
+            encode(&mut g.enc, &obs, true, g.spec.raw).map_err(runtime)
+        })?;
+        (obs_dict(py, &e, self.planes)?, info_dict(py, &e, None)?).into_pyobject(py).map(|b| b.into_any())
+    }
+
+    /// One action: `(obs, reward, terminated, truncated, info, None)`.
+    fn step<'py>(&self, py: Python<'py>, action: usize) -> PyResult<Bound<'py, PyAny>> {
+        if action >= self.num_actions {
+            return Err(PyValueError::new_err(format!(
+                "action {action} is out of range: this game has {} actions",
+                self.num_actions
+            )));
+        }
+        let name = self.action_names[action].clone();
+        let o = self.with(py, move |g| {
+            if g.done {
+                return Err(runtime("step() after the episode ended: call reset() first"));
+            }
+            g.enc.set_action(&name);
+            let env = g.env.as_mut().ok_or_else(|| runtime("the game is closed"))?;
+            let s = env.step(action).map_err(runtime)?;
+            g.done = s.done;
+            let (terminated, truncated) = ends(s.done, s.stats.as_ref(), false);
+            let obs = encode(&mut g.enc, &s.obs, false, g.spec.raw).map_err(runtime)?;
+            Ok(Outcome {
+                obs,
+                reward: s.reward,
+                terminated,
+                truncated,
+                stats: s.stats,
+                crashed: false,
+                final_obs: None,
+            })
+        })?;
+        outcome_tuple(py, &o, self.planes)
+    }
+
+    /// Stops the engine (its worker and engine processes are gone when
+    /// this returns). Idempotent.
+    fn close(&self, py: Python<'_>) -> PyResult<()> {
+        self.with(py, |g| {
+            if let Some(env) = g.env.take() {
+                env.close();
+            }
+            Ok(())
+        })
+    }
+
+    /// The engine worker's process id (its process group), for tests.
+    fn worker_pid(&self, py: Python<'_>) -> PyResult<Option<u32>> {
+        self.with(py, |g| Ok(g.env.as_ref().map(Env::worker_pid)))
+    }
+}
+
+struct PoolInner {
+    pool: Option<EnvPool>,
+    encs: Vec<Encoder>,
+    spec: Spec,
+}
+
+/// `num_envs` games stepped together, finished episodes reset in the same
+/// step (Gymnasium's same-step autoreset).
+#[pyclass(module = "slamdoom._native")]
+struct Pool {
+    inner: Mutex<PoolInner>,
+    planes: usize,
+    num_envs: usize,
+    num_actions: usize,
+    action_names: Vec<String>,
+}
+
+/// Encodes every slot's observations, on a thread per slot when the map
+/// is reconstructed (detector, tracker and fusion per frame).
+fn encode_slots<T: Send>(
+    encs: &mut [Encoder],
+    work: Vec<T>,
+    f: impl Fn(&mut Encoder, T) -> Result<Outcome, String> + Sync,
+) -> PyResult<Vec<Outcome>> {
+    let out: Vec<Result<Outcome, String>> = if encs.iter().any(Encoder::is_heavy) && encs.len() > 1 {
+        std::thread::scope(|s| {
+            let f = &f;
+            let hs: Vec<_> = encs.iter_mut().zip(work).map(|(e, w)| s.spawn(move || f(e, w))).collect();
+            hs.into_iter().map(|h| h.join().unwrap_or_else(|_| Err("an encoder thread panicked".into()))).collect()
+        })
+    } else {
+        encs.iter_mut().zip(work).map(|(e, w)| f(e, w)).collect()
+    };
+    out.into_iter().map(|r| r.map_err(runtime)).collect()
+}
+
+impl Pool {
+    fn with<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut PoolInner) -> PyResult<T> + Send) -> PyResult<T> {
+        py.detach(|| {
+            let mut g = self.inner.lock().map_err(|_| runtime("a previous call panicked"))?;
+            f(&mut g)
+        })
+    }
+}
+
+#[pymethods]
+impl Pool {
+    #[new]
+    fn new(py: Python<'_>, spec_json: &str, num_envs: usize, seed: u64) -> PyResult<Self> {
+        let spec = Spec::parse(spec_json)?;
+        if num_envs == 0 {
+            return Err(PyValueError::new_err("num_envs must be at least 1"));
+        }
+        let planes = spec.input.channels();
+        let encs = (0..num_envs).map(|i| spec.encoder(slot_seed(seed, i))).collect::<PyResult<Vec<_>>>()?;
+        let cfg = spec.env_config();
+        let pool = py.detach(|| EnvPool::new(cfg, num_envs, seed)).map_err(runtime)?;
+        let set = pool.envs()[0].action_set();
+        let (num_actions, action_names) = (set.actions.len(), set.actions.iter().map(|a| a.name.clone()).collect());
+        Ok(Self {
+            inner: Mutex::new(PoolInner { pool: Some(pool), encs, spec }),
+            planes,
+            num_envs,
+            num_actions,
+            action_names,
+        })
+    }
+
+    /// Number of games.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
+    /// Number of discrete actions.
+    #[getter]
+    fn num_actions(&self) -> usize {
+        self.num_actions
+    }
+
+    /// The actions' names, in order.
+    #[getter]
+    fn action_names(&self) -> Vec<String> {
+        self.action_names.clone()
+    }
+
+    /// Starts an episode in every game: a list of `(obs, info)`. With a
+    /// seed, the seed sequence (and the map sources) restart from it.
+    #[pyo3(signature = (seed=None))]
+    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<Vec<Bound<'py, PyAny>>> {
+        let out = self.with(py, |g| {
+            if let Some(s) = seed {
+                g.encs = (0..g.encs.len()).map(|i| g.spec.encoder(slot_seed(s, i))).collect::<PyResult<_>>()?;
+            }
+            let pool = g.pool.as_mut().ok_or_else(|| runtime("the pool is closed"))?;
+            if let Some(s) = seed {
+                pool.reseed(s);
+            }
+            let firsts = pool.reset_all().map_err(runtime)?;
+            let raw = g.spec.raw;
+            encode_slots(&mut g.encs, firsts, |e, obs| {
+                let obs = encode(e, &obs, true, raw)?;
+                Ok(Outcome {
+                    obs,
+                    reward: 0.0,
+                    terminated: false,
+                    truncated: false,
+                    stats: None,
+                    crashed: false,
+                    final_obs: None,
+                })
+            })
+        })?;
+        out.iter()
+            .map(|o| {
+                (obs_dict(py, &o.obs, self.planes)?, info_dict(py, &o.obs, None)?)
+                    .into_pyobject(py)
+                    .map(|b| b.into_any())
+            })
+            .collect()
+    }
+
+    /// One action per game: a list of `(obs, reward, terminated,
+    /// truncated, info, final)`, `final` being `(obs, info)` of the
+    /// terminal step when that game's episode ended (and `obs` the next
+    /// episode's first), else `None`.
+    fn step<'py>(&self, py: Python<'py>, actions: Vec<usize>) -> PyResult<Vec<Bound<'py, PyAny>>> {
+        if actions.len() != self.num_envs {
+            return Err(PyValueError::new_err(format!("{} actions for {} games", actions.len(), self.num_envs)));
+        }
+        if let Some(a) = actions.iter().find(|&&a| a >= self.num_actions) {
+            return Err(PyValueError::new_err(format!(
+                "action {a} is out of range: these games have {} actions",
+                self.num_actions
+            )));
+        }
+        let names: Vec<String> = actions.iter().map(|&a| self.action_names[a].clone()).collect();
+        let out = self.with(py, move |g| {
+            for (e, n) in g.encs.iter_mut().zip(&names) {
+                e.set_action(n);
+            }
+            let pool = g.pool.as_mut().ok_or_else(|| runtime("the pool is closed"))?;
+            let steps = pool.step(&actions).map_err(runtime)?;
+            let raw = g.spec.raw;
+            encode_slots(&mut g.encs, steps, |e, r: PoolStep| {
+                let (terminated, truncated) = ends(r.step.done, r.step.stats.as_ref(), r.crashed);
+                let (obs, final_obs) = match (r.crashed, r.next_obs) {
+                    // The old episode is lost: `obs` is the replacement's first.
+                    (true, _) => (encode(e, &r.step.obs, true, raw)?, None),
+                    (false, Some(next)) => {
+                        let fin = encode(e, &r.step.obs, false, raw)?;
+                        (encode(e, &next, true, raw)?, Some(fin))
+                    }
+                    (false, None) => (encode(e, &r.step.obs, false, raw)?, None),
+                };
+                Ok(Outcome {
+                    obs,
+                    reward: if r.crashed { 0.0 } else { r.step.reward },
+                    terminated,
+                    truncated,
+                    stats: r.step.stats,
+                    crashed: r.crashed,
+                    final_obs,
+                })
+            })
+        })?;
+        out.iter().map(|o| outcome_tuple(py, o, self.planes)).collect()
+    }
+
+    /// Engine restarts after crashes so far.
+    fn restarts(&self, py: Python<'_>) -> PyResult<usize> {
+        self.with(py, |g| Ok(g.pool.as_ref().map_or(0, EnvPool::restarts)))
+    }
+
+    /// The engine workers' process ids, for tests.
+    fn worker_pids(&self, py: Python<'_>) -> PyResult<Vec<u32>> {
+        self.with(py, |g| {
+            Ok(g.pool.as_ref().map(|p| p.envs().iter().map(Env::worker_pid).collect()).unwrap_or_default())
+        })
+    }
+
+    /// Stops every engine. Idempotent.
+    fn close(&self, py: Python<'_>) -> PyResult<()> {
+        self.with(py, |g| {
+            g.pool = None;
+            Ok(())
+        })
+    }
+}
+
+/// The map source seed of game `slot` (the trainer's derivation).
+fn slot_seed(seed: u64, slot: usize) -> u64 {
+    seed.wrapping_add(slot as u64 * 7919)
+}
+
+/// The scenario names the installed vizdoom wheel ships.
+#[pyfunction]
+fn scenarios() -> PyResult<Vec<String>> {
+    Ok(slamdoom_doom::python::PythonEnv::locate().map_err(runtime)?.scenario_names())
+}
+
+/// The module.
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Game>()?;
+    m.add_class::<Pool>()?;
+    m.add_function(wrap_pyfunction!(scenarios, m)?)?;
+    Ok(())
+}
