@@ -7,7 +7,8 @@ use clap::{Args, ValueEnum};
 use slamdoom_core::Observation;
 use slamdoom_doom::policy::{ExplorePolicy, Policy, RandomPolicy};
 use slamdoom_doom::{ActionSetKind, Buffers, Env, EnvConfig};
-use slamdoom_semmap::{EpisodeInfo, MapSource, MapSourceKind, NoiseTarget, RenderConfig, Renderer, new_source};
+use slamdoom_perception::{PerceptionConfig, new_source};
+use slamdoom_semmap::{EpisodeInfo, MapSource, MapSourceKind, NoiseTarget, OracleSource, RenderConfig, Renderer};
 
 use crate::gif_out::{Canvas, GifWriter, depth_colour, label_colour};
 
@@ -33,6 +34,11 @@ pub enum MapArg {
     NoisyObjects,
     /// The oracle with the wall vertices jittered once per episode.
     NoisyWalls,
+    /// Reconstructed from the camera (detector + SLAM + fusion, no ground
+    /// truth); recorded beside the oracle's, both egocentric.
+    Rsm,
+    /// Reconstructed walls and agent only.
+    RsmLocalisation,
 }
 
 impl MapArg {
@@ -44,6 +50,8 @@ impl MapArg {
             MapArg::NoisyPlayerObjects => noisy(NoiseTarget::PlayerObjects),
             MapArg::NoisyObjects => noisy(NoiseTarget::Objects),
             MapArg::NoisyWalls => noisy(NoiseTarget::Walls),
+            MapArg::Rsm => MapSourceKind::Reconstructed,
+            MapArg::RsmLocalisation => MapSourceKind::ReconstructedLocalisation,
         }
     }
 }
@@ -70,6 +78,9 @@ pub struct PlayArgs {
     /// Build a semantic map each step (and record it with --record).
     #[arg(long, value_enum)]
     map: Option<MapArg>,
+    /// The detector of `--map rsm` (checkpoint directory).
+    #[arg(long, default_value = "models/detector")]
+    detector: PathBuf,
     /// Standard deviation of the noisy maps' noise, map units.
     #[arg(long, default_value_t = 64.0)]
     noise_sigma: f64,
@@ -119,8 +130,11 @@ fn compose(obs: &Observation) -> Canvas {
 const MAP_PANEL: usize = 240;
 
 /// A semantic map source and its two renderers, for play and recording.
+/// A reconstructed source plays beside the oracle (its `truth`), the two
+/// recorded side by side.
 struct MapView {
     source: Box<dyn MapSource>,
+    truth: Option<OracleSource>,
     agent: Renderer,
     people: Renderer,
     gray: Vec<u8>,
@@ -128,29 +142,54 @@ struct MapView {
 }
 
 impl MapView {
-    fn new(kind: &MapSourceKind, egocentric: bool, seed: u64) -> Result<Self> {
+    fn new(source: Box<dyn MapSource>, reconstructed: bool, egocentric: bool) -> Result<Self> {
+        // The reconstructed map's frame is the tracker's own: only the
+        // egocentric view lines it up with the oracle's.
+        let egocentric = egocentric || reconstructed;
         let agent = Renderer::new(RenderConfig { egocentric, ..RenderConfig::agent() })?;
         let people = Renderer::new(RenderConfig { size: MAP_PANEL, egocentric, ..RenderConfig::people() })?;
         let (gray, rgb) = (vec![0; agent.size() * agent.size()], vec![0; MAP_PANEL * MAP_PANEL * 3]);
-        Ok(Self { source: new_source(kind, seed)?, agent, people, gray, rgb })
+        let truth = reconstructed.then(OracleSource::new);
+        Ok(Self { source, truth, agent, people, gray, rgb })
     }
 
     /// Starts an episode from its first observation (which carries the sectors).
     fn reset(&mut self, obs: &Observation) -> Result<()> {
         let info = EpisodeInfo::from_observation(obs).context("the map needs the sectors of the episode")?;
         self.source.reset(&info).context("building the map of the level")?;
+        if let Some(t) = self.truth.as_mut() {
+            t.reset(&info)?;
+        }
         Ok(())
     }
 
-    /// FPV | agent map (scaled up) | colour map, for the map just updated.
+    /// Updates the maps with this observation.
+    fn update(&mut self, obs: &Observation) -> Result<()> {
+        self.source.update(obs)?;
+        if let Some(t) = self.truth.as_mut() {
+            t.update(obs)?;
+        }
+        Ok(())
+    }
+
+    /// FPV | agent map (scaled up) | colour map, for the map just updated;
+    /// with a reconstructed map, FPV | reconstructed | oracle (colour).
     fn compose(&mut self, obs: &Observation) -> Canvas {
         let map = self.source.map();
-        self.agent.render_gray_into(map, &mut self.gray);
         self.people.render_rgb_into(map, &mut self.rgb);
-        let n = self.agent.size();
         let mut c = Canvas::new(320 + 2 * MAP_PANEL, MAP_PANEL);
         c.paste_rgb(&obs.rgb, obs.width, obs.height, 0, 0, 320, 240);
-        c.paste_map(&self.gray, n, n, 320, 0, MAP_PANEL, MAP_PANEL, |v| [v, v, v]);
+        match self.truth.as_ref() {
+            Some(t) => {
+                c.paste_rgb(&self.rgb, MAP_PANEL, MAP_PANEL, 320, 0, MAP_PANEL, MAP_PANEL);
+                self.people.render_rgb_into(t.map(), &mut self.rgb);
+            }
+            None => {
+                self.agent.render_gray_into(map, &mut self.gray);
+                let n = self.agent.size();
+                c.paste_map(&self.gray, n, n, 320, 0, MAP_PANEL, MAP_PANEL, |v| [v, v, v]);
+            }
+        }
         c.paste_rgb(&self.rgb, MAP_PANEL, MAP_PANEL, 320 + MAP_PANEL, 0, MAP_PANEL, MAP_PANEL);
         c
     }
@@ -158,7 +197,8 @@ impl MapView {
 
 pub fn run(a: PlayArgs) -> Result<()> {
     let with_map = a.map.is_some();
-    let need_depth = matches!(a.policy, PolicyKind::Explore) || (a.record.is_some() && !with_map);
+    let rsm = matches!(a.map, Some(MapArg::Rsm | MapArg::RsmLocalisation));
+    let need_depth = matches!(a.policy, PolicyKind::Explore) || (a.record.is_some() && !with_map) || rsm;
     let cfg = EnvConfig {
         scenario: a.scenario.clone(),
         buffers: Buffers {
@@ -184,7 +224,12 @@ pub fn run(a: PlayArgs) -> Result<()> {
         ),
     };
     let mut view = match a.map {
-        Some(m) => Some(MapView::new(&m.kind(a.noise_sigma), a.egocentric, a.seed)?),
+        Some(m) => {
+            let pcfg = PerceptionConfig { detector: a.detector.clone(), ..PerceptionConfig::default() };
+            let source =
+                new_source(&m.kind(a.noise_sigma), &pcfg, a.frame_skip, a.seed).context("building the map source")?;
+            Some(MapView::new(source, rsm, a.egocentric)?)
+        }
         None => None,
     };
     let (gw, gh) = if with_map { (320 + 2 * MAP_PANEL, MAP_PANEL) } else { (PW * 3, PH) };
@@ -204,7 +249,7 @@ pub fn run(a: PlayArgs) -> Result<()> {
         let mut stopped = false;
         let stats = loop {
             if let Some(v) = view.as_mut() {
-                v.source.update(&obs)?;
+                v.update(&obs)?;
             }
             if let Some(g) = gif.as_mut().filter(|_| t.is_multiple_of(a.record_every)) {
                 match view.as_mut() {
@@ -212,7 +257,11 @@ pub fn run(a: PlayArgs) -> Result<()> {
                     None => g.push(&compose(&obs))?,
                 }
             }
-            let s = env.step(policy.act(&obs))?;
+            let action = policy.act(&obs);
+            if let Some(v) = view.as_mut() {
+                v.source.set_action(&env.action_set().actions[action].name);
+            }
+            let s = env.step(action)?;
             t += 1;
             reward += s.reward;
             if let Some(st) = s.stats {

@@ -639,3 +639,24 @@ fn training_on_the_reconstructed_map_logs_its_perception_scores() {
     assert_eq!(slots.len(), 2, "{csv}");
     let _ = std::fs::remove_dir_all(d);
 }
+
+/// `play --map rsm --record` records FPV | reconstructed map | oracle map.
+#[test]
+fn play_records_the_reconstructed_map_beside_the_oracle() {
+    let d = tmp("play-rsm");
+    let gif = d.join("rsm.gif");
+    let detector = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/detector");
+    let out = bin()
+        .args(["play", "--policy", "explore", "--map", "rsm", "--god", "--max-steps", "20", "--detector"])
+        .arg(&detector)
+        .arg("--record")
+        .arg(&gif)
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let bytes = std::fs::read(&gif).expect("gif written");
+    assert!(bytes.starts_with(b"GIF89a"), "a GIF");
+    // 320 FPV + two 240-px maps wide, 240 high.
+    assert_eq!((u16::from_le_bytes([bytes[6], bytes[7]]), u16::from_le_bytes([bytes[8], bytes[9]])), (800, 240));
+    let _ = std::fs::remove_dir_all(d);
+}
