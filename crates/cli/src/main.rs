@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod bench_detect;
+mod compare;
 mod config;
 mod detect_cmd;
 mod eval;
@@ -42,6 +43,9 @@ enum Cmd {
     /// (resuming what was interrupted), then write table.md/.csv/.png and
     /// the learning-curve panels.
     Table(table::TableArgs),
+    /// Trained agents (runs or published models/<row>) side by side on the
+    /// same test games, beside random play: compare.md, .json, .png.
+    Compare(compare::CompareArgs),
     /// Record one greedy episode of a trained run as a GIF (FPV | map).
     Record {
         /// Run directory.
@@ -129,6 +133,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Detect { what } => detect_cmd::run(what, &*ctrl_c()?),
         Cmd::Eval(a) => eval::run(a),
         Cmd::Table(a) => table::run(a, &*ctrl_c()?),
+        Cmd::Compare(a) => compare::run(a),
         Cmd::Record { run, out, seed } => {
             let (cfg, l) = train::load_run(&run, tch::Device::cuda_if_available())?;
             let rep = eval::evaluate(&cfg, Some(&l), 1, 0.05, seed, Some(&out))?;

@@ -34,9 +34,14 @@ pub enum PerceptionCmd {
         /// Several seeds (e.g. `1-3`), one run each, and their means.
         #[arg(long)]
         seeds: Option<String>,
-        /// Detector checkpoint directory.
-        #[arg(long, default_value = "models/detector")]
-        detector: PathBuf,
+        /// The source's settings: a TOML file of `[input.perception]`'s
+        /// fields (detector, thresholds, fusion; unknown keys refused).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Detector checkpoint directory (default: the config's, else
+        /// models/detector).
+        #[arg(long)]
+        detector: Option<PathBuf>,
         /// Boxes scoring at least this become objects on the map (default:
         /// the source's, 0.5).
         #[arg(long)]
@@ -248,8 +253,17 @@ fn write_side_by_side(
 /// Runs a `slamdoom perception` command.
 pub fn run(cmd: PerceptionCmd) -> Result<()> {
     match cmd {
-        PerceptionCmd::Eval { scenario, steps, seed, seeds, detector, object_score, json: _, png } => {
-            let mut cfg = PerceptionConfig { detector, ..PerceptionConfig::default() };
+        PerceptionCmd::Eval { scenario, steps, seed, seeds, config, detector, object_score, json: _, png } => {
+            let mut cfg = match &config {
+                Some(p) => {
+                    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+                    toml::from_str::<PerceptionConfig>(&text).with_context(|| format!("parsing {}", p.display()))?
+                }
+                None => PerceptionConfig::default(),
+            };
+            if let Some(d) = detector {
+                cfg.detector = d;
+            }
             if let Some(s) = object_score {
                 cfg.object_score = s;
             }

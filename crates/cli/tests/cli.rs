@@ -227,6 +227,24 @@ fn train_checkpoints_resumes_and_evaluates() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let again: serde_json::Value = serde_json::from_slice(&out.stdout).expect("eval json");
     assert_eq!(again["episodes"], 2);
+    // `compare` plays the run, the exported agent and random play on the
+    // same games.
+    let cmp = d.join("compare");
+    let out = bin()
+        .args(["compare", "--random", "--episodes", "2", "--runs"])
+        .arg(&run)
+        .arg(&agent)
+        .arg("--out")
+        .arg(&cmp)
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let entries: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(cmp.join("compare.json")).expect("compare.json")).expect("json");
+    let rows: Vec<&str> = entries.as_array().expect("list").iter().filter_map(|e| e["row"].as_str()).collect();
+    assert_eq!(rows, ["random", "tiny", "tiny"]);
+    assert_eq!(entries[1]["trained_steps"], 600);
+    assert!(cmp.join("compare.png").exists() && cmp.join("compare.md").exists());
     let _ = std::fs::remove_dir_all(d);
 }
 
