@@ -74,6 +74,24 @@ pub struct UpdateStats {
     pub td_abs: Vec<f32>,
 }
 
+/// The Bellman targets of a batch: `y = R + discount * Q_target(s', a*)`,
+/// with `a*` the online network's argmax at `s'` when `q_next_online` is
+/// given (double DQN) and the target network's own otherwise (DQN).
+/// `returns` and `discounts` are `[n]` (the n-step return and
+/// gamma^m, 0 at a terminal), the Q-values `[n, actions]`.
+pub fn bellman_targets(
+    returns: &Tensor,
+    discounts: &Tensor,
+    q_next_target: &Tensor,
+    q_next_online: Option<&Tensor>,
+) -> Tensor {
+    let next = match q_next_online {
+        Some(qo) => q_next_target.gather(1, &qo.argmax(1, true), false).squeeze_dim(1),
+        None => q_next_target.max_dim(1, false).0,
+    };
+    returns + discounts * next
+}
+
 /// Online + target networks and their optimiser.
 pub struct Learner {
     cfg: LearnerConfig,
@@ -183,13 +201,8 @@ impl Learner {
                 Some(w) => self.target.forward_bf16(&ns, Some(w)),
                 None => self.target.forward(&ns),
             };
-            let next = if self.cfg.double {
-                let best = online(&ns).argmax(1, true);
-                qt.gather(1, &best, false).squeeze_dim(1)
-            } else {
-                qt.max_dim(1, false).0
-            };
-            &ret + &disc * next
+            let qo = self.cfg.double.then(|| online(&ns));
+            bellman_targets(&ret, &disc, &qt, qo.as_ref())
         });
         let q = online(&s).gather(1, &a, false).squeeze_dim(1);
         let per = q.huber_loss(&y, Reduction::None, self.cfg.huber_delta) * &w;
@@ -411,26 +424,21 @@ mod tests {
     }
 
     #[test]
-    fn double_dqn_target_uses_online_argmax() {
-        let cfg = LearnerConfig { double: true, ..Default::default() };
-        let mut l = Learner::new(cfg, 4, 3, Device::Cpu).expect("learner");
-        let b = batch(2, 4);
-        // Perturb the target net so online and target disagree.
-        tch::no_grad(|| {
-            for (_, mut t) in l.target_vs.variables() {
-                let _ = t.g_add_scalar_(0.01);
-            }
-        });
-        let ns = l.states(&b.next_states, 2);
-        let (qo, qt) = tch::no_grad(|| (l.online.forward(&ns), l.target.forward(&ns)));
-        let best = qo.argmax(1, true);
-        let expect = qt.gather(1, &best, false).squeeze_dim(1) * 0.99;
-        let got = tch::no_grad(|| {
-            let qt2 = l.target.forward(&ns);
-            qt2.gather(1, &l.online.forward(&ns).argmax(1, true), false).squeeze_dim(1) * 0.99
-        });
-        assert!(expect.allclose(&got, 1e-6, 1e-6, false));
-        l.update(&b).expect("update runs with double targets");
+    fn bellman_targets_known_answers() {
+        let t = |v: &[f32]| Tensor::from_slice(v);
+        let qt = t(&[1.0, 5.0, 2.0, 3.0, 0.0, 4.0]).view([2, 3]);
+        // The online net prefers action 0 in the first state, 2 in the second.
+        let qo = t(&[9.0, 0.0, 0.0, 0.0, 0.0, 9.0]).view([2, 3]);
+        let (ret, disc) = (t(&[0.5, -1.0]), t(&[0.9, 0.0]));
+        // DQN: 0.5 + 0.9 * max(1, 5, 2) = 5.0; the terminal keeps its return.
+        let dqn = Vec::<f32>::try_from(bellman_targets(&ret, &disc, &qt, None)).expect("values");
+        assert_eq!(dqn, vec![5.0, -1.0]);
+        // Double DQN: the target's value of the online argmax, 0.5 + 0.9 * 1.
+        let ddqn = Vec::<f32>::try_from(bellman_targets(&ret, &disc, &qt, Some(&qo))).expect("values");
+        assert!((ddqn[0] - 1.4).abs() < 1e-6 && ddqn[1] == -1.0, "{ddqn:?}");
+        // And the learner runs with double targets.
+        let mut l = Learner::new(LearnerConfig { double: true, ..Default::default() }, 4, 3, Device::Cpu).expect("l");
+        l.update(&batch(2, 4)).expect("update runs with double targets");
     }
 
     #[test]
