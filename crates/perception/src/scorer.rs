@@ -35,6 +35,13 @@ pub struct EpisodeScores {
     pub wall_recall: f64,
     /// Mean symmetric chamfer distance, units.
     pub chamfer: f64,
+    /// Reconstructed wall cells (the map's size: a shorter range scores
+    /// higher on fewer cells).
+    pub wall_cells: usize,
+    /// Oracle wall cells in the explored area (what recall counts).
+    pub oracle_wall_cells: usize,
+    /// Cells the fusion observed (the explored area).
+    pub explored_cells: usize,
     /// Reconstructed objects matched to a visible true one of their class
     /// within 32 units (`None`: no frame carried the labels buffer that
     /// tells which objects are visible).
@@ -136,6 +143,9 @@ impl EpisodeScorer {
             wall_precision: walls.wall_precision,
             wall_recall: walls.wall_recall,
             chamfer: walls.chamfer,
+            wall_cells: walls.reconstructed_cells,
+            oracle_wall_cells: walls.oracle_cells,
+            explored_cells: walls.explored_cells,
             object_precision: labelled.then(|| self.objects.precision()),
             object_recall: labelled.then(|| self.objects.recall()),
             object_error: self.objects.mean_error(),
