@@ -23,7 +23,7 @@ use pyo3::types::{PyBytes, PyDict};
 use serde::Deserialize;
 use slamdoom_core::Observation;
 use slamdoom_doom::{Env, EnvConfig, EnvPool, EpisodeStats, PoolStep};
-use slamdoom_encode::{Encoder, InputConfig};
+use slamdoom_encode::{Encoder, InputConfig, slot_seed};
 
 /// What `Game` and `Pool` are built from.
 #[derive(Clone, Debug, Deserialize)]
@@ -476,11 +476,6 @@ impl Pool {
             Ok(())
         })
     }
-}
-
-/// The map source seed of game `slot` (the trainer's derivation).
-fn slot_seed(seed: u64, slot: usize) -> u64 {
-    seed.wrapping_add(slot as u64 * 7919)
 }
 
 /// The scenario names the installed vizdoom wheel ships.

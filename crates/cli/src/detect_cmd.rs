@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use slamdoom_core::Precision;
 use slamdoom_detect::{Dataset, DetectorMeta, GenConfig, LabelRule, Split, Suppression, TrainConfig};
 
-use crate::play::parse_resolution;
+use slamdoom_core::image::parse_wxh;
 
 /// The detector's subcommands.
 #[derive(Subcommand, Debug)]
@@ -39,7 +39,7 @@ pub enum DetectCmd {
         #[arg(long, default_value_t = 1050)]
         max_steps: u32,
         /// Frame size, WIDTHxHEIGHT.
-        #[arg(long, default_value = "320x240", value_parser = parse_resolution)]
+        #[arg(long, default_value = "320x240", value_parser = parse_wxh)]
         resolution: (usize, usize),
         /// Objects with fewer visible pixels are difficult.
         #[arg(long, default_value_t = LabelRule::default().min_pixels)]
@@ -344,9 +344,7 @@ pub struct TrainArgs {
 
 /// Parses a size WxH.
 pub fn parse_size(s: &str) -> std::result::Result<[usize; 2], String> {
-    let bad = || format!("'{s}': expected WIDTHxHEIGHT, e.g. 192x144");
-    let (w, h) = s.split_once('x').ok_or_else(bad)?;
-    Ok([w.trim().parse().map_err(|_| bad())?, h.trim().parse().map_err(|_| bad())?])
+    slamdoom_core::image::parse_wxh(s).map(|(w, h)| [w, h])
 }
 
 /// A size WxH, or `none`.

@@ -100,7 +100,7 @@ pub struct PlayArgs {
     #[arg(long)]
     all_buttons: bool,
     /// Frame size, WIDTHxHEIGHT (any resolution the engine renders).
-    #[arg(long, default_value = "320x240", value_parser = parse_resolution)]
+    #[arg(long, default_value = "320x240", value_parser = slamdoom_core::image::parse_wxh)]
     resolution: (usize, usize),
     /// Game tics per step.
     #[arg(long, default_value_t = 4)]
@@ -307,11 +307,4 @@ pub fn run(a: PlayArgs) -> Result<()> {
         eprintln!("recorded {}", p.display());
     }
     Ok(())
-}
-
-/// Parses `320x240`.
-pub(crate) fn parse_resolution(s: &str) -> std::result::Result<(usize, usize), String> {
-    let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("'{s}' is not WIDTHxHEIGHT"))?;
-    let n = |v: &str| v.trim().parse::<usize>().map_err(|e| format!("'{s}': {e}"));
-    Ok((n(w)?, n(h)?))
 }

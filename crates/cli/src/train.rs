@@ -338,7 +338,7 @@ pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &At
     };
 
     let mut encoders: Vec<Encoder> = (0..k)
-        .map(|i| Encoder::new(&cfg.input, cfg.env.frame_skip, cfg.seed.wrapping_add(i as u64 * 7919)))
+        .map(|i| Encoder::new(&cfg.input, cfg.env.frame_skip, slamdoom_encode::slot_seed(cfg.seed, i)))
         .collect::<Result<_, _>>()?;
     let action_names: Vec<String> = pool.envs()[0].action_set().actions.iter().map(|a| a.name.clone()).collect();
     let fb = encoders[0].frame_bytes();

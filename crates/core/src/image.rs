@@ -61,8 +61,25 @@ pub fn resize_area(src: &[u8], w: usize, h: usize, ow: usize, oh: usize) -> Vec<
     out
 }
 
+/// Parses an image size `WIDTHxHEIGHT` (e.g. `320x240`; `X` also
+/// separates), the one parser every command's size arguments use.
+pub fn parse_wxh(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("'{s}': expected WIDTHxHEIGHT, e.g. 320x240");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    Ok((w.trim().parse().map_err(|_| bad())?, h.trim().parse().map_err(|_| bad())?))
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn sizes_parse_and_bad_ones_say_what_is_expected() {
+        assert_eq!(parse_wxh("320x240"), Ok((320, 240)));
+        assert_eq!(parse_wxh(" 192 X 144 "), Ok((192, 144)));
+        for bad in ["320", "x240", "320x", "axb", "320x240x3"] {
+            assert!(parse_wxh(bad).expect_err(bad).contains("WIDTHxHEIGHT"), "{bad}");
+        }
+    }
+
     use super::*;
 
     #[test]

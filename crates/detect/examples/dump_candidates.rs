@@ -26,8 +26,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let split = if rest.iter().any(|a| a == "all") { None } else { Some(Split::Val) };
     let input = match rest.iter().find_map(|a| a.strip_prefix("input=")) {
         Some(s) => {
-            let parsed = s.split_once('x').and_then(|(w, h)| Some([w.parse().ok()?, h.parse().ok()?]));
-            Some(parsed.ok_or_else(|| format!("input= wants WIDTHxHEIGHT, not {s}"))?)
+            let (w, h) = slamdoom_core::image::parse_wxh(s)?;
+            Some([w, h])
         }
         None => None,
     };

@@ -91,6 +91,12 @@ impl Default for InputConfig {
 /// Pixels of one 84x84 plane.
 pub const PLANE: usize = 84 * 84;
 
+/// The seed of game `slot`'s map source in a run seeded `seed` (the one
+/// derivation the trainer and the Python pool share).
+pub fn slot_seed(seed: u64, slot: usize) -> u64 {
+    seed.wrapping_add(slot as u64 * 7919)
+}
+
 /// Where the map plane comes from.
 enum Source {
     /// Any source, behind the trait.
