@@ -4,7 +4,7 @@
 ///
 /// ViZDoom renders with a 90 degree horizontal field of view and Doom's
 /// non-square pixels: at 320x240, K = [[160, 0, 159.5], [0, 192, 119.5],
-/// [0, 0, 1]] (`fy = 1.2 fx`, measured; see `shared/vizdoom-facts.md`). Other
+/// [0, 0, 1]] (`fy = 1.2 fx`, measured; see `docs/vizdoom-facts.md`). Other
 /// 4:3 resolutions scale with the image.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {

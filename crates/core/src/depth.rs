@@ -1,6 +1,6 @@
 //! ViZDoom's u8 depth buffer in map units: the one place the engine's
 //! surface-dependent conversion is written down (measured at 240 rows in
-//! `shared/vizdoom-facts.md`; SLAM and fusion both read it from here).
+//! `docs/vizdoom-facts.md`; SLAM and fusion both read it from here).
 
 /// The byte at which wall depth saturates (about 920 map units at 240 rows):
 /// a wall pixel with this value may be anywhere beyond.

@@ -96,7 +96,7 @@ pub struct Observation {
     /// RGB24, row-major, `width * height * 3` bytes. At a terminal step the
     /// engine renders nothing: the last frame is kept.
     pub rgb: Vec<u8>,
-    /// Depth buffer, one byte per pixel (see `vizdoom-facts.md` for the
+    /// Depth buffer, one byte per pixel (see `docs/vizdoom-facts.md` for the
     /// surface-dependent conversion to map units).
     pub depth: Option<Vec<u8>>,
     /// Labels buffer, one byte per pixel (0 = background).

@@ -94,7 +94,7 @@ pub struct Record {
     pub frame: String,
     /// Class mask, relative to the dataset directory.
     pub mask: String,
-    /// Depth buffer (the engine's u8 z-depth, see `vizdoom-facts.md`),
+    /// Depth buffer (the engine's u8 z-depth, see `docs/vizdoom-facts.md`),
     /// relative to the dataset directory; `None` in datasets written
     /// before depth was stored.
     #[serde(default, skip_serializing_if = "Option::is_none")]

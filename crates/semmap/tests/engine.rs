@@ -34,7 +34,7 @@ fn wall_pixel_distances(obs: &Observation, map: &SemanticMap, k: &Intrinsics, ou
             if l != 0 || !(3..120).contains(&d) {
                 continue;
             }
-            let z = 7.20 * d as f64 + 5.0; // walls at 240 rows (vizdoom-facts.md)
+            let z = 7.20 * d as f64 + 5.0; // walls at 240 rows (docs/vizdoom-facts.md)
             let (forward, left, _) = k.back_project(u as f64, v as f64, z);
             let (x, y) = obs.pose.to_world(forward, left);
             out.push(map.walls.iter().map(|s| s.distance_to([x, y])).fold(f64::INFINITY, f64::min));

@@ -1,7 +1,7 @@
 //! Per-keypoint depth from ViZDoom's u8 depth buffer.
 //!
 //! The buffer holds z-depth (along the view axis) whose scale depends on
-//! the surface (`shared/vizdoom-facts.md`, measured at 240 rows):
+//! the surface (`docs/vizdoom-facts.md`, measured at 240 rows):
 //! walls z ≈ 7.14 d + 8.7 (saturating at d = 127; `core::depth`), floors and ceilings
 //! z ≈ 7.14 d + 14.8. The surface is told from the buffer
 //! itself: on a vertical wall every pixel of an image column has the same

@@ -34,7 +34,7 @@
 //! form (2-D Kabsch on the plane plus a height offset) inside RANSAC on
 //! 3-D–3-D correspondences, and the commanded action gives a near-exact
 //! yaw prior: frame-to-frame 6-DoF PnP failed on about half of the turning
-//! steps (`vizdoom-facts.md`), and each failed turn loses its yaw for good.
+//! steps (`docs/vizdoom-facts.md`), and each failed turn loses its yaw for good.
 //! The prior is exact (the engine turns by the commanded angle on every
 //! step), so by default the yaw is held at it (`TrackerConfig::hint_yaw`)
 //! and only the position is solved for, with Doom's physics for the held

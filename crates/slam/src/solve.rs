@@ -13,7 +13,7 @@ use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Pose};
 
 /// Height of the eye above the player's feet (the engine's POSITION_Z),
-/// map units (`vizdoom-facts.md`: ~41).
+/// map units (`docs/vizdoom-facts.md`: ~41).
 pub const EYE_HEIGHT: f64 = 41.0;
 
 /// Chi-square, 3 degrees of freedom, 95% (ORB-SLAM2's RGB-D threshold).
