@@ -19,11 +19,13 @@ const COLOURS: [[u8; 3]; 6] =
 const BLACK: [u8; 3] = [0, 0, 0];
 const GRID: [u8; 3] = [225, 225, 225];
 
-struct Img(Vec<u8>);
+/// An RGB canvas of W x H and its bottom margin (B, or taller for a bar
+/// chart's labels).
+struct Img(Vec<u8>, usize);
 
 impl Img {
     fn new() -> Self {
-        Img(vec![255; W * H * 3])
+        Img(vec![255; W * H * 3], B)
     }
     fn put(&mut self, x: usize, y: usize, c: [u8; 3]) {
         if x < W && y < H {
@@ -88,9 +90,9 @@ impl Img {
         let xw = Img::width(x_label, 1);
         self.text(((W - R + L) / 2).saturating_sub(xw / 2), H - 22, x_label, 1, BLACK);
         let yw = Img::width(y_label, 1);
-        self.text_up(6, (T + (H - B - T) / 2 + yw / 2).min(H - 8), y_label, BLACK);
-        self.line((L as f64, T as f64), (L as f64, (H - B) as f64), BLACK);
-        self.line((L as f64, (H - B) as f64), ((W - R) as f64, (H - B) as f64), BLACK);
+        self.text_up(6, (T + (H - self.1 - T) / 2 + yw / 2).min(H - 8), y_label, BLACK);
+        self.line((L as f64, T as f64), (L as f64, (H - self.1) as f64), BLACK);
+        self.line((L as f64, (H - self.1) as f64), ((W - R) as f64, (H - self.1) as f64), BLACK);
     }
     /// One legend entry in the right margin: a swatch, the text, and a
     /// second line of detail in grey.
@@ -323,7 +325,12 @@ pub fn bar_chart(bars: &[Bar], out: &Path, title: &str, y_label: &str, legend: [
     let (lo, hi) = vals.fold((0.0f64, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
     let (y0, y1) = (lo - (hi - lo).max(1.0) * 0.05, hi + (hi - lo).max(1.0) * 0.08);
     let mut img = Img::new();
-    let py = |y: f64| (H - B) as f64 - (y - y0) / (y1 - y0) * (H - B - T) as f64;
+    // A bottom margin the longest label fits in, read upwards (at most
+    // half the picture).
+    let longest = bars.iter().map(|b| Img::width(&b.label, 1)).max().unwrap_or(0);
+    img.1 = (longest + 12).clamp(B, H / 2);
+    let bm = img.1;
+    let py = |y: f64| (H - bm) as f64 - (y - y0) / (y1 - y0) * (H - bm - T) as f64;
     for i in 0..=5 {
         let yv = y0 + (y1 - y0) * i as f64 / 5.0;
         img.line((L as f64, py(yv)), ((W - R) as f64, py(yv)), GRID);
@@ -355,7 +362,7 @@ pub fn bar_chart(bars: &[Bar], out: &Path, title: &str, y_label: &str, legend: [
         }
         // Labels under the bars, read upwards so that long names fit.
         let lw = Img::width(&b.label, 1);
-        img.text_up((cx as usize).saturating_sub(4), H - B + 4 + lw.min(B - 8), &b.label, BLACK);
+        img.text_up((cx as usize).saturating_sub(4), H - bm + 4 + lw.min(bm - 8), &b.label, BLACK);
     }
     img.legend(0, legend[0].0, legend[0].1, bar_col);
     img.legend(1, legend[1].0, legend[1].1, BLACK);

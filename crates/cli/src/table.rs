@@ -395,7 +395,7 @@ pub fn write_table(runs_dir: &Path, out: &Path, budget: u64) -> Result<Vec<Line>
     let bars: Vec<Bar> = lines
         .iter()
         .map(|l| Bar {
-            label: if l.ours.is_some() { l.row.clone() } else { format!("{} (not run)", l.row) },
+            label: l.row.clone(),
             value: l.ours.as_ref().map(|o| o.reward),
             interval: l.ours.as_ref().map(|o| o.ci),
             reference: Some(l.paper),
@@ -406,7 +406,11 @@ pub fn write_table(runs_dir: &Path, out: &Path, budget: u64) -> Result<Vec<Line>
         &out.join("table.png"),
         "Mean test reward per row (deathmatch)",
         "mean reward over the test games",
-        [("ours", "mean over games and seeds"), ("95% CI", "bootstrap: seeds, games"), ("paper", "Bhatti et al. 2016")],
+        [
+            ("ours (no bar: not run)", "over games and seeds"),
+            ("95% CI", "bootstrap: seeds, games"),
+            ("paper", "Bhatti et al. 2016"),
+        ],
     )?;
     let runs_of = |rows: &[&str]| -> Vec<PathBuf> {
         let mut v = Vec::new();
