@@ -305,14 +305,15 @@ struct Pool {
     action_names: Vec<String>,
 }
 
-/// Encodes every slot's observations, on a thread per slot when the map
-/// is reconstructed (detector, tracker and fusion per frame).
+/// Encodes every slot's observations, on a thread per slot: the engines
+/// wait while the pool encodes, so the slots' encodings run side by side
+/// (with the reconstructed map that is the detector, tracker and fusion).
 fn encode_slots<T: Send>(
     encs: &mut [Encoder],
     work: Vec<T>,
     f: impl Fn(&mut Encoder, T) -> Result<Outcome, String> + Sync,
 ) -> PyResult<Vec<Outcome>> {
-    let out: Vec<Result<Outcome, String>> = if encs.iter().any(Encoder::is_heavy) && encs.len() > 1 {
+    let out: Vec<Result<Outcome, String>> = if encs.len() > 1 {
         std::thread::scope(|s| {
             let f = &f;
             let hs: Vec<_> = encs.iter_mut().zip(work).map(|(e, w)| s.spawn(move || f(e, w))).collect();
