@@ -185,12 +185,22 @@ struct Game {
     action_names: Vec<String>,
 }
 
+/// Runs `f` on the state behind `m` with the GIL released (engine waits
+/// must not stop other Python threads).
+fn detached<S: Send, T: Send>(
+    py: Python<'_>,
+    m: &Mutex<S>,
+    f: impl FnOnce(&mut S) -> PyResult<T> + Send,
+) -> PyResult<T> {
+    py.detach(|| {
+        let mut g = m.lock().map_err(|_| runtime("a previous call panicked"))?;
+        f(&mut g)
+    })
+}
+
 impl Game {
     fn with<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut GameInner) -> PyResult<T> + Send) -> PyResult<T> {
-        py.detach(|| {
-            let mut g = self.inner.lock().map_err(|_| runtime("a previous call panicked"))?;
-            f(&mut g)
-        })
+        detached(py, &self.inner, f)
     }
 }
 
@@ -327,10 +337,7 @@ fn encode_slots<T: Send>(
 
 impl Pool {
     fn with<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut PoolInner) -> PyResult<T> + Send) -> PyResult<T> {
-        py.detach(|| {
-            let mut g = self.inner.lock().map_err(|_| runtime("a previous call panicked"))?;
-            f(&mut g)
-        })
+        detached(py, &self.inner, f)
     }
 }
 
