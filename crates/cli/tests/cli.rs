@@ -585,7 +585,7 @@ const PERCEPTION_MIN_OBJECT_RECALL: f64 = 0.7;
 fn perception_eval_scores_the_reconstructed_map_against_the_oracle() {
     let d = tmp("perception");
     let png = d.join("maps.png");
-    let detector = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/detector");
+    let detector = published_detector();
     let out = bin()
         .args(["perception", "eval", "--steps", "300", "--seed", "1", "--json", "--detector"])
         .arg(&detector)
@@ -621,7 +621,7 @@ fn perception_eval_scores_the_reconstructed_map_against_the_oracle() {
 #[test]
 fn training_on_the_reconstructed_map_logs_its_perception_scores() {
     let d = tmp("rsm-train");
-    let detector = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/detector");
+    let detector = published_detector();
     let cfg = d.join("rsm-tiny.toml");
     std::fs::write(
         &cfg,
@@ -663,7 +663,7 @@ fn training_on_the_reconstructed_map_logs_its_perception_scores() {
 fn play_records_the_reconstructed_map_beside_the_oracle() {
     let d = tmp("play-rsm");
     let gif = d.join("rsm.gif");
-    let detector = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/detector");
+    let detector = published_detector();
     let out = bin()
         .args(["play", "--policy", "explore", "--map", "rsm", "--god", "--max-steps", "20", "--detector"])
         .arg(&detector)
@@ -677,4 +677,9 @@ fn play_records_the_reconstructed_map_beside_the_oracle() {
     // 320 FPV + two 240-px maps wide, 240 high.
     assert_eq!((u16::from_le_bytes([bytes[6], bytes[7]]), u16::from_le_bytes([bytes[8], bytes[9]])), (800, 240));
     let _ = std::fs::remove_dir_all(d);
+}
+
+/// The detector the repository publishes (`models/detector`).
+fn published_detector() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/detector")
 }
