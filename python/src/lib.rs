@@ -52,13 +52,7 @@ impl Spec {
     /// trainer asks for them: the labels only for an oracle's visible
     /// objects, depth only for the reconstructed map).
     fn env_config(&self) -> EnvConfig {
-        let mut cfg = self.env.clone();
-        let map = self.input.map.is_some();
-        let rsm = self.input.map.is_some_and(|m| m.is_reconstructed());
-        cfg.buffers.sectors |= map;
-        cfg.buffers.labels |= map && !rsm;
-        cfg.buffers.depth |= rsm;
-        cfg
+        self.input.env_config(&self.env)
     }
 
     fn encoder(&self, seed: u64) -> PyResult<Encoder> {
@@ -198,12 +192,6 @@ fn detached<S: Send, T: Send>(
     })
 }
 
-impl Game {
-    fn with<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut GameInner) -> PyResult<T> + Send) -> PyResult<T> {
-        detached(py, &self.inner, f)
-    }
-}
-
 #[pymethods]
 impl Game {
     #[new]
@@ -213,8 +201,8 @@ impl Game {
         let enc = spec.encoder(0)?;
         let cfg = spec.env_config();
         let env = py.detach(|| Env::new(cfg)).map_err(runtime)?;
-        let set = env.action_set();
-        let (num_actions, action_names) = (set.actions.len(), set.actions.iter().map(|a| a.name.clone()).collect());
+        let action_names = action_names(env.action_set());
+        let num_actions = action_names.len();
         Ok(Self {
             inner: Mutex::new(GameInner { env: Some(env), enc, spec, done: true }),
             planes,
@@ -239,7 +227,7 @@ impl Game {
     /// source is rebuilt with the seed too (the noisy maps draw from it),
     /// so the same seed gives the same episode.
     fn reset<'py>(&self, py: Python<'py>, seed: u64) -> PyResult<Bound<'py, PyAny>> {
-        let e = self.with(py, |g| {
+        let e = detached(py, &self.inner, |g| {
             g.enc = g.spec.encoder(seed)?;
             let env = g.env.as_mut().ok_or_else(|| runtime("the game is closed"))?;
             let obs = env.reset(seed).map_err(runtime)?;
@@ -258,7 +246,7 @@ impl Game {
             )));
         }
         let name = self.action_names[action].clone();
-        let o = self.with(py, move |g| {
+        let o = detached(py, &self.inner, move |g| {
             if g.done {
                 return Err(runtime("step() after the episode ended: call reset() first"));
             }
@@ -284,7 +272,7 @@ impl Game {
     /// Stops the engine (its worker and engine processes are gone when
     /// this returns). Idempotent.
     fn close(&self, py: Python<'_>) -> PyResult<()> {
-        self.with(py, |g| {
+        detached(py, &self.inner, |g| {
             if let Some(env) = g.env.take() {
                 env.close();
             }
@@ -294,7 +282,7 @@ impl Game {
 
     /// The engine worker's process id (its process group), for tests.
     fn worker_pid(&self, py: Python<'_>) -> PyResult<Option<u32>> {
-        self.with(py, |g| Ok(g.env.as_ref().map(Env::worker_pid)))
+        detached(py, &self.inner, |g| Ok(g.env.as_ref().map(Env::worker_pid)))
     }
 }
 
@@ -323,22 +311,8 @@ fn encode_slots<T: Send>(
     work: Vec<T>,
     f: impl Fn(&mut Encoder, T) -> Result<Outcome, String> + Sync,
 ) -> PyResult<Vec<Outcome>> {
-    let out: Vec<Result<Outcome, String>> = if encs.len() > 1 {
-        std::thread::scope(|s| {
-            let f = &f;
-            let hs: Vec<_> = encs.iter_mut().zip(work).map(|(e, w)| s.spawn(move || f(e, w))).collect();
-            hs.into_iter().map(|h| h.join().unwrap_or_else(|_| Err("an encoder thread panicked".into()))).collect()
-        })
-    } else {
-        encs.iter_mut().zip(work).map(|(e, w)| f(e, w)).collect()
-    };
+    let out = slamdoom_encode::for_each_encoder(encs, work, true, f).map_err(runtime)?;
     out.into_iter().map(|r| r.map_err(runtime)).collect()
-}
-
-impl Pool {
-    fn with<T: Send>(&self, py: Python<'_>, f: impl FnOnce(&mut PoolInner) -> PyResult<T> + Send) -> PyResult<T> {
-        detached(py, &self.inner, f)
-    }
 }
 
 #[pymethods]
@@ -353,8 +327,8 @@ impl Pool {
         let encs = (0..num_envs).map(|i| spec.encoder(slot_seed(seed, i))).collect::<PyResult<Vec<_>>>()?;
         let cfg = spec.env_config();
         let pool = py.detach(|| EnvPool::new(cfg, num_envs, seed)).map_err(runtime)?;
-        let set = pool.envs()[0].action_set();
-        let (num_actions, action_names) = (set.actions.len(), set.actions.iter().map(|a| a.name.clone()).collect());
+        let action_names = action_names(pool.envs()[0].action_set());
+        let num_actions = action_names.len();
         Ok(Self {
             inner: Mutex::new(PoolInner { pool: Some(pool), encs, spec }),
             planes,
@@ -386,7 +360,7 @@ impl Pool {
     /// seed, the seed sequence (and the map sources) restart from it.
     #[pyo3(signature = (seed=None))]
     fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<Vec<Bound<'py, PyAny>>> {
-        let out = self.with(py, |g| {
+        let out = detached(py, &self.inner, |g| {
             if let Some(s) = seed {
                 g.encs = (0..g.encs.len()).map(|i| g.spec.encoder(slot_seed(s, i))).collect::<PyResult<_>>()?;
             }
@@ -433,7 +407,7 @@ impl Pool {
             )));
         }
         let names: Vec<String> = actions.iter().map(|&a| self.action_names[a].clone()).collect();
-        let out = self.with(py, move |g| {
+        let out = detached(py, &self.inner, move |g| {
             for (e, n) in g.encs.iter_mut().zip(&names) {
                 e.set_action(n);
             }
@@ -467,23 +441,28 @@ impl Pool {
 
     /// Engine restarts after crashes so far.
     fn restarts(&self, py: Python<'_>) -> PyResult<usize> {
-        self.with(py, |g| Ok(g.pool.as_ref().map_or(0, EnvPool::restarts)))
+        detached(py, &self.inner, |g| Ok(g.pool.as_ref().map_or(0, EnvPool::restarts)))
     }
 
     /// The engine workers' process ids, for tests.
     fn worker_pids(&self, py: Python<'_>) -> PyResult<Vec<u32>> {
-        self.with(py, |g| {
+        detached(py, &self.inner, |g| {
             Ok(g.pool.as_ref().map(|p| p.envs().iter().map(Env::worker_pid).collect()).unwrap_or_default())
         })
     }
 
     /// Stops every engine. Idempotent.
     fn close(&self, py: Python<'_>) -> PyResult<()> {
-        self.with(py, |g| {
+        detached(py, &self.inner, |g| {
             g.pool = None;
             Ok(())
         })
     }
+}
+
+/// The names of a game's actions, in order.
+fn action_names(set: &slamdoom_doom::ActionSet) -> Vec<String> {
+    set.actions.iter().map(|a| a.name.clone()).collect()
 }
 
 /// The scenario names the installed vizdoom wheel ships.

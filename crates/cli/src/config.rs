@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use slamdoom_agent::learner::LearnerConfig;
 use slamdoom_agent::replay::PerConfig;
-use slamdoom_doom::{Buffers, EnvConfig};
+use slamdoom_doom::EnvConfig;
 pub use slamdoom_encode::InputConfig;
 
 /// A whole experiment.
@@ -197,12 +197,7 @@ impl Config {
     /// the reconstructed ones the depth, and the sectors only to start each
     /// episode (they never read them).
     pub fn env_config(&self) -> EnvConfig {
-        let map = self.input.map.is_some();
-        let rsm = self.input.map.is_some_and(|m| m.is_reconstructed());
-        EnvConfig {
-            buffers: Buffers { labels: map && !rsm, sectors: map, depth: rsm, ..Buffers::default() },
-            ..self.env.clone()
-        }
+        self.input.env_config(&self.env)
     }
 
     /// Input planes of the network.

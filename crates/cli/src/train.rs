@@ -259,35 +259,28 @@ pub fn run_config(
     Ok(sum)
 }
 
-/// The loop itself.
 /// Encodes each game's next observation (`true`: the first of an episode,
 /// which resets the encoder first). Games whose encoders do real work per
 /// frame (a reconstructed map: detector, tracker, fusion) run on a thread
 /// each, beside one another, as the engines do; cheap ones in turn.
 fn encode_all(encoders: &mut [Encoder], next: &[(Observation, bool)], frames: &mut [Vec<u8>]) -> Result<()> {
-    fn one(e: &mut Encoder, (obs, new): &(Observation, bool), f: &mut [u8]) -> Result<()> {
-        if *new {
-            e.reset(obs)?;
-        }
-        Ok(e.encode(obs, f)?)
-    }
-    if encoders.len() < 2 || !encoders.iter().any(Encoder::is_heavy) {
-        for ((e, n), f) in encoders.iter_mut().zip(next).zip(frames.iter_mut()) {
-            one(e, n, f)?;
-        }
-        return Ok(());
-    }
-    std::thread::scope(|s| {
-        let handles: Vec<_> = encoders
-            .iter_mut()
-            .zip(next)
-            .zip(frames.iter_mut())
-            .map(|((e, n), f)| s.spawn(move || one(e, n, f)))
-            .collect();
-        handles.into_iter().try_for_each(|h| h.join().map_err(|_| anyhow::anyhow!("an encoder thread panicked"))?)
-    })
+    let heavy = encoders.iter().any(Encoder::is_heavy);
+    let done = slamdoom_encode::for_each_encoder(
+        encoders,
+        next.iter().zip(frames.iter_mut()),
+        heavy,
+        |e, ((obs, new), f)| {
+            if *new {
+                e.reset(obs)?;
+            }
+            e.encode(obs, f)
+        },
+    )?;
+    done.into_iter().collect::<slamdoom_encode::Result<()>>()?;
+    Ok(())
 }
 
+/// The loop itself.
 pub fn train(cfg: &Config, dir: &Path, resume: bool, dev: tch::Device, stop: &AtomicBool) -> Result<TrainSummary> {
     let t = &cfg.train;
     let k = t.workers;

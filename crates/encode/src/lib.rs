@@ -6,15 +6,18 @@
 //! The trainer, the evaluator and the Python environments all encode
 //! through [`Encoder`], so an agent sees the same input wherever it runs.
 //!
-//! ```no_run
+//! ```
+//! use slamdoom_core::Observation;
 //! use slamdoom_encode::{Encoder, InputConfig, PLANE};
-//! let cfg: InputConfig = toml::from_str("[map]\nkind = 'oracle'\n").unwrap();
-//! let mut enc = Encoder::new(&cfg, 4, 1)?;
-//! let mut planes = vec![0u8; enc.frame_bytes()];
-//! assert_eq!(planes.len(), 2 * PLANE);
-//! # let obs: slamdoom_core::Observation = unimplemented!();
+//! // The FPV alone (a map source would need the episode's sectors on the
+//! // first observation, as the engine sends them).
+//! let mut enc = Encoder::new(&InputConfig::default(), 4, 1)?;
+//! let obs = Observation { width: 320, height: 240, rgb: vec![90; 320 * 240 * 3], ..Observation::default() };
 //! enc.reset(&obs)?; // an episode's first observation
+//! let mut planes = vec![0u8; enc.frame_bytes()];
 //! enc.encode(&obs, &mut planes)?;
+//! assert_eq!(planes.len(), PLANE);
+//! assert!(planes.iter().all(|&v| v == planes[0]), "a flat frame stays flat");
 //! # Ok::<(), slamdoom_encode::Error>(())
 //! ```
 #![deny(missing_docs)]
@@ -22,6 +25,7 @@
 use serde::{Deserialize, Serialize};
 use slamdoom_core::Observation;
 use slamdoom_core::image::{resize_area, rgb_to_gray};
+use slamdoom_doom::{Buffers, EnvConfig};
 use slamdoom_perception::{EpisodeScorer, EpisodeScores, ReconstructedSource};
 use slamdoom_semmap::{EpisodeInfo, MapSource, MapSourceKind, RenderConfig, Renderer};
 
@@ -46,6 +50,9 @@ pub enum Error {
     /// The first observation of an episode carried no sectors.
     #[error("the map needs sectors on an episode's first observation (enable the sectors buffer)")]
     NoSectors,
+    /// A thread encoding one game panicked.
+    #[error("an encoder thread panicked")]
+    Panicked,
 }
 
 impl From<slamdoom_perception::Error> for Error {
@@ -132,9 +139,7 @@ impl Encoder {
                 let what = |source| Error::Build { kind: kind.name(), source: Box::new(source) };
                 let src = match ReconstructedSource::of_kind(kind, &cfg.perception, frame_skip, seed).map_err(what)? {
                     Some(src) => Source::Reconstructed(Box::new(Scored { src, scorer: None, finished: None })),
-                    None => Source::Plain(
-                        slamdoom_perception::new_source(kind, &cfg.perception, frame_skip, seed).map_err(what)?,
-                    ),
+                    None => Source::Plain(slamdoom_semmap::new_source(kind, seed).map_err(|e| what(e.into()))?),
                 };
                 Some((src, Renderer::new(cfg.input_render())?))
             }
@@ -231,10 +236,44 @@ impl InputConfig {
         usize::from(self.fpv) + usize::from(self.map.is_some())
     }
 
+    /// The game `env` with the buffers this input reads switched on and
+    /// the rest off: the labels only for a ground-truth map's visible
+    /// objects, the depth only for the reconstructed ones, and the sectors
+    /// for any map (to start each episode; the reconstructed maps never
+    /// read them).
+    pub fn env_config(&self, env: &EnvConfig) -> EnvConfig {
+        let map = self.map.is_some();
+        let rsm = self.map.is_some_and(|m| m.is_reconstructed());
+        EnvConfig {
+            buffers: Buffers { labels: map && !rsm, sectors: map, depth: rsm, ..Buffers::default() },
+            ..env.clone()
+        }
+    }
+
     /// The render settings for the network's map plane (always 84x84).
     pub fn input_render(&self) -> slamdoom_semmap::RenderConfig {
         slamdoom_semmap::RenderConfig { size: 84, ..self.render.clone() }
     }
+}
+
+/// Runs `f` on every encoder with its item (one per game, in order): on a
+/// thread each when `parallel` (the games' encodings side by side, as
+/// their engines run), else in turn. The trainer and the Python pool both
+/// encode their games through it.
+pub fn for_each_encoder<T: Send, R: Send>(
+    encoders: &mut [Encoder],
+    items: impl IntoIterator<Item = T>,
+    parallel: bool,
+    f: impl Fn(&mut Encoder, T) -> R + Sync,
+) -> Result<Vec<R>> {
+    if !parallel || encoders.len() < 2 {
+        return Ok(encoders.iter_mut().zip(items).map(|(e, t)| f(e, t)).collect());
+    }
+    std::thread::scope(|s| {
+        let f = &f;
+        let handles: Vec<_> = encoders.iter_mut().zip(items).map(|(e, t)| s.spawn(move || f(e, t))).collect();
+        handles.into_iter().map(|h| h.join().map_err(|_| Error::Panicked)).collect()
+    })
 }
 
 /// The last `stack` frames of one game, laid out as the replay lays out a
