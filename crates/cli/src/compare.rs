@@ -82,20 +82,12 @@ pub fn run(a: CompareArgs) -> Result<()> {
         agents.insert(0, ("random play".into(), Config { name: "random".into(), ..cfg }, None, Some(0)));
     }
     let mut entries = Vec::new();
-    let mut lines: Vec<(String, Line)> = Vec::new();
+    let mut lines: Vec<Line> = Vec::new();
     for (agent, cfg, learner, steps) in &agents {
         tch::set_num_threads(crate::train::torch_threads(cfg));
         eprintln!("[compare] {agent} ({}): {} test games", cfg.name, a.episodes);
         let rep = evaluate(cfg, learner.as_ref(), a.episodes, a.eps, a.seed, None)?;
-        let ev = RunEval {
-            row: cfg.name.clone(),
-            seed: cfg.seed,
-            steps: steps.unwrap_or(0),
-            epsilon: rep.epsilon,
-            rewards: rep.per_episode.iter().map(|e| e.reward).collect(),
-            kills: rep.per_episode.iter().map(|e| e.kills).collect(),
-            steps_lived: rep.per_episode.iter().map(|e| e.steps as f64).collect(),
-        };
+        let ev = RunEval::from_report(&cfg.name, cfg.seed, steps.unwrap_or(0), &rep);
         let l = line(&cfg.name, paper(&cfg.name).unwrap_or(f64::NAN), std::slice::from_ref(&ev));
         let Some(o) = l.ours.clone() else { continue };
         eprintln!(
@@ -113,7 +105,7 @@ pub fn run(a: CompareArgs) -> Result<()> {
             steps_lived_mean: o.steps_lived,
             games: o.games,
         });
-        lines.push((agent.clone(), l));
+        lines.push(l);
     }
     std::fs::write(a.out.join("compare.json"), serde_json::to_string_pretty(&entries)?)?;
     let mut md = String::from(
@@ -141,7 +133,7 @@ pub fn run(a: CompareArgs) -> Result<()> {
     std::fs::write(a.out.join("compare.md"), &md)?;
     let bars: Vec<Bar> = lines
         .iter()
-        .map(|(_, l)| Bar {
+        .map(|l| Bar {
             label: l.row.clone(),
             value: l.ours.as_ref().map(|o| o.reward),
             interval: l.ours.as_ref().map(|o| o.ci),

@@ -110,7 +110,8 @@ pub struct RunEval {
 }
 
 impl RunEval {
-    fn from_report(row: &str, seed: u64, steps: u64, rep: &EvalReport) -> Self {
+    /// A run's evaluation as the table keeps it.
+    pub fn from_report(row: &str, seed: u64, steps: u64, rep: &EvalReport) -> Self {
         Self {
             row: row.to_owned(),
             seed,

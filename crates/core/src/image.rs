@@ -71,6 +71,8 @@ pub fn parse_wxh(s: &str) -> Result<(usize, usize), String> {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
     #[test]
     fn sizes_parse_and_bad_ones_say_what_is_expected() {
         assert_eq!(parse_wxh("320x240"), Ok((320, 240)));
@@ -79,8 +81,6 @@ mod tests {
             assert!(parse_wxh(bad).expect_err(bad).contains("WIDTHxHEIGHT"), "{bad}");
         }
     }
-
-    use super::*;
 
     #[test]
     fn gray_of_primaries() {
