@@ -1,9 +1,10 @@
 //! `slamdoom slam ...`: the RGB-D SLAM evaluation against ground truth.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
+use slamdoom_slam::TrackerConfig;
 use slamdoom_slam::eval::{self, EvalConfig};
 
 /// What to do with SLAM.
@@ -33,6 +34,15 @@ pub enum SlamCmd {
         /// Draw both trajectories over the level's walls into this PNG.
         #[arg(long)]
         png: Option<PathBuf>,
+        /// Tracker settings from this TOML file: the fields of
+        /// `slamdoom_slam::TrackerConfig`, its sub-configs as tables (e.g.
+        /// `radius = 20.0`, `[scan]` `min_matches = 25`). A field left out
+        /// keeps its default, `false` turns an optional setting off (e.g.
+        /// `alias_check = false`), `{}` turns one on with its defaults (e.g.
+        /// `still = {}`), and an unknown key is an error. The other flags
+        /// apply on top of the file (e.g. --no-scan).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
         /// Do not hand the tracker the action's yaw prior (an ablation).
         #[arg(long)]
         no_hint: bool,
@@ -68,6 +78,7 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             seeds,
             json,
             png,
+            config,
             no_hint,
             no_scan,
             no_loops,
@@ -77,14 +88,21 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
         } => {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
+            if let Some(path) = &config {
+                cfg.tracker = read_tracker_config(path)?;
+            }
             if no_scan {
                 cfg.tracker.scan = None;
             }
             if no_loops {
                 cfg.tracker.loops = None;
             }
-            cfg.tracker.plane_depth = !byte_depth;
-            cfg.tracker.loop_thread = !inline_loops;
+            if byte_depth {
+                cfg.tracker.plane_depth = false;
+            }
+            if inline_loops {
+                cfg.tracker.loop_thread = false;
+            }
             if no_wall_loops {
                 cfg.tracker.wall_loops = None;
             }
@@ -115,6 +133,18 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// The tracker settings of a TOML file ([`parse_tracker_config`]).
+fn read_tracker_config(path: &Path) -> Result<TrackerConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    parse_tracker_config(&text).with_context(|| format!("in tracker config {}", path.display()))
+}
+
+/// Tracker settings from TOML: the fields given, the defaults for the
+/// others; an unknown key (at any level) is an error that names it.
+pub(crate) fn parse_tracker_config(text: &str) -> Result<TrackerConfig> {
+    Ok(toml::from_str(text)?)
 }
 
 /// Seeds from `a-b` or `a,b,c`.
@@ -180,7 +210,16 @@ fn run_seeds(base: &EvalConfig, seeds: &[u64], json: bool) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_seeds;
+    use super::{parse_seeds, parse_tracker_config};
+    use slamdoom_slam::TrackerConfig;
+
+    #[test]
+    fn a_tracker_config_with_one_field_parses_and_an_unknown_key_is_refused() {
+        let cfg = parse_tracker_config("radius = 20.0\n").expect("one field");
+        assert_eq!(cfg, TrackerConfig { radius: 20.0, ..TrackerConfig::default() });
+        let e = format!("{:#}", parse_tracker_config("radiuss = 20.0\n").expect_err("unknown key"));
+        assert!(e.contains("unknown field `radiuss`"), "{e}");
+    }
 
     #[test]
     fn seeds_parse_as_ranges_and_lists_and_bad_input_says_so() {

@@ -12,6 +12,11 @@
 //! [--hint-yaw | --no-hint-yaw] [--scan-reach MARGIN [--reach-per-step U] | --no-scan-reach]
 //! [--check-rebuilt | --no-check-rebuilt] [--rebuilt-search U (0: off)]`
 //! prints the report as JSON.
+//!
+//! Every tuning flag here sets a `TrackerConfig` field, which
+//! `slamdoom slam eval --config FILE` also reads from TOML; what only this
+//! example does is the per-step trace of `--verbose` and a run without
+//! building the CLI (which links libtorch).
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

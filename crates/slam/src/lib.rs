@@ -89,6 +89,7 @@ pub mod eval;
 pub mod free_path;
 pub mod hint;
 pub mod loop_closing;
+mod optional;
 pub mod orb;
 pub mod orb_bench;
 pub mod reloc;

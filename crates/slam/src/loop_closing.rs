@@ -25,13 +25,15 @@
 //! a close approximation when yaw errors are small, as they are here (the
 //! Manhattan prior keeps them near 1°).
 
+use serde::{Deserialize, Serialize};
 use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
 
 use crate::solve::{body_to_world, world_to_body};
 
 /// Loop-closing settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct LoopConfig {
     /// A keyframe is tried against the database at most once per this many
     /// frames.
@@ -84,6 +86,7 @@ pub struct LoopConfig {
     /// mean / median ATE went 10.2 / 6.3 → 8.9 / 6.1, better in 6 runs,
     /// worse in none (`results/slam-loop-wall-check-seeds1-60.json`).
     /// Engine test `a_loop_the_walls_refute_is_refused`.
+    #[serde(with = "crate::optional")]
     pub wall_check: Option<f64>,
     /// With the wall check, a correction over its threshold must also fit
     /// the earlier visit's own walls better than no correction does: the
@@ -100,6 +103,7 @@ pub struct LoopConfig {
     /// loop refused), worse in 1 (seed 48: 7.6 → 8.9); 1.5 gave the same
     /// ATEs on seeds 1-15 (`results/slam-loop-visit-check-seeds1-60.json`).
     /// Engine test `a_loop_the_earlier_visit_refutes_is_refused`.
+    #[serde(with = "crate::optional")]
     pub visit_ratio: Option<f64>,
 }
 

@@ -29,6 +29,8 @@
 
 use std::sync::OnceLock;
 
+use serde::{Deserialize, Serialize};
+
 /// A 256-bit binary descriptor.
 pub type Descriptor = [u64; 4];
 
@@ -39,7 +41,8 @@ pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
 }
 
 /// Extractor settings (defaults: ORB-SLAM2's, except `min_threshold`).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct OrbConfig {
     /// Features wanted over all levels (default 1000).
     pub n_features: usize,

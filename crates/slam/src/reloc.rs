@@ -16,6 +16,7 @@
 //! popcounts) and needs no vocabulary trained and shipped beforehand; BoW
 //! pays once maps hold thousands of keyframes, which these runs do not.
 
+use serde::{Deserialize, Serialize};
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Pose};
@@ -25,7 +26,8 @@ use crate::orb::{Descriptor, hamming};
 use crate::solve::{Correspondence, NoiseModel, RansacConfig, YawPrior, body_to_world, ransac};
 
 /// Relocalisation settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct RelocConfig {
     /// A keyframe enters the database when it lies this far (map units)
     /// from every stored one...

@@ -21,6 +21,7 @@
 //! least squares.
 
 use rustc_hash::FxHashMap;
+use serde::{Deserialize, Serialize};
 
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::{Intrinsics, Pose};
@@ -29,7 +30,8 @@ use crate::depth::{DepthModel, SATURATED};
 use crate::track::Frame;
 
 /// Scan-matching settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct ScanConfig {
     /// Rows above and below the horizon row read for each column.
     pub half_band: usize,
@@ -86,6 +88,7 @@ pub struct ScanConfig {
     /// `deathmatch_walls_lie_on_the_axes`), while the first clear frame's
     /// direction was 0.02-0.97° off on seeds 1-5, 14, 20 and 33, most of it
     /// the pose's yaw error at that frame.
+    #[serde(with = "crate::optional")]
     pub manhattan_frame_deg: Option<f64>,
     /// Fraction of the Manhattan yaw error corrected per frame.
     pub manhattan_gain: f64,
@@ -136,6 +139,7 @@ pub struct ScanConfig {
     /// 75.7 → 17.3, seed 4 88.4 → 14.8, seed 27 57.4 → 61.9), mean ATE 28.7 →
     /// 26.5, yaw RMSE 1.52° → 0.92°
     /// (`results/slam-free-path-turn-gate-seeds1-60.json`).
+    #[serde(with = "crate::optional")]
     pub max_turn_deg: Option<f64>,
     /// An alignment that moves the position more than this from the start
     /// (map units) is not accepted. Default `None` (off). Per step it is
@@ -147,6 +151,7 @@ pub struct ScanConfig {
     /// 29.2 / 20.3, better in 6 runs and worse in 23, tracked 0.969 →
     /// 0.948 (`results/slam-scan-max-shift-seeds1-32.json`): the scan's
     /// large steps are the wall map taking out drift.
+    #[serde(with = "crate::optional")]
     pub max_shift: Option<f64>,
     /// An alignment moves the position from the start only along the
     /// directions its matches pin as firmly as this many points on a wall
@@ -165,6 +170,7 @@ pub struct ScanConfig {
     /// kept the prediction where the scan's weak (3-5 point) corrections
     /// were right, against a physics that ran a blocked player on: mean
     /// 9.7 → 13.7 on seeds 1-24 (`slam-loop-visit-check-seeds1-60.json`).
+    #[serde(with = "crate::optional")]
     pub min_support: Option<f64>,
 }
 

@@ -8,6 +8,7 @@
 //! refines the winner on its inliers (Huber-weighted, with the yaw prior
 //! as a soft term).
 
+use serde::{Deserialize, Serialize};
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Pose};
@@ -83,7 +84,8 @@ pub fn align_4dof(pairs: &[([f64; 3], [f64; 3])]) -> Option<Pose> {
 }
 
 /// Noise model of the chi-square test.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct NoiseModel {
     /// Depth standard deviation at zero range, map units (the depth byte
     /// is 7.14 units: ~2.1 from quantisation, plus view bob).
@@ -122,7 +124,8 @@ pub struct YawPrior {
 }
 
 /// RANSAC settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct RansacConfig {
     /// Hypotheses from 2-point samples.
     pub iterations: usize,

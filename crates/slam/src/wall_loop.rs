@@ -34,6 +34,7 @@
 //! own ([`WallLoopTry`], `TrackerConfig::loop_thread`), so the tracking
 //! does not wait for it.
 
+use serde::{Deserialize, Serialize};
 use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
 
@@ -41,7 +42,8 @@ use crate::loop_closing::{compose, relative};
 use crate::scan::{ScanConfig, ScanMap, to_world};
 
 /// Settings of loop detection by the walls.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct WallLoopConfig {
     /// A keyframe is tried at most once per this many frames.
     pub every_frames: u32,
