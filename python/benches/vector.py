@@ -1,7 +1,7 @@
 """Steps/s of slamdoom's native vector env against Gymnasium's AsyncVectorEnv
 over the single env and against a plain ViZDoom loop, same work, one call.
 
-    python python/benches/vector.py --envs 2 --steps 2000 > results/python-vector-bench.json
+    python python/benches/vector.py --envs 2,4 --steps 2000 --repeats 5 > results/python-vector-bench.json
 
 The work per step: deathmatch at 320x240, frame skip 4, a random action
 from the paper's 13, the frame made an 84x84 grey image. The plain loop is
@@ -14,6 +14,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import statistics
 import time
 
 import numpy as np
@@ -79,26 +80,41 @@ def make_single(map):
     return thunk
 
 
+def bench_case(envs, steps, repeats, gym, slamdoom):
+    """Every contender with `envs` games; the contenders alternate (the
+    machine's speed drifts) and each figure is the median of its repeats."""
+    out = {"envs": envs, "steps_per_env": steps, "repeats": repeats}
+    plain = [bench_plain(envs, steps) for _ in range(repeats)]
+    out["plain_vizdoom_sps"] = statistics.median(plain)
+    out["plain_vizdoom_runs"] = plain
+    for map in (None, "oracle"):
+        tag = "fpv" if map is None else "oracle_map"
+        native, asynced = [], []
+        for _ in range(repeats):
+            native.append(bench_vector(slamdoom.vector.make(num_envs=envs, map=map), steps))
+            asynced.append(bench_vector(gym.vector.AsyncVectorEnv([make_single(map) for _ in range(envs)]), steps))
+        out[f"native_{tag}_sps"] = statistics.median(native)
+        out[f"async_{tag}_sps"] = statistics.median(asynced)
+        out[f"native_over_async_{tag}"] = out[f"native_{tag}_sps"] / out[f"async_{tag}_sps"]
+        out[f"native_{tag}_runs"] = native
+        out[f"async_{tag}_runs"] = asynced
+    out["native_fpv_over_plain_vizdoom"] = out["native_fpv_sps"] / out["plain_vizdoom_sps"]
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--envs", type=int, default=2)
+    ap.add_argument("--envs", default="2,4", help="numbers of games, comma-separated")
     ap.add_argument("--steps", type=int, default=2000, help="steps per game")
+    ap.add_argument("--repeats", type=int, default=5, help="runs of each contender, alternating")
     a = ap.parse_args()
     import gymnasium as gym
 
     import slamdoom
 
-    out = {"envs": a.envs, "steps_per_env": a.steps, "cpu": platform.processor() or platform.machine(),
-           "cores": os.cpu_count()}
-    out["plain_vizdoom_sps"] = bench_plain(a.envs, a.steps)
-    for map in (None, "oracle"):
-        tag = "fpv" if map is None else "oracle_map"
-        out[f"native_{tag}_sps"] = bench_vector(slamdoom.vector.make(num_envs=a.envs, map=map), a.steps)
-        asynced = gym.vector.AsyncVectorEnv([make_single(map) for _ in range(a.envs)])
-        out[f"async_{tag}_sps"] = bench_vector(asynced, a.steps)
-        out[f"native_over_async_{tag}"] = out[f"native_{tag}_sps"] / out[f"async_{tag}_sps"]
-    out["native_fpv_over_plain_vizdoom"] = out["native_fpv_sps"] / out["plain_vizdoom_sps"]
-    print(json.dumps(out))
+    cases = [bench_case(int(n), a.steps, a.repeats, gym, slamdoom) for n in a.envs.split(",")]
+    out = {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "cases": cases}
+    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

@@ -6,9 +6,10 @@
 //! - `Game`: one ViZDoom game in its worker process and its [`Encoder`]
 //!   (84x84 grey FPV and the rendered semantic map);
 //! - `Pool`: `num_envs` games stepped together over
-//!   [`slamdoom_doom::EnvPool`] (engines in parallel, finished episodes
-//!   reset in the same step, crashed engines restarted), the reconstructed
-//!   maps encoded on a thread per game.
+//!   [`slamdoom_doom::EnvPool::step_each`] (each game on a thread of its
+//!   own: its step, the reset of a finished episode, the restart of a
+//!   crashed engine and its encoding, while the other engines run), handed
+//!   to Python in batch form (one buffer per kind of data).
 //!
 //! The Python wrappers in `python/slamdoom/` turn these into Gymnasium's
 //! `Env` and `VectorEnv`. Every call that waits on an engine releases the
@@ -136,16 +137,21 @@ fn info_dict<'py>(py: Python<'py>, e: &Encoded, stats: Option<&EpisodeStats>) ->
         d.set_item("pose", (p[0], p[1], p[2], p[3]))?;
     }
     if let Some(s) = stats {
-        let ep = PyDict::new(py);
-        ep.set_item("reward", s.reward)?;
-        ep.set_item("kills", s.kills)?;
-        ep.set_item("steps", s.steps)?;
-        ep.set_item("final_health", s.final_health)?;
-        ep.set_item("died", s.died)?;
-        ep.set_item("timed_out", s.timed_out)?;
-        d.set_item("episode", ep)?;
+        d.set_item("episode", episode_dict(py, s)?)?;
     }
     Ok(d)
+}
+
+/// An episode's statistics (`info["episode"]` at its end).
+fn episode_dict<'py>(py: Python<'py>, s: &EpisodeStats) -> PyResult<Bound<'py, PyDict>> {
+    let ep = PyDict::new(py);
+    ep.set_item("reward", s.reward)?;
+    ep.set_item("kills", s.kills)?;
+    ep.set_item("steps", s.steps)?;
+    ep.set_item("final_health", s.final_health)?;
+    ep.set_item("died", s.died)?;
+    ep.set_item("timed_out", s.timed_out)?;
+    Ok(ep)
 }
 
 fn outcome_tuple<'py>(py: Python<'py>, o: &Outcome, planes: usize) -> PyResult<Bound<'py, PyAny>> {
@@ -160,6 +166,64 @@ fn outcome_tuple<'py>(py: Python<'py>, o: &Outcome, planes: usize) -> PyResult<B
     (obs_dict(py, &o.obs, planes)?, o.reward, o.terminated, o.truncated, info, fin)
         .into_pyobject(py)
         .map(|b| b.into_any())
+}
+
+/// A pool's step (or reset) as Python gets it: one buffer per kind of
+/// data for all the games, so that the wrapper makes each batched array
+/// with one call instead of one per game:
+/// `(planes, rgb, rewards, terminated, truncated, vars, poses, events)`:
+/// - `planes`: bytes, game-major, each game's planes channel-major 84x84;
+/// - `rgb`: bytes of every game's `height x width x 3` frame, or `None`;
+/// - `rewards`, `terminated`, `truncated`: a list each;
+/// - `vars`: kills, health, ammo, armor of each game, flattened;
+/// - `poses`: x, y, z, yaw of each game, flattened, or `None` without a
+///   map pose;
+/// - `events`: `(slot, final, episode, restarted)` for the games whose
+///   episode ended this step (`final`: `(obs, info)` of the terminal step,
+///   `episode`: the episode's statistics, `restarted`: its engine crashed
+///   and was replaced). Empty most steps.
+fn batch_tuple<'py>(py: Python<'py>, outs: &[Outcome], planes: usize) -> PyResult<Bound<'py, PyAny>> {
+    let len = outs.first().map_or(0, |o| o.obs.planes.len());
+    if outs.iter().any(|o| o.obs.planes.len() != len) {
+        return Err(runtime("the games' observations differ in size"));
+    }
+    let plane_bytes = PyBytes::new_with(py, len * outs.len(), |buf| {
+        for (chunk, o) in buf.chunks_exact_mut(len.max(1)).zip(outs) {
+            chunk.copy_from_slice(&o.obs.planes);
+        }
+        Ok(())
+    })?;
+    let rgb = match outs.first().and_then(|o| o.obs.rgb.as_ref()) {
+        Some((first, _, _)) => {
+            let n = first.len();
+            Some(PyBytes::new_with(py, n * outs.len(), |buf| {
+                for (chunk, o) in buf.chunks_exact_mut(n.max(1)).zip(outs) {
+                    let (rgb, _, _) = o.obs.rgb.as_ref().ok_or_else(|| runtime("a game lost its RGB frame"))?;
+                    chunk.copy_from_slice(rgb);
+                }
+                Ok(())
+            })?)
+        }
+        None => None,
+    };
+    let rewards: Vec<f64> = outs.iter().map(|o| o.reward).collect();
+    let terminated: Vec<bool> = outs.iter().map(|o| o.terminated).collect();
+    let truncated: Vec<bool> = outs.iter().map(|o| o.truncated).collect();
+    let vars: Vec<f64> = outs.iter().flat_map(|o| o.obs.vars).collect();
+    let poses: Option<Vec<f64>> = outs.iter().map(|o| o.obs.pose).collect::<Option<Vec<_>>>().map(|p| p.concat());
+    let mut events = Vec::new();
+    for (i, o) in outs.iter().enumerate() {
+        if o.final_obs.is_none() && o.stats.is_none() && !o.crashed {
+            continue;
+        }
+        let fin = match &o.final_obs {
+            Some(f) => Some((obs_dict(py, f, planes)?, info_dict(py, f, o.stats.as_ref())?)),
+            None => None,
+        };
+        let episode = o.stats.as_ref().map(|s| episode_dict(py, s)).transpose()?;
+        events.push((i, fin, episode, o.crashed).into_pyobject(py)?.into_any());
+    }
+    (plane_bytes, rgb, rewards, terminated, truncated, vars, poses, events).into_pyobject(py).map(|b| b.into_any())
 }
 
 struct GameInner {
@@ -356,10 +420,11 @@ impl Pool {
         self.action_names.clone()
     }
 
-    /// Starts an episode in every game: a list of `(obs, info)`. With a
-    /// seed, the seed sequence (and the map sources) restart from it.
+    /// Starts an episode in every game, in batch form (see `batch_tuple`;
+    /// no events). With a seed, the seed sequence (and the map sources)
+    /// restart from it.
     #[pyo3(signature = (seed=None))]
-    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<Vec<Bound<'py, PyAny>>> {
+    fn reset<'py>(&self, py: Python<'py>, seed: Option<u64>) -> PyResult<Bound<'py, PyAny>> {
         let out = detached(py, &self.inner, |g| {
             if let Some(s) = seed {
                 g.encs = (0..g.encs.len()).map(|i| g.spec.encoder(slot_seed(s, i))).collect::<PyResult<_>>()?;
@@ -383,20 +448,13 @@ impl Pool {
                 })
             })
         })?;
-        out.iter()
-            .map(|o| {
-                (obs_dict(py, &o.obs, self.planes)?, info_dict(py, &o.obs, None)?)
-                    .into_pyobject(py)
-                    .map(|b| b.into_any())
-            })
-            .collect()
+        batch_tuple(py, &out, self.planes)
     }
 
-    /// One action per game: a list of `(obs, reward, terminated,
-    /// truncated, info, final)`, `final` being `(obs, info)` of the
-    /// terminal step when that game's episode ended (and `obs` the next
-    /// episode's first), else `None`.
-    fn step<'py>(&self, py: Python<'py>, actions: Vec<usize>) -> PyResult<Vec<Bound<'py, PyAny>>> {
+    /// One action per game, in batch form (see `batch_tuple`): where a
+    /// game's episode ended, its observation is the next episode's first
+    /// and its event carries the terminal step's.
+    fn step<'py>(&self, py: Python<'py>, actions: Vec<usize>) -> PyResult<Bound<'py, PyAny>> {
         if actions.len() != self.num_envs {
             return Err(PyValueError::new_err(format!("{} actions for {} games", actions.len(), self.num_envs)));
         }
@@ -408,35 +466,39 @@ impl Pool {
         }
         let names: Vec<String> = actions.iter().map(|&a| self.action_names[a].clone()).collect();
         let out = detached(py, &self.inner, move |g| {
-            for (e, n) in g.encs.iter_mut().zip(&names) {
-                e.set_action(n);
-            }
             let pool = g.pool.as_mut().ok_or_else(|| runtime("the pool is closed"))?;
-            let steps = pool.step(&actions).map_err(runtime)?;
             let raw = g.spec.raw;
-            encode_slots(&mut g.encs, steps, |e, r: PoolStep| {
-                let (terminated, truncated) = ends(r.step.done, r.step.stats.as_ref(), r.crashed);
-                let (obs, final_obs) = match (r.crashed, r.next_obs) {
-                    // The old episode is lost: `obs` is the replacement's first.
-                    (true, _) => (encode(e, &r.step.obs, true, raw)?, None),
-                    (false, Some(next)) => {
-                        let fin = encode(e, &r.step.obs, false, raw)?;
-                        (encode(e, &next, true, raw)?, Some(fin))
-                    }
-                    (false, None) => (encode(e, &r.step.obs, false, raw)?, None),
-                };
-                Ok(Outcome {
-                    obs,
-                    reward: if r.crashed { 0.0 } else { r.step.reward },
-                    terminated,
-                    truncated,
-                    stats: r.step.stats,
-                    crashed: r.crashed,
-                    final_obs,
+            // Each game's frame is encoded on its slot's thread as soon as
+            // its engine replies, while the other engines still run.
+            let mut slots: Vec<(&mut Encoder, &str)> =
+                g.encs.iter_mut().zip(names.iter().map(String::as_str)).collect();
+            let outcomes = pool
+                .step_each(&actions, &mut slots, |(e, name), r: PoolStep| {
+                    e.set_action(name);
+                    let (terminated, truncated) = ends(r.step.done, r.step.stats.as_ref(), r.crashed);
+                    let (obs, final_obs) = match (r.crashed, r.next_obs) {
+                        // The old episode is lost: `obs` is the replacement's first.
+                        (true, _) => (encode(e, &r.step.obs, true, raw)?, None),
+                        (false, Some(next)) => {
+                            let fin = encode(e, &r.step.obs, false, raw)?;
+                            (encode(e, &next, true, raw)?, Some(fin))
+                        }
+                        (false, None) => (encode(e, &r.step.obs, false, raw)?, None),
+                    };
+                    Ok::<_, String>(Outcome {
+                        obs,
+                        reward: if r.crashed { 0.0 } else { r.step.reward },
+                        terminated,
+                        truncated,
+                        stats: r.step.stats,
+                        crashed: r.crashed,
+                        final_obs,
+                    })
                 })
-            })
+                .map_err(runtime)?;
+            outcomes.into_iter().map(|o| o.map_err(runtime)).collect::<PyResult<Vec<_>>>()
         })?;
-        out.iter().map(|o| outcome_tuple(py, o, self.planes)).collect()
+        batch_tuple(py, &out, self.planes)
     }
 
     /// Engine restarts after crashes so far.

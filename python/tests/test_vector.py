@@ -56,3 +56,16 @@ def test_wrong_actions_are_refused():
     with pytest.raises(ValueError, match="out of range"):
         envs.step(np.array([0, 99]))
     envs.close()
+
+
+def test_the_batched_forms_and_infos():
+    envs = slamdoom.vector.make(num_envs=2, map="oracle", obs="planes")
+    obs, infos = envs.reset(seed=3)
+    assert obs.shape == (2, 84, 84, 2) and obs.flags["C_CONTIGUOUS"]
+    assert envs.observation_space.contains(obs)
+    assert infos["pose"].shape == (2, 4) and infos["_pose"].all()
+    obs2, _, _, _, infos = envs.step(np.array([0, 0]))
+    assert infos["kills"].dtype == np.float64 and infos["_kills"].all()
+    # Each game's planes are its own: the two games start apart.
+    assert not np.array_equal(obs[0, :, :, 1], obs[1, :, :, 1])
+    envs.close()

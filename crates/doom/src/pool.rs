@@ -236,6 +236,66 @@ impl EnvPool {
         Ok(steps)
     }
 
+    /// Steps every slot on a thread of its own and runs `then` on that
+    /// thread with the slot's context and its result, as soon as that slot
+    /// has it: one slot's `then` (e.g. encoding its frame) overlaps the
+    /// other engines still running, instead of waiting for all of them as
+    /// [`EnvPool::step`] does. Finished episodes are reset and crashed
+    /// workers restarted on the slot's thread, with the same seeds
+    /// [`EnvPool::step`] would give. Returns `then`'s results in slot order;
+    /// a slot's error (other than a crash) is the pool's error, the other
+    /// slots having completed their step.
+    pub fn step_each<C: Send, R: Send>(
+        &mut self,
+        actions: &[usize],
+        contexts: &mut [C],
+        then: impl Fn(&mut C, PoolStep) -> R + Sync,
+    ) -> Result<Vec<R>> {
+        let n = self.envs.len();
+        if actions.len() != n || contexts.len() != n {
+            return Err(Error::Config(format!(
+                "{} actions and {} contexts for {n} games",
+                actions.len(),
+                contexts.len()
+            )));
+        }
+        let (cfg, py, root) = (&self.cfg, &self.py, self.root_seed);
+        let then = &then;
+        let run = |slot: usize, env: &mut Env, episodes: &mut u64, ctx: &mut C, action: usize| -> Result<(R, bool)> {
+            let mut seq = SlotSeeds { root, slot, episodes };
+            let (ps, restarted) = step_slot(env, &mut seq, cfg, py, action)?;
+            Ok((then(ctx, ps), restarted))
+        };
+        let run = &run;
+        let mut slots = self.envs.iter_mut().zip(self.episodes.iter_mut()).zip(contexts.iter_mut()).zip(actions);
+        let first = slots.next();
+        let outcomes: Vec<Result<(R, bool)>> = std::thread::scope(|s| {
+            // Slots 1.. on threads of their own, slot 0 on this one (a spawn
+            // fewer per step).
+            let handles: Vec<_> = slots
+                .enumerate()
+                .map(|(i, (((env, episodes), ctx), &action))| s.spawn(move || run(i + 1, env, episodes, ctx, action)))
+                .collect();
+            let mut all = Vec::with_capacity(n);
+            if let Some((((env, episodes), ctx), &action)) = first {
+                all.push(run(0, env, episodes, ctx, action));
+            }
+            all.extend(
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_else(|_| Err(Error::Config("a pool slot's thread panicked".into())))),
+            );
+            all
+        });
+        let mut out = Vec::with_capacity(n);
+        for o in outcomes {
+            let (r, restarted) = o?;
+            self.restarts += usize::from(restarted);
+            out.push(r);
+        }
+        Ok(out)
+    }
+
     /// Handles an error of slot `i`: a crash restarts it and returns the
     /// first observation of a fresh episode; anything else is returned.
     fn recover(&mut self, i: usize, e: Error) -> Result<Observation> {
@@ -250,6 +310,56 @@ impl EnvPool {
         self.restarts += 1;
         let seed = self.next_seed(i);
         self.envs[i].reset(seed)
+    }
+}
+
+/// One slot's seed sequence, borrowed from its pool.
+struct SlotSeeds<'a> {
+    root: u64,
+    slot: usize,
+    episodes: &'a mut u64,
+}
+
+impl SlotSeeds<'_> {
+    fn next(&mut self) -> u64 {
+        let s = episode_seed(self.root, self.slot, *self.episodes);
+        *self.episodes += 1;
+        s
+    }
+}
+
+/// One slot's part of [`EnvPool::step_each`]: the step, the next episode
+/// when it ended, a restart when the worker crashed (`true` beside the
+/// step then).
+fn step_slot(
+    env: &mut Env,
+    seeds: &mut SlotSeeds<'_>,
+    cfg: &EnvConfig,
+    py: &PythonEnv,
+    action: usize,
+) -> Result<(PoolStep, bool)> {
+    let restart = |env: &mut Env, seeds: &mut SlotSeeds<'_>| -> Result<Observation> {
+        tracing::warn!(slot = seeds.slot, pid = env.worker_pid(), "engine worker crashed; restarting it");
+        // The old Env (and its process group) is dropped by the assignment.
+        *env = Env::with_python(cfg.clone(), py)?;
+        env.reset(seeds.next())
+    };
+    match env.step(action) {
+        Ok(step) if step.done => match env.reset(seeds.next()) {
+            Ok(next) => Ok((PoolStep { step, next_obs: Some(next), crashed: false }, false)),
+            Err(e) if e.is_crash() => {
+                let next = restart(env, seeds)?;
+                Ok((PoolStep { step, next_obs: Some(next), crashed: false }, true))
+            }
+            Err(e) => Err(e),
+        },
+        Ok(step) => Ok((PoolStep { step, next_obs: None, crashed: false }, false)),
+        Err(e) if e.is_crash() => {
+            let obs = restart(env, seeds)?;
+            let step = Step { obs: obs.clone(), reward: 0.0, engine_reward: 0.0, done: true, stats: None };
+            Ok((PoolStep { step, next_obs: Some(obs), crashed: true }, true))
+        }
+        Err(e) => Err(e),
     }
 }
 

@@ -253,6 +253,64 @@ fn pool_restarts_a_killed_worker_and_the_others_go_on() {
 }
 
 #[test]
+fn pool_step_each_plays_what_step_plays_and_resets_with_the_same_seeds() {
+    // Short episodes (100 tics = 25 steps) so that resets happen.
+    let cfg = EnvConfig { episode_timeout: Some(100), ..EnvConfig::default() };
+    let mut a = EnvPool::new(cfg.clone(), 2, 5).expect("pool a");
+    let mut b = EnvPool::new(cfg, 2, 5).expect("pool b");
+    let (fa, fb) = (a.reset_all().expect("reset a"), b.reset_all().expect("reset b"));
+    assert!(fa.iter().zip(&fb).all(|(x, y)| x.rgb == y.rgb));
+    let mut seen = [0usize; 2];
+    let mut resets = 0;
+    for t in 0..60 {
+        let actions = [t % 13, (t * 7 + 3) % 13];
+        let sa = a.step(&actions).expect("step");
+        let sb = b
+            .step_each(&actions, &mut seen, |n, ps| {
+                *n += 1;
+                ps
+            })
+            .expect("step_each");
+        for (x, y) in sa.iter().zip(&sb) {
+            assert_eq!((x.step.reward, x.step.done, x.crashed), (y.step.reward, y.step.done, y.crashed), "step {t}");
+            assert!(x.step.obs.rgb == y.step.obs.rgb, "frames differ at step {t}");
+            assert_eq!(x.next_obs.is_some(), y.next_obs.is_some());
+            if let (Some(nx), Some(ny)) = (&x.next_obs, &y.next_obs) {
+                assert!(nx.rgb == ny.rgb, "the next episodes start differently at step {t}");
+                resets += 1;
+            }
+        }
+    }
+    assert_eq!(seen, [60, 60], "each slot's context saw each of its steps");
+    assert!(resets >= 4, "episodes were reset ({resets})");
+    assert_eq!(a.episodes_started(), b.episodes_started());
+}
+
+#[test]
+fn pool_step_each_restarts_a_killed_worker() {
+    let mut pool = EnvPool::new(EnvConfig::default(), 2, 9).expect("pool");
+    pool.reset_all().expect("reset");
+    let victim = pool.envs()[0].worker_pid();
+    unsafe { libc::kill(-(victim as i32), libc::SIGKILL) };
+    let mut ctx = [(), ()];
+    let mut crashed = false;
+    for _ in 0..5 {
+        let steps = pool.step_each(&[0, 0], &mut ctx, |_, ps| ps).expect("the pool survives a crash");
+        assert!(!steps[1].crashed);
+        if steps[0].crashed {
+            crashed = true;
+            assert!(steps[0].step.done && steps[0].next_obs.is_some());
+            break;
+        }
+    }
+    assert!(crashed, "slot 0 was reported as crashed");
+    assert_eq!(pool.restarts(), 1);
+    assert_ne!(pool.envs()[0].worker_pid(), victim);
+    pool.step_each(&[1, 1], &mut ctx, |_, ps| ps).expect("steps after the restart");
+    assert!(common::wait_group_gone(victim).is_empty());
+}
+
+#[test]
 fn explore_policy_keeps_moving_around_the_level() {
     use slamdoom_doom::policy::{ExplorePolicy, Policy};
     let cfg =
