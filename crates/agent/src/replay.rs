@@ -284,7 +284,6 @@ impl Replay {
     /// Copies the stack ending at slot (stream, pos) into `out`, channel
     /// major: for each channel, the `stack` frames oldest first.
     fn write_stack(&self, stream: usize, pos: usize, out: &mut [u8]) {
-        let plane = self.frame_bytes / self.channels;
         // Positions of the stack, newest last, stopping at an episode start
         // and at the oldest slot in the ring: `older` counts the slots
         // written before `pos` that are still there (its distance from the
@@ -301,14 +300,14 @@ impl Replay {
             }
             positions[k] = p;
         }
-        for c in 0..self.channels {
-            for (k, &pp) in positions.iter().enumerate() {
+        let frames: Vec<&[u8]> = positions
+            .iter()
+            .map(|&pp| {
                 let s = self.slot(stream, pp);
-                let src = &self.frames[s * self.frame_bytes + c * plane..s * self.frame_bytes + (c + 1) * plane];
-                let dst = (c * self.stack + k) * plane;
-                out[dst..dst + plane].copy_from_slice(src);
-            }
-        }
+                &self.frames[s * self.frame_bytes..(s + 1) * self.frame_bytes]
+            })
+            .collect();
+        slamdoom_core::stack::write_stack(&frames, self.channels, out);
     }
 
     /// The n-step return, bootstrap discount and the position of the

@@ -1,7 +1,8 @@
 //! Shared vocabulary of slamdoom: what one game step looks like
 //! ([`Observation`]), where the player is ([`Pose`]), how the camera projects
 //! ([`Intrinsics`]), which objects matter ([`ObjectClass`]), and the few image
-//! operations every consumer needs ([`image`]).
+//! operations every consumer needs ([`image`]), and the player's geometry
+//! ([`doom`]).
 //!
 //! ```
 //! use slamdoom_core::{ObjectClass, Pose};
@@ -16,12 +17,14 @@
 
 pub mod camera;
 pub mod depth;
+pub mod doom;
 pub mod image;
 pub mod objects;
 pub mod observation;
 pub mod pose;
 pub mod precision;
 pub mod rng;
+pub mod stack;
 
 pub use camera::Intrinsics;
 pub use depth::DepthModel;

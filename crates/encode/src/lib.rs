@@ -306,13 +306,8 @@ impl FrameStack {
 
     /// Writes the state into `out` (`stack * channels * PLANE` bytes).
     pub fn write(&self, out: &mut [u8]) {
-        let stack = self.frames.len();
-        for c in 0..self.channels {
-            for (k, f) in self.frames.iter().enumerate() {
-                let dst = (c * stack + k) * PLANE;
-                out[dst..dst + PLANE].copy_from_slice(&f[c * PLANE..(c + 1) * PLANE]);
-            }
-        }
+        let frames: Vec<&[u8]> = self.frames.iter().map(Vec::as_slice).collect();
+        slamdoom_core::stack::write_stack(&frames, self.channels, out);
     }
 }
 

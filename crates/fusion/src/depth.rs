@@ -186,7 +186,7 @@ pub struct BackProjectConfig {
 impl Default for BackProjectConfig {
     fn default() -> Self {
         Self {
-            eye_height: 41.0,
+            eye_height: slamdoom_core::doom::EYE_HEIGHT,
             max_range: 920.0,
             classify_gap: 2,
             ceilings: false,

@@ -73,7 +73,7 @@ impl Default for ProjectConfig {
     fn default() -> Self {
         Self {
             min_above_floor: 50.0,
-            max_above_floor: 56.0,
+            max_above_floor: slamdoom_core::doom::PLAYER_HEIGHT,
             floor_radius: 2,
             min_voxels: 1,
             relative_evidence: 0.3,

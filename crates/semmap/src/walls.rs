@@ -6,11 +6,13 @@ use slamdoom_core::{Line, Sectors};
 
 use crate::map::{Extent, Segment};
 
-/// The highest floor step a Doom player climbs, map units.
-pub const MAX_STEP: f32 = 24.0;
+/// The highest floor step a Doom player climbs, map units
+/// ([`slamdoom_core::doom::STEP_HEIGHT`]).
+pub const MAX_STEP: f32 = slamdoom_core::doom::STEP_HEIGHT as f32;
 
-/// The player's height: an opening lower than this blocks, map units.
-pub const PLAYER_HEIGHT: f32 = 56.0;
+/// The player's height: an opening lower than this blocks, map units
+/// ([`slamdoom_core::doom::PLAYER_HEIGHT`]).
+pub const PLAYER_HEIGHT: f32 = slamdoom_core::doom::PLAYER_HEIGHT as f32;
 
 /// Canonical key of a line: its end points as bit patterns, in a fixed
 /// order, so both sides of a two-sided line (listed once per sector, in

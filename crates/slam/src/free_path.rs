@@ -19,10 +19,7 @@ use slamdoom_core::Intrinsics;
 use crate::depth::{DepthModel, SATURATED};
 use crate::solve::EYE_HEIGHT;
 
-/// Doom's highest climbable step, map units above the player's floor.
-pub const STEP_HEIGHT: f64 = 24.0;
-/// Doom's player height, map units.
-pub const PLAYER_HEIGHT: f64 = 56.0;
+pub use slamdoom_core::doom::{PLAYER_HEIGHT, STEP_HEIGHT};
 /// Doom's player radius, map units.
 pub const PLAYER_RADIUS: f64 = 16.0;
 

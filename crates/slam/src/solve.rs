@@ -13,9 +13,7 @@ use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Pose};
 
-/// Height of the eye above the player's feet (the engine's POSITION_Z),
-/// map units (`docs/vizdoom-facts.md`: ~41).
-pub const EYE_HEIGHT: f64 = 41.0;
+pub use slamdoom_core::doom::EYE_HEIGHT;
 
 /// Chi-square, 3 degrees of freedom, 95% (ORB-SLAM2's RGB-D threshold).
 pub const CHI2_3DOF: f64 = 7.815;
