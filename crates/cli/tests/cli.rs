@@ -525,7 +525,7 @@ fn detect_dataset_train_eval() {
     let _ = std::fs::remove_dir_all(d);
 }
 
-/// `scripts/detect_errors.py` on one hand-made frame with known answers:
+/// `studies/detect_errors.py` on one hand-made frame with known answers:
 /// two objects of class 0 and one of class 1; detections: one exact, one
 /// misplaced (IoU 0.4), one of the wrong class, one on the background.
 #[test]
@@ -544,7 +544,7 @@ fn detect_errors_script_gives_known_answers() {
         det(1, 0.6, b(100.0, 100.0, 110.0, 110.0)),
     ]});
     std::fs::write(d.join("dump.jsonl"), format!("{dump}\n")).expect("dump written");
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/detect_errors.py");
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../studies/detect_errors.py");
     let out = Command::new("python3").arg(&script).arg(d.join("dump.jsonl")).arg(&d).output().expect("python3 runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");

@@ -8,7 +8,7 @@ pub const WALL_SATURATION: u8 = 127;
 
 /// ViZDoom's depth bytes in map units of z-depth (along the view axis), per
 /// surface kind. The formulas were fitted at 320x240. The bytes do not
-/// scale with the frame's rows: `scripts/depth_rows.py` rendered the same
+/// scale with the frame's rows: `studies/depth_rows.py` rendered the same
 /// 12 steps of deathmatch at every 4:3 resolution the engine has and
 /// compared each byte with the 320x240 byte at the same place
 /// (`results/depth-rows.json`). Floor and ceiling bytes are the same at
@@ -31,7 +31,7 @@ impl DepthModel {
 
     /// Walls: z = 7.1431 d + 8.741 (saturating at d = [`WALL_SATURATION`]),
     /// the middle of the byte's bin. Fitted against ray-cast ground truth
-    /// (`scripts/wall_depth_fit.py`, `results/wall-depth-fit.json`: 197,032
+    /// (`studies/wall_depth_fit.py`, `results/wall-depth-fit.json`: 197,032
     /// wall pixels of seeds 3, 7, 11, the nearest blocking line along each
     /// pixel's ray from the engine's pose): the median residual is within
     /// ±0.3 units in every byte band. The facts file's 7.20 d + 5.0 is the
@@ -44,7 +44,7 @@ impl DepthModel {
 
     /// Floors and ceilings: z = 7.1431 d + 14.794, the walls' slope with
     /// another offset. Fitted on the floor rows of standing frames (no view
-    /// bob), whose truth is 41 fy / (v - cy) (`scripts/wall_depth_fit.py`,
+    /// bob), whose truth is 41 fy / (v - cy) (`studies/wall_depth_fit.py`,
     /// `results/wall-depth-fit.json`: 425 rows of 4 seeds, median residual
     /// within ±0.5 units from byte 10 up, +0.8 below). The facts file's
     /// (469223 d + 716000) / 65536 was 2.4% short (3.2-4.6 units).

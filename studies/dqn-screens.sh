@@ -2,7 +2,7 @@
 # Learner screens of issue 46, one after another: each config trains into
 # $SLAMDOOM_RUNS/screens/<file name> (resumed when a run is there already),
 # then plays 100 test games at eps 0.05 into <run>/eval100.json.
-#   scripts/dqn-screens.sh configs/screens/adam-n3-double.toml [more.toml ...]
+#   studies/dqn-screens.sh configs/screens/adam-n3-double.toml [more.toml ...]
 # Needs a built binary ($SLAMDOOM_BIN, default target/release/slamdoom).
 set -euo pipefail
 bin=${SLAMDOOM_BIN:-target/release/slamdoom}

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Offline studies of the detector's decoding on dumped candidates.
 
-Usage: python3 scripts/detect_decoding_study.py CANDS.jsonl DATA_DIR > study.json
+Usage: python3 studies/detect_decoding_study.py CANDS.jsonl DATA_DIR > study.json
 
 CANDS.jsonl comes from `cargo run --release -p slamdoom-detect --example
 dump_candidates -- MODEL DATA CANDS.jsonl [all]`: per frame, the candidates

@@ -8,7 +8,7 @@ per surface (labels 0 = walls, 1 = floors and ceilings) the median ratio
 and a least-squares line byte_240 = slope * byte_rows + offset.
 
 Run from the repository root with the project's venv:
-    .venv/bin/python scripts/depth_rows.py results/depth-rows.json
+    .venv/bin/python studies/depth_rows.py results/depth-rows.json
 """
 
 import json
@@ -46,7 +46,7 @@ def run(name):
 def main():
     out = sys.argv[1] if len(sys.argv) > 1 else "results/depth-rows.json"
     ref = run("RES_320X240")
-    report = {"command": "scripts/depth_rows.py", "seed": 3, "steps": STEPS, "resolutions": {}}
+    report = {"command": "studies/depth_rows.py", "seed": 3, "steps": STEPS, "resolutions": {}}
     for name in sorted(n for n in dir(vzd.ScreenResolution) if n.startswith("RES_")):
         w, h = map(int, name[4:].split("X"))
         if abs(w / h - 4 / 3) > 0.01:

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Where a detector's map50 goes: an error breakdown of `slamdoom detect eval --dump`.
 
-Usage: python3 scripts/detect_errors.py DUMP.jsonl DATA_DIR > errors.json
+Usage: python3 studies/detect_errors.py DUMP.jsonl DATA_DIR > errors.json
 
 Standard library only. Reads the detections of every evaluated frame (the
 dump) and the dataset's ground truth (DATA_DIR/index.jsonl), recomputes

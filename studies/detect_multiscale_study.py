@@ -2,7 +2,7 @@
 """Does detecting at several input sizes and merging help? An offline study
 on dumped candidates.
 
-Usage: python3 scripts/detect_multiscale_study.py DATA_DIR CANDS_1.jsonl CANDS_2.jsonl [...] > study.json
+Usage: python3 studies/detect_multiscale_study.py DATA_DIR CANDS_1.jsonl CANDS_2.jsonl [...] > study.json
 
 Each CANDS file comes from `cargo run --release -p slamdoom-detect --example
 dump_candidates -- MODEL DATA CANDS.jsonl [all] input=WxH`: the same frames

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Of the objects a detector loses to a merged box, how many it also found with a correct box, ranked lower.
 
-Usage: python3 scripts/detect_merge_rescue.py DUMP.jsonl DATA_DIR > rescue.json
+Usage: python3 studies/detect_merge_rescue.py DUMP.jsonl DATA_DIR > rescue.json
 
 Standard library only; the dump is `slamdoom detect eval --dump`'s. An
 object counts as lost to a merge as in `detect_errors.py`'s `merge_same`:

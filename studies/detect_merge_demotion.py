@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """Would demoting merged boxes help? A decoding experiment on `slamdoom detect eval --dump`.
 
-Usage: python3 scripts/detect_merge_demotion.py DUMP.jsonl DATA_DIR [TU,R,F,PMAX ...] > out.txt
+Usage: python3 studies/detect_merge_demotion.py DUMP.jsonl DATA_DIR [TU,R,F,PMAX ...] > out.txt
 
-Standard library only (it reuses scripts/detect_errors.py's AP). Most boxes
+Standard library only (it reuses studies/detect_errors.py's AP). Most boxes
 the detector misplaces span two objects of one class (`merge_same` in
 detect_errors.py). This rescores a dump: a detection whose box is nearly the
 union of two other detections of its class (IoU >= TU with their union box),

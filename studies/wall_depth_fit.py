@@ -20,7 +20,7 @@ byte the row of the plane would and are few) is at z = 41 fy / (v - cy).
 Fitted the same way against the old (469223 d + 716000) / 65536.
 
 Run from the repository root with the project's venv:
-    .venv/bin/python scripts/wall_depth_fit.py results/wall-depth-fit.json 3 7 11
+    .venv/bin/python studies/wall_depth_fit.py results/wall-depth-fit.json 3 7 11
 """
 
 import json
@@ -163,7 +163,7 @@ def main():
     slope, offset = np.linalg.lstsq(np.vstack([d, np.ones_like(d)]).T, z, rcond=None)[0]
     new = slope * d + offset
     report = {
-        "command": "scripts/wall_depth_fit.py " + " ".join(map(str, seeds)),
+        "command": "studies/wall_depth_fit.py " + " ".join(map(str, seeds)),
         "seeds": seeds,
         "pixels": int(len(d)),
         "dropped_over_12_units": int((~keep).sum()),

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Where a training step of the default detector spends its time, in a PyTorch replica, and two layout variants timed against it in one process.
 
-Usage: .venv/bin/python scripts/detect_step_profile.py > step-profile.json
+Usage: .venv/bin/python studies/detect_step_profile.py > step-profile.json
 
 The replica is `crates/detect/src/model.rs`'s default network (width 1.5,
 the context block, output stride 4, the quality head, four input planes)
