@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use slamdoom_fusion::eval::{EvalConfig, MaskMode, PoseSource};
+use slamdoom_eval::fusion::{EvalConfig, MaskMode, PoseSource};
 
 /// Where the poses come from.
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -79,7 +79,7 @@ pub fn run(cmd: FusionCmd) -> Result<()> {
                 ProgressStyle::with_template("fusion eval {bar:30} {pos}/{len} frames {elapsed}")
                     .unwrap_or_else(|_| ProgressStyle::default_bar()),
             );
-            let report = slamdoom_fusion::eval::run(&cfg, png.as_deref(), &mut |n| pb.set_position(n as u64))
+            let report = slamdoom_eval::fusion::run(&cfg, png.as_deref(), &mut |n| pb.set_position(n as u64))
                 .context("fusion evaluation")?;
             pb.finish_and_clear();
             if let Some(p) = &png {

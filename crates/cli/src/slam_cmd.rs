@@ -4,8 +4,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
+use slamdoom_eval::slam::{self, EvalConfig};
 use slamdoom_slam::TrackerConfig;
-use slamdoom_slam::eval::{self, EvalConfig};
 
 /// What to do with SLAM.
 #[derive(Subcommand, Debug)]
@@ -109,7 +109,7 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             if let Some(list) = seeds {
                 return run_seeds(&cfg, &parse_seeds(&list)?, json);
             }
-            let rep = eval::run(&cfg).context("slam evaluation")?;
+            let rep = slam::run(&cfg).context("slam evaluation")?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {
@@ -173,7 +173,7 @@ fn run_seeds(base: &EvalConfig, seeds: &[u64], json: bool) -> Result<()> {
         });
         let cfg = EvalConfig { seed, png, ..base.clone() };
         eprintln!("[slam eval] seed {seed} ({} of {})", reports.len() + 1, seeds.len());
-        let rep = eval::run(&cfg).with_context(|| format!("slam evaluation, seed {seed}"))?;
+        let rep = slam::run(&cfg).with_context(|| format!("slam evaluation, seed {seed}"))?;
         eprintln!(
             "[slam eval] seed {seed}: ate_rmse {:.1}, tracked {:.3}",
             rep.trajectory.ate_rmse, rep.tracked_fraction

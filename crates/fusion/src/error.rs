@@ -1,8 +1,6 @@
 //! The crate's error type.
 
-use std::path::PathBuf;
-
-/// What can go wrong fusing depth or evaluating a fused map.
+/// What can go wrong fusing depth.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A configuration value is out of range.
@@ -21,21 +19,6 @@ pub enum Error {
     /// The observation lacks a buffer the operation needs.
     #[error("the observation has no {0} (enable it in the env's Buffers)")]
     MissingBuffer(&'static str),
-    /// The level's geometry never arrived (sectors disabled?).
-    #[error("the level has no sector lines to evaluate against (were sectors enabled?)")]
-    NoGeometry,
-    /// The engine failed.
-    #[error("engine: {0}")]
-    Env(#[from] slamdoom_doom::Error),
-    /// Writing an image failed.
-    #[error("writing {path}: {source}")]
-    Image {
-        /// The file being written.
-        path: PathBuf,
-        /// What the image encoder or the file system said.
-        #[source]
-        source: image::ImageError,
-    },
 }
 
 /// The crate's result type.

@@ -17,8 +17,10 @@
 //!    turns into `slamdoom_semmap::Segment`s for a `SemanticMap`.
 //!    [`WallTiles`] keeps the same projection up to date frame by frame,
 //!    redoing only the tiles a frame touched (what a per-step map needs).
-//! 4. [`eval`](mod@eval): drives the engine with the explore policy, fuses with the
-//!    ground-truth pose and scores the walls against the oracle's.
+//! 4. [`score`](mod@score): scores a wall grid against the oracle's walls
+//!    (precision, recall, IoU, chamfer); `slamdoom_eval::fusion` drives the
+//!    engine with the explore policy, fuses with the ground-truth pose and
+//!    scores with it.
 //!
 //! ```
 //! use slamdoom_core::Pose;
@@ -64,11 +66,11 @@
 
 pub mod depth;
 mod error;
-pub mod eval;
 mod fusion;
 pub mod hash;
 pub mod incremental;
 pub mod project;
+pub mod score;
 pub mod voxel;
 
 pub use depth::{

@@ -130,8 +130,11 @@ impl EpisodeScorer {
     /// The scores so far; the walls are those of `src`'s map now.
     pub fn finish(&self, src: &ReconstructedSource) -> EpisodeScores {
         let n = self.pairs.len().max(1) as f64;
-        let walls =
-            slamdoom_fusion::eval::score(&src.wall_grid(), &segments_to_map_frame(&self.anchor, &self.oracle_walls), 1);
+        let walls = slamdoom_fusion::score::score(
+            &src.wall_grid(),
+            &segments_to_map_frame(&self.anchor, &self.oracle_walls),
+            1,
+        );
         let labelled = self.labelled_frames > 0;
         EpisodeScores {
             frames: self.pairs.len(),

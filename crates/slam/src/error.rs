@@ -14,20 +14,6 @@ pub enum Error {
     /// An observation lacks a buffer the tracker needs.
     #[error("observation has no {0} buffer")]
     MissingBuffer(&'static str),
-    /// The engine failed during an evaluation.
-    #[error("engine: {0}")]
-    Engine(#[from] slamdoom_doom::Error),
-    /// The action set lacks the explore policy's moves.
-    #[error("the action set has no forward/turn_left/turn_right for the explore policy")]
-    NoExploreActions,
-    /// Writing the trajectory image failed.
-    #[error("writing {path}: {source}")]
-    Image {
-        /// The file.
-        path: std::path::PathBuf,
-        /// What went wrong.
-        source: image::ImageError,
-    },
 }
 
 /// Result with the crate's [`Error`].

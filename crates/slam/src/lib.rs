@@ -6,7 +6,8 @@
 //! ([`hint`]), loop closing ([`loop_closing`]), 2-D scan matching of the
 //! depth buffer's horizon rows against a wall map with a Manhattan-world yaw
 //! prior ([`scan`]), loop detection by the walls ([`wall_loop`]) and the
-//! evaluation ([`eval`]).
+//! trajectory metrics against ground truth ([`metrics`]; the evaluation
+//! that drives the engine is `slamdoom_eval::slam`).
 //!
 //! ```
 //! use slamdoom_core::Pose;
@@ -85,10 +86,10 @@
 pub mod collide;
 pub mod depth;
 mod error;
-pub mod eval;
 pub mod free_path;
 pub mod hint;
 pub mod loop_closing;
+pub mod metrics;
 mod optional;
 pub mod orb;
 pub mod orb_bench;

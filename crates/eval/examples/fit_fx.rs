@@ -2,7 +2,7 @@
 //! engine's yaw as truth. Matches ORB features (level 0 only, mutual best
 //! Hamming) between consecutive frames of a held turn and finds the fx for
 //! which the bearing change of the matches equals the engine's yaw change.
-//! `cargo run --release -p slamdoom-slam --example fit_fx`
+//! `cargo run --release -p slamdoom-eval --example fit_fx`
 
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_doom::{Buffers, Env, EnvConfig};

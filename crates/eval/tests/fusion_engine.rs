@@ -2,7 +2,7 @@
 //! explore run with the ground-truth pose reconstructs walls that lie on
 //! the oracle's.
 
-use slamdoom_fusion::eval::{EvalConfig, run};
+use slamdoom_eval::fusion::{EvalConfig, run};
 
 #[test]
 fn short_explore_run_puts_walls_where_the_oracle_has_them() {

@@ -3,7 +3,7 @@
 //! sub-byte depth of `depth::wall_plane_depth`. Drives the explore policy
 //! (god mode) and samples every 4th pixel of every 4th row that the
 //! tracker's depth rules accept as a wall.
-//! `cargo run --release -p slamdoom-slam --example depth_check -- [STEPS] [SEED]`
+//! `cargo run --release -p slamdoom-eval --example depth_check -- [STEPS] [SEED]`
 //! prints JSON: median, p90 and mean distance (map units) for both.
 
 use slamdoom_core::Intrinsics;
@@ -11,7 +11,7 @@ use slamdoom_doom::policy::{ExplorePolicy, Policy};
 use slamdoom_doom::{Buffers, Env, EnvConfig};
 use slamdoom_semmap::{Segment, walls_from_sectors};
 use slamdoom_slam::depth::{DepthModel, KeypointDepth, Surface, wall_plane_depth};
-use slamdoom_slam::eval::percentile;
+use slamdoom_slam::metrics::percentile;
 use slamdoom_slam::solve::{body_to_world, camera_to_body};
 
 fn stats(mut d: Vec<f64>) -> serde_json::Value {

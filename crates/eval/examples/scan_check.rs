@@ -3,7 +3,7 @@
 //! the true pose, and aligns the next frame's scan from a start displaced
 //! by (dx, dy, dyaw); prints the median error after alignment and the
 //! median point-to-map distance at the true pose.
-//! `cargo run --release -p slamdoom-slam --example scan_check`
+//! `cargo run --release -p slamdoom-eval --example scan_check`
 
 use slamdoom_core::pose::wrap_angle;
 use slamdoom_core::{Intrinsics, Pose};

@@ -1,5 +1,5 @@
 //! The SLAM evaluation without the CLI (no libtorch needed):
-//! `cargo run --release -p slamdoom-slam --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
+//! `cargo run --release -p slamdoom-eval --example eval -- STEPS SEED [PNG] [--no-hint] [--verbose]
 //! [--no-scan] [--no-manhattan] [--no-loops] [--loop-gate U] [--loop-inliers N] [--loop-every F]
 //! [--loop-wall-check U (0: off)] [--loop-visit-ratio R (0: off)] [--db-dist U] [--db-turn DEG] [--physics | --no-physics] [--scan-momentum S] [--refine-tracked [--tracked-gain G]]
 //! [--kf-min N] [--kf-ratio R] [--yaw-sigma DEG] [--min-th T] [--orb-features N] [--wide-radius PX]
@@ -27,7 +27,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let flag = |name: &str| {
         args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse::<f64>().ok())
     };
-    let mut cfg = slamdoom_slam::eval::EvalConfig { steps, seed, png, use_hint, ..Default::default() };
+    let mut cfg = slamdoom_eval::slam::EvalConfig { steps, seed, png, use_hint, ..Default::default() };
     if let Some(v) = flag("--kf-min") {
         cfg.tracker.keyframe_min_inliers = v as usize;
     }
@@ -276,7 +276,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cfg.tracker.rebuilt_search = v;
     }
     let verbose = args.iter().any(|a| a == "--verbose");
-    let rep = slamdoom_slam::eval::run_with(&cfg, |step, r, o| {
+    let rep = slamdoom_eval::slam::run_with(&cfg, |step, r, o| {
         if verbose {
             let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
             let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();

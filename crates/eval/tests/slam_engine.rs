@@ -1,4 +1,5 @@
-//! Tests against the real engine (ViZDoom in a worker process).
+//! The SLAM crate (`slamdoom_slam`) against the real engine (ViZDoom in a
+//! worker process): motion models, tracking, scans, loops, the evaluation.
 
 use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
@@ -338,7 +339,7 @@ fn kidnapped_tracker_relocalises_in_a_mapped_area() {
 /// query and close loops of both kinds within a few hundred steps.
 #[test]
 fn loop_thread_tracks_exactly_as_inline() {
-    use slamdoom_slam::eval::{EvalConfig, run_with};
+    use slamdoom_eval::slam::{EvalConfig, run_with};
     use slamdoom_slam::loop_closing::LoopConfig;
     use slamdoom_slam::wall_loop::WallLoopConfig;
     let run = |thread: bool| {

@@ -1,39 +1,25 @@
-//! Evaluation against the engine's ground truth: drive the explore policy,
-//! track every frame, score the trajectory.
+//! The SLAM evaluation against the engine's ground truth: drive the
+//! explore policy, track every frame, score the trajectory
+//! ([`slamdoom_slam::metrics`] defines the figures).
 //!
 //! One long episode: god mode and an episode timeout past the run's end,
 //! so the steps are consecutive. Should an episode end anyway, the next
 //! one starts at an unknown pose ([`Tracker::kidnapped`]): its first frame
 //! is relocalised against the keyframes of the earlier ones or, failing
 //! that, anchored to ground truth (counted in `anchored_episodes`).
-//!
-//! Metrics (map units, degrees):
-//! - `ate_rmse`: RMSE of the planar (x, y) position error over all frames,
-//!   the first pose anchored to ground truth (later episodes: relocalised
-//!   or anchored), no alignment afterwards. Height is scored apart (`z_rmse`): view bob moves the
-//!   camera while POSITION_Z stays put.
-//! - `rpe_trans`, `rpe_rot_deg`: RMSE over consecutive frames of the error
-//!   of the relative motion (translation in the earlier frame's heading
-//!   frame; yaw change).
-//! - `bad_steps`, `bad_turns`: steps whose relative translation error
-//!   exceeds [`BAD_STEP_UNITS`] (8 units, the ATE target) or whose yaw
-//!   change is off by more than [`BAD_TURN_DEG`] (3°): the failure events
-//!   themselves. The runs are chaotic — one changed decision changes the
-//!   keyframes and every later failure — so ATE over a few seeds swings
-//!   with it; event counts move by the events a change causes or removes.
-//! - `tracked_fraction`: frames whose state after tracking is `Ok`.
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use slamdoom_core::Pose;
-use slamdoom_core::pose::wrap_angle;
 use slamdoom_doom::policy::{ExplorePolicy, Policy};
 use slamdoom_doom::{Buffers, Env, EnvConfig};
 use slamdoom_semmap::{Segment, walls_from_sectors};
+use slamdoom_slam::TurnModel;
+use slamdoom_slam::metrics::{percentile, score};
+use slamdoom_slam::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig};
 
-use crate::hint::TurnModel;
-use crate::track::{Frame, TrackOutput, TrackState, Tracker, TrackerConfig};
+pub use slamdoom_slam::metrics::{FrameRecord, Metrics};
+
 use crate::{Error, Result};
 
 /// What to evaluate.
@@ -112,7 +98,7 @@ pub struct EvalReport {
     /// Frames counted as not moved (`TrackerConfig::still`).
     pub still_frames: usize,
     /// Steps whose engine yaw change differed (by over 0.06°) from the
-    /// action's ([`crate::hint::TurnModel`]): a check on the yaw prior,
+    /// action's ([`slamdoom_slam::hint::TurnModel`]): a check on the yaw prior,
     /// whether or not the tracker was given it.
     pub yaw_hint_misses: usize,
     /// Frames whose feature position was blended with Doom's physics
@@ -179,19 +165,6 @@ pub struct EvalReport {
     pub scan_accepted_fraction: f64,
     /// Median scan points per frame.
     pub scan_points_median: f64,
-}
-
-/// Per-frame record of a run.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FrameRecord {
-    /// Episode index.
-    pub episode: usize,
-    /// Ground truth.
-    pub truth: Pose,
-    /// Estimate.
-    pub estimate: Pose,
-    /// Tracked (state `Ok`).
-    pub tracked: bool,
 }
 
 /// Runs the evaluation (starts the engine).
@@ -306,7 +279,7 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let (w, h) = (obs.width, obs.height);
     env.close();
     let frames: Vec<_> = kept_gray.into_iter().map(|g| (g, w, h)).collect();
-    let bench = crate::orb_bench::time_extraction(&frames, cfg.tracker.orb);
+    let bench = slamdoom_slam::orb_bench::time_extraction(&frames, cfg.tracker.orb);
     if let Some(path) = &cfg.png {
         draw_trajectories(&records, &walls, path)?;
     }
@@ -357,89 +330,6 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         scan_accepted_fraction: scan_ok as f64 / records.len().max(1) as f64,
         scan_points_median: percentile(&mut scan_pts, 0.5),
     })
-}
-
-/// Trajectory metrics of a run (see the module documentation).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Metrics {
-    /// Planar ground-truth path length.
-    pub path_length: f64,
-    /// Planar ATE RMSE.
-    pub ate_rmse: f64,
-    /// Largest planar error.
-    pub ate_max: f64,
-    /// Planar error at the last frame.
-    pub final_error: f64,
-    /// Height RMSE.
-    pub z_rmse: f64,
-    /// Yaw RMSE, degrees.
-    pub yaw_rmse_deg: f64,
-    /// Relative translation error RMSE per step.
-    pub rpe_trans: f64,
-    /// Relative yaw error RMSE per step, degrees.
-    pub rpe_rot_deg: f64,
-    /// Steps with a relative translation error over [`BAD_STEP_UNITS`].
-    #[serde(default)]
-    pub bad_steps: usize,
-    /// Steps with a relative yaw error over [`BAD_TURN_DEG`].
-    #[serde(default)]
-    pub bad_turns: usize,
-}
-
-/// A step whose relative translation is off by more than this (map units)
-/// counts in `bad_steps`.
-pub const BAD_STEP_UNITS: f64 = 8.0;
-/// A step whose yaw change is off by more than this (degrees) counts in
-/// `bad_turns`.
-pub const BAD_TURN_DEG: f64 = 3.0;
-
-/// Scores per-frame records.
-pub fn score(records: &[FrameRecord]) -> Metrics {
-    let n = records.len().max(1) as f64;
-    let planar = |r: &FrameRecord| (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
-    let mut m = Metrics {
-        ate_rmse: (records.iter().map(|r| planar(r).powi(2)).sum::<f64>() / n).sqrt(),
-        ate_max: records.iter().map(planar).fold(0.0, f64::max),
-        final_error: records.last().map_or(0.0, planar),
-        z_rmse: (records.iter().map(|r| (r.estimate.z - r.truth.z).powi(2)).sum::<f64>() / n).sqrt(),
-        yaw_rmse_deg: (records.iter().map(|r| wrap_angle(r.estimate.yaw - r.truth.yaw).powi(2)).sum::<f64>() / n)
-            .sqrt()
-            .to_degrees(),
-        ..Metrics::default()
-    };
-    let (mut et, mut er, mut k) = (0.0, 0.0, 0usize);
-    for p in records.windows(2) {
-        if p[0].episode != p[1].episode {
-            continue;
-        }
-        m.path_length += (p[1].truth.x - p[0].truth.x).hypot(p[1].truth.y - p[0].truth.y);
-        let rel = |a: &Pose, b: &Pose| {
-            let (f, l) = a.to_local(b.x, b.y);
-            (f, l, wrap_angle(b.yaw - a.yaw))
-        };
-        let g = rel(&p[0].truth, &p[1].truth);
-        let e = rel(&p[0].estimate, &p[1].estimate);
-        let (dt, dr) = ((g.0 - e.0).hypot(g.1 - e.1), wrap_angle(g.2 - e.2));
-        et += dt * dt;
-        er += dr * dr;
-        m.bad_steps += usize::from(dt > BAD_STEP_UNITS);
-        m.bad_turns += usize::from(dr.abs().to_degrees() > BAD_TURN_DEG);
-        k += 1;
-    }
-    if k > 0 {
-        m.rpe_trans = (et / k as f64).sqrt();
-        m.rpe_rot_deg = (er / k as f64).sqrt().to_degrees();
-    }
-    m
-}
-
-/// The q-quantile (nearest rank) of the values; 0 for none. Sorts them.
-pub fn percentile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Draws the walls (grey), the ground truth (green) and the estimate (red;
@@ -498,45 +388,5 @@ fn line(img: &mut image::RgbImage, a: (f64, f64), b: (f64, f64), c: [u8; 3], wid
             put(img, x + d as f64, y, c);
             put(img, x, y + d as f64, c);
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn rec(episode: usize, t: (f64, f64, f64), e: (f64, f64, f64)) -> FrameRecord {
-        FrameRecord {
-            episode,
-            truth: Pose { x: t.0, y: t.1, z: 0.0, yaw: t.2 },
-            estimate: Pose { x: e.0, y: e.1, z: 0.0, yaw: e.2 },
-            tracked: true,
-        }
-    }
-
-    #[test]
-    fn metrics_known_answers() {
-        // Truth walks 10 per step along x; the estimate walks 11 (1 unit of
-        // relative error per step, 0, 1, 2 of absolute error).
-        let r = vec![
-            rec(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-            rec(0, (10.0, 0.0, 0.0), (11.0, 0.0, 0.0)),
-            rec(0, (20.0, 0.0, 0.0), (22.0, 0.0, 0.0)),
-        ];
-        let m = score(&r);
-        assert!((m.ate_rmse - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
-        assert!((m.rpe_trans - 1.0).abs() < 1e-12);
-        assert_eq!(m.rpe_rot_deg, 0.0);
-        assert_eq!(m.path_length, 20.0);
-        assert_eq!(m.final_error, 2.0);
-        assert_eq!((m.bad_steps, m.bad_turns), (0, 0));
-        // One step 9 units short and 4 degrees off: one bad step, one bad turn.
-        let r3 =
-            vec![rec(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), rec(0, (10.0, 0.0, 0.0), (1.0, 0.0, 4f64.to_radians()))];
-        assert_eq!((score(&r3).bad_steps, score(&r3).bad_turns), (1, 1));
-        // A new episode does not count as a step.
-        let r2 = vec![rec(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), rec(1, (500.0, 0.0, 1.0), (500.0, 0.0, 1.0))];
-        assert_eq!(score(&r2).path_length, 0.0);
-        assert_eq!(percentile(&mut [3.0, 1.0, 2.0], 0.5), 2.0);
     }
 }

@@ -1,13 +1,13 @@
 //! Projection settings compared on one fusion per seed:
-//! `cargo run --release -p slamdoom-fusion --example project_sweep -- STEPS SEEDS`
+//! `cargo run --release -p slamdoom-eval --example project_sweep -- STEPS SEEDS`
 //! (SEEDS like `1-5`) fuses each seed's run once at the ground-truth pose,
 //! then projects and scores it under a grid of [`ProjectConfig`] values
 //! (band, floor window, thinning) and prints one JSON line per setting
 //! with its per-seed IoU and chamfer and their means.
 
 use slamdoom_doom::Env;
+use slamdoom_eval::fusion::{EvalConfig, Fused, fuse};
 use slamdoom_fusion::ProjectConfig;
-use slamdoom_fusion::eval::{EvalConfig, Fused, fuse};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();

@@ -1,11 +1,11 @@
 //! The fusion evaluation without the CLI (which needs libtorch to build):
-//! `cargo run --release -p slamdoom-fusion --example fusion_eval -- STEPS SEED [PNG] [CONFIG_JSON]`
+//! `cargo run --release -p slamdoom-eval --example fusion_eval -- STEPS SEED [PNG] [CONFIG_JSON]`
 //! prints the report as JSON. CONFIG_JSON, if given, is an `EvalConfig`
 //! (any subset of its fields) as JSON text.
 
 use std::path::Path;
 
-use slamdoom_fusion::eval::{EvalConfig, run};
+use slamdoom_eval::fusion::{EvalConfig, run};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();

@@ -1,0 +1,43 @@
+//! Evaluation harnesses that drive the engine: each starts ViZDoom, walks
+//! the explore policy through a level and scores an algorithm crate's
+//! output against the engine's ground truth.
+//!
+//! - [`slam`]: tracks every frame with `slamdoom_slam`'s [`Tracker`](slamdoom_slam::Tracker)
+//!   and scores the trajectory (ATE, RPE, failure events, timings;
+//!   `slamdoom slam eval`).
+//! - [`fusion`]: fuses every frame at the ground-truth pose with
+//!   `slamdoom_fusion` and scores the projected walls against the level's
+//!   (IoU, precision, recall, chamfer; `slamdoom fusion eval`).
+//!
+//! ```no_run
+//! use slamdoom_eval::{fusion, slam};
+//! // 500 steps of seed 1 (starts a game).
+//! let rep = slam::run(&slam::EvalConfig { steps: 500, seed: 1, ..Default::default() })?;
+//! println!("ATE {:.1}, tracked {:.3}", rep.trajectory.ate_rmse, rep.tracked_fraction);
+//! let cfg = fusion::EvalConfig { steps: 300, ..Default::default() };
+//! let rep = fusion::run(&cfg, None, &mut |_| {})?;
+//! println!("wall IoU {:.3}", rep.scores.wall_iou);
+//! # Ok::<(), slamdoom_eval::Error>(())
+//! ```
+//!
+//! Design decision: the algorithm crates do not know the engine. `slam`
+//! and `fusion` take frames (`slamdoom_core::Observation` and their own
+//! frame types) and keep their engine-free scoring
+//! ([`slamdoom_slam::metrics`]: ATE/RPE and percentiles;
+//! [`slamdoom_fusion::score`]: wall scores, also used by
+//! `slamdoom_perception`); only this crate depends on `slamdoom_doom`, so
+//! the algorithms build and test without a Python engine, and the
+//! engine-driving tests and diagnostics (`tests/`, `examples/`) live here.
+//!
+//! Second design decision: the harnesses are the CLI's, not copies. The
+//! `slamdoom slam eval` and `slamdoom fusion eval` commands call
+//! [`slam::run`] and [`fusion::run`], and the examples (`cargo run --release
+//! -p slamdoom-eval --example eval`, `... --example fusion_eval`) run the
+//! same code without building the CLI (which links libtorch).
+#![deny(missing_docs)]
+
+mod error;
+pub mod fusion;
+pub mod slam;
+
+pub use error::{Error, Result};
