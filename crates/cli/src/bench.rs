@@ -103,14 +103,6 @@ pub enum BenchCmd {
         /// (default: the flip test's two).
         #[arg(long)]
         no_flip_test: bool,
-        /// Also time training steps on WxH crops, as `detect train
-        /// --early-crop` trains the first iterations on, in the same rounds
-        /// (default: the default config's early crop, if any; `none`: not).
-        #[arg(long, value_parser = crate::detect_cmd::parse_opt_size)]
-        early_crop: Option<crate::detect_cmd::MaybeSize>,
-        /// Print JSON (the only output format).
-        #[arg(long)]
-        json: bool,
     },
     /// The reconstructed map source (detector, tracker, fusion, incremental
     /// projection, rendering) for several games at once, each on its own
@@ -165,17 +157,7 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
         BenchCmd::Perception { steps, games, detector, scenario, json: _ } => {
             crate::perception_cmd::bench(steps, games, &detector, &scenario)
         }
-        BenchCmd::Detector {
-            model,
-            iters,
-            threads,
-            train_threads,
-            rounds,
-            precision,
-            no_flip_test,
-            early_crop,
-            json: _,
-        } => {
+        BenchCmd::Detector { model, iters, threads, train_threads, rounds, precision, no_flip_test } => {
             let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
             crate::bench_detect::run(crate::bench_detect::DetectorBench {
                 model,
@@ -185,7 +167,6 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
                 rounds,
                 precision,
                 flip_test: !no_flip_test,
-                early_crop: early_crop.map(|m| m.0),
             })
         }
     }

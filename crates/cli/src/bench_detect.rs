@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use slamdoom_core::Precision;
 use slamdoom_detect::cost::{self, multiply_adds};
 use slamdoom_detect::model::ConvSpec;
-use slamdoom_detect::{Detector, TrainConfig};
+use slamdoom_detect::{DetectOptions, Detector, TrainConfig};
 use slamdoom_doom::PythonEnv;
 
 use crate::bench::round3;
@@ -41,9 +41,6 @@ pub struct DetectorBench {
     pub precision: Precision,
     /// A detection runs the flip test (two passes) rather than one pass.
     pub flip_test: bool,
-    /// Crops to time training steps on too (`None`: the default config's
-    /// early crop; `Some(None)`: none).
-    pub early_crop: Option<Option<[usize; 2]>>,
 }
 
 /// One convolution as the JSON names it: "3x3/2 d1 g1
@@ -90,15 +87,12 @@ pub fn run(b: DetectorBench) -> Result<()> {
             Some(dir) => Detector::load(dir, tch::Device::Cpu)?,
             None => cost::fresh_detector(cost::default_meta(&cfg))?,
         };
-        d.set_precision(b.precision);
-        if !b.flip_test {
-            d.set_flip_test(false);
-        }
+        d.configure(DetectOptions { precision: b.precision, flip_test: b.flip_test, ..DetectOptions::default() })?;
         Ok(d)
     };
     let det = load()?;
     let bf16 = det.is_bf16();
-    let (crop, batch) = (cfg.crop.unwrap_or([det.meta.input_width(), det.meta.input_height()]), cfg.batch as i64);
+    let (crop, batch) = (cfg.crop.unwrap_or(det.input_size()), cfg.batch as i64);
     let single = cost::inference_convs(&det, 1);
     let flip = cost::inference_convs(&det, 2);
     let train = cost::training_convs(&det, batch, crop);
@@ -113,9 +107,6 @@ pub fn run(b: DetectorBench) -> Result<()> {
     let mut matmul = [0.0f64; 2];
     // The AdamW step alone: the fused one training uses, libtorch's.
     let mut adamw = [f64::INFINITY; 2];
-    // A step on the early crop, when there is one.
-    let early = b.early_crop.unwrap_or(cfg.early_crop);
-    let mut early_ms = f64::INFINITY;
     for round in 1..=b.rounds.max(1) {
         eprintln!("[bench detector] round {round}/{}: PyTorch convolutions, then the Rust network", b.rounds.max(1));
         let r = reference(&py, &req)?;
@@ -136,29 +127,20 @@ pub fn run(b: DetectorBench) -> Result<()> {
         // A throwaway copy: the step changes the weights.
         let scratch = load()?;
         rs[2] = rs[2].min(cost::time_training_step(&scratch, batch, crop, (b.iters / 3).max(3))?);
-        if let Some(e) = early {
-            early_ms = early_ms.min(cost::time_training_step(&scratch, batch, e, (b.iters / 3).max(3))?);
-        }
         let (fused, torch) = cost::time_optimizer_steps(&scratch, b.iters.max(3))?;
         adamw = [adamw[0].min(fused), adamw[1].min(torch)];
     }
     let (m1, m2, mt) = (multiply_adds(&single) as f64, multiply_adds(&flip) as f64, multiply_adds(&train) as f64);
-    let per_detection = if det.flip_test() { m2 } else { m1 };
-    let detection_ms = if det.flip_test() { rs[1] } else { rs[0] };
+    let flip_test = det.options().flip_test;
+    let per_detection = if flip_test { m2 } else { m1 };
+    let detection_ms = if flip_test { rs[1] } else { rs[0] };
     let rate = per_detection / (detection_ms * 1e-3) / 1e9;
     // Multiply-adds a detection may cost to take the target's ms at the
     // rate this network reaches, and the factor to cut.
     let budget = TARGET_INFER_MS * 1e-3 * rate * 1e9;
     // Training: the network's step (forward, backward, AdamW) times the
     // default iterations plus nothing for the trainer's own work: a floor.
-    // With early crops, their share of the iterations at their step's
-    // cost; the default config's floor counts them only if it has them.
-    let minutes = |step_ms: f64| step_ms * cfg.iterations as f64 / 60_000.0;
-    let with_early = early.map(|_| minutes(cfg.early_fraction * early_ms + (1.0 - cfg.early_fraction) * rs[2]));
-    let floor_min = match with_early {
-        Some(m) if early == cfg.early_crop => m,
-        _ => minutes(rs[2]),
-    };
+    let floor_min = rs[2] * cfg.iterations as f64 / 60_000.0;
     let layer_json: Vec<serde_json::Value> = single
         .iter()
         .zip(&layers)
@@ -178,9 +160,9 @@ pub fn run(b: DetectorBench) -> Result<()> {
         "torch": last["torch"],
         "model": b.model.as_ref().map_or("default config, untrained (speed does not depend on the weights)".to_string(), |p| p.display().to_string()),
         "precision": if bf16 { "bf16" } else { "f32" },
-        "input": [det.meta.input_width(), det.meta.input_height()],
+        "input": det.input_size(),
         "in_channels": det.meta.in_channels(),
-        "flip_test": det.flip_test(),
+        "flip_test": flip_test,
         "threads": b.threads,
         "rounds": b.rounds.max(1),
         "convolutions": single.len(),
@@ -201,13 +183,6 @@ pub fn run(b: DetectorBench) -> Result<()> {
             "crop": crop,
             "gmacs_forward_per_step": round3(mt / 1e9),
             "network_step_ms": round3(rs[2]),
-            "early_crop": early.map(|e| serde_json::json!({
-                "crop": e,
-                "fraction": cfg.early_fraction,
-                "network_step_ms": round3(early_ms),
-                "ratio_to_crop": round3(early_ms / rs[2]),
-                "network_minutes_at_default_iterations": with_early.map(round3),
-            })),
             "adamw_step_ms": {"fused": round3(adamw[0]), "libtorch": round3(adamw[1]), "ratio": round3(adamw[0] / adamw[1])},
             "trainable_variables": det.vs.trainable_variables().len(),
             "pytorch_convs_step_ms": round3(pt[2]),

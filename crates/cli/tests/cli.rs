@@ -50,7 +50,7 @@ fn play_records_a_gif_and_prints_stats() {
 
 #[test]
 fn bench_detector_counts_the_network_and_times_it_beside_pytorch() {
-    let args = ["bench", "detector", "--iters", "1", "--rounds", "1", "--early-crop", "128x96", "--json"];
+    let args = ["bench", "detector", "--iters", "1", "--rounds", "1"];
     let out = bin().args(args).output().expect("runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
@@ -65,15 +65,7 @@ fn bench_detector_counts_the_network_and_times_it_beside_pytorch() {
     assert!((f(&j["mmacs_per_detection"]) - 2.0 * pass).abs() < 0.01);
     // The default network at 224x168: about half a billion multiply-adds.
     assert!((400.0..800.0).contains(&pass), "{pass}");
-    let early = &j["training"]["early_crop"];
-    assert_eq!(early["crop"], serde_json::json!([128, 96]));
-    for key in [
-        &j["network_ms"]["flip_pair"],
-        &j["pytorch_convs_ms"]["flip_pair"],
-        &j["training"]["network_step_ms"],
-        &early["network_step_ms"],
-        &early["ratio_to_crop"],
-    ] {
+    for key in [&j["network_ms"]["flip_pair"], &j["pytorch_convs_ms"]["flip_pair"], &j["training"]["network_step_ms"]] {
         assert!(f(key) > 0.0 && f(key).is_finite(), "{j}");
     }
     let rate = f(&j["gmacs_per_s"]);
@@ -375,14 +367,10 @@ fn detect_dataset_train_eval() {
     let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model)]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no detector"), "{}", String::from_utf8_lossy(&out.stderr));
-    // A short second stage (3,000 iterations by default), learning whether
-    // each box reaches IoU 0.5.
-    let args = ["--iterations", "20", "--batch", "4", "--roi-iterations", "150", "--roi-target", "hit"];
+    // A short second stage (6,000 iterations by default).
+    let args = ["--iterations", "20", "--batch", "4", "--roi-iterations", "150"];
     let out = run(&[&["detect", "train", "--data", &s(&data), "--out", &s(&model)], &args[..]].concat());
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let out = run(&["detect", "train", "--data", &s(&data), "--out", &s(&model), "--roi-target", "best"]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("iou or hit"), "{}", String::from_utf8_lossy(&out.stderr));
     let (vis, dump) = (d.join("vis.png"), d.join("dets.jsonl"));
     let out = run(&[
         "detect",
@@ -406,7 +394,7 @@ fn detect_dataset_train_eval() {
     assert_eq!(rep["split"], "all");
     // The second stage trained as asked; its default decoding is Soft-NMS
     // at sigma 0.3 (0.5 without one).
-    assert_eq!((rep["roi_iterations"].as_u64(), rep["roi_target"].as_str()), (Some(150), Some("hit")), "{rep}");
+    assert_eq!(rep["roi_iterations"].as_u64(), Some(150), "{rep}");
     let sigma = rep["nms"]["soft_sigma"].as_f64().map(|s| (s * 1e6).round() / 1e6);
     assert_eq!((sigma, rep["flip_test"].as_bool()), (Some(0.3), Some(true)), "{rep}");
     // The default network reads the depth buffer (the dataset stores it).
@@ -494,32 +482,31 @@ fn detect_dataset_train_eval() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--dry-run"), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(meta(), before, "a refused tune writes nothing");
-    // Output stride 2, RGB only: trains, evaluates and says so; another
-    // stride is refused with a clear error.
+    // Settings from a TOML file, a flag on top (RGB only): trains,
+    // evaluates and says so; an unknown key in the file (a removed option
+    // too) is refused with a clear error, before any training.
     let model2 = d.join("model2");
-    let args = [
-        "detect",
-        "train",
-        "--data",
-        &s(&data),
-        "--iterations",
-        "10",
-        "--batch",
-        "4",
-        "--roi-iterations",
-        "50",
-        "--no-depth",
-        "--stride",
-    ];
-    let out = run(&[&args[..], &["2", "--out", &s(&model2)]].concat());
+    let (good, bad) = (d.join("train.toml"), d.join("bad.toml"));
+    std::fs::write(&good, "iterations = 10\nbatch = 4\nroi_iterations = 50\n").expect("write");
+    std::fs::write(&bad, "iterations = 10\nseg_weight = 1.0\n").expect("write");
+    let train = |cfg: &std::path::Path, out: &std::path::Path| {
+        run(&["detect", "train", "--data", &s(&data), "--config", &s(cfg), "--no-depth", "--out", &s(out)])
+    };
+    let out = train(&good, &model2);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let out = run(&["detect", "eval", "--data", &s(&data), "--model", &s(&model2), "--json", "--all"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON report");
-    assert_eq!((rep["stride"].as_u64(), rep["depth"].as_bool()), (Some(2), Some(false)), "{rep}");
-    let out = run(&[&args[..], &["3", "--out", &s(&d.join("model3"))]].concat());
+    assert_eq!(
+        (rep["iterations"].as_u64(), rep["roi_iterations"].as_u64(), rep["depth"].as_bool()),
+        (Some(10), Some(50), Some(false)),
+        "{rep}"
+    );
+    let out = train(&bad, &d.join("model3"));
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("output stride"), "{}", String::from_utf8_lossy(&out.stderr));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("unknown field `seg_weight`") && err.contains("bad.toml"), "{err}");
+    assert!(!d.join("model3").exists(), "nothing trained");
     let png = std::fs::read(&vis).expect("vis written");
     assert!(png.starts_with(b"\x89PNG"), "not a PNG");
     let _ = std::fs::remove_dir_all(d);

@@ -42,7 +42,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tch::set_num_threads(2);
     let mut det = Detector::load(&model, Device::Cpu)?;
     let ds = Dataset::open(&data)?;
-    let cell = det.meta.cell();
+    let cell = det.cell();
     let how: Suppression = det.nms();
     let (mut clutter, mut alone) = (Tally::default(), Tally::default());
     // False positives at score >= 0.3, by the distance (cells) from the

@@ -15,7 +15,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use slamdoom_detect::eval::{EVAL_MIN_SCORE, EVAL_TOP_K};
-use slamdoom_detect::{Dataset, Detector, Split};
+use slamdoom_detect::{Dataset, DetectOptions, Detector, Split};
 use tch::Device;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -33,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let ds = Dataset::open(&PathBuf::from(data))?;
     let mut det = Detector::load(&PathBuf::from(model), Device::Cpu)?;
-    det.set_input(input)?;
+    det.configure(DetectOptions { input, ..DetectOptions::default() })?;
     det.meta.check_frames(&ds)?;
     let mut w = std::io::BufWriter::new(std::fs::File::create(out)?);
     let recs = ds.split(split);

@@ -38,7 +38,7 @@ fn input(det: &Detector, batch: i64, [width, height]: [usize; 2]) -> Tensor {
 
 /// The detector's input size at detection.
 fn detection_size(det: &Detector) -> [usize; 2] {
-    [det.meta.input_width(), det.meta.input_height()]
+    det.input_size()
 }
 
 /// The convolutions of one inference pass (as detection runs it: batch
@@ -106,9 +106,6 @@ pub fn time_training_step(det: &Detector, batch: i64, size: [usize; 2], iters: u
         let mut loss = out.heatmap.sum(Kind::Float) + out.size.sum(Kind::Float) + out.offset.sum(Kind::Float);
         if let Some(q) = &out.quality {
             loss += q.sum(Kind::Float);
-        }
-        if let Some(s) = &out.segment {
-            loss += s.sum(Kind::Float);
         }
         opt.backward_step(&(loss * 1e-6))?;
         if i >= 2 {
@@ -203,8 +200,8 @@ mod tests {
         let train_full = training_convs(&det, 1, [256, 192]);
         let (small, full) = (multiply_adds(&train), multiply_adds(&train_full));
         assert_eq!(small * 4, full, "{small} x 4 != {full}");
-        // Training adds the segmentation head's 1x1 to inference's layers.
-        assert_eq!(train_full.len(), one.len() + 1);
+        // Training runs the layers inference runs.
+        assert_eq!(train_full.len(), one.len());
     }
 
     #[test]

@@ -413,30 +413,6 @@ impl AreaResize {
     }
 }
 
-/// Folds each `f x f` block of a planar CHW image into channels: plane
-/// `c f² + dy f + dx` of the output holds pixel (f x + dx, f y + dy) of
-/// plane `c` (PyTorch's `pixel_unshuffle` order). Lossless, unlike
-/// [`downsample_chw`]: the network sees every pixel at the coarser grid.
-pub fn space_to_depth(chw: &[u8], w: usize, h: usize, f: usize, out: &mut Vec<u8>) {
-    let (ow, oh) = (w / f, h / f);
-    let planes = chw.len() / (w * h);
-    out.clear();
-    out.resize(planes * f * f * ow * oh, 0);
-    for c in 0..planes {
-        for y in 0..oh * f {
-            let src = &chw[(c * h + y) * w..(c * h + y) * w + ow * f];
-            let (oy, dy) = (y / f, y % f);
-            for dx in 0..f {
-                let plane = (c * f + dy) * f + dx;
-                let dst = &mut out[(plane * oh + oy) * ow..(plane * oh + oy + 1) * ow];
-                for (d, s) in dst.iter_mut().zip(src.iter().skip(dx).step_by(f)) {
-                    *d = *s;
-                }
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -499,17 +475,5 @@ mod tests {
         let mut one = Vec::new();
         AreaResize::new((3, 1), (2, 1)).append_plane(&[0, 30, 60], &mut one);
         assert_eq!(one, vec![10, 50]);
-    }
-
-    #[test]
-    fn space_to_depth_keeps_every_pixel_in_unshuffle_order() {
-        // One 4x2 plane 0..8, factor 2 -> 4 planes of 2x1.
-        let chw: Vec<u8> = (0..8).collect();
-        let mut out = Vec::new();
-        space_to_depth(&chw, 4, 2, 2, &mut out);
-        // Plane (dy, dx): (0,0) -> 0, 2; (0,1) -> 1, 3; (1,0) -> 4, 6; (1,1) -> 5, 7.
-        assert_eq!(out, vec![0, 2, 1, 3, 4, 6, 5, 7]);
-        let t = tch::Tensor::from_slice(&chw).view([1, 1, 2, 4]).pixel_unshuffle(2);
-        assert_eq!(Vec::<u8>::try_from(t.flatten(0, -1)).expect("bytes"), out);
     }
 }

@@ -31,7 +31,11 @@
 //!   last features, unused at inference): a dense class signal on every
 //!   cell, where the heatmap loss has positives only at object centres.
 //!   Measured: no gain at the default budget (map50 0.428 vs 0.429), so it
-//!   is off by default.
+//!   was removed, with the other options measured without gain (space-to-
+//!   depth input, the stem, output stride 2, separable layers, ln(size)
+//!   regression, the quality loss weighed by score, early crops, the
+//!   weight average, the second stage's pixels and hit target; see
+//!   `results/detect.md`).
 //! - Width: channels 24-48-96-192 by default (`--width 1.5`). Measured at
 //!   3,000 iterations on the same data: width 1 map50 0.356, space-to-depth
 //!   full-resolution input 0.372, width 1.5 0.416; at 12,000 iterations
@@ -39,7 +43,7 @@
 //!   data (80 episodes) and 20,000 iterations 0.615 (all with 3x3-peak
 //!   decoding). Regressing ln(box
 //!   size) instead of the size in cells (`--log-size`) gave 0.421 vs 0.416
-//!   at 3,000 iterations, within noise, so it is off by default.
+//!   at 3,000 iterations, within noise, so it was removed.
 //! - Arithmetic: on a CPU with native bf16 (AVX512-BF16/AMX) training and
 //!   inference run in bf16 mixed precision by default (`--precision
 //!   auto`): 1.5x the training images/s and 2.9 vs 5.1 ms per frame for
@@ -67,8 +71,8 @@
 //!   map50 0.575 without either, 0.606 / 0.615 with GIoU weight 1 / 2,
 //!   0.643 with both. Tried and not kept: dense box regression over every
 //!   Gaussian cell (TTFNet-style: 0.517) and a full-resolution stem
-//!   (`--stem`, kept as an option: 0.619 vs 0.606, but half the training
-//!   images/s and 4.3 vs 3.0 ms per frame).
+//!   (`--stem`: 0.619 vs 0.606, but half the training images/s and 4.3 vs
+//!   3.0 ms per frame; since removed).
 //! - With those (22,000 iterations on whole 160x120 frames; 26 min of
 //!   training here): map50 0.798 on 4,887 held-out frames, 0.815 with the
 //!   flip test at inference (the frame and its mirror in one batch: 3.7
@@ -91,7 +95,7 @@
 //!   the flip test (`results/detect-eval-ms.json`; 224x168 was chosen on
 //!   these val frames over 192x144, 0.840 at 5.3 ms). An exponential
 //!   moving average of the weights (`--ema`) added nothing on top (0.8457
-//!   vs 0.8464), so it is off.
+//!   vs 0.8464), so it was removed.
 //! - Decoding in clutter: half of the held-out objects overlap another of
 //!   their class (piles of pickups, monsters in a crowd), and greedy box
 //!   NMS removes the weaker of two boxes that overlap by more than its
@@ -100,7 +104,7 @@
 //!   0.859 with the same weights, and the flip test averaging the centre
 //!   offsets as well ([`model::Outputs::merge_flipped`]) **0.862**
 //!   (`results/detect-eval-soft.json`), 6.0 ms per frame. An error
-//!   breakdown of those detections (`scripts/detect_errors.py`,
+//!   breakdown of those detections (`studies/detect_errors.py`,
 //!   `results/detect-errors-soft.json`): with every detection that
 //!   overlaps an object of its class by IoU 0.1-0.5 given that object's
 //!   box, map50 would be 0.955; with every class confusion fixed, 0.874;
@@ -112,7 +116,7 @@
 //!   drawn from 160x120 to 256x192, detection still at 224x168): map50
 //!   0.862 → **0.870** at the same training time
 //!   (`results/detect-eval-s256.json`; chosen on the same val frames).
-//!   An output stride of 2 (`--stride 2`, a P2 level feeding the head) to
+//!   An output stride of 2 (`--stride 2`, a P2 level feeding the head; removed) to
 //!   keep such pairs apart did not help at 4,000 iterations (map50 0.620
 //!   vs 0.666, 29% slower training: `results/detect-ablation-4k.json`),
 //!   nor did a GIoU weight of 4 instead of 2 (0.637 vs 0.677).
@@ -139,7 +143,7 @@
 //!   pair already lie inside a supervised box.
 //!   Weighting each cell's quality loss by its class score
 //!   (`--quality-by-score`) made 0.888, within the 0.002 between two
-//!   trainings, so it is off.
+//!   trainings, so it was removed.
 //! - Tried at 4,000 iterations against these defaults
 //!   (`results/detect-ablation-4k.json`, `runs_heads`): a decoupled head
 //!   (`--box-head`: sizes, offsets and quality read their own 3x3 layer)
@@ -188,14 +192,14 @@
 //!   RGB frames alone is `--no-depth`.
 //! - For a CPU without native bf16 (`results/detect-screens-avx2.json`,
 //!   AVX2-only Zen 3, f32), tried and not kept as defaults: depthwise
-//!   separable stride-1 layers (`--separable`, [`model::Arch::separable`])
+//!   separable stride-1 layers (`--separable`, since removed)
 //!   detect in 13.1 instead of 29.3 ms with the flip test (7.7 without)
 //!   and train 1.5x faster, but made map50 0.579 against 0.753 at 4,000
 //!   iterations, every class lower; detecting at 256x192 instead of
 //!   224x168 with the same weights made 0.898 against 0.896 for 1.3x the
 //!   time (288x216: 0.880). Demoting a box that is the union of two other
 //!   boxes of its class, a decoding rule aimed at the merges above
-//!   (`scripts/detect_merge_demotion.py`), lowered map50 at every setting
+//!   (`studies/detect_merge_demotion.py`), lowered map50 at every setting
 //!   tried on 20 unseen episodes (`results/detect-merge-demotion.txt`): the
 //!   demoted boxes were mostly right, as an earlier check of the kind had
 //!   found (`results/detect-merge-check.json`).
@@ -210,7 +214,7 @@
 //!   the detector frozen; on by default, `--roi-iterations 0` skips it):
 //!   of the objects lost to a box spanning them and a same-class
 //!   neighbour, 961 of 1,099 had a correct box too, ranked lower (median
-//!   score 0.19; `scripts/detect_merge_rescue.py`,
+//!   score 0.19; `studies/detect_merge_rescue.py`,
 //!   `results/detect-merge-rescue.json`), so the ranking, not the boxes, was at fault. A small head
 //!   reads each candidate box's features (a 5x5 grid of bilinear samples
 //!   over the box enlarged by a quarter, on the top pyramid level reduced
@@ -232,10 +236,11 @@
 //!   to train), 128 instead of 64 candidate cells per training frame
 //!   (0.9027; 0.8979 on the further episodes), averaging the IoU read in
 //!   the flip test's mirror image (0.9047 for +2 ms). An option, off by
-//!   default: the head also reading 8x8 samples of the input image over
-//!   the box (`--roi-pixels`: 0.9060, and 0.9013 against 0.9001 on the
-//!   further episodes, for ~3% more detection time;
-//!   `results/detect-roi-pixels.json`).
+//!   default, then removed: the head also reading 8x8 samples of the
+//!   input image over the box (`--roi-pixels`: 0.9060, and 0.9013 against
+//!   0.9001 on the further episodes, for ~3% more detection time;
+//!   `results/detect-roi-pixels.json`; see the 5,000-iteration stage
+//!   below).
 //!   With the stage, decoding uses Soft-NMS at σ = 0.3
 //!   ([`DEFAULT_DECODING_ROI`]; 0.5 without one): the stage scores a
 //!   duplicate box of an object about as high as the box it duplicates,
@@ -251,7 +256,7 @@
 //!   tool: `train` does not run it and a checkpoint without a tuned
 //!   decoding keeps the defaults.
 //! - What a better stage could give (`examples/dump_candidates.rs`, then
-//!   `scripts/detect_decoding_study.py`, `results/detect-roi-logit.json`):
+//!   `studies/detect_decoding_study.py`, `results/detect-roi-logit.json`):
 //!   98.0% of the held-out objects have a candidate of their class at IoU
 //!   ≥ 0.5, and with the stage's IoU replaced by the true one map50 would
 //!   be 0.944-0.953 (powers 0.5-2). Among candidates near an object the
@@ -335,7 +340,7 @@
 //!   by seed 1 only (seed 2: 0.9278). The stage trains on the frames the
 //!   detector's training loaded ([`train::training_frames`],
 //!   [`roi_train::train_roi_on`]), so they are decoded once. With `--roi-pixels` the 5,000-iteration stage
-//!   made 0.9302 (0.9259 on the tuning episodes): not taken. Its peak
+//!   made 0.9302 (0.9259 on the tuning episodes): not taken, and removed. Its peak
 //!   learning rate 2e-3 instead of 1e-3, chosen on the tuning episodes
 //!   (0.9273 → 0.9293 and 0.9261 → 0.9269 for the two seeds), made
 //!   0.9314 → 0.9311 and 0.9278 → 0.9288 held out: the default now. The
@@ -370,7 +375,7 @@
 //!   34 min 12 s on a slow hour of the host; `results/detect-seeds-zen5.json`).
 //!   Tried and not taken: progressive resizing (`--early-crop 128x96`
 //!   over the first half: ~10% less first-stage time, map50 0.9284 →
-//!   0.9245; `results/detect-early-crop-zen5.json`) and a 3x weight on
+//!   0.9245; `results/detect-early-crop-zen5.json`; removed) and a 3x weight on
 //!   the rarest class in the second stage's loss (0.9284 → 0.9288 held
 //!   out, 0.9243 → 0.9238 on the tuning episodes;
 //!   `results/detect-roi-class-weight-zen5.json`).
@@ -402,12 +407,12 @@ pub use boxes::{BBox, GtBox, LabelRule};
 pub use dataset::{Dataset, Split};
 pub use detector::{
     Candidates, ClassDecoding, DEFAULT_DECODING, DEFAULT_DECODING_ROI, DEFAULT_DIR, DEFAULT_QUALITY_POWER,
-    DEFAULT_ROI_SCORE, Detector, DetectorMeta,
+    DEFAULT_ROI_SCORE, DetectOptions, Detector, DetectorMeta,
 };
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
 pub use generate::{GenConfig, generate};
-pub use roi::{RoiScore, RoiTarget};
+pub use roi::RoiScore;
 pub use roi_train::{RoiProgress, train_roi, train_roi_on};
 pub use target::Suppression;
 pub use train::{TrainConfig, train, train_on, training_frames};

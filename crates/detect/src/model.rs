@@ -2,9 +2,9 @@
 //! "Objects as Points").
 //!
 //! ```text
-//! input 3 x H x W (any multiple of 8; 224x168 at detection and 160x120
-//!   training crops by default), bytes scaled to [-0.5, 0.5]
-//!   (or, space-to-depth, a 2H x 2W frame folded into 12 x H x W)
+//! input 3 x H x W (4 planes with the depth buffer, the default; any
+//!   multiple of 8; 224x168 at detection and 160x120 training crops by
+//!   default), bytes scaled to [-0.5, 0.5]
 //! C2  conv3x3/2 16                      H/2
 //! C4  conv3x3/2 32, conv3x3 32          H/4
 //! C8  conv3x3/2 64, conv3x3 64          H/8
@@ -16,27 +16,25 @@
 //!      (+ 1x1: 5 box-quality logits, the quality head, on by default)
 //!      (option `box_head`: a second conv3x3 48 on P4 feeds the sizes,
 //!      offsets and quality, the first one the heatmaps alone)
-//!   or, at output stride 2 (`stride = 2`):
-//! P2  = conv3x3 16 (up(1x1 P4) + 1x1 C2)
-//! head conv3x3 16 -> 1x1: the same outputs at H/2
-//!      (training only: 1x1 -> 6 per-cell class logits, an auxiliary
-//!      segmentation loss on the labels-buffer masks)
 //! ```
 //! Every conv is followed by batch norm and ReLU (the 1x1 laterals and the
-//! final 1x1 outputs excepted). With [`Arch::separable`] every stride-1 3x3
-//! (c4b, c8b, c16b, the context block, P8, P4, P2, the head, the box head)
-//! is a depthwise 3x3 and a 1x1 instead (MobileNet v1's block). At width 1 (the channels above) about
+//! final 1x1 outputs excepted). At width 1 (the channels above) about
 //! 0.39 M parameters and ~115 M multiply-adds at 160x120; the default width
 //! 1.5 multiplies every channel count by 1.5 (with the context block,
 //! the quality head and the depth plane: 573 M multiply-adds a pass at
 //! 224x168, as [`crate::cost`] counts them from a forward pass).
+//!
+//! Measured without gain and removed (`results/detect.md`): a
+//! space-to-depth input and a full-resolution stem on it, output stride 2
+//! (a P2 level), depthwise separable stride-1 layers, ln(size) regression
+//! and an auxiliary segmentation head.
 
 use serde::Serialize;
 use tch::nn::{self, ModuleT};
 use tch::{Kind, Tensor};
 
-/// Default output stride of the heatmaps relative to the input (2 is the
-/// other choice, see [`CenterNet::with_options`]).
+/// Output stride of the heatmaps relative to the input: input pixels per
+/// output cell.
 pub const STRIDE: i64 = 4;
 
 /// Heatmap logit bias at initialisation: sigmoid = 0.1, CenterNet's prior,
@@ -44,8 +42,7 @@ pub const STRIDE: i64 = 4;
 const PRIOR_BIAS: f64 = -2.19;
 
 /// Image bytes (u8, or float in [0, 255]) as the network reads them: f32 in
-/// [-0.5, 0.5]. The second stage's pixel samples ([`crate::roi`]) use it
-/// too, so both read the same values.
+/// [-0.5, 0.5].
 pub fn input_scale(x: &Tensor) -> Tensor {
     x.to_kind(Kind::Float) / 255.0 - 0.5
 }
@@ -157,16 +154,11 @@ struct ConvBn {
     conv: nn::Conv2D,
     bn: nn::BatchNorm,
     stride: i64,
-    /// Padding of `conv`: its dilation for a 3x3, 0 for a 1x1 (the
-    /// pointwise half of a separable layer).
-    padding: i64,
+    /// Dilation of the 3x3 convolution, and its padding (which keeps the
+    /// size at stride 1).
     dilation: i64,
-    groups: i64,
     /// Inference weights and bias with the batch norm folded in.
     fused: Option<(Tensor, Tensor)>,
-    /// A separable layer's depthwise 3x3 half (batch norm and ReLU of its
-    /// own), run before `conv`, which is then the 1x1 pointwise half.
-    depthwise: Option<Box<ConvBn>>,
 }
 
 impl ConvBn {
@@ -176,47 +168,24 @@ impl ConvBn {
 
     /// A 3x3 convolution with holes of `dilation` (padded to keep the size).
     fn dilated(p: &nn::Path, i: i64, o: i64, stride: i64, dilation: i64) -> Self {
-        Self::grouped(p, i, o, 3, stride, dilation, 1)
-    }
-
-    fn grouped(p: &nn::Path, i: i64, o: i64, k: i64, stride: i64, dilation: i64, groups: i64) -> Self {
-        let padding = if k == 1 { 0 } else { dilation };
-        let cfg = nn::ConvConfig { stride, padding, dilation, groups, bias: false, ..Default::default() };
+        let cfg = nn::ConvConfig { stride, padding: dilation, dilation, bias: false, ..Default::default() };
         Self {
-            conv: nn::conv2d(p / "conv", i, o, k, cfg),
+            conv: nn::conv2d(p / "conv", i, o, 3, cfg),
             bn: nn::batch_norm2d(p / "bn", o, Default::default()),
             stride,
-            padding,
             dilation,
-            groups,
             fused: None,
-            depthwise: None,
         }
-    }
-
-    /// A stride-1 3x3 layer, full (`separable` false) or depthwise
-    /// separable: a depthwise 3x3 (one filter per channel, dilated by
-    /// `dilation`) with batch norm and ReLU, then a pointwise 1x1 from `i`
-    /// to `o` channels (MobileNet v1's block: 9i + io multiply-adds per
-    /// cell against 9io, 1/9 + 1/o of them).
-    fn same(p: &nn::Path, i: i64, o: i64, dilation: i64, separable: bool) -> Self {
-        if !separable {
-            return Self::dilated(p, i, o, 1, dilation);
-        }
-        let dw = Self::grouped(&(p / "dw"), i, i, 3, 1, dilation, i);
-        Self { depthwise: Some(Box::new(dw)), ..Self::grouped(p, i, o, 1, 1, 1, 1) }
     }
 
     /// `x` in f32 or bf16; the convolution computes in `x`'s type (the
     /// weights cast to it), the batch norm keeps f32 statistics either way.
     fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        let dw = self.depthwise.as_ref().map(|d| d.forward(x, train));
-        let x = dw.as_ref().unwrap_or(x);
-        let (s, pad, d, g) = ([self.stride; 2], [self.padding; 2], [self.dilation; 2], self.groups);
+        let (s, d) = ([self.stride; 2], [self.dilation; 2]);
         match (&self.fused, train) {
-            (Some((w, b)), false) => conv(x, &w.to_kind(x.kind()), Some(&b.to_kind(x.kind())), s, pad, d, g).relu(),
+            (Some((w, b)), false) => conv(x, &w.to_kind(x.kind()), Some(&b.to_kind(x.kind())), s, d, d, 1).relu(),
             _ => {
-                let y = conv(x, &self.conv.ws.to_kind(x.kind()), None, s, pad, d, g);
+                let y = conv(x, &self.conv.ws.to_kind(x.kind()), None, s, d, d, 1);
                 self.bn.forward_t(&y, train).relu()
             }
         }
@@ -226,9 +195,6 @@ impl ConvBn {
     /// W' = W γ/σ, b' = β - μ γ/σ per output channel (σ = sqrt(var + ε)),
     /// kept in `kind` (f32, or bf16 for mixed-precision inference).
     fn fuse(&mut self, kind: Kind) {
-        if let Some(d) = self.depthwise.as_mut() {
-            d.fuse(kind);
-        }
         let Some(beta) = self.bn.bs.as_ref() else { return };
         let Some(gamma) = self.bn.ws.as_ref() else { return };
         let f = tch::no_grad(|| {
@@ -241,52 +207,32 @@ impl ConvBn {
     }
 
     fn unfuse(&mut self) {
-        if let Some(d) = self.depthwise.as_mut() {
-            d.unfuse();
-        }
         self.fused = None;
     }
 }
 
 /// The shape of a [`CenterNet`]: the choices [`CenterNet::with_options`]
-/// builds from (the defaults: width 1, no stem, no context block, output
-/// stride 4, full 3x3 convolutions).
+/// builds from (the defaults: width 1, no context block).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Arch {
     /// Every layer's channels scaled by `width` (rounded to multiples of
     /// 8; compute grows with its square).
     pub width: f64,
-    /// A stride-1 3x3 convolution (16 channels times `width`) in front of
-    /// `c2`. On a space-to-depth input it reads the full-resolution frame
-    /// through a 6x6 window at stride 2 before the backbone halves it, for
-    /// boxes of a few pixels whose edges the averaged input blurs.
-    pub stem: bool,
     /// A residual 3x3 convolution of dilation 2 at stride 16 that widens
     /// the receptive field (~87 to ~150 input pixels) for objects that
     /// fill a large part of a larger input.
     pub context: bool,
-    /// The output stride, 4 or 2. At 2 a P2 level (up(1x1 P4) + 1x1 C2, a
-    /// 3x3 convolution) feeds a narrower head at twice the resolution, for
-    /// objects of one class whose centres fall in the same or neighbouring
-    /// stride-4 cells (a row of pickups, one monster behind another).
-    pub stride: i64,
-    /// Every stride-1 3x3 layer (c4b, c8b, c16b, the context block, P8,
-    /// P4, P2, the head, the box head) is depthwise separable: a depthwise 3x3
-    /// and a pointwise 1x1, each with batch norm and ReLU. The strided
-    /// layers stay full convolutions: they make the channels.
-    pub separable: bool,
 }
 
 impl Default for Arch {
     fn default() -> Self {
-        Self { width: 1.0, stem: false, context: false, stride: STRIDE, separable: false }
+        Self { width: 1.0, context: false }
     }
 }
 
 /// The detector network.
 #[derive(Debug)]
 pub struct CenterNet {
-    stem: Option<ConvBn>,
     c2: ConvBn,
     c4a: ConvBn,
     c4b: ConvBn,
@@ -302,48 +248,29 @@ pub struct CenterNet {
     lat8p: nn::Conv2D,
     lat4: nn::Conv2D,
     p4: ConvBn,
-    /// At output stride 2: the stride-2 level (laterals from P4 and C2).
-    fine: Option<Fine>,
     head: ConvBn,
     hm: nn::Conv2D,
     reg: nn::Conv2D,
-    seg: nn::Conv2D,
     /// Optional box-quality head (see [`CenterNet::with_quality`]).
     quality: Option<nn::Conv2D>,
     /// Optional separate 3x3 layer feeding the box outputs (see
     /// [`CenterNet::with_box_head`]); without it `head` feeds all outputs.
     box_head: Option<ConvBn>,
     classes: i64,
-    stride: i64,
     /// Compute in bfloat16 (mixed precision; see [`CenterNet::set_bf16`]).
     bf16: bool,
-    /// Sizes regressed as ln(cells) (see [`CenterNet::set_log_size`]).
-    log_size: bool,
-}
-
-/// The stride-2 level of a network with output stride 2.
-#[derive(Debug)]
-struct Fine {
-    lat4p: nn::Conv2D,
-    lat2: nn::Conv2D,
-    p2: ConvBn,
 }
 
 /// The network's raw outputs.
 #[derive(Debug)]
 pub struct Outputs {
-    /// Class heatmap logits `[B, classes, H/s, W/s]` (s: the output stride).
+    /// Class heatmap logits `[B, classes, H/s, W/s]` (s: the output
+    /// stride, [`STRIDE`]).
     pub heatmap: Tensor,
     /// Box width and height in output cells `[B, 2, H/s, W/s]`.
     pub size: Tensor,
-    /// A log-size network's raw size outputs, ln(cells) (what its loss
-    /// compares); `None` for a network regressing cells directly.
-    pub size_log: Option<Tensor>,
     /// Sub-cell offset of the centre `[B, 2, H/s, W/s]`.
     pub offset: Tensor,
-    /// Training only: per-cell class logits `[B, classes + 1, H/s, W/s]`
-    /// (0 = background) of the auxiliary segmentation head.
-    pub segment: Option<Tensor>,
     /// Box-quality logits `[B, classes, H/s, W/s]`: the IoU the network
     /// expects between the box it regresses at a cell and the object of
     /// that class the cell belongs to (`None` without the quality head).
@@ -376,9 +303,7 @@ impl Outputs {
         Outputs {
             heatmap: p.logit(1e-6),
             size: (first(&self.size) + mirror(&self.size)) * 0.5,
-            size_log: None,
             offset: Tensor::cat(&[ox, oy], 1),
-            segment: None,
             quality,
             // The image's own features: a box and its mirror do not read
             // the same cells the same way round.
@@ -404,10 +329,7 @@ impl Outputs {
 
 impl CenterNet {
     /// Builds the network under `p` for `classes` classes and
-    /// `in_channels` input planes: 3 for RGB, 3 f² for frames `f` times
-    /// larger folded into channels (space-to-depth, see
-    /// [`crate::dataset::space_to_depth`]), which keeps small objects'
-    /// full-resolution colours at almost no cost.
+    /// `in_channels` input planes (3 for RGB, 4 for RGB-D).
     pub fn new(p: &nn::Path, classes: i64, in_channels: i64) -> Self {
         Self::with_width(p, classes, in_channels, 1.0)
     }
@@ -419,57 +341,48 @@ impl CenterNet {
     }
 
     /// The network `arch` describes (see [`Arch`] for each choice).
-    ///
-    /// Panics on an output stride other than 4 or 2 (checkpoints are
-    /// validated before, see `DetectorMeta::validate`).
     pub fn with_options(p: &nn::Path, classes: i64, in_channels: i64, arch: &Arch) -> Self {
-        let Arch { width, stem, context, stride, separable } = *arch;
-        assert!(stride == 2 || stride == 4, "output stride {stride} (2 or 4)");
+        let Arch { width, context } = *arch;
         let ch = |c: i64| (((c as f64 * width) / 8.0).round() as i64).max(1) * 8;
-        let (c2, c4, c8, c16, f8, f4, f2) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48), ch(16));
-        let same = |name: &str, i, o| ConvBn::same(&(p / name), i, o, 1, separable);
-        let fine = (stride == 2).then(|| Fine {
-            lat4p: nn::conv2d(p / "lat4p", f4, f2, 1, Default::default()),
-            lat2: nn::conv2d(p / "lat2", c2, f2, 1, Default::default()),
-            p2: same("p2", f2, f2),
-        });
-        let fh = if fine.is_some() { f2 } else { f4 };
+        let (c2, c4, c8, c16, f8, f4) = (ch(16), ch(32), ch(64), ch(128), ch(64), ch(48));
+        let same = |name: &str, i, o| ConvBn::new(&(p / name), i, o, 1);
         let one = |name: &str, i, o| nn::conv2d(p / name, i, o, 1, Default::default());
         let hm_cfg = nn::ConvConfig {
             bs_init: nn::Init::Const(PRIOR_BIAS),
             ws_init: nn::Init::Randn { mean: 0.0, stdev: 0.01 },
             ..Default::default()
         };
-        let stem = stem.then(|| ConvBn::new(&(p / "stem"), in_channels, c2, 1));
-        let c2_in = if stem.is_some() { c2 } else { in_channels };
-        Self {
-            stem,
-            c2: ConvBn::new(&(p / "c2"), c2_in, c2, 2),
+        let net = Self {
+            c2: ConvBn::new(&(p / "c2"), in_channels, c2, 2),
             c4a: ConvBn::new(&(p / "c4a"), c2, c4, 2),
             c4b: same("c4b", c4, c4),
             c8a: ConvBn::new(&(p / "c8a"), c4, c8, 2),
             c8b: same("c8b", c8, c8),
             c16a: ConvBn::new(&(p / "c16a"), c8, c16, 2),
             c16b: same("c16b", c16, c16),
-            ctx: context.then(|| ConvBn::same(&(p / "ctx"), c16, c16, 2, separable)),
+            ctx: context.then(|| ConvBn::dilated(&(p / "ctx"), c16, c16, 1, 2)),
             lat16: one("lat16", c16, f8),
             lat8: one("lat8", c8, f8),
             p8: same("p8", f8, f8),
             lat8p: one("lat8p", f8, f4),
             lat4: one("lat4", c4, f4),
             p4: same("p4", f4, f4),
-            fine,
-            head: same("head", fh, fh),
-            hm: nn::conv2d(p / "hm", fh, classes, 1, hm_cfg),
-            reg: one("reg", fh, 4),
-            seg: one("seg", fh, classes + 1),
+            head: same("head", f4, f4),
+            hm: nn::conv2d(p / "hm", f4, classes, 1, hm_cfg),
+            reg: one("reg", f4, 4),
             quality: None,
             box_head: None,
             classes,
-            stride,
             bf16: false,
-            log_size: false,
-        }
+        };
+        // The auxiliary segmentation head that followed `reg` (a 1x1 to
+        // classes + 1 logits, measured without gain and removed) drew its
+        // initial weights from the generator here: the same draws,
+        // discarded, keep each seed's initial weights of the layers made
+        // after it (the quality head, the box head, the second stage) as
+        // they were, and so every training of the defaults as it was.
+        let _ = Tensor::zeros([classes + 1, f4, 1, 1], (Kind::Float, p.device())).uniform_(-1.0, 1.0);
+        net
     }
 
     /// Adds a box-quality head under `p`: a 1x1 convolution from the head's
@@ -499,8 +412,7 @@ impl CenterNet {
     /// object's edges lie need not also say which class it is.
     pub fn with_box_head(mut self, p: &nn::Path) -> Self {
         let fh = self.reg.ws.size()[1];
-        let separable = self.c4b.depthwise.is_some();
-        self.box_head = Some(ConvBn::same(&(p / "box_head"), fh, fh, 1, separable));
+        self.box_head = Some(ConvBn::new(&(p / "box_head"), fh, fh, 1));
         self
     }
 
@@ -510,8 +422,7 @@ impl CenterNet {
     }
 
     fn blocks(&mut self) -> Vec<&mut ConvBn> {
-        let mut v: Vec<&mut ConvBn> = self.stem.iter_mut().collect();
-        v.extend([
+        let mut v: Vec<&mut ConvBn> = vec![
             &mut self.c2,
             &mut self.c4a,
             &mut self.c4b,
@@ -522,8 +433,7 @@ impl CenterNet {
             &mut self.p8,
             &mut self.p4,
             &mut self.head,
-        ]);
-        v.extend(self.fine.iter_mut().map(|f| &mut f.p2));
+        ];
         v.extend(self.ctx.iter_mut());
         v.extend(self.box_head.iter_mut());
         v
@@ -547,14 +457,6 @@ impl CenterNet {
         self.unfuse();
     }
 
-    /// Regress box sizes as ln(cells) instead of cells: an L1 error then
-    /// weighs the same relative error at every size, as IoU does (a
-    /// one-pixel error costs a 6-pixel box half its IoU, a 60-pixel box
-    /// nothing). The outputs' `size` is in cells either way.
-    pub fn set_log_size(&mut self, on: bool) {
-        self.log_size = on;
-    }
-
     /// Whether the network computes in bfloat16.
     pub fn is_bf16(&self) -> bool {
         self.bf16
@@ -574,11 +476,6 @@ impl CenterNet {
         self.classes
     }
 
-    /// Output stride: input pixels per output cell (4 or 2).
-    pub fn stride(&self) -> i64 {
-        self.stride
-    }
-
     /// Forward pass on a u8 (or float in [0, 255]) batch `[B, C, H, W]`.
     pub fn forward(&self, x: &Tensor, train: bool) -> Outputs {
         let x = input_scale(x).to_kind(self.kind());
@@ -587,10 +484,6 @@ impl CenterNet {
         let one = |c: &nn::Conv2D, x: &Tensor| {
             let b = c.bs.as_ref().map(|b| b.to_kind(x.kind()));
             conv(x, &c.ws.to_kind(x.kind()), b.as_ref(), [1, 1], [0, 0], [1, 1], 1)
-        };
-        let x = match &self.stem {
-            Some(st) => st.forward(&x, train),
-            None => x,
         };
         let c2 = self.c2.forward(&x, train);
         let c4 = self.c4b.forward(&self.c4a.forward(&c2, train), train);
@@ -606,25 +499,17 @@ impl CenterNet {
         };
         let p8 = self.p8.forward(&(up(&one(&self.lat16, &c16), &c8) + one(&self.lat8, &c8)), train);
         let p4 = self.p4.forward(&(up(&one(&self.lat8p, &p8), &c4) + one(&self.lat4, &c4)), train);
-        let top = match &self.fine {
-            Some(f) => f.p2.forward(&(up(&one(&f.lat4p, &p4), &c2) + one(&f.lat2, &c2)), train),
-            None => p4,
-        };
-        let h = self.head.forward(&top, train);
-        let hb = self.box_head.as_ref().map(|b| b.forward(&top, train));
+        let h = self.head.forward(&p4, train);
+        let hb = self.box_head.as_ref().map(|b| b.forward(&p4, train));
         let hb = hb.as_ref().unwrap_or(&h);
         let f32 = |t: Tensor| t.to_kind(Kind::Float);
         let reg = f32(one(&self.reg, hb));
-        let raw = reg.narrow(1, 0, 2);
-        let (size, size_log) = if self.log_size { (raw.clamp_max(8.0).exp(), Some(raw)) } else { (raw, None) };
         Outputs {
             heatmap: f32(one(&self.hm, &h)),
-            size,
-            size_log,
+            size: reg.narrow(1, 0, 2),
             offset: reg.narrow(1, 2, 2),
-            segment: train.then(|| f32(one(&self.seg, &h))),
             quality: self.quality.as_ref().map(|q| f32(one(q, hb))),
-            features: Some(top),
+            features: Some(p4),
         }
     }
 }
@@ -651,15 +536,7 @@ mod tests {
         // The mirror's x offsets are 1 - x from the mirrored cell.
         let moff = Tensor::cat(&[off.narrow(1, 0, 1).ones_like() - off.narrow(1, 0, 1), off.narrow(1, 1, 1)], 1);
         let offsets = Tensor::cat(&[off.shallow_clone(), moff.flip([3])], 0);
-        let o = Outputs {
-            heatmap: pair(&h),
-            size: pair(&sz),
-            size_log: None,
-            offset: offsets,
-            segment: None,
-            quality: None,
-            features: None,
-        };
+        let o = Outputs { heatmap: pair(&h), size: pair(&sz), offset: offsets, quality: None, features: None };
         let m = o.merge_flipped();
         assert_eq!(m.heatmap.size(), vec![3, 5, 6, 8]);
         let close = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]) < 1e-4;
@@ -669,15 +546,7 @@ mod tests {
         let one = Tensor::full([2, 1, 1, 4], -20.0, (Kind::Float, Device::Cpu));
         let _ = one.get(1).get(0).get(0).get(0).fill_(20.0);
         let z = Tensor::zeros([2, 2, 1, 4], (Kind::Float, Device::Cpu));
-        let o = Outputs {
-            heatmap: one,
-            size: z.shallow_clone(),
-            size_log: None,
-            offset: z,
-            segment: None,
-            quality: None,
-            features: None,
-        };
+        let o = Outputs { heatmap: one, size: z.shallow_clone(), offset: z, quality: None, features: None };
         let p = o.merge_flipped().heatmap.sigmoid();
         assert!((p.double_value(&[0, 0, 0, 3]) - 0.5).abs() < 1e-4 && p.double_value(&[0, 0, 0, 0]) < 1e-4);
     }
@@ -690,9 +559,7 @@ mod tests {
         let o = |q: Option<Tensor>| Outputs {
             heatmap: cell(0.8),
             size: z.shallow_clone(),
-            size_log: None,
             offset: z.shallow_clone(),
-            segment: None,
             quality: q,
             features: None,
         };
@@ -707,9 +574,7 @@ mod tests {
         let pair = Outputs {
             heatmap: Tensor::zeros([2, 1, 1, 2], (Kind::Float, Device::Cpu)),
             size: zz.shallow_clone(),
-            size_log: None,
             offset: zz,
-            segment: None,
             quality: Some(q),
             features: None,
         };
@@ -780,19 +645,6 @@ mod tests {
         assert!((p - 0.1).abs() < 0.02, "{p}");
         let params: i64 = vs.trainable_variables().iter().map(|t| t.numel() as i64).sum();
         assert!((300_000..450_000).contains(&params), "{params} parameters");
-        // Space-to-depth: 12 planes of the same grid in, the same grid out.
-        let vs2 = nn::VarStore::new(Device::Cpu);
-        let net2 = CenterNet::new(&vs2.root(), 5, 12);
-        let x2 = Tensor::zeros([1, 12, 120, 160], (Kind::Uint8, Device::Cpu));
-        assert_eq!(net2.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
-        // The stem: one more 3x3 layer at full grid resolution, same outputs.
-        let vs3 = nn::VarStore::new(Device::Cpu);
-        let net3 = CenterNet::with_options(&vs3.root(), 5, 12, &Arch { stem: true, ..Arch::default() });
-        assert_eq!(net3.forward(&x2, false).heatmap.size(), vec![1, 5, 30, 40]);
-        let extra: i64 = vs3.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>()
-            - vs2.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
-        // stem 12 -> 16 (3x3 + batch norm) and c2 reading 16 planes, not 12.
-        assert_eq!(extra, 12 * 16 * 9 + 2 * 16 + (16 - 12) * 16 * 9, "{extra}");
     }
 
     #[test]
@@ -823,48 +675,6 @@ mod tests {
         let diff = (&a.heatmap - &b.heatmap).abs().max().double_value(&[]);
         let scale = a.heatmap.abs().max().double_value(&[]).max(1.0);
         (a, b, diff / scale)
-    }
-
-    #[test]
-    fn separable_layers_replace_each_stride_one_3x3_and_fold_like_the_rest() {
-        let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
-        let arch = Arch { context: true, separable: true, ..Arch::default() };
-        let mut net = CenterNet::with_options(&vs.root(), 5, 3, &arch);
-        let _full = CenterNet::with_options(&vs0.root(), 5, 3, &Arch { separable: false, ..arch });
-        let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
-        // A full c -> c 3x3 with batch norm: 9c² + 2c parameters; separable:
-        // a depthwise 3x3 (9c) and a 1x1 (c²), each with batch norm (2c).
-        let saved = |c: i64| (9 * c * c + 2 * c) - (9 * c + 2 * c + c * c + 2 * c);
-        // c4b, c8b, c16b, the context block, P8, P4, the head.
-        let layers: i64 = [32, 64, 128, 128, 64, 48, 48].into_iter().map(saved).sum();
-        assert_eq!(count(&vs0) - count(&vs), layers);
-        let dw = vs.variables().into_iter().filter(|(name, t)| name.ends_with("dw.conv.weight") && t.size()[1] == 1);
-        assert_eq!(dw.count(), 7, "one depthwise 3x3 per separable layer");
-        let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
-        let (a, b, diff) = folding_difference(&mut net, &x);
-        assert_eq!(a.heatmap.size(), vec![2, 5, 30, 40]);
-        assert!(diff < 1e-4, "the folded separable layers differ by {diff} of the largest logit");
-        let d2 = (&a.size - &b.size).abs().max().double_value(&[]);
-        assert!(d2 < 1e-4 * a.size.abs().max().double_value(&[]).max(1.0), "{d2}");
-    }
-
-    #[test]
-    fn stride_two_doubles_the_grid_and_folds_like_the_rest() {
-        let (vs, vs0) = (nn::VarStore::new(Device::Cpu), nn::VarStore::new(Device::Cpu));
-        let mut net = CenterNet::with_options(&vs.root(), 5, 3, &Arch { context: true, stride: 2, ..Arch::default() });
-        let _coarse = CenterNet::with_options(&vs0.root(), 5, 3, &Arch { context: true, ..Arch::default() });
-        assert_eq!(net.stride(), 2);
-        let count = |v: &nn::VarStore| v.trainable_variables().iter().map(|t| t.numel() as i64).sum::<i64>();
-        // P2: 1x1 48 -> 16 and 16 -> 16 laterals with biases, a 3x3 16 -> 16
-        // with batch norm; the head and the outputs read 16 channels, not 48.
-        let fine = (48 * 16 + 16) + (16 * 16 + 16) + (16 * 16 * 9 + 2 * 16);
-        let head = |c: i64| c * c * 9 + 2 * c + (c * 5 + 5) + (c * 4 + 4) + (c * 6 + 6);
-        assert_eq!(count(&vs) - count(&vs0), fine + head(16) - head(48));
-        let x = Tensor::rand([2, 3, 120, 160], (Kind::Float, Device::Cpu)) * 255.0;
-        let (a, _, diff) = folding_difference(&mut net, &x);
-        assert_eq!(a.heatmap.size(), vec![2, 5, 60, 80]);
-        assert_eq!(a.size.size(), vec![2, 2, 60, 80]);
-        assert!(diff < 1e-4, "the folded P2 level differs by {diff} of the largest logit");
     }
 
     #[test]

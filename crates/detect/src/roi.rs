@@ -5,7 +5,7 @@
 //! Why: with the quality head, the default detector loses 1,099 of the
 //! objects of its 4,887 held-out frames (score ≥ 0.3) to a box spanning
 //! them and a neighbour of their class, and 961 of those have a correct
-//! box too, ranked lower (median score 0.19; `scripts/detect_merge_rescue.py`
+//! box too, ranked lower (median score 0.19; `studies/detect_merge_rescue.py`
 //! on its `slamdoom detect eval --dump`, `results/detect-merge-rescue.json`). A cell's quality logit is read at one cell; this
 //! head reads a 5x5 grid of bilinear samples spread over the whole box
 //! (enlarged by a quarter, so its edges show), and a box spanning two
@@ -20,21 +20,12 @@
 //! are finer than a 5x5 grid of stride-4 features), so the head scores
 //! boxes and leaves them where they are.
 //!
-//! Optionally (`slamdoom detect train --roi-pixels`) the head also reads
-//! an 8x8 grid of bilinear samples of the network's input image (every
-//! plane, RGB-D by default) over the same enlarged box. On the default
-//! detector (`results/detect-roi-pixels.json`): map50 0.9046 → 0.9060 on
-//! the held-out frames (every class up, by 0.0004-0.003), 0.9001 → 0.9013
-//! on 20 further episodes, for about 1 ms (3%) more a detection in f32.
-//! One training of each, a gain as small as that, so it is not the
-//! default.
-//!
-//! What it learns (`--roi-target`, [`RoiTarget`]): the box's IoU (the
-//! default) or whether that IoU reaches 0.5. Screened on one truncated
-//! base detector (2,500 iterations, 500-iteration stages, 20 unseen
-//! episodes; `results/detect-roi-target-screen.json`): map50 0.7067 for
-//! the hit target against 0.7071, map30 0.8147 against 0.8238, so the IoU
-//! stays the default.
+//! Measured without gain and removed (`results/detect.md`): the head also
+//! reading an 8x8 grid of samples of the network's input image over the
+//! box (`results/detect-roi-pixels.json`, and 0.9302 against 0.9314 held
+//! out with a 5,000-iteration stage, `results/detect-roi-length-zen5.json`),
+//! and learning whether a box's IoU reaches 0.5 instead of the IoU
+//! (`results/detect-roi-target-screen.json`: map50 0.7067 against 0.7071).
 //!
 //! It is trained after the detector, on its candidates, with the detector
 //! frozen (see [`crate::roi_train`]), so one detector's map50 with and
@@ -47,7 +38,6 @@ use tch::{Kind, Tensor};
 use crate::ap::Detection;
 use crate::boxes::{BBox, GtBox};
 use crate::error::{Error, Result};
-use crate::model::input_scale;
 
 /// Samples per side of a box's grid.
 pub const SIDE: i64 = 5;
@@ -57,9 +47,6 @@ pub const CONTEXT: f32 = 1.25;
 const REDUCED: i64 = 32;
 /// Width of the two hidden layers.
 const HIDDEN: i64 = 192;
-/// Samples per side of a box's grid on the network's input image, for a
-/// head that reads pixels too ([`RoiHead::new`]'s `pixels`).
-pub const PIXEL_SIDE: i64 = 8;
 /// A candidate overlapping a difficult object of its class by at least
 /// this IoU, and more than any other object of its class, is ignored.
 pub const IGNORE_IOU: f32 = 0.3;
@@ -96,8 +83,6 @@ impl RoiOutputs {
 /// The head: 1x1 reduction, sampling, two hidden layers, outputs.
 #[derive(Debug)]
 pub struct RoiHead {
-    /// Planes of the input image the head samples too (0: features only).
-    pixels: i64,
     reduce: nn::Conv2D,
     fc1: nn::Linear,
     fc2: nn::Linear,
@@ -106,14 +91,11 @@ pub struct RoiHead {
 
 impl RoiHead {
     /// A head under `p` reading `features` channels, for `classes`
-    /// classes, and, when `pixels` is above 0, a [`PIXEL_SIDE`]²-sample
-    /// grid over the box on the `pixels` planes of the network's input
-    /// image too. Its outputs start at zero: IoU 0.5 for every box.
-    pub fn new(p: &nn::Path, features: i64, classes: i64, pixels: i64) -> Self {
+    /// classes. Its outputs start at zero: IoU 0.5 for every box.
+    pub fn new(p: &nn::Path, features: i64, classes: i64) -> Self {
         let zero = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
-        let inputs = REDUCED * SIDE * SIDE + pixels * PIXEL_SIDE * PIXEL_SIDE + 2;
+        let inputs = REDUCED * SIDE * SIDE + 2;
         Self {
-            pixels,
             reduce: nn::conv2d(p / "reduce", features, REDUCED, 1, Default::default()),
             fc1: nn::linear(p / "fc1", inputs, HIDDEN, Default::default()),
             fc2: nn::linear(p / "fc2", HIDDEN, HIDDEN, Default::default()),
@@ -121,15 +103,8 @@ impl RoiHead {
         }
     }
 
-    /// Planes of the input image the head reads (0: none).
-    pub fn pixels(&self) -> i64 {
-        self.pixels
-    }
-
     /// The head's outputs for `boxes` on `features` `[B, F, H, W]`, in
-    /// the boxes' order. A head reading pixels takes the network's input
-    /// `image` too (`[B, planes, H·s, W·s]`, bytes as u8 or f32, any stride
-    /// `s`): without it, it is an error; a head reading none ignores it.
+    /// the boxes' order.
     ///
     /// It computes in the features' precision: f32, or bf16 as a bf16
     /// network hands them over, with the convolution and the hidden layers
@@ -139,7 +114,7 @@ impl RoiHead {
     /// 38.5 ms instead of 43.7 (415 against 366 frames/s, the same day),
     /// and map50 moved by at most 0.0004 on two detectors
     /// (`results/detect-adamw-roi-bf16-zen5.json`).
-    pub fn forward(&self, features: &Tensor, image: Option<&Tensor>, boxes: &[RoiBox]) -> Result<RoiOutputs> {
+    pub fn forward(&self, features: &Tensor, boxes: &[RoiBox]) -> RoiOutputs {
         let kind = features.kind();
         let at = |t: &Tensor| t.to_kind(kind);
         let bias = |b: &Option<Tensor>| b.as_ref().map(at);
@@ -155,14 +130,6 @@ impl RoiHead {
             .to_kind(Kind::Float);
         let mut parts = vec![sample(&reduced, boxes, SIDE)];
         let dev = features.device();
-        if self.pixels > 0 {
-            let Some(image) = image else {
-                return Err(Error::Config("this second stage reads the input image: none was given".into()));
-            };
-            // `sample` places a box by its fraction of the map, so boxes in
-            // output cells land on the same place of the image.
-            parts.push(sample(&input_scale(image), boxes, PIXEL_SIDE));
-        }
         let sizes: Vec<f32> =
             boxes.iter().flat_map(|b| [b.bbox.width().max(0.25).ln(), b.bbox.height().max(0.25).ln()]).collect();
         parts.push(Tensor::from_slice(&sizes).view([boxes.len() as i64, 2]).to_device(dev));
@@ -170,7 +137,7 @@ impl RoiHead {
         // `nn::Linear`'s own operation, on the weights cast.
         let linear = |l: &nn::Linear, x: &Tensor| x.linear(&at(&l.ws), bias(&l.bs).as_ref());
         let hidden = linear(&self.fc2, &linear(&self.fc1, &x).relu()).relu();
-        Ok(RoiOutputs { iou: linear(&self.out, &hidden).to_kind(Kind::Float) })
+        RoiOutputs { iou: linear(&self.out, &hidden).to_kind(Kind::Float) }
     }
 }
 
@@ -248,51 +215,18 @@ pub fn iou_target(class: usize, b: &BBox, gts: &[GtBox]) -> Option<f32> {
 /// evaluation's threshold (AP@0.5).
 pub const HIT_IOU: f32 = 0.5;
 
-/// What the second stage learns to say about a box.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RoiTarget {
-    /// The box's IoU with the best object of its class (IoU-Net): a soft
-    /// target, every box's overlap seen.
-    #[default]
-    Iou,
-    /// Whether that IoU reaches [`HIT_IOU`] (1 or 0, as Fast R-CNN's
-    /// classifier): the probability that AP@0.5 counts the box as found,
-    /// the quantity its ranking wants, at the cost of the overlap's finer
-    /// grades.
-    Hit,
-}
-
-impl RoiTarget {
-    /// The target's name, as configs and checkpoints spell it.
-    pub fn name(self) -> &'static str {
-        match self {
-            RoiTarget::Iou => "iou",
-            RoiTarget::Hit => "hit",
-        }
-    }
-
-    /// The target of a box whose [`iou_target`] is `iou`.
-    pub fn of(self, iou: f32) -> f32 {
-        match self {
-            RoiTarget::Iou => iou,
-            RoiTarget::Hit => f32::from(u8::from(iou >= HIT_IOU)),
-        }
-    }
-}
-
 /// The loss of the head's outputs `out` on `boxes` (in cells) whose images'
 /// ground truth (in cells) is `gts`: binary cross-entropy of each box's
-/// class logit against the `kind` of its [`iou_target`], averaged over the
-/// boxes not ignored. Returns the loss and its value.
-pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>], kind: RoiTarget) -> (Tensor, f64) {
+/// class logit against its [`iou_target`], averaged over the boxes not
+/// ignored. Returns the loss and its value.
+pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>]) -> (Tensor, f64) {
     let dev = out.iou.device();
     let n = boxes.len() as i64;
     let (mut target, mut weight) = (vec![0f32; boxes.len()], vec![0f32; boxes.len()]);
     for (k, b) in boxes.iter().enumerate() {
         let g = gts.get(b.image).map_or(&[][..], |v| v.as_slice());
         if let Some(t) = iou_target(b.class, &b.bbox, g) {
-            (target[k], weight[k]) = (kind.of(t), 1.0);
+            (target[k], weight[k]) = (t, 1.0);
         }
     }
     let t = |v: &[f32]| Tensor::from_slice(v).view([n, 1]).to_device(dev);
@@ -306,27 +240,20 @@ pub fn loss(out: &RoiOutputs, boxes: &[RoiBox], gts: &[Vec<GtBox>], kind: RoiTar
 
 /// The head's IoU (in 0..1) of each detection in `cands` (boxes in frame
 /// pixels, `cell` frame pixels per output cell) of one image whose
-/// features are `features` `[1, F, H, W]` (and input `image`, `[1,
-/// planes, H·s, W·s]` bytes as u8 or f32, which a head reading pixels
-/// needs), with the object of the detection's own class.
+/// features are `features` `[1, F, H, W]`, with the object of the
+/// detection's own class.
 ///
 /// With the flip test, the features are the image's own: averaging the
 /// IoU with the one read at the mirrored box in the mirror image's
 /// features made map50 0.9047 against 0.9046 for 2 ms more a detection
 /// (the default detector, 4,887 held-out frames), so it is not done.
-pub fn ious(
-    head: &RoiHead,
-    features: &Tensor,
-    image: Option<&Tensor>,
-    cands: &[Detection],
-    cell: f32,
-) -> Result<Vec<f32>> {
+pub fn ious(head: &RoiHead, features: &Tensor, cands: &[Detection], cell: f32) -> Result<Vec<f32>> {
     if cands.is_empty() {
         return Ok(Vec::new());
     }
     let boxes: Vec<RoiBox> =
         cands.iter().map(|d| RoiBox { image: 0, class: d.class, bbox: d.bbox.scaled(1.0 / cell) }).collect();
-    let out = tch::no_grad(|| head.forward(features, image, &boxes))?;
+    let out = tch::no_grad(|| head.forward(features, &boxes));
     let iou = out.own_class(&boxes).sigmoid().to_device(tch::Device::Cpu);
     let iou = Vec::<f32>::try_from(&iou.flatten(0, -1))?;
     Ok(iou.into_iter().map(|q| q.max(0.0)).collect())
@@ -469,7 +396,7 @@ mod tests {
     fn a_head_handed_bf16_features_computes_in_bf16_and_answers_in_f32() {
         tch::manual_seed(5);
         let vs = nn::VarStore::new(Device::Cpu);
-        let head = RoiHead::new(&vs.root(), 8, 2, 0);
+        let head = RoiHead::new(&vs.root(), 8, 2);
         // Outputs away from the zero they start at.
         tch::no_grad(|| head.out.ws.shallow_clone().copy_(&head.out.ws.randn_like()));
         let f = Tensor::randn([2, 8, 6, 10], (Kind::Float, Device::Cpu)).to_kind(Kind::BFloat16);
@@ -477,8 +404,8 @@ mod tests {
             RoiBox { image: 1, class: 0, bbox: bb(1.0, 1.0, 5.0, 4.0) },
             RoiBox { image: 0, class: 1, bbox: bb(3.0, 2.0, 8.0, 5.0) },
         ];
-        let wide = head.forward(&f.to_kind(Kind::Float), None, &boxes).expect("f32").iou;
-        let narrow = head.forward(&f, None, &boxes).expect("bf16").iou;
+        let wide = head.forward(&f.to_kind(Kind::Float), &boxes).iou;
+        let narrow = head.forward(&f, &boxes).iou;
         assert_eq!(narrow.kind(), Kind::Float, "the outputs are f32 either way");
         let diff = (&wide - &narrow).abs().max().double_value(&[]);
         let scale = wide.abs().max().double_value(&[]);
@@ -489,34 +416,34 @@ mod tests {
     #[test]
     fn a_fresh_head_says_half_and_its_loss_is_the_cross_entropy() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let head = RoiHead::new(&vs.root(), 8, 2, 0);
+        let head = RoiHead::new(&vs.root(), 8, 2);
         let f = Tensor::randn([1, 8, 6, 10], (Kind::Float, Device::Cpu));
         let boxes = [
             RoiBox { image: 0, class: 0, bbox: bb(1.0, 1.0, 5.0, 5.0) },
             RoiBox { image: 0, class: 1, bbox: bb(1.0, 1.0, 5.0, 5.0) },
         ];
-        let out = head.forward(&f, None, &boxes).expect("features only");
+        let out = head.forward(&f, &boxes);
         assert_eq!(out.iou.size(), vec![2, 2]);
         assert!(out.iou.abs().max().double_value(&[]) == 0.0, "zero-initialised outputs");
         // Box 0 is exact on its object (target 1), box 1's class has none
         // (target 0): both at logit 0, each costs ln 2.
         let gts = vec![vec![gt(0, bb(1.0, 1.0, 5.0, 5.0), false)]];
-        let (_, bce) = loss(&out, &boxes, &gts, RoiTarget::Iou);
+        let (_, bce) = loss(&out, &boxes, &gts);
         assert!((bce - std::f64::consts::LN_2).abs() < 1e-5, "{bce}");
         // Half its object (IoU 0.5): -(0.5 ln 0.5 + 0.5 ln 0.5) = ln 2 too;
         // at logit 0 any target costs ln 2, so train one step and check
         // that the exact box's IoU rises and the wrong class's falls.
         let mut opt = tch::nn::Adam::default().build(&vs, 1e-2).expect("optimiser");
         for _ in 0..20 {
-            let (l, _) = loss(&head.forward(&f, None, &boxes).expect("forward"), &boxes, &gts, RoiTarget::Iou);
+            let (l, _) = loss(&head.forward(&f, &boxes), &boxes, &gts);
             opt.backward_step(&l);
         }
-        let p = head.forward(&f, None, &boxes).expect("forward").iou.sigmoid();
+        let p = head.forward(&f, &boxes).iou.sigmoid();
         assert!(p.double_value(&[0, 0]) > 0.6 && p.double_value(&[1, 1]) < 0.4, "{p}");
         // Applied: scores times the IoU (the fresh head's 0.5).
-        let fresh = RoiHead::new(&nn::VarStore::new(Device::Cpu).root(), 8, 2, 0);
+        let fresh = RoiHead::new(&nn::VarStore::new(Device::Cpu).root(), 8, 2);
         let mut dets = vec![Detection { class: 0, score: 0.8, bbox: bb(4.0, 4.0, 20.0, 20.0) }];
-        let q = ious(&fresh, &f, None, &dets, 4.0).expect("ious");
+        let q = ious(&fresh, &f, &dets, 4.0).expect("ious");
         assert_eq!(q, vec![0.5]);
         rescore(&mut dets, &q, &[RoiScore::Power(1.0)]);
         assert!((dets[0].score - 0.4).abs() < 1e-6 && dets[0].bbox == bb(4.0, 4.0, 20.0, 20.0), "{dets:?}");
@@ -526,31 +453,6 @@ mod tests {
         let mut two = vec![dets[0], Detection { class: 1, ..dets[0] }];
         rescore(&mut two, &[0.5, 0.25], &[RoiScore::Power(2.0), RoiScore::Power(0.5)]);
         assert!((two[0].score - 0.1).abs() < 1e-6 && (two[1].score - 0.2).abs() < 1e-6, "{two:?}");
-    }
-
-    #[test]
-    fn hit_targets_are_the_iou_thresholded_at_one_half() {
-        assert_eq!((RoiTarget::Hit.of(0.49), RoiTarget::Hit.of(0.5), RoiTarget::Hit.of(0.9)), (0.0, 1.0, 1.0));
-        assert_eq!(RoiTarget::Iou.of(0.3), 0.3);
-        assert_eq!(RoiTarget::default(), RoiTarget::Iou);
-        for t in [RoiTarget::Iou, RoiTarget::Hit] {
-            assert_eq!(serde_json::to_value(t).ok(), Some(serde_json::Value::from(t.name())));
-        }
-        // One box at IoU 0.6 (10x10 against 10x6 inside it), logit ln 3
-        // (σ = 0.75): a hit costs -ln 0.75; as an IoU target,
-        // -(0.6 ln 0.75 + 0.4 ln 0.25).
-        let out = RoiOutputs { iou: Tensor::from_slice(&[3f32.ln()]).view([1, 1]) };
-        let boxes = [RoiBox { image: 0, class: 0, bbox: bb(0.0, 0.0, 10.0, 6.0) }];
-        let gts = vec![vec![gt(0, bb(0.0, 0.0, 10.0, 10.0), false)]];
-        let (_, hit) = loss(&out, &boxes, &gts, RoiTarget::Hit);
-        let (_, soft) = loss(&out, &boxes, &gts, RoiTarget::Iou);
-        let (l75, l25) = (0.75f64.ln(), 0.25f64.ln());
-        assert!((hit + l75).abs() < 1e-5, "{hit}");
-        assert!((soft + 0.6 * l75 + 0.4 * l25).abs() < 1e-5, "{soft}");
-        // Below the threshold (IoU 0.4) a hit target is 0: -ln 0.25.
-        let low = [RoiBox { image: 0, class: 0, bbox: bb(0.0, 0.0, 10.0, 4.0) }];
-        let (_, miss) = loss(&out, &low, &gts, RoiTarget::Hit);
-        assert!((miss + l25).abs() < 1e-5, "{miss}");
     }
 
     #[test]
@@ -573,31 +475,5 @@ mod tests {
         assert!((logit(1.0, 2.0).apply(1.0, 1.0) - 1.0).abs() < 1e-5 && logit(1.0, 2.0).apply(0.0, 0.0) < 1e-5);
         assert!(RoiScore::Power(-1.0).validate().is_err() && logit(1.0, f64::NAN).validate().is_err());
         assert!(logit(1.0, -2.0).validate().is_ok());
-    }
-
-    #[test]
-    fn a_head_reading_pixels_needs_the_image_and_tells_boxes_apart_by_it() {
-        // Features that say nothing (zeros); the image, at stride 4, is
-        // bright inside box 0 and dark inside box 1: only the pixels can
-        // tell the exact box (target 1) from the empty one (target 0).
-        let vs = nn::VarStore::new(Device::Cpu);
-        let head = RoiHead::new(&vs.root(), 8, 1, 3);
-        assert_eq!(head.pixels(), 3);
-        let f = Tensor::zeros([1, 8, 6, 10], (Kind::Float, Device::Cpu));
-        let img = Tensor::zeros([1, 3, 24, 40], (Kind::Float, Device::Cpu));
-        let _ = img.narrow(2, 4, 16).narrow(3, 4, 16).fill_(255.0);
-        let boxes = [
-            RoiBox { image: 0, class: 0, bbox: bb(1.0, 1.0, 5.0, 5.0) },
-            RoiBox { image: 0, class: 0, bbox: bb(6.0, 1.0, 10.0, 5.0) },
-        ];
-        assert!(head.forward(&f, None, &boxes).is_err(), "no image for a head that reads it");
-        let gts = vec![vec![gt(0, bb(1.0, 1.0, 5.0, 5.0), false)]];
-        let mut opt = tch::nn::Adam::default().build(&vs, 1e-2).expect("optimiser");
-        for _ in 0..30 {
-            let (l, _) = loss(&head.forward(&f, Some(&img), &boxes).expect("forward"), &boxes, &gts, RoiTarget::Iou);
-            opt.backward_step(&l);
-        }
-        let p = head.forward(&f, Some(&img), &boxes).expect("forward").iou.sigmoid();
-        assert!(p.double_value(&[0, 0]) > 0.7 && p.double_value(&[1, 0]) < 0.3, "{p}");
     }
 }

@@ -9,9 +9,9 @@
 //! candidates Soft-NMS would rank) plus every non-difficult object's box
 //! with its edges jittered by up to [`JITTER`] of its size (so that
 //! well-placed boxes are seen from the first iteration). The head learns
-//! on those ([`crate::roi::loss`], to the target the checkpoint names,
-//! [`crate::roi::RoiTarget`]) with AdamW on its own variables, the
-//! learning rate warmed up over 100 iterations and then cosine-decayed.
+//! on those ([`crate::roi::loss`]: each box's IoU with its object) with
+//! AdamW on its own variables, the learning rate warmed up over 100
+//! iterations and then cosine-decayed.
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -26,6 +26,7 @@ use crate::boxes::{BBox, GtBox};
 use crate::dataset::{Dataset, Split};
 use crate::detector::{DEFAULT_DECODING, Detector};
 use crate::error::{Error, Result};
+use crate::model::STRIDE;
 use crate::roi::{self, RoiBox};
 use crate::target::candidates;
 use crate::train::{InMemory, TrainConfig, draw, level_geometry, lr_at, repeat_factors};
@@ -88,45 +89,20 @@ pub fn train_roi_on(
     stop: &AtomicBool,
     mut report: impl FnMut(&RoiProgress),
 ) -> Result<()> {
-    match det.roi() {
-        None => {
-            det.add_roi_head(cfg.roi_pixels)?;
-            det.meta.roi_target = cfg.roi_target;
-        }
-        Some(_) if det.meta.roi_pixels != cfg.roi_pixels => {
-            let (has, asked) = if det.meta.roi_pixels { ("reads", "without") } else { ("does not read", "with") };
-            return Err(Error::Checkpoint(format!(
-                "the checkpoint's second stage {has} the input pixels: it cannot continue {asked} --roi-pixels"
-            )));
-        }
-        Some(_) if det.meta.roi_target != cfg.roi_target => {
-            return Err(Error::Checkpoint(format!(
-                "the checkpoint's second stage learned the {} target: it cannot continue with --roi-target {}",
-                det.meta.roi_target.name(),
-                cfg.roi_target.name()
-            )));
-        }
-        Some(_) => {}
+    if det.roi().is_none() {
+        det.add_roi_head()?;
     }
     det.meta.check_frames(ds)?;
     // The size the frames would load at here.
-    let geometry = level_geometry((ds.meta.width, ds.meta.height), det.meta.input, det.meta.factor, det.meta.reduce());
+    let geometry = level_geometry((ds.meta.width, ds.meta.height), det.meta.input, det.meta.factor);
     let (w, h, _) = geometry;
     let planes = 3 + usize::from(det.meta.depth);
     let loaded;
     let (data, level) = match frames.and_then(|f| f.level(geometry, planes).map(|l| (f, l))) {
         Some(got) => got,
         None => {
-            loaded = InMemory::load(
-                ds,
-                Some(Split::Train),
-                det.meta.factor,
-                det.meta.reduce(),
-                &[det.meta.input],
-                None,
-                det.meta.depth,
-                |_, _| {},
-            )?;
+            loaded =
+                InMemory::load(ds, Some(Split::Train), det.meta.factor, &[det.meta.input], det.meta.depth, |_, _| {})?;
             (&loaded, &loaded.levels[0])
         }
     };
@@ -142,7 +118,7 @@ pub fn train_roi_on(
     let bs = level.box_scale;
     let img = planes * w * h;
     let b = cfg.batch.max(1);
-    let stride = det.meta.stride as f32;
+    let stride = STRIDE as f32;
     let classes = det.meta.classes.len();
     let cum = repeat_factors(&data.boxes, classes, cfg.repeat_threshold);
     let mut batch = vec![0u8; b * img];
@@ -211,8 +187,8 @@ pub fn train_roi_on(
             0.0
         } else {
             let Some(r) = det.roi() else { return Err(Error::Config("no second stage".into())) };
-            let ro = r.head.forward(features, Some(&x), &boxes)?;
-            let (total, bce) = roi::loss(&ro, &boxes, &gts, det.meta.roi_target);
+            let ro = r.head.forward(features, &boxes);
+            let (total, bce) = roi::loss(&ro, &boxes, &gts);
             if !bce.is_finite() {
                 return Err(Error::NonFinite { iter: det.meta.roi_iterations, loss: bce });
             }

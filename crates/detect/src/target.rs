@@ -5,9 +5,8 @@
 //! 0.54·h/6, as TTFNet), plus its size and sub-cell centre offset at that
 //! cell. Difficult objects set no peak and switch the heatmap loss off over
 //! their box, for their class. Loss: CenterNet's penalty-reduced focal loss
-//! on the heatmaps, L1 on sizes (weight 0.1; or on log sizes, weight 1, for
-//! a network that regresses those) and offsets (weight 1), all normalised by
-//! the number of objects.
+//! on the heatmaps, L1 on sizes (weight 0.1) and offsets (weight 1), all
+//! normalised by the number of objects.
 //!
 //! With a box-quality head, every cell whose centre lies inside an object's
 //! box (the centre cell always) also learns, for that object's class, the
@@ -17,6 +16,7 @@
 //! relative to its size). Decoding can then rank a cell's box by how good
 //! the box is, not only by how close the cell is to a centre.
 
+use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::ap::Detection;
@@ -49,9 +49,6 @@ pub struct Targets {
     pub centres: Vec<f32>,
     /// Objects with a centre.
     pub objects: usize,
-    /// Per-cell class `[B, H, W]` (0 background, 1 + class) for the
-    /// auxiliary segmentation loss, when masks are given.
-    pub segment: Option<Vec<i64>>,
     /// The box each cell belongs to for the quality loss, per class, as
     /// edges x0, y0, x1, y1 in cells `[B, C, 4, H, W]`.
     pub quality_box: Vec<f32>,
@@ -76,7 +73,6 @@ impl Targets {
             offset: vec![0.0; b * 2 * plane],
             centres: vec![0.0; b * plane],
             objects: 0,
-            segment: None,
             quality_box: vec![0.0; b * classes * 4 * plane],
             quality_mask: vec![0.0; b * classes * plane],
         };
@@ -145,42 +141,9 @@ impl Targets {
         t
     }
 
-    /// Adds per-cell segmentation labels (one `h * w` grid per image, see
-    /// [`mask_to_grid`]).
-    pub fn with_segment(mut self, grids: &[&[u8]]) -> Self {
-        self.segment = Some(grids.iter().flat_map(|g| g.iter().map(|&v| v as i64)).collect());
-        self
-    }
-
     fn tensor(&self, v: &[f32], c: usize, dev: Device) -> Tensor {
         Tensor::from_slice(v).view([self.batch as i64, c as i64, self.h as i64, self.w as i64]).to_device(dev)
     }
-}
-
-/// The class of each `cell x cell` block of a frame-sized class mask (0
-/// background, 1 + class): the most frequent object class if it covers
-/// at least 1/8 of the block, else background.
-pub fn mask_to_grid(mask: &[u8], w: usize, h: usize, cell: usize, classes: usize) -> Vec<u8> {
-    let (gw, gh) = (w / cell, h / cell);
-    let mut out = vec![0u8; gw * gh];
-    let mut counts = vec![0u32; classes + 1];
-    for gy in 0..gh {
-        for gx in 0..gw {
-            counts.iter_mut().for_each(|c| *c = 0);
-            for y in gy * cell..(gy + 1) * cell {
-                for &v in &mask[y * w + gx * cell..y * w + (gx + 1) * cell] {
-                    if (v as usize) <= classes {
-                        counts[v as usize] += 1;
-                    }
-                }
-            }
-            let (best, n) = (1..=classes).map(|c| (c, counts[c])).max_by_key(|&(_, n)| n).unwrap_or((0, 0));
-            if n as usize * 8 >= cell * cell {
-                out[gy * gw + gx] = best as u8;
-            }
-        }
-    }
-    out
 }
 
 /// The loss terms (scalars) and their weighted sum.
@@ -194,8 +157,6 @@ pub struct Loss {
     pub size: f64,
     /// Offset L1.
     pub offset: f64,
-    /// Auxiliary segmentation cross-entropy (0 without masks).
-    pub segment: f64,
     /// 1 - GIoU of the regressed boxes (0 when its weight is 0).
     pub giou: f64,
     /// Box-quality cross-entropy (0 without the quality head or weight).
@@ -205,11 +166,8 @@ pub struct Loss {
 /// Binary cross-entropy, averaged over the cells that belong to an object,
 /// of the quality logits `q` `[B, C, H, W]` against the IoU between the
 /// box regressed at each cell (sizes and offsets `[B, 2, H, W]` in cells,
-/// detached) and the cell's object box (`t.quality_box`). With `focus`
-/// (the heatmap probabilities `[B, C, H, W]`, detached), each cell weighs
-/// its class score: the cells decoding will rank count, the far corners of
-/// a box hardly.
-fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets, focus: Option<&Tensor>) -> Tensor {
+/// detached) and the cell's object box (`t.quality_box`).
+fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets) -> Tensor {
     let dev = q.device();
     let (b, c, h, w) = (t.batch as i64, t.classes as i64, t.h as i64, t.w as i64);
     let gx = Tensor::arange(w, (Kind::Float, dev)).view([1, 1, 1, w]);
@@ -224,13 +182,8 @@ fn quality_loss(q: &Tensor, size: &Tensor, offset: &Tensor, t: &Targets, focus: 
     let union = (&px1 - &px0) * (&py1 - &py0) + (&tx1 - &tx0) * (&ty1 - &ty0) - &inter + 1e-6;
     let iou = (inter / union).clamp(0.0, 1.0);
     let mask = t.tensor(&t.quality_mask, t.classes, dev);
-    let mask = match focus {
-        Some(p) => mask * p.detach(),
-        None => mask,
-    };
     let bce = q.binary_cross_entropy_with_logits::<Tensor>(&iou, None, None, tch::Reduction::None);
-    let floor = if focus.is_some() { 1e-6 } else { 1.0 };
-    (bce * &mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(floor)
+    (bce * &mask).sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
 }
 
 /// Intersection areas of two sets of boxes given by their edges x0, y0,
@@ -263,15 +216,10 @@ fn giou_loss(size: &Tensor, offset: &Tensor, t_size: &Tensor, t_offset: &Tensor)
 /// The loss weights beyond the heatmap, size and offset terms.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct LossWeights {
-    /// Auxiliary segmentation term, when both sides have it.
-    pub segment: f64,
     /// GIoU term on the regressed boxes (0: none).
     pub giou: f64,
     /// Box-quality term, when the network has the head (0: none).
     pub quality: f64,
-    /// Weigh each cell of the quality term by its class score (see
-    /// `quality_loss`) instead of alike.
-    pub quality_by_score: bool,
 }
 
 /// The training loss of `out` against `t`, weighted by `wt`.
@@ -291,16 +239,9 @@ pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
     let focal = -(pos_l.sum(Kind::Float) + neg_l.sum(Kind::Float)) / n;
     let l1 = |pred: &Tensor, v: &[f32]| ((pred - t.tensor(v, 2, dev)).abs() * &centres).sum(Kind::Float) / n;
     let offset = l1(&out.offset, &t.offset);
-    // Sizes: L1 in cells at weight 0.1 (CenterNet), or, for a log-size
-    // network, L1 in ln(cells) at weight 1 (0.1 there is a 10% error).
-    let (size, size_w) = match &out.size_log {
-        Some(raw) => {
-            let target = t.tensor(&t.size, 2, dev).clamp_min(1e-2).log();
-            (((raw - target).abs() * &centres).sum(Kind::Float) / n, 1.0)
-        }
-        None => (l1(&out.size, &t.size), 0.1),
-    };
-    let mut total = &focal + size_w * &size + &offset;
+    // Sizes: L1 in cells at weight 0.1 (CenterNet).
+    let size = l1(&out.size, &t.size);
+    let mut total = &focal + 0.1 * &size + &offset;
     let mut giou = 0.0;
     if wt.giou > 0.0 {
         let (ts, to) = (t.tensor(&t.size, 2, dev), t.tensor(&t.offset, 2, dev));
@@ -312,25 +253,14 @@ pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
     if let Some(q) = &out.quality
         && wt.quality > 0.0
     {
-        let p = wt.quality_by_score.then(|| out.heatmap.sigmoid());
-        let ql = quality_loss(q, &out.size, &out.offset, t, p.as_ref());
+        let ql = quality_loss(q, &out.size, &out.offset, t);
         quality = ql.double_value(&[]);
         total += wt.quality * ql;
-    }
-    let mut segment = 0.0;
-    if let (Some(logits), Some(labels)) = (&out.segment, &t.segment)
-        && wt.segment > 0.0
-    {
-        let y = Tensor::from_slice(labels).view([t.batch as i64, t.h as i64, t.w as i64]).to_device(dev);
-        let ce = logits.cross_entropy_loss::<Tensor>(&y, None, tch::Reduction::Mean, -100, 0.0);
-        segment = ce.double_value(&[]);
-        total += wt.segment * ce;
     }
     Loss {
         heatmap: focal.double_value(&[]),
         size: size.double_value(&[]),
         offset: offset.double_value(&[]),
-        segment,
         giou,
         quality,
         total,
@@ -338,7 +268,8 @@ pub fn loss(out: &Outputs, t: &Targets, wt: LossWeights) -> Loss {
 }
 
 /// How decoding removes the many cells that fire around one object.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Suppression {
     /// Cells that are local maxima of their class heatmap over 3x3
     /// (CenterNet's NMS-free decoding; it drops one of two objects in
@@ -557,23 +488,14 @@ mod tests {
         // Cell 1: centre 2, width 4 -> IoU 2/4; cell 2: centre 2, width 2
         // -> IoU 1. Logits 0 (p = 1/2) and 20 (p ~ 1).
         let q = Tensor::from_slice(&[0.0f32, 0.0, 20.0, 0.0]).view([1, 1, 1, 4]);
-        let l = quality_loss(&q, &size, &offset, &t, None).double_value(&[]);
+        let l = quality_loss(&q, &size, &offset, &t).double_value(&[]);
         // (ln 2 + ~0) / 2 cells.
         assert!((l - std::f64::consts::LN_2 / 2.0).abs() < 1e-4, "{l}");
-        // Weighted by class scores: cell 1 alone (score 1 vs 0) gives ln 2;
-        // scores 0.9 and 0.3 give 0.9 ln 2 / 1.2; cells outside the box
-        // stay out whatever their score.
-        let focus = |v: [f32; 4]| Tensor::from_slice(&v).view([1, 1, 1, 4]);
-        let f = |v| quality_loss(&q, &size, &offset, &t, Some(&focus(v))).double_value(&[]);
-        assert!((f([1.0, 1.0, 0.0, 1.0]) - std::f64::consts::LN_2).abs() < 1e-4);
-        assert!((f([0.0, 0.9, 0.3, 0.0]) - 0.9 * std::f64::consts::LN_2 / 1.2).abs() < 1e-4);
         // Through `loss`: weighted in, and 0 with weight 0 or no head.
         let out = |quality| Outputs {
             heatmap: Tensor::zeros([1, 1, 1, 4], (Kind::Float, Device::Cpu)),
             size: size.shallow_clone(),
-            size_log: None,
             offset: offset.shallow_clone(),
-            segment: None,
             quality,
             features: None,
         };
@@ -583,18 +505,6 @@ mod tests {
         let gap = with.total.double_value(&[]) - without.total.double_value(&[]);
         assert!((gap - 2.0 * l).abs() < 1e-4, "{gap}");
         assert_eq!(loss(&out(Some(q)), &t, LossWeights::default()).quality, 0.0);
-    }
-
-    #[test]
-    fn mask_cells_take_their_main_class_above_an_eighth() {
-        // 16x8 mask, cells of 8: left cell 8 px of class 2 and 4 of class
-        // 1 -> 2; right cell 2 px of class 2 and 7 of class 1 (under 8 of
-        // 64) -> background.
-        let mut m = vec![0u8; 16 * 8];
-        m[..10].iter_mut().for_each(|v| *v = 2);
-        m[16..20].iter_mut().for_each(|v| *v = 1);
-        m[8 + 16 * 3..15 + 16 * 3].iter_mut().for_each(|v| *v = 1);
-        assert_eq!(mask_to_grid(&m, 16, 8, 8, 5), vec![2, 0]);
     }
 
     #[test]
@@ -632,9 +542,7 @@ mod tests {
         let out = Outputs {
             heatmap: (&p / (p.ones_like() - &p)).log(),
             size: Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]),
-            size_log: None,
             offset: Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]),
-            segment: None,
             quality: None,
             features: None,
         };
@@ -713,18 +621,7 @@ mod tests {
             let logits = (&p / (p.ones_like() - &p)).log();
             let sz = Tensor::from_slice(&t.size).view([1, 2, h as i64, w as i64]);
             let off = Tensor::from_slice(&t.offset).view([1, 2, h as i64, w as i64]);
-            (
-                t,
-                Outputs {
-                    heatmap: logits,
-                    size: sz,
-                    size_log: None,
-                    offset: off,
-                    segment: None,
-                    quality: None,
-                    features: None,
-                },
-            )
+            (t, Outputs { heatmap: logits, size: sz, offset: off, quality: None, features: None })
         };
         // A 160x120 input of a 320x240 frame, at output stride 4 and 2.
         for (stride, h, w) in [(4usize, 30usize, 40usize), (2, 60, 80)] {
@@ -740,26 +637,16 @@ mod tests {
         let (h, w) = (30usize, 40usize);
         let (t, out) = perfect(4, h, w);
         // And the loss of perfect outputs is small next to a blank network's.
-        let l = loss(&out, &t, LossWeights { segment: 1.0, ..LossWeights::default() });
+        let l = loss(&out, &t, LossWeights::default());
         let blank = Outputs {
             heatmap: Tensor::full([1, 2, h as i64, w as i64], -2.19, (Kind::Float, Device::Cpu)),
             size: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
-            size_log: None,
             offset: Tensor::zeros([1, 2, h as i64, w as i64], (Kind::Float, Device::Cpu)),
-            segment: None,
             quality: None,
             features: None,
         };
-        let lb = loss(&blank, &t, LossWeights { segment: 1.0, ..LossWeights::default() });
+        let lb = loss(&blank, &t, LossWeights::default());
         assert!(l.total.double_value(&[]) < 0.05 * lb.total.double_value(&[]), "{l:?} vs {lb:?}");
-        // A log-size network with exact log sizes: no size loss; 10% too
-        // large everywhere: ln 1.1 per coordinate, 2 coordinates an object.
-        let exact = out.size.clamp_min(1e-2).log();
-        let log_out = Outputs { size_log: Some(exact.shallow_clone()), ..out };
-        assert!(loss(&log_out, &t, LossWeights { segment: 1.0, ..LossWeights::default() }).size < 1e-6);
-        let off_by = Outputs { size_log: Some(exact + 1.1f64.ln()), ..log_out };
-        let ls = loss(&off_by, &t, LossWeights { segment: 1.0, ..LossWeights::default() }).size;
-        assert!((ls - 2.0 * 1.1f64.ln()).abs() < 1e-4, "{ls}");
         assert!(l.size < 1e-6 && l.offset < 1e-6);
     }
 }

@@ -4,7 +4,7 @@
 use std::sync::atomic::AtomicBool;
 
 use slamdoom_detect::dataset::Dataset;
-use slamdoom_detect::{GenConfig, Split, TrainConfig};
+use slamdoom_detect::{DetectOptions, GenConfig, Split, TrainConfig};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("slamdoom-detect-{name}-{}", std::process::id()));
@@ -103,16 +103,16 @@ fn the_detector_learns_and_round_trips() {
     // losses, backward + step; together under the window's ms per
     // iteration (8 images at images_per_s), and the network's passes not 0.
     let row: Vec<f64> = csv.lines().nth(2).map(|l| l.split(',').filter_map(|v| v.parse().ok()).collect()).expect("row");
-    assert_eq!(row.len(), 14, "{csv}");
-    let per_iter_ms = 8.0 / row[8] * 1e3;
-    let split: f64 = row[10..].iter().sum();
-    assert!(row[11] > 0.0 && row[13] > 0.0 && split <= per_iter_ms * 1.05, "{split} of {per_iter_ms} ms: {csv}");
+    assert_eq!(row.len(), 13, "{csv}");
+    let per_iter_ms = 8.0 / row[7] * 1e3;
+    let split: f64 = row[9..].iter().sum();
+    assert!(row[10] > 0.0 && row[12] > 0.0 && split <= per_iter_ms * 1.05, "{split} of {per_iter_ms} ms: {csv}");
     let mut back = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
     assert_eq!(back.meta.iterations, 100);
     assert_eq!((back.meta.input, back.meta.context), (Some([224, 168]), true));
     // The box-quality head is on by default, trained and used in scoring.
     assert!(back.meta.quality && back.quality_power() == Some(slamdoom_detect::DEFAULT_QUALITY_POWER));
-    let q: f64 = csv.lines().nth(1).and_then(|l| l.split(',').nth(7)).and_then(|v| v.parse().ok()).expect("quality");
+    let q: f64 = csv.lines().nth(1).and_then(|l| l.split(',').nth(6)).and_then(|v| v.parse().ok()).expect("quality");
     assert!(q > 0.0, "the quality loss ran: {csv}");
     let no_head = TrainConfig { iterations: 110, quality_weight: 0.0, ..cfg.clone() };
     let refused = slamdoom_detect::train(&ds, &no_head, &dir, true, tch::Device::Cpu, &AtomicBool::new(false), |_| {});
@@ -147,29 +147,21 @@ fn the_detector_learns_and_round_trips() {
     assert!(roi_losses[1] < roi_losses[0], "{roi_losses:?}");
     let mut with_roi = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load with the second stage");
     assert!(with_roi.meta.roi_head && with_roi.meta.roi_iterations == 100);
-    assert_eq!(with_roi.meta.roi_target, slamdoom_detect::RoiTarget::Iou);
-    // Continuing it on the other target is refused, changing nothing; a
-    // fresh stage learns that target and keeps it.
-    let hit_cfg = TrainConfig { roi_target: slamdoom_detect::RoiTarget::Hit, ..staged_cfg.clone() };
+    // A fresh stage on the same detector, its frames loaded by itself...
     let mut other = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
-    let e = slamdoom_detect::train_roi(&ds, &hit_cfg, &dir, &mut other, tch::Device::Cpu, &stop, |_| {})
-        .expect_err("a stage continued on another target");
-    assert!(e.to_string().contains("target"), "{e}");
-    assert_eq!(other.meta.roi_iterations, 100);
     other.drop_roi_head();
-    let hit_dir = out.join("model-hit");
-    let mut hit_losses = Vec::new();
+    let fresh_dir = out.join("model-fresh");
+    let mut fresh_losses = Vec::new();
     tch::manual_seed(7);
-    slamdoom_detect::train_roi(&ds, &hit_cfg, &hit_dir, &mut other, tch::Device::Cpu, &stop, |p| {
-        hit_losses.push(p.loss)
+    slamdoom_detect::train_roi(&ds, &staged_cfg, &fresh_dir, &mut other, tch::Device::Cpu, &stop, |p| {
+        fresh_losses.push(p.loss)
     })
-    .expect("train a hit stage");
-    assert!(hit_losses.len() == 2 && hit_losses[1] < hit_losses[0], "{hit_losses:?}");
-    // On the frames the detector's training loaded (the detection size is
-    // one of the default scales) the stage learns exactly as on frames it
-    // loads itself.
-    let frames = slamdoom_detect::training_frames(&ds, &hit_cfg).expect("frames");
-    assert!(frames.level((224, 168, 224.0 / 320.0), 4).is_some() && frames.levels.len() == hit_cfg.scales.len());
+    .expect("train a fresh stage");
+    assert!(fresh_losses.len() == 2 && fresh_losses[1] < fresh_losses[0], "{fresh_losses:?}");
+    // ...and on the frames the detector's training loaded (the detection
+    // size is one of the default scales): the stage learns exactly alike.
+    let frames = slamdoom_detect::training_frames(&ds, &staged_cfg).expect("frames");
+    assert!(frames.level((224, 168, 224.0 / 320.0), 4).is_some() && frames.levels.len() == staged_cfg.scales.len());
     let mut twin = slamdoom_detect::Detector::load(&dir, tch::Device::Cpu).expect("load");
     twin.drop_roi_head();
     let mut twin_losses = Vec::new();
@@ -177,24 +169,23 @@ fn the_detector_learns_and_round_trips() {
     slamdoom_detect::train_roi_on(
         &ds,
         Some(&frames),
-        &hit_cfg,
-        &out.join("model-hit-twin"),
+        &staged_cfg,
+        &out.join("model-fresh-twin"),
         &mut twin,
         tch::Device::Cpu,
         &stop,
         |p| twin_losses.push(p.loss),
     )
-    .expect("train a hit stage on the loaded frames");
-    assert_eq!(twin_losses, hit_losses);
-    let hit = slamdoom_detect::Detector::load(&hit_dir, tch::Device::Cpu).expect("load the hit stage");
-    assert_eq!((hit.meta.roi_target, hit.meta.roi_iterations), (slamdoom_detect::RoiTarget::Hit, 100));
+    .expect("train a fresh stage on the loaded frames");
+    assert_eq!(twin_losses, fresh_losses);
     assert_eq!(with_roi.roi_scores(), Some(vec![slamdoom_detect::DEFAULT_ROI_SCORE; 5]));
     assert_eq!(back.roi_scores(), None);
     let c = with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
     assert_eq!(c, staged.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"));
     assert_ne!(c, a, "the second stage rescored");
     // As a power of the IoU, the stage only lowers scores.
-    with_roi.set_roi_power(0.5);
+    let power = |p| DetectOptions { roi_score: Some(slamdoom_detect::RoiScore::Power(p)), ..DetectOptions::default() };
+    with_roi.configure(power(0.5)).expect("power 0.5");
     let lowered = with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect");
     let best = |d: &[slamdoom_detect::Detection]| d.iter().map(|x| x.score).fold(0.0, f32::max);
     assert!(!lowered.is_empty() && best(&lowered) <= best(&a) + 1e-6, "{lowered:?} vs {a:?}");
@@ -202,8 +193,7 @@ fn the_detector_learns_and_round_trips() {
     // stage's decoding and power 0 it gives the first stage's detections.
     assert_eq!(with_roi.nms(), slamdoom_detect::DEFAULT_DECODING_ROI);
     assert_eq!(back.nms(), slamdoom_detect::DEFAULT_DECODING);
-    with_roi.set_roi_power(0.0);
-    with_roi.set_nms(slamdoom_detect::DEFAULT_DECODING);
+    with_roi.configure(DetectOptions { nms: Some(slamdoom_detect::DEFAULT_DECODING), ..power(0.0) }).expect("power 0");
     assert_eq!(with_roi.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"), a);
     // Tuning the decoding per class: the grid point of the defaults and
     // the decoding before scored as `evaluate` scores them, and the choice,
@@ -227,8 +217,9 @@ fn the_detector_learns_and_round_trips() {
     let got = slamdoom_detect::evaluate(&mut tuned, &ds, Some(Split::Train), |_, _| {}).expect("eval").map50;
     assert_eq!(got, t.chosen_map50, "{t:?}");
     // An explicit decoding or power overrides the per-class one.
-    tuned.set_nms(slamdoom_detect::Suppression::Soft { sigma: 0.5 });
-    tuned.set_roi_power(0.25);
+    tuned
+        .configure(DetectOptions { nms: Some(slamdoom_detect::Suppression::Soft { sigma: 0.5 }), ..power(0.25) })
+        .expect("options");
     let power = slamdoom_detect::RoiScore::Power(0.25);
     assert_eq!((tuned.class_sigmas(), tuned.roi_scores()), (None, Some(vec![power; 5])));
     let mut m: serde_json::Value =
@@ -258,16 +249,6 @@ fn the_detector_learns_and_round_trips() {
     assert!(err.to_string().contains("roi."), "{err}");
     // A second training into the same directory is refused without --resume.
     assert!(slamdoom_detect::train(&ds, &cfg, &dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
-    // The auxiliary segmentation loss needs whole frames at a whole factor:
-    // refused with crops, run on the plain geometry.
-    let seg = TrainConfig { iterations: 50, seg_weight: 1.0, ..cfg.clone() };
-    let seg_dir = out.join("seg");
-    assert!(slamdoom_detect::train(&ds, &seg, &seg_dir, false, tch::Device::Cpu, &stop, |_| {}).is_err());
-    let seg = TrainConfig { input: None, crop: None, scales: Vec::new(), depth: false, ..seg };
-    slamdoom_detect::train(&ds, &seg, &seg_dir, false, tch::Device::Cpu, &stop, |_| {}).expect("train with masks");
-    let csv = std::fs::read_to_string(seg_dir.join("train.csv")).expect("train.csv");
-    let l: f64 = csv.lines().nth(1).and_then(|l| l.split(',').nth(5)).and_then(|v| v.parse().ok()).expect("segment");
-    assert!(l > 0.0, "the segmentation loss ran: {csv}");
     // RGB only: three input planes, detection without the depth buffer
     // (a depth buffer given is unused); resuming it with depth is refused.
     let rgb_dir = out.join("rgb");
@@ -279,13 +260,5 @@ fn the_detector_learns_and_round_trips() {
     assert_eq!(plain, d.detect(&rgb, Some(&depth), ds.meta.width, ds.meta.height, 20, 0.0).expect("detect"));
     let with_depth = TrainConfig { iterations: 12, ..cfg.clone() };
     assert!(slamdoom_detect::train(&ds, &with_depth, &rgb_dir, true, tch::Device::Cpu, &stop, |_| {}).is_err());
-    // A weight average: the model is the average, the raw weights resume.
-    let ema_dir = out.join("ema");
-    let ema = TrainConfig { iterations: 10, ema: 0.9, ..cfg.clone() };
-    slamdoom_detect::train(&ds, &ema, &ema_dir, false, tch::Device::Cpu, &stop, |_| {}).expect("train with EMA");
-    assert!(ema_dir.join(slamdoom_detect::train::RAW_WEIGHTS).exists() && ema_dir.join("model.safetensors").exists());
-    let more = TrainConfig { iterations: 15, ..ema };
-    let d = slamdoom_detect::train(&ds, &more, &ema_dir, true, tch::Device::Cpu, &stop, |_| {}).expect("resume");
-    assert_eq!(d.meta.iterations, 15);
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use slamdoom_core::{DepthModel, Intrinsics, ObjectClass, Observation, Pose};
-use slamdoom_detect::{BBox, Detection, Detector};
+use slamdoom_detect::{BBox, DetectOptions, Detection, Detector};
 use slamdoom_fusion::{DepthFrame, Fusion, Mask, WallTiles};
 use slamdoom_semmap::{EpisodeInfo, Extent, MapObject, MapSource, SemanticMap};
 use slamdoom_slam::{Frame, TrackState, Tracker, TrackerConfig, TurnModel};
@@ -82,8 +82,8 @@ impl ReconstructedSource {
         cfg.validate()?;
         let mut detector = Detector::load(&cfg.detector, tch::Device::Cpu)
             .map_err(|source| Error::Detector { path: cfg.detector.clone(), source })?;
-        detector.set_precision(cfg.precision);
-        detector.set_flip_test(cfg.flip_test);
+        let opts = DetectOptions { precision: cfg.precision, flip_test: cfg.flip_test, ..DetectOptions::default() };
+        detector.configure(opts).map_err(|source| Error::Detector { path: cfg.detector.clone(), source })?;
         let fusion = Fusion::new(cfg.fusion.clone())?;
         let tiles = WallTiles::new(cfg.fusion.project.clone(), cfg.fusion.voxel.voxel_size)?;
         Ok(Self {
