@@ -8,9 +8,6 @@ pub enum Error {
     /// libtorch failed.
     #[error("torch: {0}")]
     Torch(#[from] tch::TchError),
-    /// The engine failed.
-    #[error("engine: {0}")]
-    Engine(#[from] slamdoom_doom::Error),
     /// A dataset is missing, malformed or does not fit.
     #[error("dataset: {0}")]
     Dataset(String),

@@ -3,7 +3,8 @@
 //! The paper fine-tuned Faster R-CNN on 2,000 hand-labelled frames (93.21%
 //! AP, 60 ms per image on a GPU). Here the labels buffer gives every frame's
 //! boxes and masks ([`boxes`]), `slamdoom detect dataset` plays episodes and
-//! writes them ([`generate`](mod@generate), [`dataset`]), and a small network learns them.
+//! writes them ([`dataset`]; the playing is `slamdoom_eval::detect_dataset`'s,
+//! so this crate does not know the engine), and a small network learns them.
 //!
 //! # Why a CenterNet-style detector
 //! - Doom's objects are sprites: flat, upright, few distinct looks per
@@ -392,7 +393,6 @@ pub mod dataset;
 pub mod detector;
 mod error;
 pub mod eval;
-pub mod generate;
 pub mod model;
 pub mod relate;
 pub mod roi;
@@ -411,7 +411,6 @@ pub use detector::{
 };
 pub use error::{Error, Result};
 pub use eval::{EvalReport, evaluate, evaluate_detections};
-pub use generate::{GenConfig, generate};
 pub use roi::RoiScore;
 pub use roi_train::{RoiProgress, train_roi, train_roi_on};
 pub use target::Suppression;

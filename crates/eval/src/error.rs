@@ -14,6 +14,9 @@ pub enum Error {
     /// The fusion failed.
     #[error(transparent)]
     Fusion(#[from] slamdoom_fusion::Error),
+    /// The detector's dataset could not be written.
+    #[error(transparent)]
+    Detect(#[from] slamdoom_detect::Error),
     /// The action set lacks the explore policy's moves.
     #[error("the action set has no forward/turn_left/turn_right for the explore policy")]
     NoExploreActions,

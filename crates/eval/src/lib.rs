@@ -8,6 +8,8 @@
 //! - [`fusion`]: fuses every frame at the ground-truth pose with
 //!   `slamdoom_fusion` and scores the projected walls against the level's
 //!   (IoU, precision, recall, chamfer; `slamdoom fusion eval`).
+//! - [`detect_dataset`]: plays episodes and writes the detector's dataset,
+//!   labelled by the engine's labels buffer (`slamdoom detect dataset`).
 //!
 //! ```no_run
 //! use slamdoom_eval::{fusion, slam};
@@ -20,14 +22,17 @@
 //! # Ok::<(), slamdoom_eval::Error>(())
 //! ```
 //!
-//! Design decision: the algorithm crates do not know the engine. `slam`
-//! and `fusion` take frames (`slamdoom_core::Observation` and their own
+//! Design decision: the algorithm crates do not know the engine. `slam`,
+//! `fusion` and `detect` take frames (`slamdoom_core::Observation` and their own
 //! frame types) and keep their engine-free scoring
 //! ([`slamdoom_slam::metrics`]: ATE/RPE and percentiles;
 //! [`slamdoom_fusion::score`]: wall scores, also used by
 //! `slamdoom_perception`); only this crate depends on `slamdoom_doom`, so
 //! the algorithms build and test without a Python engine, and the
 //! engine-driving tests and diagnostics (`tests/`, `examples/`) live here.
+//!
+//! The detector's dataset writer (`slamdoom_detect::dataset::Writer`) and
+//! its training and evaluation stay in `detect`: they read frames and files.
 //!
 //! Second design decision: the harnesses are the CLI's, not copies. The
 //! `slamdoom slam eval` and `slamdoom fusion eval` commands call
@@ -36,6 +41,7 @@
 //! same code without building the CLI (which links libtorch).
 #![deny(missing_docs)]
 
+pub mod detect_dataset;
 mod error;
 pub mod fusion;
 pub mod slam;

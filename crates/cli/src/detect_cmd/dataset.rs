@@ -5,7 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use slamdoom_core::image::parse_wxh;
-use slamdoom_detect::{Dataset, GenConfig, LabelRule, Split};
+use slamdoom_detect::{Dataset, LabelRule, Split};
+use slamdoom_eval::detect_dataset::GenConfig;
 
 use super::bar;
 
@@ -57,7 +58,7 @@ pub fn run(a: DatasetArgs) -> Result<()> {
     };
     eprintln!("playing {episodes} episodes of {} into {}", cfg.scenario, out.display());
     let pb = bar(episodes as u64, "episodes");
-    let metas = slamdoom_detect::generate(&cfg, &out, |p| {
+    let metas = slamdoom_eval::detect_dataset::generate(&cfg, &out, |p| {
         pb.set_position(p.episodes as u64);
         pb.set_message(format!("{} frames, {} boxes", p.frames, p.boxes));
     })?;

@@ -1,4 +1,5 @@
-//! Plays episodes and writes a detection dataset labelled by the engine.
+//! Plays episodes and writes a detection dataset labelled by the engine
+//! (`slamdoom detect dataset`): the detector's data, made where the engine is.
 //!
 //! Episode `i` is played with seed `seed + i`: two of every three with the
 //! `explore` walker (10% of its steps replaced by random actions, so it also
@@ -11,9 +12,10 @@ use slamdoom_core::rng::Rng;
 use slamdoom_doom::policy::{ExplorePolicy, Policy, RandomPolicy};
 use slamdoom_doom::{Buffers, Env, EnvConfig};
 
-use crate::boxes::LabelRule;
-use crate::dataset::{EpisodeMeta, Split, Writer};
-use crate::error::{Error, Result};
+use slamdoom_detect::boxes::LabelRule;
+use slamdoom_detect::dataset::{EpisodeMeta, Split, Writer};
+
+use crate::{Error, Result};
 
 /// What to play and keep.
 #[derive(Clone, Debug)]

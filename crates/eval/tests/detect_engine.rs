@@ -4,7 +4,8 @@
 use std::sync::atomic::AtomicBool;
 
 use slamdoom_detect::dataset::Dataset;
-use slamdoom_detect::{DetectOptions, GenConfig, Split, TrainConfig};
+use slamdoom_detect::{DetectOptions, Split, TrainConfig};
+use slamdoom_eval::detect_dataset::{GenConfig, generate};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("slamdoom-detect-{name}-{}", std::process::id()));
@@ -14,7 +15,7 @@ fn tmp(name: &str) -> std::path::PathBuf {
 
 fn small(out: &std::path::Path) -> Dataset {
     let cfg = GenConfig { episodes: 3, max_steps: 120, every: 6, val_every: 3, ..GenConfig::default() };
-    let metas = slamdoom_detect::generate(&cfg, out, |_| {}).expect("generate");
+    let metas = generate(&cfg, out, |_| {}).expect("generate");
     assert_eq!(metas.len(), 3);
     // Episode 3 of every 3 is held out; the split follows the episode.
     assert_eq!(metas.iter().map(|m| m.split).collect::<Vec<_>>(), vec![Split::Train, Split::Train, Split::Val]);
@@ -72,8 +73,7 @@ fn dataset_boxes_agree_with_their_masks() {
     }
     assert!(boxes > 20, "only {boxes} boxes in the small dataset");
     // A second dataset into the same directory is refused.
-    let again =
-        slamdoom_detect::generate(&GenConfig { episodes: 1, max_steps: 5, ..GenConfig::default() }, &out, |_| {});
+    let again = generate(&GenConfig { episodes: 1, max_steps: 5, ..GenConfig::default() }, &out, |_| {});
     assert!(again.is_err());
     let _ = std::fs::remove_dir_all(&out);
 }
