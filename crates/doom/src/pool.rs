@@ -25,6 +25,16 @@ pub struct PoolStep {
     pub crashed: bool,
 }
 
+impl PoolStep {
+    /// The step of a slot whose worker crashed: the replacement episode's
+    /// first observation `obs` as both the step's and the next episode's,
+    /// no reward, done, no statistics.
+    fn crashed(obs: Observation) -> Self {
+        let step = Step { obs: obs.clone(), reward: 0.0, engine_reward: 0.0, done: true, stats: None };
+        PoolStep { step, next_obs: Some(obs), crashed: true }
+    }
+}
+
 /// Seed of episode `episode` in slot `slot` of a pool rooted at `root`
 /// (SplitMix64 of the three: distinct, reproducible, 63 bits).
 pub fn episode_seed(root: u64, slot: usize, episode: u64) -> u64 {
@@ -104,9 +114,7 @@ impl EnvPool {
     }
 
     fn next_seed(&mut self, slot: usize) -> u64 {
-        let s = episode_seed(self.root_seed, slot, self.episodes[slot]);
-        self.episodes[slot] += 1;
-        s
+        SlotSeeds { root: self.root_seed, slot, episodes: &mut self.episodes[slot] }.next()
     }
 
     /// Restarts the seed sequence at `root_seed` (episode 0 of every slot):
@@ -227,9 +235,7 @@ impl EnvPool {
                 Some(ps) => steps.push(ps),
                 None => {
                     // This worker crashed while stepping: replace it.
-                    let obs = self.restart(i)?;
-                    let step = Step { obs: obs.clone(), reward: 0.0, engine_reward: 0.0, done: true, stats: None };
-                    steps.push(PoolStep { step, next_obs: Some(obs), crashed: true });
+                    steps.push(PoolStep::crashed(self.restart(i)?));
                 }
             }
         }
@@ -303,10 +309,7 @@ impl EnvPool {
     }
 
     fn restart(&mut self, i: usize) -> Result<Observation> {
-        tracing::warn!(slot = i, pid = self.envs[i].worker_pid(), "engine worker crashed; restarting it");
-        let env = Env::with_python(self.cfg.clone(), &self.py)?;
-        // The old Env (and its process group) is dropped here.
-        self.envs[i] = env;
+        replace_worker(&mut self.envs[i], i, &self.cfg, &self.py)?;
         self.restarts += 1;
         let seed = self.next_seed(i);
         self.envs[i].reset(seed)
@@ -339,9 +342,7 @@ fn step_slot(
     action: usize,
 ) -> Result<(PoolStep, bool)> {
     let restart = |env: &mut Env, seeds: &mut SlotSeeds<'_>| -> Result<Observation> {
-        tracing::warn!(slot = seeds.slot, pid = env.worker_pid(), "engine worker crashed; restarting it");
-        // The old Env (and its process group) is dropped by the assignment.
-        *env = Env::with_python(cfg.clone(), py)?;
+        replace_worker(env, seeds.slot, cfg, py)?;
         env.reset(seeds.next())
     };
     match env.step(action) {
@@ -354,13 +355,18 @@ fn step_slot(
             Err(e) => Err(e),
         },
         Ok(step) => Ok((PoolStep { step, next_obs: None, crashed: false }, false)),
-        Err(e) if e.is_crash() => {
-            let obs = restart(env, seeds)?;
-            let step = Step { obs: obs.clone(), reward: 0.0, engine_reward: 0.0, done: true, stats: None };
-            Ok((PoolStep { step, next_obs: Some(obs), crashed: true }, true))
-        }
+        Err(e) if e.is_crash() => Ok((PoolStep::crashed(restart(env, seeds)?), true)),
         Err(e) => Err(e),
     }
+}
+
+/// Replaces slot `slot`'s crashed worker with a fresh one (the old `Env`
+/// and its process group are dropped by the assignment); the caller starts
+/// the slot's next episode on it.
+fn replace_worker(env: &mut Env, slot: usize, cfg: &EnvConfig, py: &PythonEnv) -> Result<()> {
+    tracing::warn!(slot, pid = env.worker_pid(), "engine worker crashed; restarting it");
+    *env = Env::with_python(cfg.clone(), py)?;
+    Ok(())
 }
 
 #[cfg(test)]
