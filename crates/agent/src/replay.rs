@@ -300,14 +300,11 @@ impl Replay {
             }
             positions[k] = p;
         }
-        let frames: Vec<&[u8]> = positions
-            .iter()
-            .map(|&pp| {
-                let s = self.slot(stream, pp);
-                &self.frames[s * self.frame_bytes..(s + 1) * self.frame_bytes]
-            })
-            .collect();
-        slamdoom_core::stack::write_stack(&frames, self.channels, out);
+        let frames = positions.iter().map(|&pp| {
+            let s = self.slot(stream, pp);
+            &self.frames[s * self.frame_bytes..(s + 1) * self.frame_bytes]
+        });
+        slamdoom_core::stack::write_stack(frames, self.channels, out);
     }
 
     /// The n-step return, bootstrap discount and the position of the

@@ -306,8 +306,7 @@ impl FrameStack {
 
     /// Writes the state into `out` (`stack * channels * PLANE` bytes).
     pub fn write(&self, out: &mut [u8]) {
-        let frames: Vec<&[u8]> = self.frames.iter().map(Vec::as_slice).collect();
-        slamdoom_core::stack::write_stack(&frames, self.channels, out);
+        slamdoom_core::stack::write_stack(self.frames.iter().map(Vec::as_slice), self.channels, out);
     }
 }
 
