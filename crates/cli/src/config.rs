@@ -128,11 +128,23 @@ impl Default for TrainConfig {
     }
 }
 
+/// Settings of type `T` from a TOML file (`what` names them in errors:
+/// "reading config F", "in config F"): the fields given, the defaults for
+/// the others where `T` has them; an unknown key is an error that names it.
+pub(crate) fn read_toml<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {what} {}", path.display()))?;
+    parse_toml(&text).with_context(|| format!("in {what} {}", path.display()))
+}
+
+/// Settings of type `T` from TOML text (see [`read_toml`]).
+pub(crate) fn parse_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T> {
+    Ok(toml::from_str(text)?)
+}
+
 impl Config {
     /// Reads and validates a TOML file.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
-        let cfg: Config = toml::from_str(&text).with_context(|| format!("in config {}", path.display()))?;
+        let cfg: Config = read_toml(path, "config")?;
         cfg.validate().with_context(|| format!("in config {}", path.display()))?;
         Ok(cfg)
     }

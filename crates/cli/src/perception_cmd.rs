@@ -255,10 +255,7 @@ pub fn run(cmd: PerceptionCmd) -> Result<()> {
     match cmd {
         PerceptionCmd::Eval { scenario, steps, seed, seeds, config, detector, object_score, json: _, png } => {
             let mut cfg = match &config {
-                Some(p) => {
-                    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-                    toml::from_str::<PerceptionConfig>(&text).with_context(|| format!("parsing {}", p.display()))?
-                }
+                Some(p) => crate::config::read_toml::<PerceptionConfig>(p, "perception config")?,
                 None => PerceptionConfig::default(),
             };
             if let Some(d) = detector {

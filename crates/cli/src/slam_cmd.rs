@@ -1,11 +1,13 @@
 //! `slamdoom slam ...`: the RGB-D SLAM evaluation against ground truth.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use slamdoom_eval::slam::{self, EvalConfig};
 use slamdoom_slam::TrackerConfig;
+
+use crate::config::read_toml;
 
 /// What to do with SLAM.
 #[derive(Subcommand, Debug)]
@@ -89,7 +91,7 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
             if let Some(path) = &config {
-                cfg.tracker = read_tracker_config(path)?;
+                cfg.tracker = read_toml::<TrackerConfig>(path, "tracker config")?;
             }
             if no_scan {
                 cfg.tracker.scan = None;
@@ -133,18 +135,6 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             Ok(())
         }
     }
-}
-
-/// The tracker settings of a TOML file ([`parse_tracker_config`]).
-fn read_tracker_config(path: &Path) -> Result<TrackerConfig> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    parse_tracker_config(&text).with_context(|| format!("in tracker config {}", path.display()))
-}
-
-/// Tracker settings from TOML: the fields given, the defaults for the
-/// others; an unknown key (at any level) is an error that names it.
-pub(crate) fn parse_tracker_config(text: &str) -> Result<TrackerConfig> {
-    Ok(toml::from_str(text)?)
 }
 
 /// Seeds from `a-b` or `a,b,c`.
@@ -210,14 +200,15 @@ fn run_seeds(base: &EvalConfig, seeds: &[u64], json: bool) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::{parse_seeds, parse_tracker_config};
+    use super::parse_seeds;
+    use crate::config::parse_toml;
     use slamdoom_slam::TrackerConfig;
 
     #[test]
     fn a_tracker_config_with_one_field_parses_and_an_unknown_key_is_refused() {
-        let cfg = parse_tracker_config("radius = 20.0\n").expect("one field");
+        let cfg = parse_toml::<TrackerConfig>("radius = 20.0\n").expect("one field");
         assert_eq!(cfg, TrackerConfig { radius: 20.0, ..TrackerConfig::default() });
-        let e = format!("{:#}", parse_tracker_config("radiuss = 20.0\n").expect_err("unknown key"));
+        let e = format!("{:#}", parse_toml::<TrackerConfig>("radiuss = 20.0\n").expect_err("unknown key"));
         assert!(e.contains("unknown field `radiuss`"), "{e}");
     }
 

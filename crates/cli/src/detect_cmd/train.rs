@@ -2,10 +2,10 @@
 //! dataset's training episodes. The settings are `TrainConfig`'s
 //! defaults, then a TOML file's fields (`--config`), then the flags given.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use slamdoom_core::Precision;
 use slamdoom_detect::{Dataset, DetectorMeta, Split, TrainConfig};
 
@@ -174,22 +174,10 @@ impl TrainArgs {
     }
 }
 
-/// The training settings of a TOML file ([`parse_train_config`]).
-fn read_train_config(path: &Path) -> Result<TrainConfig> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    parse_train_config(&text).with_context(|| format!("in training config {}", path.display()))
-}
-
-/// Training settings from TOML: the fields given, the defaults for the
-/// others; an unknown key is an error that names it.
-pub(crate) fn parse_train_config(text: &str) -> Result<TrainConfig> {
-    Ok(toml::from_str(text)?)
-}
-
 /// Trains the detector, then its second stage, into `--out`.
 pub fn run(a: TrainArgs, stop: &AtomicBool) -> Result<()> {
     let base = match &a.config {
-        Some(path) => read_train_config(path)?,
+        Some(path) => crate::config::read_toml::<TrainConfig>(path, "training config")?,
         None => TrainConfig::default(),
     };
     let cfg = a.config(base);
@@ -276,22 +264,26 @@ mod tests {
 
     #[test]
     fn a_train_config_with_one_field_parses_and_an_unknown_key_is_refused() {
-        let cfg = parse_train_config("iterations = 4000\n").expect("one field");
+        let cfg = crate::config::parse_toml::<TrainConfig>("iterations = 4000\n").expect("one field");
         assert_eq!(cfg, TrainConfig { iterations: 4000, ..TrainConfig::default() });
-        let cfg =
-            parse_train_config("scales = [[160, 120]]\ninput = [192, 144]\nprecision = \"f32\"\n").expect("three");
+        let cfg = crate::config::parse_toml::<TrainConfig>(
+            "scales = [[160, 120]]\ninput = [192, 144]\nprecision = \"f32\"\n",
+        )
+        .expect("three");
         assert_eq!((cfg.scales, cfg.input, cfg.precision), (vec![[160, 120]], Some([192, 144]), Precision::F32));
-        let e = format!("{:#}", parse_train_config("iteration = 4000\n").expect_err("unknown key"));
+        let e =
+            format!("{:#}", crate::config::parse_toml::<TrainConfig>("iteration = 4000\n").expect_err("unknown key"));
         assert!(e.contains("unknown field `iteration`"), "{e}");
         // A removed option is an unknown key too.
-        let e = format!("{:#}", parse_train_config("seg_weight = 1.0\n").expect_err("removed"));
+        let e = format!("{:#}", crate::config::parse_toml::<TrainConfig>("seg_weight = 1.0\n").expect_err("removed"));
         assert!(e.contains("unknown field `seg_weight`"), "{e}");
     }
 
     #[test]
     fn flags_apply_on_top_of_the_file_and_leave_the_rest_alone() {
         assert_eq!(parse(&[]).config(TrainConfig::default()), TrainConfig::default());
-        let file = parse_train_config("iterations = 4000\nbatch = 8\nbox_head = true\n").expect("file");
+        let file =
+            crate::config::parse_toml::<TrainConfig>("iterations = 4000\nbatch = 8\nbox_head = true\n").expect("file");
         let cfg = parse(&["--iterations", "50", "--no-depth", "--scales", "none"]).config(file);
         let want = TrainConfig {
             iterations: 50,
