@@ -41,7 +41,7 @@ pub enum SlamCmd {
         /// `radius = 20.0`, `[scan]` `min_matches = 25`). A field left out
         /// keeps its default, `false` turns an optional setting off (e.g.
         /// `alias_check = false`), `{}` turns one on with its defaults (e.g.
-        /// `still = {}`), and an unknown key is an error. The other flags
+        /// `collide = {}`), and an unknown key is an error. The other flags
         /// apply on top of the file (e.g. --no-scan).
         #[arg(long, value_name = "FILE")]
         config: Option<PathBuf>,
@@ -67,6 +67,11 @@ pub enum SlamCmd {
         /// matched against an earlier visit's; an ablation).
         #[arg(long)]
         no_wall_loops: bool,
+        /// Print one line per frame to stderr: the error against the
+        /// engine's pose and what each stage of the tracker did (with
+        /// --seed; for finding where a run goes wrong).
+        #[arg(long, conflicts_with = "seeds")]
+        trace: bool,
     },
 }
 
@@ -87,6 +92,7 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             byte_depth,
             inline_loops,
             no_wall_loops,
+            trace,
         } => {
             let mut cfg =
                 EvalConfig { scenario, steps, seed, png: png.clone(), use_hint: !no_hint, ..EvalConfig::default() };
@@ -111,7 +117,12 @@ pub fn run(cmd: SlamCmd) -> Result<()> {
             if let Some(list) = seeds {
                 return run_seeds(&cfg, &parse_seeds(&list)?, json);
             }
-            let rep = slam::run(&cfg).context("slam evaluation")?;
+            let rep = slam::run_with(&cfg, |step, r, o| {
+                if trace {
+                    eprintln!("{}", slam::trace_line(step, r, o));
+                }
+            })
+            .context("slam evaluation")?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
             } else {

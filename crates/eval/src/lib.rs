@@ -36,9 +36,9 @@
 //!
 //! Second design decision: the harnesses are the CLI's, not copies. The
 //! `slamdoom slam eval` and `slamdoom fusion eval` commands call
-//! [`slam::run`] and [`fusion::run`], and the examples (`cargo run --release
-//! -p slamdoom-eval --example eval`, `... --example fusion_eval`) run the
-//! same code without building the CLI (which links libtorch).
+//! [`slam::run_with`] and [`fusion::run`] (the tracker's settings from a
+//! TOML file, `--config`, a per-frame trace with `slam eval --trace`), and
+//! the `fusion_eval` example runs the latter without the CLI.
 #![deny(missing_docs)]
 
 pub mod detect_dataset;

@@ -95,8 +95,6 @@ pub struct EvalReport {
     pub wall_loops: usize,
     /// Mean position correction of those, map units.
     pub wall_loop_correction_mean: f64,
-    /// Frames counted as not moved (`TrackerConfig::still`).
-    pub still_frames: usize,
     /// Steps whose engine yaw change differed (by over 0.06°) from the
     /// action's ([`slamdoom_slam::hint::TurnModel`]): a check on the yaw prior,
     /// whether or not the tracker was given it.
@@ -172,6 +170,46 @@ pub fn run(cfg: &EvalConfig) -> Result<EvalReport> {
     run_with(cfg, |_, _, _| {})
 }
 
+/// One line on a tracked frame, for `slam eval --trace`: the step, the
+/// position and yaw error against the engine, both poses, the state, and
+/// what each stage of the tracker did (features, depth, matches, inliers,
+/// keyframe, scan, loops, the physics' checks) with the call's time.
+pub fn trace_line(step: usize, r: &FrameRecord, o: &TrackOutput) -> String {
+    let err = (r.estimate.x - r.truth.x).hypot(r.estimate.y - r.truth.y);
+    let yaw = slamdoom_core::pose::wrap_angle(r.estimate.yaw - r.truth.yaw).to_degrees();
+    let physics = o.physics_step.map(|d| format!("{:.1},{:.1}", d[0], d[1])).unwrap_or_default();
+    format!(
+        "{step} err {err:.1} yaw {yaw:.2} truth {:.1},{:.1},{:.3} est {:.1},{:.1} {:?} feats {} depth {} \
+         matches {} inliers {} kf {} scan {}/{} {} loop {} {:.1} pending {:?} refused {:?} wall {:?} \
+         alias {:?} collided {} blockers {} reach {} moved {:?} phys {physics} ms {:.1}",
+        r.truth.x,
+        r.truth.y,
+        r.truth.yaw.to_degrees(),
+        r.estimate.x,
+        r.estimate.y,
+        o.state,
+        o.features,
+        o.with_depth,
+        o.matches,
+        o.inliers,
+        o.keyframe,
+        o.scan_matches,
+        o.scan_points,
+        o.scan_accepted,
+        o.loop_closed,
+        o.loop_correction,
+        o.loop_pending,
+        o.loop_refused,
+        o.wall_loop,
+        o.alias,
+        o.collided,
+        o.blockers,
+        o.out_of_reach,
+        o.rebuilt_moved,
+        o.total_ms
+    )
+}
+
 /// [`run`], calling `on_frame(step, record, tracker output)` after every
 /// frame (for logs and plots).
 pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, &TrackOutput)) -> Result<EvalReport> {
@@ -198,7 +236,6 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
     let mut loop_corrections = Vec::new();
     let mut wall_corrections = Vec::new();
     let mut wall_ms = Vec::new();
-    let mut still_frames = 0usize;
     let mut yaw_hint_misses = 0usize;
     let mut blended_frames = 0usize;
     let (mut scan_out_of_reach, mut rebuilt_maps_moved, mut loops_refused_by_walls) = (0usize, 0usize, 0usize);
@@ -240,7 +277,6 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         }
         wall_corrections.extend(out.wall_loop);
         wall_ms.extend(out.wall_loop_ms);
-        still_frames += usize::from(out.still);
         blended_frames += usize::from(out.physics_blended);
         scan_out_of_reach += usize::from(out.out_of_reach);
         rebuilt_maps_moved += usize::from(out.rebuilt_moved.is_some());
@@ -300,7 +336,6 @@ pub fn run_with(cfg: &EvalConfig, mut on_frame: impl FnMut(usize, &FrameRecord, 
         loop_correction_mean: loop_corrections.iter().sum::<f64>() / loop_corrections.len().max(1) as f64,
         wall_loops: wall_corrections.len(),
         wall_loop_correction_mean: wall_corrections.iter().sum::<f64>() / wall_corrections.len().max(1) as f64,
-        still_frames,
         yaw_hint_misses,
         blended_frames,
         scan_out_of_reach,

@@ -509,39 +509,6 @@ fn stand_then_walk_into_a_wall(cfg: TrackerConfig) -> Vec<(TrackOutput, Pose, Po
     steps
 }
 
-/// The still check ([`slamdoom_slam::track::StillCheck`]) fires while the
-/// player stands (attacking: no move key) and keeps the pose, and never
-/// while the player moves: not while it walks, nor once a wall stops it and
-/// it slides along the wall at 2.5-3.7 units a step (the wall's depth does
-/// not change then, its texture does).
-#[test]
-fn still_check_tells_standing_from_walking() {
-    use slamdoom_slam::track::StillCheck;
-    let cfg = TrackerConfig { still: Some(StillCheck::default()), ..TrackerConfig::default() };
-    let rows: Vec<(bool, f64, f64)> = stand_then_walk_into_a_wall(cfg)
-        .iter()
-        .map(|(out, truth0, truth1, est0)| {
-            let moved = (truth1.x - truth0.x).hypot(truth1.y - truth0.y);
-            let kept = (out.pose.x - est0.x).hypot(out.pose.y - est0.y);
-            (out.still, moved, kept)
-        })
-        .collect();
-    eprintln!("(still, engine step, tracked step): {rows:?}");
-    let standing = rows[2..12].iter().filter(|r| r.0).count();
-    assert!(standing >= 8, "only {standing} of 10 standing frames counted still");
-    let sliding = rows[12..].iter().filter(|r| r.1 > 2.0 && r.1 < 5.0).count();
-    assert!(sliding >= 5, "the walk did not end sliding along a wall ({sliding} frames)");
-    for (i, &(still, moved, kept)) in rows.iter().enumerate() {
-        if still {
-            assert!(moved < 0.5, "step {i} counted still while the player moved {moved:.2}");
-            assert!(kept < 1e-9, "step {i} counted still but the pose moved {kept:.2}");
-        }
-        if moved > 2.0 {
-            assert!(!still, "step {i}: moved {moved:.2} but counted still");
-        }
-    }
-}
-
 /// A velocity gone wrong walks the prediction through a wall: the player
 /// walks into the wall ahead (seed 2: 24 steps forward) and slides along
 /// it at 2.5-3.7 units a step, one frame's scan jumps the pose and the

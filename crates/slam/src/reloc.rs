@@ -74,23 +74,6 @@ struct Stored {
     node: usize,
     descs: Vec<Descriptor>,
     world: Vec<[f64; 3]>,
-    /// Pyramid level of each point's keypoint (0 when not given).
-    levels: Vec<u8>,
-    /// Each point's z-depth from the keyframe.
-    dists: Vec<f64>,
-}
-
-/// A stored keyframe's point, as [`KeyFrameDb::points_of`] gives it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct StoredPoint {
-    /// World position, map units.
-    pub world: [f64; 3],
-    /// Descriptor.
-    pub desc: Descriptor,
-    /// Pyramid level of its keypoint.
-    pub level: u8,
-    /// Its z-depth from the keyframe that stored it.
-    pub dist: f64,
 }
 
 /// A keypoint of the query frame: body-frame point, pixel, pyramid level
@@ -151,10 +134,9 @@ impl KeyFrameDb {
     }
 
     /// Offers a keyframe at `pose` (pose-graph node `node`) with its depth
-    /// keypoints (body point, descriptor) and their pyramid levels (empty:
-    /// level 0); stored when it is far or turned enough from every stored
+    /// keypoints (body point, descriptor); stored when it is far or turned enough from every stored
     /// one. Returns whether it was stored.
-    pub fn offer(&mut self, pose: &Pose, node: usize, points: &[([f64; 3], Descriptor)], levels: &[u8]) -> bool {
+    pub fn offer(&mut self, pose: &Pose, node: usize, points: &[([f64; 3], Descriptor)]) -> bool {
         let near = self.frames.iter().any(|f| {
             (f.pose.x - pose.x).hypot(f.pose.y - pose.y) < self.cfg.min_distance
                 && wrap_angle(f.pose.yaw - pose.yaw).abs() < self.cfg.min_turn_deg.to_radians()
@@ -170,36 +152,8 @@ impl KeyFrameDb {
             node,
             descs: order.iter().map(|&i| points[i].1).collect(),
             world: order.iter().map(|&i| body_to_world(pose, points[i].0)).collect(),
-            levels: order.iter().map(|&i| levels.get(i).copied().unwrap_or(0)).collect(),
-            dists: order.iter().map(|&i| points[i].0[0]).collect(),
         });
         true
-    }
-
-    /// The stored keyframes within `max_distance` units and `max_turn`
-    /// radians of `pose` whose pose-graph node passes `keep`, as indices
-    /// for [`KeyFrameDb::points_of`].
-    pub fn near(&self, pose: &Pose, max_distance: f64, max_turn: f64, keep: impl Fn(usize) -> bool) -> Vec<usize> {
-        (0..self.frames.len())
-            .filter(|&i| {
-                let f = &self.frames[i];
-                keep(f.node)
-                    && (f.pose.x - pose.x).hypot(f.pose.y - pose.y) <= max_distance
-                    && wrap_angle(f.pose.yaw - pose.yaw).abs() <= max_turn
-            })
-            .collect()
-    }
-
-    /// The points of stored keyframe `i` (none for an index out of range).
-    pub fn points_of(&self, i: usize) -> impl Iterator<Item = StoredPoint> + '_ {
-        self.frames.get(i).into_iter().flat_map(|f| {
-            (0..f.world.len()).map(move |j| StoredPoint {
-                world: f.world[j],
-                desc: f.descs[j],
-                level: f.levels[j],
-                dist: f.dists[j],
-            })
-        })
     }
 
     /// Moves every stored keyframe with its pose-graph node: a keyframe of
@@ -354,12 +308,12 @@ mod tests {
         let to_body = |s: &[([f64; 3], Descriptor)]| -> Vec<([f64; 3], Descriptor)> {
             s.iter().map(|(w, d)| (world_to_body(&origin, *w), *d)).collect()
         };
-        assert!(db.offer(&origin, 0, &to_body(&a), &[]));
+        assert!(db.offer(&origin, 0, &to_body(&a)));
         // The same spot again is not stored twice.
-        assert!(!db.offer(&origin, 1, &to_body(&a), &[]));
+        assert!(!db.offer(&origin, 1, &to_body(&a)));
         let far = Pose { x: 5000.0, ..origin };
         let b_far: Vec<([f64; 3], Descriptor)> = b.iter().map(|(w, d)| ([w[0] + 5000.0, w[1], w[2]], *d)).collect();
-        assert!(db.offer(&far, 7, &b_far.iter().map(|(w, d)| (world_to_body(&far, *w), *d)).collect::<Vec<_>>(), &[]));
+        assert!(db.offer(&far, 7, &b_far.iter().map(|(w, d)| (world_to_body(&far, *w), *d)).collect::<Vec<_>>()));
         assert_eq!(db.len(), 2);
         // A frame in place B, displaced and turned.
         let truth = Pose { x: 5030.0, y: -20.0, z: 0.0, yaw: 0.15 };
@@ -387,7 +341,7 @@ mod tests {
         let a = scene(1);
         let origin = Pose::default();
         let body: Vec<([f64; 3], Descriptor)> = a.iter().map(|(w, d)| (world_to_body(&origin, *w), *d)).collect();
-        assert!(db.offer(&origin, 0, &body, &[]));
+        assert!(db.offer(&origin, 0, &body));
         // The node turns 90° about the origin and shifts 100 along x.
         let after = Pose { x: 100.0, y: 0.0, z: 0.0, yaw: std::f64::consts::FRAC_PI_2 };
         db.move_nodes(&[origin], &[after]);
@@ -399,36 +353,5 @@ mod tests {
         assert!((r.pose.x - 100.0).abs() < 1.0 && r.pose.y.abs() < 1.0, "{r:?}");
         assert!(wrap_angle(r.pose.yaw - after.yaw).abs() < 0.01, "{r:?}");
         assert_eq!(r.keyframe_pose, after);
-    }
-
-    #[test]
-    fn near_keyframes_lend_their_points_with_levels_and_depths() {
-        let mut db = KeyFrameDb::new(RelocConfig::default());
-        let a = scene(1);
-        let origin = Pose::default();
-        let body: Vec<([f64; 3], Descriptor)> = a.iter().map(|(w, d)| (world_to_body(&origin, *w), *d)).collect();
-        let levels: Vec<u8> = (0..body.len()).map(|i| (i % 8) as u8).collect();
-        assert!(db.offer(&origin, 3, &body, &levels));
-        let east = Pose { x: 1000.0, ..origin };
-        assert!(db.offer(&east, 9, &body, &[]));
-        // Near the origin, heading within 45°: the first keyframe only.
-        let here = Pose { x: 50.0, y: 30.0, z: 0.0, yaw: 0.5 };
-        assert_eq!(db.near(&here, 120.0, 45f64.to_radians(), |_| true), vec![0]);
-        // Turned 60° away, or its node ruled out: none.
-        assert!(db.near(&Pose { yaw: 1.05, ..here }, 120.0, 45f64.to_radians(), |_| true).is_empty());
-        assert!(db.near(&here, 120.0, 45f64.to_radians(), |n| n != 3).is_empty());
-        // Its points: the 200 closest (all of them here), in world
-        // coordinates, with their keypoints' levels and depths.
-        let pts: Vec<StoredPoint> = db.points_of(0).collect();
-        assert_eq!(pts.len(), a.len());
-        for p in &pts {
-            let j = a.iter().position(|(_, d)| *d == p.desc).expect("a stored descriptor");
-            assert!((0..3).all(|c| (p.world[c] - a[j].0[c]).abs() < 1e-9));
-            assert_eq!(p.level, levels[j]);
-            assert!((p.dist - body[j].0[0]).abs() < 1e-9);
-        }
-        // Without levels, level 0; an index out of range gives nothing.
-        assert!(db.points_of(1).all(|p| p.level == 0));
-        assert_eq!(db.points_of(2).count(), 0);
     }
 }

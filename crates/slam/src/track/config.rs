@@ -1,6 +1,5 @@
 //! The tracker's settings: [`TrackerConfig`] and its sub-configs
-//! ([`ScanReach`], [`PhysicsVeto`], [`Collide`], [`RecallConfig`],
-//! [`AliasCheck`], [`PhysicsBlend`], [`StillCheck`]).
+//! ([`ScanReach`], [`Collide`], [`AliasCheck`], [`PhysicsBlend`]).
 //!
 //! All are serde structs that refuse unknown fields and take their
 //! defaults for the fields left out, so a TOML file can give only the
@@ -64,17 +63,9 @@ pub struct TrackerConfig {
     #[serde(with = "crate::optional")]
     pub scan: Option<ScanConfig>,
     /// Relocalisation against a database of earlier keyframes
-    /// ([`crate::reloc`]) after [`Tracker::kidnapped`] (and for lost frames
-    /// with `reloc_lost`); `None`: off.
+    /// ([`crate::reloc`]) after [`Tracker::kidnapped`]; `None`: off.
     #[serde(with = "crate::optional")]
     pub reloc: Option<RelocConfig>,
-    /// Relocalise lost frames too, accepting a pose only this close (map
-    /// units) to the dead-reckoned one (the level repeats its rooms).
-    /// Default `None`: measured on deathmatch seed 1 with a 150-unit gate,
-    /// 3 lost frames snapped to a look-alike place and the ATE went from
-    /// 46.3 to 103.2.
-    #[serde(with = "crate::optional")]
-    pub reloc_lost: Option<f64>,
     /// Loop closing against the keyframe database with a pose graph
     /// ([`crate::loop_closing`]); needs `reloc` (the database). `None`: off.
     #[serde(with = "crate::optional")]
@@ -99,16 +90,6 @@ pub struct TrackerConfig {
     /// 25.7 inline (`results/slam-wall-loop-thread-timing.json`).
     #[serde(with = "crate::optional")]
     pub wall_loops: Option<WallLoopConfig>,
-    /// Map reuse: keyframes far back along the path whose stored pose lies
-    /// near a new keyframe's lend their points to the local map (ORB-SLAM2
-    /// tracks against every keyframe that shares its view, not only the
-    /// last few); needs `reloc` (the database). `None`, the default: off.
-    /// Measured (`results/slam-recall-seeds1-40.json`): radii of 50-120
-    /// units lowered the seeds-1-20 mean ATE (79.4 → 56.7-68.2), but 50
-    /// units raised it on seeds 21-40 (92.0 → 131.5): no gain over 40
-    /// seeds (94.1 vs 85.7).
-    #[serde(with = "crate::optional")]
-    pub recall: Option<RecallConfig>,
     /// Predict translation with Doom's player physics from the action's
     /// thrust ([`crate::hint::simulate`]) instead of a constant velocity.
     /// Default on, with [`TrackerConfig::hint_yaw`] (measured together;
@@ -143,7 +124,7 @@ pub struct TrackerConfig {
     /// walking forwards), and the runs being chaotic, other seeds lose as
     /// much (seed 19: 113 → 387). That version solved the physics' pose
     /// afresh, and RANSAC slid it back to the aliased one; it now judges
-    /// both poses where they are ([`AliasCheck::fixed`]), which mends the
+    /// both poses where they are (the tight-window fit), which mends the
     /// case (engine test: seed 40, a player walking one texture period a
     /// step, 417 units off without, 22.5 with; 263 and 8.3 since the
     /// turn model drops the episode's first tics), but over seeds 1-60 (wall
@@ -166,15 +147,6 @@ pub struct TrackerConfig {
     /// (`results/slam-free-path-turn-gate-seeds1-60.json`).
     #[serde(with = "crate::optional")]
     pub alias_check: Option<AliasCheck>,
-    /// Zero-velocity updates (see [`StillCheck`]): a frame whose walls read
-    /// the same depth and texture as the last frame's, with no turn key
-    /// held, is where the last one was. Default `None` (off): it is right
-    /// when it fires (engine test), but fires 0-19 times in 2,000 steps and
-    /// on deathmatch seeds 1-20 (wall loops on) the mean ATE went 82.7 →
-    /// 102.4, median 42.7 → 32.5, better in 7 runs and worse in 11: one
-    /// changed frame reshuffles a whole run.
-    #[serde(with = "crate::optional")]
-    pub still: Option<StillCheck>,
     /// Run each loop query and each wall-loop try on a thread of its own
     /// while the caller steps the engine and the next frame's features are
     /// extracted (ORB-SLAM2's loop-closing thread). Their results are
@@ -219,7 +191,7 @@ pub struct TrackerConfig {
     /// Run Doom's physics against the walls and solid things the last
     /// frame saw ([`crate::collide`]) instead of through them (see
     /// [`Collide`]). `None`: the free simulation. Default on, for a lost
-    /// frame's dead reckoning only ([`Collide::everywhere`] false): over
+    /// frame's dead reckoning only: over
     /// deathmatch seeds 1-60 (2,000 steps) the mean / median ATE went
     /// 26.5 / 14.2 (free) → 21.3 / 13.3, against 23.2 / 13.8 with the
     /// colliding step for every use of the physics, and 13 runs of 60 end
@@ -229,18 +201,6 @@ pub struct TrackerConfig {
     /// `colliding_physics_dead_reckons_nearer_the_engine`.
     #[serde(with = "crate::optional")]
     pub collide: Option<Collide>,
-    /// Drop a feature pose that few inliers hold when it lands far from
-    /// the physics' (see [`PhysicsVeto`]); the frame then goes on as one
-    /// the features lost (the scan, then dead reckoning). Default `None`
-    /// (off): per step it is right (verbose runs of deathmatch seeds 1, 7,
-    /// 11, 21 and 28, collide on: of 27 such steps the physics was the
-    /// nearer to the engine in 19), and over seeds 1-60 the RPE went 2.245
-    /// → 2.155, bad steps 1,585 → 1,505, mean ATE 23.2 → 22.5, runs within
-    /// 8 9 → 11, but the median 13.8 → 13.9 and it was better in 25 runs,
-    /// worse in 28 (`results/slam-physics-veto-seeds1-60.json`): no clear
-    /// gain on whole runs.
-    #[serde(with = "crate::optional")]
-    pub physics_veto: Option<PhysicsVeto>,
     /// With a hint, the yaw is the turn model's: the last frame's yaw plus
     /// the action's turn ([`crate::hint::TurnModel`]), held fixed in the
     /// feature solve, the scan alignment and the loop searches, with no
@@ -287,15 +247,6 @@ pub struct TrackerConfig {
     /// [`TrackerConfig::scan_reach`] for the 60 seeds). Engine test
     /// `a_rebuilt_map_moves_with_the_scan_correction`.
     pub check_rebuilt_map: bool,
-    /// With [`TrackerConfig::check_rebuilt_map`]: when the alignment does
-    /// not place a frame of a rebuilt map, the wall map is searched this far
-    /// around it (map units; [`crate::wall_loop::search`]). 0: no search
-    /// (the default). At 64 over deathmatch seeds 1-60 (2,000 steps) it
-    /// changed one run by over half a unit (seed 28: 4.7 → 3.7; mean ATE
-    /// 7.39 → 7.36), and two of 20 on the defaults before 30-point scans
-    /// (`results/slam-scan-min-matches-30-seeds1-60.json`): too little to
-    /// pay for an exhaustive search.
-    pub rebuilt_search: f64,
 }
 
 /// How far the scan may place a frame the features lost
@@ -323,33 +274,11 @@ impl Default for ScanReach {
     }
 }
 
-/// When a weak feature pose gives way to the physics
-/// ([`TrackerConfig::physics_veto`]).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PhysicsVeto {
-    /// The feature step must land at least this far from the physics'
-    /// step, map units.
-    pub gap: f64,
-    /// ... and hold fewer inliers than this.
-    pub max_inliers: usize,
-}
-
-impl Default for PhysicsVeto {
-    fn default() -> Self {
-        Self { gap: 12.0, max_inliers: 40 }
-    }
-}
-
 /// Where the physics' step is run against the last frame's blocking points
 /// ([`TrackerConfig::collide`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Collide {
-    /// Every use of the physics (the prediction, the blend, the alias
-    /// check, the momentum) takes the colliding step; `false` (the
-    /// default): only a lost frame's dead reckoning does.
-    pub everywhere: bool,
     /// Map units off the player's box in the collision test: wall depth
     /// steps 7.14 units a byte, so a wall read half a byte too near would
     /// stop a player walking past it. Default 3.5: dead-reckoning runs of 3
@@ -365,7 +294,7 @@ pub struct Collide {
 
 impl Default for Collide {
     fn default() -> Self {
-        Self { everywhere: false, shrink: 3.5, reach: 128.0 }
+        Self { shrink: 3.5, reach: 128.0 }
     }
 }
 
@@ -390,46 +319,21 @@ impl Default for TrackerConfig {
             seed: 1,
             scan: Some(ScanConfig::default()),
             reloc: Some(RelocConfig::default()),
-            reloc_lost: None,
             loops: Some(LoopConfig::default()),
             wall_loops: Some(WallLoopConfig::default()),
-            recall: None,
             doom_physics: true,
             lost_physics: true,
             alias_check: Some(AliasCheck::default()),
-            still: None,
             loop_thread: true,
             plane_depth: true,
             scan_momentum_share: 0.5,
             physics_blend: Some(PhysicsBlend::default()),
             floor_depth: true,
             collide: Some(Collide::default()),
-            physics_veto: None,
             hint_yaw: true,
             scan_reach: Some(ScanReach::default()),
             check_rebuilt_map: true,
-            rebuilt_search: 0.0,
         }
-    }
-}
-
-/// Which stored keyframes lend their points to the local map
-/// ([`TrackerConfig::recall`]).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RecallConfig {
-    /// Largest distance between the new keyframe and a stored one, units.
-    pub max_distance: f64,
-    /// Largest heading difference, degrees.
-    pub max_turn_deg: f64,
-    /// Only keyframes at least this many keyframes back (the local map
-    /// already holds the recent ones).
-    pub min_node_gap: usize,
-}
-
-impl Default for RecallConfig {
-    fn default() -> Self {
-        Self { max_distance: 120.0, max_turn_deg: 45.0, min_node_gap: 12 }
     }
 }
 
@@ -445,15 +349,14 @@ pub struct AliasCheck {
     pub min_gap: f64,
     /// ... and by this fraction of the simulated step.
     pub gap_fraction: f64,
-    /// The physics' solution is taken when its inliers reach this ratio of
-    /// the constant-velocity solution's.
+    /// The physics' pose is taken when its inliers (the matches in the
+    /// tight window around it, after one refinement)
+    /// reach this ratio of the solved pose's, judged the same way: both
+    /// held where they are, since RANSAC in the wide windows slid a
+    /// physics' pose solved afresh back to the aliased one (deathmatch seed
+    /// 40, step 1122).
     pub keep_ratio: f64,
-    /// Judge both poses where they are, by the matches in the tight window
-    /// around each and one refinement ([`Tracker::fit_at`]), instead of
-    /// solving the physics' prediction afresh (RANSAC in the wide windows
-    /// slid it back to the aliased pose: deathmatch seed 40, step 1122).
-    pub fixed: bool,
-    /// With `fixed`, the physics' pose is taken only when the frame's
+    /// The physics' pose is taken only when the frame's
     /// horizon-row scan lays at least as many points on the wall map there
     /// as at the solved pose.
     pub wall_veto: bool,
@@ -475,7 +378,6 @@ impl Default for AliasCheck {
             min_gap: 10.0,
             gap_fraction: 0.5,
             keep_ratio: 0.3,
-            fixed: true,
             wall_veto: true,
             free_path: Some(4.0),
         }
@@ -487,7 +389,7 @@ impl Default for AliasCheck {
 /// feature-tracked position becomes `(1 - weight) * features + weight *
 /// physics`, unless the two lie more than `gate` units apart (a player
 /// stopped by a wall or thrown by a blast: the features' position); a
-/// position the scan alone placed takes `scan_weight` of the physics'.
+/// position the scan alone placed stays the scan's.
 /// The momentum is still updated from the measured position, so that the
 /// physics follows what was measured. Scored per frame against the
 /// engine's step (deathmatch seeds 3 and 14, each frame's step from the
@@ -504,7 +406,7 @@ impl Default for AliasCheck {
 ///   18.38, the blend's 17.87. Over seeds 1-18 blending those frames at
 ///   0.7 raised the mean / median ATE from 30.7 / 16.9 to 38.6 / 26.4
 ///   (better in 6 runs, worse in 11), while the per-step error fell (RPE
-///   2.60 → 2.21): `scan_weight` is 0 by default.
+///   2.60 → 2.21), so those frames are not blended.
 ///
 /// Over seeds 1-60 (2,000 steps) the blend of feature-tracked frames
 /// lowered the mean / median ATE from 45.2 / 18.6 to 37.9 / 16.9 (better
@@ -517,45 +419,11 @@ pub struct PhysicsBlend {
     pub weight: f64,
     /// Largest distance between the two that is blended, map units.
     pub gate: f64,
-    /// Share of the physics' position in a frame the scan alone placed
-    /// (no gate; 0: the scan's position).
-    pub scan_weight: f64,
 }
 
 impl Default for PhysicsBlend {
     fn default() -> Self {
-        Self { weight: 0.5, gate: 10.0, scan_weight: 0.0 }
-    }
-}
-
-/// When a frame counts as not moved (a zero-velocity update, as pedestrian
-/// dead reckoning takes one at each footfall): with no turn key held, the
-/// background pixels of the rows around the horizon (walls at eye height,
-/// whose z-depth view bob does not change) keep their depth byte from the
-/// last frame, and their texture has not shifted: each pixel keeps its
-/// order against its right-hand neighbour (a census bit, blind to the
-/// muzzle flash's change of light). Depth alone is blind to a player
-/// sliding along the wall it faces (the engine test saw 3.6 units a step).
-/// A player held by a wall or by monsters keeps pressing its move keys, and
-/// constant velocity or a feature solution among monsters walks it on;
-/// here it stays put and its velocity is zeroed.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct StillCheck {
-    /// Rows above and below the horizon row compared.
-    pub half_band: usize,
-    /// Background pixels (no object, unsaturated in both frames) needed.
-    pub min_pixels: usize,
-    /// Fraction of them that must keep their byte. A byte is 7.14 units: a
-    /// step of 1 unit towards a wall changes about one byte in seven.
-    pub min_same: f64,
-    /// Fraction of them that must keep their census bit.
-    pub min_same_texture: f64,
-}
-
-impl Default for StillCheck {
-    fn default() -> Self {
-        Self { half_band: 16, min_pixels: 2000, min_same: 0.97, min_same_texture: 0.95 }
+        Self { weight: 0.5, gate: 10.0 }
     }
 }
 
@@ -567,7 +435,7 @@ pub(super) fn manhattan_frame(cfg: &TrackerConfig) -> Option<f64> {
 
 #[cfg(test)]
 mod tests {
-    use super::{AliasCheck, StillCheck, TrackerConfig};
+    use super::{AliasCheck, Collide, TrackerConfig};
     use crate::scan::ScanConfig;
 
     fn parse(text: &str) -> Result<TrackerConfig, String> {
@@ -584,18 +452,18 @@ mod tests {
 
     #[test]
     fn false_turns_an_optional_setting_off_and_a_value_or_table_gives_it() {
-        let cfg =
-            parse("still = {}\nalias_check = false\nreloc_lost = 150\n[scan]\nmax_turn_deg = false\n").expect("parses");
-        assert_eq!(cfg.still, Some(StillCheck::default()));
+        let cfg = parse("collide = {}\nalias_check = false\n[scan]\nmax_turn_deg = false\n").expect("parses");
+        assert_eq!(cfg.collide, Some(Collide::default()));
         assert_eq!(cfg.alias_check, None);
-        assert_eq!(cfg.reloc_lost, Some(150.0));
         assert_eq!(cfg.scan.and_then(|s| s.max_turn_deg), None);
+        let cfg = parse("[collide]\nshrink = 2\n").expect("parses");
+        assert_eq!(cfg.collide, Some(Collide { shrink: 2.0, ..Collide::default() }));
         let cfg = parse("[alias_check]\nfree_path = 6\nkeep_ratio = 0.9\n").expect("parses");
         assert_eq!(
             cfg.alias_check,
             Some(AliasCheck { free_path: Some(6.0), keep_ratio: 0.9, ..AliasCheck::default() })
         );
-        let e = parse("still = true\n").expect_err("true says no setting");
+        let e = parse("collide = true\n").expect_err("true says no setting");
         assert!(e.contains("`true`"), "{e}");
     }
 
@@ -612,9 +480,8 @@ mod tests {
     #[test]
     fn every_setting_round_trips_through_toml() {
         let changed = TrackerConfig {
-            still: Some(StillCheck::default()),
-            alias_check: None,
-            reloc_lost: Some(150.0),
+            collide: None,
+            alias_check: Some(AliasCheck { free_path: None, ..AliasCheck::default() }),
             ..TrackerConfig::default()
         };
         for cfg in [TrackerConfig::default(), changed] {

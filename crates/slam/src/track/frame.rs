@@ -1,14 +1,13 @@
 //! Frame preparation (ORB-SLAM2's `Frame`): the engine buffers checked, the
-//! grey image, the still check against the last frame, the blocking points
+//! grey image, the blocking points
 //! for the physics, and the ORB keypoints with a depth each (step 1 of the
 //! module documentation).
 
 use slamdoom_core::Observation;
 
-use super::{StillCheck, Tracker};
+use super::Tracker;
 use crate::depth::{KeypointDepth, Surface, flat_plane_depth, wall_plane_depth};
 use crate::free_path::blocking_points;
-use crate::hint::MotionHint;
 use crate::orb::{Descriptor, Features};
 use crate::reloc::QueryPoint;
 use crate::solve::camera_to_body;
@@ -89,58 +88,9 @@ impl Tracker {
         }
     }
 
-    /// Makes the frame's grey image (`self.gray`) and tells whether the
-    /// frame counts as not moved ([`StillCheck`]: with a hint that holds
-    /// no turn); with the still check on, the frame is then kept as the
-    /// last one to compare the next against.
-    pub(super) fn grey_and_still(&mut self, frame: &Frame<'_>, hint: Option<MotionHint>) -> bool {
+    /// Makes the frame's grey image (`self.gray`).
+    pub(super) fn grey(&mut self, frame: &Frame<'_>) {
         slamdoom_core::image::rgb_to_gray(frame.rgb, &mut self.gray);
-        let still = match (self.cfg.still, hint) {
-            (Some(sc), Some(h)) if h.dyaw.abs() < 1e-9 => self.is_still(frame, &sc),
-            _ => false,
-        };
-        if self.cfg.still.is_some() {
-            self.last_depth.clear();
-            self.last_depth.extend_from_slice(frame.depth);
-            self.last_labels.clear();
-            self.last_labels.extend_from_slice(frame.labels.unwrap_or(&[]));
-            self.last_gray.clear();
-            self.last_gray.extend_from_slice(&self.gray);
-        }
-        still
-    }
-
-    /// Whether the frame's walls around the horizon keep the last frame's
-    /// depth bytes and texture ([`StillCheck`]); needs the frame's grey
-    /// image in `self.gray`.
-    fn is_still(&self, frame: &Frame<'_>, sc: &StillCheck) -> bool {
-        let (w, h) = (frame.width, frame.height);
-        if self.last_depth.len() != frame.depth.len()
-            || self.last_gray.len() != self.gray.len()
-            || frame.labels.is_some() == self.last_labels.is_empty()
-        {
-            return false;
-        }
-        let cy = (self.k.cy.round().max(0.0) as usize).min(h.saturating_sub(1));
-        let (v0, v1) = (cy.saturating_sub(sc.half_band), (cy + sc.half_band).min(h.saturating_sub(1)));
-        let (mut n, mut same, mut same_texture) = (0usize, 0usize, 0usize);
-        for i in v0 * w..(v1 + 1) * w {
-            if i % w == w - 1 {
-                continue;
-            }
-            let (a, b) = (self.last_depth[i], frame.depth[i]);
-            let object = frame.labels.is_some_and(|l| l[i] != 0) || self.last_labels.get(i).is_some_and(|&l| l != 0);
-            if object || a == 0 || b == 0 || a >= crate::depth::SATURATED || b >= crate::depth::SATURATED {
-                continue;
-            }
-            n += 1;
-            same += usize::from(a == b);
-            let census = |g: &[u8]| g[i] < g[i + 1];
-            same_texture += usize::from(census(&self.last_gray) == census(&self.gray));
-        }
-        n >= sc.min_pixels
-            && same as f64 >= sc.min_same * n as f64
-            && same_texture as f64 >= sc.min_same_texture * n as f64
     }
 
     /// The keypoints of `feats` with a usable depth, as 3-D points in the

@@ -1,8 +1,7 @@
 //! Keyframes and the local map (ORB-SLAM2's `NeedNewKeyFrame`,
 //! `CreateNewKeyFrame` and map-point culling; step 7 of the module
 //! documentation): a keyframe's unmatched depth keypoints become map
-//! points, the local map is the points of the last few keyframes (and of
-//! stored ones nearby, with [`TrackerConfig::recall`]), and points seldom
+//! points, the local map is the points of the last few keyframes, and points seldom
 //! found where they should be seen are culled.
 
 use std::sync::Arc;
@@ -64,8 +63,7 @@ impl Tracker {
         self.chain_broken = false;
         if store && self.cfg.reloc.is_some() {
             let pts: Vec<([f64; 3], Descriptor)> = cur.iter().map(|c| (c.body, c.desc)).collect();
-            let levels: Vec<u8> = cur.iter().map(|c| c.level).collect();
-            Arc::make_mut(&mut self.db).offer(&self.pose, node, &pts, &levels);
+            Arc::make_mut(&mut self.db).offer(&self.pose, node, &pts);
         }
         let id = KeyFrameId(self.next_kf);
         self.next_kf += 1;
@@ -90,33 +88,6 @@ impl Tracker {
         if self.keyframes.len() > self.cfg.keyframe_window {
             let drop = self.keyframes.len() - self.cfg.keyframe_window;
             self.keyframes.drain(..drop);
-        }
-        let oldest = self.keyframes.first().map_or(id, |k| k.id);
-        self.recalled.retain(|r| r.1 >= oldest);
-        if let Some(rc) = self.cfg.recall
-            && store
-        {
-            let near = self
-                .db
-                .near(&self.pose, rc.max_distance, rc.max_turn_deg.to_radians(), |n| n + rc.min_node_gap <= node);
-            for i in near {
-                if self.recalled.iter().any(|r| r.0 == i) {
-                    continue;
-                }
-                self.recalled.push((i, id));
-                for sp in self.db.points_of(i) {
-                    self.points.push(MapPoint {
-                        pos: sp.world,
-                        desc: sp.desc,
-                        desc_last: sp.desc,
-                        level: sp.level,
-                        dist: sp.dist,
-                        keyframe: id,
-                        visible: 1,
-                        found: 1,
-                    });
-                }
-            }
         }
     }
 

@@ -2,7 +2,7 @@
 //! the module documentation; ORB-SLAM2's `SearchByProjection` and
 //! `PoseOptimization`): the keypoint grid, the projection search, RANSAC
 //! from the prediction, Doom's physics' checks of the solved step
-//! ([`AliasCheck`], [`PhysicsVeto`]), and the tight search and refinement
+//! ([`AliasCheck`]), and the tight search and refinement
 //! around the pose kept.
 
 use slamdoom_core::Pose;
@@ -15,7 +15,7 @@ use crate::orb::hamming;
 use crate::solve::{Correspondence, RansacConfig, YawPrior, chi2, ransac, refine, world_to_body};
 
 #[cfg(doc)]
-use super::{AliasCheck, PhysicsVeto, TrackerConfig};
+use super::{AliasCheck, TrackerConfig};
 
 /// Side of the grid cells used to find keypoints near a projection.
 const GRID: usize = 8;
@@ -181,8 +181,8 @@ impl Tracker {
         mut solved: Option<(Pose, usize)>,
         out: &mut TrackOutput,
     ) -> Option<(Pose, usize)> {
-        let (prev, pred, prior, held_yaw) = (m.prev, m.pred, m.prior, m.held_yaw);
-        if let (Some(ac), Some((d, _)), Some((sp, sn))) = (self.cfg.alias_check, m.sim, solved) {
+        let (prev, pred, prior) = (m.prev, m.pred, m.prior);
+        if let (Some(ac), Some((d, _)), Some((sp, _))) = (self.cfg.alias_check, m.sim, solved) {
             let (ex, ey) = (sp.x - prev.x - d[0], sp.y - prev.y - d[1]);
             let step = d[0].hypot(d[1]);
             let gap = ac.min_gap.max(ac.gap_fraction * step);
@@ -209,46 +209,19 @@ impl Tracker {
             if step >= ac.min_step && ex.hypot(ey) >= gap && physical() {
                 let alt = Pose { x: prev.x + d[0], y: prev.y + d[1], ..pred };
                 out.alias = Some(false);
-                if ac.fixed {
-                    // Both poses held where they are: matches in the tight
-                    // window only, so that neither slides to the other.
-                    let alt = Pose { yaw: sp.yaw, z: sp.z, ..alt };
-                    let (an, ap) = self.fit_at(cur, &alt, prior);
-                    let (n, _) = self.fit_at(cur, &sp, prior);
-                    // The walls veto a physics' pose they fit worse (a
-                    // player stopped by a wall, thrown back by a blast).
-                    let walls_agree = !ac.wall_veto || self.walls.on_walls(scan, &ap) >= self.walls.on_walls(scan, &sp);
-                    if an >= self.cfg.min_inliers && an as f64 >= ac.keep_ratio * n as f64 && walls_agree {
-                        solved = Some((ap, an));
-                        out.alias = Some(true);
-                    }
-                } else if let Some((ap, an)) = self.solve_from(cur, &alt, prior, held_yaw)
-                    && an as f64 >= ac.keep_ratio * sn as f64
-                {
+                // Both poses held where they are: matches in the tight
+                // window only, so that neither slides to the other.
+                let alt = Pose { yaw: sp.yaw, z: sp.z, ..alt };
+                let (an, ap) = self.fit_at(cur, &alt, prior);
+                let (n, _) = self.fit_at(cur, &sp, prior);
+                // The walls veto a physics' pose they fit worse (a
+                // player stopped by a wall, thrown back by a blast).
+                let walls_agree = !ac.wall_veto || self.walls.on_walls(scan, &ap) >= self.walls.on_walls(scan, &sp);
+                if an >= self.cfg.min_inliers && an as f64 >= ac.keep_ratio * n as f64 && walls_agree {
                     solved = Some((ap, an));
                     out.alias = Some(true);
                 }
             }
-        }
-        solved
-    }
-
-    /// Drops a solved pose that few inliers hold when its step lands far
-    /// from the physics' ([`TrackerConfig::physics_veto`]); the frame then
-    /// goes on as one the features lost.
-    pub(super) fn veto_by_physics(
-        &self,
-        m: &Prediction,
-        solved: Option<(Pose, usize)>,
-        out: &mut TrackOutput,
-    ) -> Option<(Pose, usize)> {
-        let prev = m.prev;
-        if let (Some(pv), Some((d, _)), Some((sp, sn))) = (self.cfg.physics_veto, m.sim, solved)
-            && sn < pv.max_inliers
-            && (sp.x - prev.x - d[0]).hypot(sp.y - prev.y - d[1]) > pv.gap
-        {
-            out.vetoed = true;
-            return None;
         }
         solved
     }

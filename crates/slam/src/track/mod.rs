@@ -3,12 +3,14 @@
 //! Per frame (ORB-SLAM2's `Tracking::Track`, cut to what this slice needs):
 //! 1. ORB features; a depth for each (walls; floors and ceilings by a
 //!    line fitted along the column; objects rejected).
-//! 2. Predict the pose: constant velocity in the world frame for the
-//!    position (slowed by Doom's friction when the action holds no move
-//!    key; optionally Doom's player physics from the action's thrust,
-//!    [`crate::hint::simulate`], off by default), the action's yaw change
-//!    ([`MotionHint`]) for the heading (constant velocities without a
-//!    hint).
+//! 2. Predict the pose: Doom's player physics from the action's thrust
+//!    ([`crate::hint::simulate`], [`TrackerConfig::doom_physics`]) or a
+//!    constant velocity in the world frame for the position, the action's
+//!    yaw change ([`MotionHint`]) for the heading, held fixed with
+//!    [`TrackerConfig::hint_yaw`] (constant velocities without a hint).
+//!    The solved step is then checked against the physics
+//!    ([`TrackerConfig::alias_check`]) and blended with it
+//!    ([`TrackerConfig::physics_blend`]).
 //! 3. Project the local map into the prediction and search each point's
 //!    window for the closest descriptor (ratio test, depth gate, predicted
 //!    pyramid level); keep one point per keypoint (mutual consistency).
@@ -68,9 +70,7 @@ use std::time::Instant;
 use slamdoom_core::rng::Rng;
 use slamdoom_core::{Intrinsics, Pose};
 
-pub use self::config::{
-    AliasCheck, Collide, PhysicsBlend, PhysicsVeto, RecallConfig, ScanReach, StillCheck, TrackerConfig,
-};
+pub use self::config::{AliasCheck, Collide, PhysicsBlend, ScanReach, TrackerConfig};
 pub use self::frame::Frame;
 pub use self::keyframes::{KeyFrame, KeyFrameId, MapPoint};
 pub use self::output::{LoopEvent, Settled, TrackOutput};
@@ -145,11 +145,6 @@ pub struct Tracker {
     scans: Vec<(usize, Pose, Vec<[f64; 2]>)>,
     /// Frames since the last loop query.
     since_loop_query: u32,
-    /// The last frame's depth, labels (empty: none yet, or no labels) and
-    /// grey image, for [`StillCheck`].
-    last_depth: Vec<u8>,
-    last_labels: Vec<u8>,
-    last_gray: Vec<u8>,
     /// The last frame's points that stop a player, in its body frame
     /// ([`TrackerConfig::collide`]; empty without).
     blockers: Vec<[f64; 2]>,
@@ -168,9 +163,6 @@ pub struct Tracker {
     loop_job: Option<Job<LoopResult>>,
     /// The wall-loop try running on its thread, if one was started.
     wall_job: Option<Job<WallLoopResult>>,
-    /// Stored keyframes whose points are in the local map (map reuse), with
-    /// the keyframe that recalled them.
-    recalled: Vec<(usize, KeyFrameId)>,
     /// The correction of the loop detection the walls refused in the
     /// current [`Tracker::close_loop`] call.
     loop_refused: Option<f64>,
@@ -216,16 +208,12 @@ impl Tracker {
             scans: Vec::new(),
             since_loop_query: 0,
             since_wall_loop: 0,
-            last_depth: Vec::new(),
-            last_labels: Vec::new(),
-            last_gray: Vec::new(),
             blockers: Vec::new(),
             pending_wall_loop: None,
             pending_loop: None,
             loop_rng: Rng::new(cfg.seed ^ 0x100F),
             loop_job: None,
             wall_job: None,
-            recalled: Vec::new(),
             loop_refused: None,
             reach: Some(([start.x, start.y], 0.0)),
             provisional: false,
@@ -251,7 +239,6 @@ impl Tracker {
         self.pending_wall_loop = None;
         self.chain_broken = true;
         self.pending_loop = None;
-        self.recalled.clear();
         self.reach = Some(([pose.x, pose.y], 0.0));
         self.provisional = false;
     }
@@ -274,7 +261,6 @@ impl Tracker {
         self.chain_broken = true;
         self.pending_loop = None;
         self.pending_wall_loop = None;
-        self.recalled.clear();
         self.blockers.clear();
         self.reach = None;
         self.provisional = false;
@@ -334,7 +320,7 @@ impl Tracker {
         // This frame's yaw is the turn model's.
         let held_yaw = self.cfg.hint_yaw && hint.is_some();
         let prev_blockers = self.swap_blockers(frame);
-        let still = self.grey_and_still(frame, hint);
+        self.grey(frame);
         let feats = self.orb.extract(&self.gray, frame.width, frame.height);
         let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
         let cur = self.keypoints_with_depth(frame, &feats);
@@ -346,18 +332,15 @@ impl Tracker {
         match self.state {
             TrackState::NotInitialised => return Ok(self.start_map(&cur, scan, out, t0)),
             TrackState::Unknown => return Ok(self.relocalise_unknown(&cur, out, t0)),
-            _ if still => return Ok(self.stand_still(out, t0)),
             _ => {}
         }
         self.build_grid(&cur);
         let motion = self.predict(hint, held_yaw, &prev_blockers, &mut out);
         let solved = self.solve_from(&cur, &motion.pred, motion.prior, held_yaw);
         let solved = self.check_alias(frame, &cur, &scan, &motion, solved, &mut out);
-        let solved = self.veto_by_physics(&motion, solved, &mut out);
         let (tracked, matched) = self.refine_solved(&cur, solved.map(|(p, _)| p), motion.prior, &mut out);
         let mut placed = self.blend_with_physics(tracked, &motion, &mut out);
         self.place_by_scan(&scan, &motion, &mut placed, &mut out);
-        self.relocalise_lost(&cur, &motion, &mut placed, &mut out);
         let yaw_reset = self.correct_yaw(&scan, &motion, &mut placed, &mut out);
         self.join_wall_map(scan, &placed);
         self.anchor_reach(&placed);
@@ -388,16 +371,6 @@ impl Tracker {
         self.insert_scan(scan, self.pose);
         self.state = TrackState::Ok;
         out.keyframe = true;
-        self.finish(out, t0)
-    }
-
-    /// A frame that did not move ([`StillCheck`]): it is where the last
-    /// frame was, and the map needs nothing from it; the motion stops.
-    fn stand_still(&mut self, mut out: TrackOutput, t0: Instant) -> TrackOutput {
-        // Where the last frame was: the map needs nothing from it.
-        self.velocity = [0.0; 4];
-        self.momentum = [0.0; 2];
-        out.still = true;
         self.finish(out, t0)
     }
 }

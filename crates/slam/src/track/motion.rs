@@ -8,7 +8,7 @@ use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
 
 use super::frame::Cur;
-use super::{HELD_YAW_SIGMA_DEG, PhysicsBlend, TrackOutput, TrackState, Tracker};
+use super::{HELD_YAW_SIGMA_DEG, TrackOutput, TrackState, Tracker};
 use crate::collide::simulate_colliding;
 use crate::hint::MotionHint;
 use crate::solve::YawPrior;
@@ -40,7 +40,7 @@ pub(super) struct Prediction {
     pub(super) tics: u32,
     /// Doom's physics, kept up to date whenever there is a hint (with
     /// tics): the prediction with `doom_physics`, a second hypothesis with
-    /// `alias_check`. The colliding step with [`Collide::everywhere`].
+    /// `alias_check`.
     pub(super) sim: Option<Physics>,
     /// Dead reckoning of a lost frame: the colliding step where it ran,
     /// else `sim`.
@@ -72,9 +72,6 @@ pub(super) struct Placement {
     pub(super) by_features: bool,
     /// The correction a rebuilt map took (world x, y).
     pub(super) shift: [f64; 2],
-    /// The blend and the position the physics predicts for this frame
-    /// ([`TrackerConfig::physics_blend`]).
-    pub(super) blend_with: Option<(PhysicsBlend, [f64; 2])>,
 }
 
 impl Placement {
@@ -86,15 +83,14 @@ impl Placement {
 }
 
 /// `p` moved the share `w` of the way to the position `at`.
-pub(super) fn blend(p: Pose, at: [f64; 2], w: f64) -> Pose {
+fn blend(p: Pose, at: [f64; 2], w: f64) -> Pose {
     Pose { x: p.x + w * (at[0] - p.x), y: p.y + w * (at[1] - p.y), ..p }
 }
 
 impl Tracker {
     /// Predicts the frame's pose from the last one: the position by Doom's
-    /// physics for the held keys ([`TrackerConfig::doom_physics`], against
-    /// the last frame's blocking points `prev_blockers` with
-    /// [`Collide::everywhere`]) or the velocity, the yaw by the hint's turn
+    /// physics for the held keys ([`TrackerConfig::doom_physics`]) or the
+    /// velocity, the yaw by the hint's turn
     /// (the velocity's without); grows the scan's reach.
     pub(super) fn predict(
         &mut self,
@@ -111,14 +107,10 @@ impl Tracker {
         // with `doom_physics`, a second hypothesis with `alias_check`.
         let sim = hint.filter(|h| h.tics > 0).map(|h| crate::hint::simulate(self.momentum, prev.yaw, &h));
         self.grow_reach(sim);
-        // The same against the last frame's walls and solid things.
+        // Dead reckoning of a lost frame: the same against the last
+        // frame's walls and solid things (`prev_blockers`).
         let collided = self.collide_step(hint, &prev, prev_blockers, out);
-        let sim = match collided {
-            Some((c, r)) if c.everywhere => Some(r),
-            _ => sim,
-        };
-        // Dead reckoning of a lost frame.
-        let lost_sim = collided.map(|(_, r)| r).or(sim);
+        let lost_sim = collided.or(sim);
         out.physics_step = sim.map(|(d, _)| d);
         let physics = sim.filter(|_| self.cfg.doom_physics);
         let (dx, dy) = match physics {
@@ -145,14 +137,14 @@ impl Tracker {
 
     /// Doom's physics for the step against the last frame's walls and solid
     /// things ([`TrackerConfig::collide`], with a hint with tics and
-    /// blocking points): the settings and the step.
+    /// blocking points).
     fn collide_step(
         &self,
         hint: Option<MotionHint>,
         prev: &Pose,
         prev_blockers: &[[f64; 2]],
         out: &mut TrackOutput,
-    ) -> Option<(super::Collide, Physics)> {
+    ) -> Option<Physics> {
         match (self.cfg.collide, hint) {
             (Some(c), Some(h)) if h.tics > 0 && !prev_blockers.is_empty() => {
                 let (cs, sn) = (prev.yaw.cos(), prev.yaw.sin());
@@ -161,7 +153,7 @@ impl Tracker {
                 let r = simulate_colliding(self.momentum, prev.yaw, &h, &world, c.shrink);
                 out.collided = r.blocked;
                 out.blockers = world.len();
-                Some((c, (r.displacement, r.momentum)))
+                Some((r.displacement, r.momentum))
             }
             _ => None,
         }
@@ -184,7 +176,7 @@ impl Tracker {
             }
             _ => tracked,
         };
-        Placement { pose, measured, by_features: pose.is_some(), shift: [0.0; 2], blend_with }
+        Placement { pose, measured, by_features: pose.is_some(), shift: [0.0; 2] }
     }
 
     /// The scan (or relocalisation) alone placed the frame at `pose`: its

@@ -9,7 +9,7 @@ use slamdoom_core::Pose;
 use super::{TrackState, Tracker};
 
 #[cfg(doc)]
-use super::{AliasCheck, Collide, StillCheck, TrackerConfig};
+use super::{AliasCheck, TrackerConfig};
 #[cfg(doc)]
 use crate::loop_closing::LoopConfig;
 
@@ -82,14 +82,11 @@ pub struct TrackOutput {
     /// The physics cross-check ([`AliasCheck`]) ran: whether the physics'
     /// solution replaced the constant-velocity one.
     pub alias: Option<bool>,
-    /// The frame counted as not moved ([`StillCheck`]): the pose was kept
-    /// and the velocity zeroed.
-    pub still: bool,
     /// The features' position was blended with the physics'
     /// ([`TrackerConfig::physics_blend`]).
     pub physics_blended: bool,
-    /// The physics' displacement for this step (world x, y; the colliding
-    /// one with [`Collide::everywhere`]), when there was a hint with tics.
+    /// The physics' displacement for this step (world x, y; free of
+    /// collisions), when there was a hint with tics.
     pub physics_step: Option<[f64; 2]>,
     /// The colliding physics ([`TrackerConfig::collide`]) stopped some tic
     /// of this step's move at a blocking point.
@@ -97,18 +94,12 @@ pub struct TrackOutput {
     /// Blocking points of the last frame the colliding physics ran
     /// against (0: it did not run).
     pub blockers: usize,
-    /// A weak feature pose far from the physics' was dropped
-    /// ([`TrackerConfig::physics_veto`]).
-    pub vetoed: bool,
     /// Whether an accepted scan alignment was dropped for lying beyond
     /// the physics' reach ([`TrackerConfig::scan_reach`]).
     pub out_of_reach: bool,
     /// The correction (map units) an accepted scan made to a local map
     /// rebuilt at a dead-reckoned pose ([`TrackerConfig::check_rebuilt_map`]).
     pub rebuilt_moved: Option<f64>,
-    /// Whether the wall-map search placed a frame of a rebuilt map
-    /// ([`TrackerConfig::rebuilt_search`]).
-    pub rebuilt_searched: bool,
     /// Milliseconds spent extracting features.
     pub extract_ms: f64,
     /// Milliseconds for the whole call.
@@ -170,14 +161,11 @@ impl TrackOutput {
             wall_loop_pending: None,
             wall_loop_ms: None,
             alias: None,
-            still: false,
             physics_blended: false,
             collided: false,
             blockers: 0,
-            vetoed: false,
             out_of_reach: false,
             rebuilt_moved: None,
-            rebuilt_searched: false,
             physics_step: None,
             extract_ms,
             total_ms: 0.0,

@@ -1,19 +1,14 @@
 //! Relocalisation against the database of earlier keyframes
 //! ([`crate::reloc`]): a frame whose pose is unknown (after
-//! [`Tracker::kidnapped`]), and a lost frame near its prediction
-//! ([`TrackerConfig::reloc_lost`]).
+//! [`Tracker::kidnapped`]).
 
 use std::time::Instant;
 
 use slamdoom_core::Pose;
 
 use super::frame::Cur;
-use super::motion::{Placement, Prediction};
 use super::{TrackOutput, TrackState, Tracker};
 use crate::reloc::Relocalised;
-
-#[cfg(doc)]
-use super::TrackerConfig;
 
 impl Tracker {
     /// The frame against the keyframe database; `None` without
@@ -38,21 +33,5 @@ impl Tracker {
             out.inliers = r.inliers;
         }
         self.finish(out, t0)
-    }
-
-    /// Neither features nor scan placed the frame: relocalise against older
-    /// keyframes, taking a pose near the prediction only
-    /// ([`TrackerConfig::reloc_lost`]).
-    pub(super) fn relocalise_lost(&mut self, cur: &[Cur], m: &Prediction, p: &mut Placement, out: &mut TrackOutput) {
-        let pred = m.pred;
-        if p.pose.is_none()
-            && let Some(gate) = self.cfg.reloc_lost
-            && let Some(r) = self.relocalise(cur)
-            && (r.pose.x - pred.x).hypot(r.pose.y - pred.y) <= gate
-        {
-            p.pose = Some(r.pose);
-            out.relocalised = true;
-            out.inliers = r.inliers;
-        }
     }
 }

@@ -7,11 +7,10 @@ use slamdoom_core::Pose;
 use slamdoom_core::pose::wrap_angle;
 
 use super::frame::Frame;
-use super::motion::{Placement, Prediction, blend};
+use super::motion::{Placement, Prediction};
 use super::{HELD_YAW_SIGMA_DEG, TrackOutput, Tracker};
 use crate::loop_closing::relative;
 use crate::scan::{Alignment, ScanConfig};
-use crate::wall_loop::WallLoopConfig;
 
 #[cfg(doc)]
 use super::TrackerConfig;
@@ -70,23 +69,14 @@ impl Tracker {
                     p.pose = Some(placed);
                     p.measured = Some(placed);
                 } else {
-                    p.pose = Some(match p.blend_with {
-                        Some((pb, at)) if !orb_tracked && pb.scan_weight > 0.0 => {
-                            p.measured = Some(placed);
-                            out.physics_blended = true;
-                            blend(placed, at, pb.scan_weight)
-                        }
-                        _ => placed,
-                    });
+                    p.pose = Some(placed);
                 }
             }
         }
     }
 
     /// The scan's alignment to the wall map from `start`: from the last
-    /// position too when that fails (`ScanConfig::retry_from_last`), by an
-    /// exhaustive search around it for a rebuilt map
-    /// ([`TrackerConfig::rebuilt_search`]); refused beyond the physics'
+    /// position too when that fails (`ScanConfig::retry_from_last`); refused beyond the physics'
     /// reach of the last feature-tracked pose ([`TrackerConfig::scan_reach`]).
     #[allow(clippy::too_many_arguments)]
     fn align_to_walls(
@@ -111,23 +101,6 @@ impl Tracker {
             let again = self.walls.align(scan, &last, prior);
             if again.accepted {
                 al = again;
-            }
-        }
-        // A rebuilt map may be placed further off than the alignment
-        // reaches: an exhaustive search of the wall map around the start.
-        if !al.accepted && self.provisional && self.cfg.rebuilt_search > 0.0 {
-            let (yaw_deg, step) = if held_yaw { (0.0, HELD_YAW_SIGMA_DEG) } else { (3.0, 1.0) };
-            let wc = WallLoopConfig {
-                search: self.cfg.rebuilt_search,
-                search_yaw_deg: yaw_deg,
-                yaw_step_deg: step,
-                min_points: sc.min_matches,
-                ..WallLoopConfig::default()
-            };
-            if let Some(hit) = crate::wall_loop::search(&self.walls, scan, &start, &wc) {
-                out.rebuilt_searched = true;
-                al.pose = hit.pose;
-                al.accepted = true;
             }
         }
         // Beyond the physics' reach of the last feature-tracked pose:
