@@ -259,8 +259,7 @@ impl ScanMap {
         let turned = wrap_angle(pose.yaw - start.yaw).abs().to_degrees();
         let accepted = matches >= cfg.min_matches
             && matches as f64 >= cfg.min_match_fraction * scan.len() as f64
-            && cfg.max_turn_deg.is_none_or(|m| turned <= m)
-            && cfg.max_shift.is_none_or(|m| (pose.x - start.x).hypot(pose.y - start.y) <= m);
+            && cfg.max_turn_deg.is_none_or(|m| turned <= m);
         Alignment { pose, matches, points: scan.len(), rms, accepted, support }
     }
 }
@@ -484,23 +483,6 @@ mod tests {
         assert!(wrap_angle(free.pose.yaw - truth.yaw).abs().to_degrees() < 0.5, "{free:?}");
         assert!(aligned(Some(10.0)).accepted);
         assert!(!aligned(Some(5.0)).accepted);
-    }
-
-    #[test]
-    fn an_alignment_moving_past_max_shift_is_not_accepted() {
-        let a = 100.0;
-        let truth = Pose { x: 10.0, y: -5.0, z: 0.0, yaw: 0.4 };
-        let scan = room_scan(&truth, a);
-        // Start 7 units off: the alignment moves the pose about 7 units.
-        let start = Pose { x: truth.x + 7.0, ..truth };
-        let aligned = |max_shift| {
-            origin_room_map(ScanConfig { max_shift, ..ScanConfig::default() }, a).align(&scan, &start, (40.0, 4.0))
-        };
-        let free = aligned(None);
-        assert!(free.accepted, "{free:?}");
-        assert!((free.pose.x - truth.x).hypot(free.pose.y - truth.y) < 1.5, "{free:?}");
-        assert!(aligned(Some(8.0)).accepted);
-        assert!(!aligned(Some(6.0)).accepted);
     }
 
     #[test]

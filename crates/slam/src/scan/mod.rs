@@ -64,14 +64,6 @@ pub struct ScanConfig {
     pub min_matches: usize,
     /// Fraction of the scan that must match.
     pub min_match_fraction: f64,
-    /// Also refine the poses the feature tracker solved (otherwise the scan
-    /// places only the frames the features could not).
-    pub refine_tracked: bool,
-    /// With `refine_tracked`: the fraction of the way from the feature
-    /// position to the scan's that is taken (1: the scan's pose replaces
-    /// the features'; small: a complementary filter, the features' precise
-    /// steps with the map's slow correction of their drift).
-    pub tracked_gain: f64,
     /// Manhattan-world yaw prior: when the walls a scan sees run along two
     /// perpendicular directions, their direction in the world must be the
     /// level's (`manhattan_frame_deg`, mod 90°); the yaw is pulled towards
@@ -122,9 +114,11 @@ pub struct ScanConfig {
     /// `results/slam-scan-retry-seeds1-60.json`): no gain.
     pub retry_from_last: bool,
     /// Prior towards the start pose when the feature tracker solved it:
-    /// position and yaw standard deviations (units, degrees).
+    /// position and yaw standard deviations (units, degrees); the wall
+    /// loop's confirmation of a correction uses it.
     pub tracked_prior: (f64, f64),
-    /// The same when the start is only a prediction.
+    /// The same when the start is only a prediction or a rebuilt map's
+    /// pose (every frame the scan places).
     pub predicted_prior: (f64, f64),
     /// An alignment that turns the pose more than this from the start
     /// (degrees) is not accepted. The start's yaw comes from the turn
@@ -140,18 +134,6 @@ pub struct ScanConfig {
     /// (`results/slam-free-path-turn-gate-seeds1-60.json`).
     #[serde(with = "crate::optional")]
     pub max_turn_deg: Option<f64>,
-    /// An alignment that moves the position more than this from the start
-    /// (map units) is not accepted. Default `None` (off). Per step it is
-    /// right: on verbose runs of deathmatch seeds 7, 11, 21 and 28, where a
-    /// scan's step and the colliding physics' differed by over 8 units the
-    /// physics was the nearer to the engine in 55 of 67 frames, and with
-    /// the gate at 8 over seeds 1-32 the RPE went 2.395 → 2.056 and the
-    /// bad steps 923 → 515. But the mean / median ATE went 25.8 / 13.6 →
-    /// 29.2 / 20.3, better in 6 runs and worse in 23, tracked 0.969 →
-    /// 0.948 (`results/slam-scan-max-shift-seeds1-32.json`): the scan's
-    /// large steps are the wall map taking out drift.
-    #[serde(with = "crate::optional")]
-    pub max_shift: Option<f64>,
     /// An alignment moves the position from the start only along the
     /// directions its matches pin as firmly as this many points on a wall
     /// square to them would ([`Alignment::support`]'s eigenvalues); along a
@@ -187,8 +169,6 @@ impl Default for ScanConfig {
             outlier_sigmas: 3.0,
             min_matches: 30,
             min_match_fraction: 0.4,
-            refine_tracked: false,
-            tracked_gain: 1.0,
             manhattan: true,
             manhattan_frame_deg: Some(0.0),
             manhattan_gain: 0.3,
@@ -201,7 +181,6 @@ impl Default for ScanConfig {
             tracked_prior: (8.0, 2.0),
             predicted_prior: (40.0, 4.0),
             max_turn_deg: Some(10.0),
-            max_shift: None,
             min_support: Some(1.0),
         }
     }

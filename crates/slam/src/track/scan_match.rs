@@ -26,9 +26,7 @@ impl Tracker {
     /// Scan matching from the feature pose (or the prediction): a frame
     /// the features did not place is placed by an accepted alignment to the
     /// wall map; a frame of a rebuilt local map takes the scan's pose, and
-    /// the map moves with the correction ([`TrackerConfig::check_rebuilt_map`]);
-    /// with `ScanConfig::refine_tracked` a tracked frame takes part of the
-    /// correction.
+    /// the map moves with the correction ([`TrackerConfig::check_rebuilt_map`]).
     pub(super) fn place_by_scan(
         &mut self,
         scan: &[[f64; 2]],
@@ -41,19 +39,20 @@ impl Tracker {
         let check = orb_tracked && self.provisional;
         if let Some(sc) = self.cfg.scan
             && !scan.is_empty()
-            && (!orb_tracked || sc.refine_tracked || check)
+            && (!orb_tracked || check)
         {
             let start = p.pose.unwrap_or(m.pred);
             let al = self.align_to_walls(scan, &start, &sc, m, orb_tracked, check, out);
             out.scan_matches = al.matches;
             out.scan_accepted = al.accepted;
             if al.accepted {
-                let g = if orb_tracked && !check { sc.tracked_gain } else { 1.0 };
+                // (Written as the step from the start: the same bits as
+                // the runs in results/.)
                 let placed = Pose {
-                    x: start.x + g * (al.pose.x - start.x),
-                    y: start.y + g * (al.pose.y - start.y),
+                    x: start.x + (al.pose.x - start.x),
+                    y: start.y + (al.pose.y - start.y),
                     z: start.z,
-                    yaw: wrap_angle(start.yaw + g * wrap_angle(al.pose.yaw - start.yaw)),
+                    yaw: wrap_angle(start.yaw + wrap_angle(al.pose.yaw - start.yaw)),
                 };
                 if self.provisional {
                     // The rebuilt map was placed where the start is: it
@@ -90,7 +89,7 @@ impl Tracker {
         out: &mut TrackOutput,
     ) -> Alignment {
         let (prev, held_yaw, start) = (m.prev, m.held_yaw, *start);
-        let mut prior = if orb_tracked && !check { sc.tracked_prior } else { sc.predicted_prior };
+        let mut prior = sc.predicted_prior;
         if held_yaw {
             prior.1 = HELD_YAW_SIGMA_DEG;
         }
