@@ -46,7 +46,8 @@ pub enum PerceptionCmd {
         /// the source's, 0.5).
         #[arg(long)]
         object_score: Option<f32>,
-        /// Print JSON (the only format).
+        /// Print each run's report as one JSON line (and, for several seeds,
+        /// a last line of means); otherwise a short summary per run.
         #[arg(long)]
         json: bool,
         /// Write the oracle map and the reconstructed one side by side.
@@ -84,6 +85,31 @@ pub struct PerceptionReport {
     pub full_project_ms: f64,
     /// The incremental wall grid equals the full projection at the end.
     pub incremental_equals_full: bool,
+}
+
+/// One run in a line, for a reader: the scores and the per-stage ms.
+fn summary_line(r: &PerceptionReport) -> String {
+    let s = &r.scores;
+    let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |v| format!("{v:.p$}"));
+    format!(
+        "seed {}: ate_rmse {:.1}  wall_iou {:.3} (P {:.3} R {:.3})  chamfer {:.1}  objects P {} R {} err {}  \
+         ms: detect {:.1} track {:.1} integrate {:.1} project {:.1} render {:.2} total {:.1}",
+        r.seed,
+        s.ate_rmse,
+        s.wall_iou,
+        s.wall_precision,
+        s.wall_recall,
+        s.chamfer,
+        opt(s.object_precision, 3),
+        opt(s.object_recall, 3),
+        opt(s.object_error, 1),
+        r.detect_ms,
+        r.track_ms,
+        r.integrate_ms,
+        r.project_ms,
+        r.render_ms,
+        r.total_ms
+    )
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -253,7 +279,7 @@ fn write_side_by_side(
 /// Runs a `slamdoom perception` command.
 pub fn run(cmd: PerceptionCmd) -> Result<()> {
     match cmd {
-        PerceptionCmd::Eval { scenario, steps, seed, seeds, config, detector, object_score, json: _, png } => {
+        PerceptionCmd::Eval { scenario, steps, seed, seeds, config, detector, object_score, json, png } => {
             let mut cfg = match &config {
                 Some(p) => crate::config::read_toml::<PerceptionConfig>(p, "perception config")?,
                 None => PerceptionConfig::default(),
@@ -272,7 +298,11 @@ pub fn run(cmd: PerceptionCmd) -> Result<()> {
             for &s in &list {
                 let png = png.as_ref().map(|p| if list.len() > 1 { with_seed(p, s) } else { p.clone() });
                 let r = evaluate(&scenario, steps, s, &cfg, png.as_deref())?;
-                println!("{}", serde_json::to_string(&r)?);
+                if json {
+                    println!("{}", serde_json::to_string(&r)?);
+                } else {
+                    println!("{}", summary_line(&r));
+                }
                 reports.push(r);
             }
             if reports.len() > 1 {
@@ -293,7 +323,25 @@ pub fn run(cmd: PerceptionCmd) -> Result<()> {
                         "total_ms": mean(|r| r.total_ms),
                     }
                 });
-                println!("{}", serde_json::to_string(&j)?);
+                if json {
+                    println!("{}", serde_json::to_string(&j)?);
+                } else {
+                    let m = &j["mean"];
+                    let f = |k: &str| m[k].as_f64().unwrap_or(f64::NAN);
+                    println!(
+                        "mean of {} seeds: ate_rmse {:.1}  wall_iou {:.3} (P {:.3} R {:.3})  chamfer {:.1}  objects P {:.3} R {:.3} err {:.1}  total {:.1} ms",
+                        list.len(),
+                        f("ate_rmse"),
+                        f("wall_iou"),
+                        f("wall_precision"),
+                        f("wall_recall"),
+                        f("chamfer"),
+                        f("object_precision"),
+                        f("object_recall"),
+                        f("object_error"),
+                        f("total_ms")
+                    );
+                }
             }
             Ok(())
         }
