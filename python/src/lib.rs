@@ -100,6 +100,38 @@ struct Outcome {
     final_obs: Option<Encoded>,
 }
 
+impl Outcome {
+    /// An episode's first observation (after a reset).
+    fn first(obs: Encoded) -> Self {
+        Self { obs, reward: 0.0, terminated: false, truncated: false, stats: None, crashed: false, final_obs: None }
+    }
+
+    /// A step's: its reward (none from a crashed engine, whose episode is
+    /// lost), and whether the episode ended (terminated or cut short).
+    fn of_step(
+        obs: Encoded,
+        reward: f64,
+        done: bool,
+        stats: Option<EpisodeStats>,
+        crashed: bool,
+        final_obs: Option<Encoded>,
+    ) -> Self {
+        let (terminated, truncated) = ends(done, stats.as_ref(), crashed);
+        let reward = if crashed { 0.0 } else { reward };
+        Self { obs, reward, terminated, truncated, stats, crashed, final_obs }
+    }
+}
+
+/// `Ok` when `action` is one of the `n` actions of the game(s) (`what`
+/// says whose: "this game has", "these games have").
+fn check_action(action: usize, n: usize, what: &str) -> PyResult<()> {
+    if action < n {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!("action {action} is out of range: {what} {n} actions")))
+    }
+}
+
 fn ends(done: bool, stats: Option<&EpisodeStats>, crashed: bool) -> (bool, bool) {
     match (done, stats) {
         (false, _) => (false, false),
@@ -303,12 +335,7 @@ impl Game {
 
     /// One action: `(obs, reward, terminated, truncated, info, None)`.
     fn step<'py>(&self, py: Python<'py>, action: usize) -> PyResult<Bound<'py, PyAny>> {
-        if action >= self.num_actions {
-            return Err(PyValueError::new_err(format!(
-                "action {action} is out of range: this game has {} actions",
-                self.num_actions
-            )));
-        }
+        check_action(action, self.num_actions, "this game has")?;
         let name = self.action_names[action].clone();
         let o = detached(py, &self.inner, move |g| {
             if g.done {
@@ -318,17 +345,8 @@ impl Game {
             let env = g.env.as_mut().ok_or_else(|| runtime("the game is closed"))?;
             let s = env.step(action).map_err(runtime)?;
             g.done = s.done;
-            let (terminated, truncated) = ends(s.done, s.stats.as_ref(), false);
             let obs = encode(&mut g.enc, &s.obs, false, g.spec.raw).map_err(runtime)?;
-            Ok(Outcome {
-                obs,
-                reward: s.reward,
-                terminated,
-                truncated,
-                stats: s.stats,
-                crashed: false,
-                final_obs: None,
-            })
+            Ok(Outcome::of_step(obs, s.reward, s.done, s.stats, false, None))
         })?;
         outcome_tuple(py, &o, self.planes)
     }
@@ -435,18 +453,7 @@ impl Pool {
             }
             let firsts = pool.reset_all().map_err(runtime)?;
             let raw = g.spec.raw;
-            encode_slots(&mut g.encs, firsts, |e, obs| {
-                let obs = encode(e, &obs, true, raw)?;
-                Ok(Outcome {
-                    obs,
-                    reward: 0.0,
-                    terminated: false,
-                    truncated: false,
-                    stats: None,
-                    crashed: false,
-                    final_obs: None,
-                })
-            })
+            encode_slots(&mut g.encs, firsts, |e, obs| encode(e, &obs, true, raw).map(Outcome::first))
         })?;
         batch_tuple(py, &out, self.planes)
     }
@@ -458,11 +465,8 @@ impl Pool {
         if actions.len() != self.num_envs {
             return Err(PyValueError::new_err(format!("{} actions for {} games", actions.len(), self.num_envs)));
         }
-        if let Some(a) = actions.iter().find(|&&a| a >= self.num_actions) {
-            return Err(PyValueError::new_err(format!(
-                "action {a} is out of range: these games have {} actions",
-                self.num_actions
-            )));
+        for &a in &actions {
+            check_action(a, self.num_actions, "these games have")?;
         }
         let names: Vec<String> = actions.iter().map(|&a| self.action_names[a].clone()).collect();
         let out = detached(py, &self.inner, move |g| {
@@ -475,7 +479,6 @@ impl Pool {
             let outcomes = pool
                 .step_each(&actions, &mut slots, |(e, name), r: PoolStep| {
                     e.set_action(name);
-                    let (terminated, truncated) = ends(r.step.done, r.step.stats.as_ref(), r.crashed);
                     let (obs, final_obs) = match (r.crashed, r.next_obs) {
                         // The old episode is lost: `obs` is the replacement's first.
                         (true, _) => (encode(e, &r.step.obs, true, raw)?, None),
@@ -485,15 +488,14 @@ impl Pool {
                         }
                         (false, None) => (encode(e, &r.step.obs, false, raw)?, None),
                     };
-                    Ok::<_, String>(Outcome {
+                    Ok::<_, String>(Outcome::of_step(
                         obs,
-                        reward: if r.crashed { 0.0 } else { r.step.reward },
-                        terminated,
-                        truncated,
-                        stats: r.step.stats,
-                        crashed: r.crashed,
+                        r.step.reward,
+                        r.step.done,
+                        r.step.stats,
+                        r.crashed,
                         final_obs,
-                    })
+                    ))
                 })
                 .map_err(runtime)?;
             outcomes.into_iter().map(|o| o.map_err(runtime)).collect::<PyResult<Vec<_>>>()
