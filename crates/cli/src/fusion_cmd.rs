@@ -10,7 +10,8 @@ use slamdoom_eval::fusion::{EvalConfig, MaskMode, PoseSource};
 /// Where the poses come from.
 #[derive(Clone, Copy, Debug, ValueEnum)]
 pub enum PoseArg {
-    /// The engine's ground-truth pose (the only source until SLAM lands).
+    /// The engine's ground-truth pose (the fusion alone; `perception eval`
+    /// scores it at the tracked pose).
     Gt,
 }
 

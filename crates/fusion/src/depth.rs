@@ -7,7 +7,7 @@ use slamdoom_core::{Intrinsics, Observation, Pose};
 
 use crate::{Error, Result};
 
-pub use slamdoom_core::depth::{DepthModel, WALL_SATURATION};
+pub use slamdoom_core::depth::{DepthModel, Surface, WALL_SATURATION, classify};
 
 /// The depth byte the engine writes for decals (blood splats, scorch marks
 /// on walls) whatever their distance: measured on deathmatch frames, where
@@ -41,54 +41,6 @@ pub fn mark_decals(row: &[u8], out: &mut [bool]) {
             out[start..u].iter_mut().for_each(|o| *o = true);
         }
     }
-}
-
-/// What a pixel shows.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Surface {
-    /// A vertical surface.
-    Wall,
-    /// A horizontal surface below the eye.
-    Floor,
-    /// A horizontal surface above the eye (the sky included: sky pixels
-    /// carry the depth of the ceiling plane).
-    Ceiling,
-}
-
-/// The per-pixel surface rule, without knowing the level.
-///
-/// The z-depth of a vertical surface is the same all along an image
-/// column, while that of a horizontal plane changes with the row
-/// (z = height * fy / (v - cy)). So a pixel is a wall when the pixel `gap`
-/// rows above or below it has exactly its depth byte, and a floor (below
-/// the horizon) or ceiling (above) otherwise. Bytes above
-/// [`WALL_SATURATION`] can only be flats. `None`: no usable depth (0: the
-/// player's weapon or nothing; 127: a saturated wall, or rarely a flat
-/// exactly there).
-///
-/// Measured on 40 deathmatch frames against the labels buffer (0 = wall,
-/// 1 = floor/ceiling): 97.8% of wall pixels are called walls; only 52% of
-/// flat pixels are called flats, because near the camera a floor's byte
-/// stays the same over several rows. Those misses cost nothing that
-/// matters: the wall and flat formulas differ by under 6 units of z, which
-/// moves a near floor point by under 4 units in height, and the projection
-/// decides walls by height anyway. Wall points back-projected with this
-/// rule lie a median 1.99 units (p90 5.16) from the nearest sector line,
-/// the same as with the labels' own classification (1.98, 5.16).
-#[inline]
-pub fn classify(depth: &[u8], width: usize, height: usize, u: usize, v: usize, gap: usize, cy: f64) -> Option<Surface> {
-    let d = depth[v * width + u];
-    if d == 0 || d == WALL_SATURATION {
-        return None;
-    }
-    let flat = if (v as f64) > cy { Surface::Floor } else { Surface::Ceiling };
-    if d > WALL_SATURATION {
-        return Some(flat);
-    }
-    let above = v >= gap && depth[(v - gap) * width + u] == d;
-    let below = v + gap < height && depth[(v + gap) * width + u] == d;
-    Some(if above || below { Surface::Wall } else { flat })
 }
 
 /// Which pixels to leave out of the map besides those without usable depth.
@@ -157,7 +109,8 @@ pub struct BackProjectConfig {
     /// area of the evaluation).
     pub max_range: f64,
     /// Rows between a pixel and the neighbours that [`classify`] compares
-    /// it with (default 2).
+    /// (default 4: chosen on deathmatch seeds 4-5 among 2-5, and the
+    /// per-pixel study of `core::depth::classify`).
     pub classify_gap: usize,
     /// Integrate ceiling (and sky) points too. Default false: the top-down
     /// projection never uses them (walls are found relative to the floor),
@@ -188,7 +141,7 @@ impl Default for BackProjectConfig {
         Self {
             eye_height: slamdoom_core::doom::EYE_HEIGHT,
             max_range: 920.0,
-            classify_gap: 2,
+            classify_gap: 4,
             ceilings: false,
             stride: 1,
             floor_snap: 8.0,
@@ -451,21 +404,5 @@ mod tests {
         let mut out = [false; 7];
         mark_decals(&row, &mut out);
         assert_eq!(out, [true, true, true, true, true, false, false]);
-    }
-
-    #[test]
-    fn classify_by_column_constancy() {
-        let (w, h) = (1, 9);
-        // Rows 0-3 a wall (byte 50), rows 4-8 a floor getting nearer.
-        let d = [50, 50, 50, 50, 40, 30, 20, 10, 5];
-        let cy = 4.0;
-        assert_eq!(classify(&d, w, h, 0, 1, 2, cy), Some(Surface::Wall));
-        assert_eq!(classify(&d, w, h, 0, 6, 2, cy), Some(Surface::Floor));
-        let sky = [60, 61, 62, 63, 64, 0, 0, 0, 0];
-        assert_eq!(classify(&sky, w, h, 0, 1, 2, cy), Some(Surface::Ceiling));
-        assert_eq!(classify(&sky, w, h, 0, 6, 2, cy), None, "depth 0 is the weapon");
-        let far = [127, 127, 130, 127, 127, 127, 127, 127, 127];
-        assert_eq!(classify(&far, w, h, 0, 0, 2, cy), None, "saturated wall");
-        assert_eq!(classify(&far, w, h, 0, 2, 2, cy), Some(Surface::Ceiling), "beyond saturation: a flat");
     }
 }

@@ -17,15 +17,15 @@
 //! down an image column, so a wall is a long vertical run of one depth
 //! byte; a floor's byte changes as the row does. Near the camera a floor
 //! keeps its byte over several rows, though (the per-pixel test of
-//! [`slamdoom_fusion::classify`] calls only 52% of flat pixels flats), so
+//! [`slamdoom_core::depth::classify`] at one row calls 64-69% of flat
+//! pixels flats), so
 //! a run is judged by the height it spans in the world, `rows * z / fy`:
 //! a floor's run spans `7.14 h / z` units (h its distance below the eye),
 //! at most 4.5 units because the nearest floor visible is at `z >= 1.6 h`,
 //! while a wall's spans what is visible of the wall. Runs spanning at
 //! least [`WALL_RUN_UNITS`] are walls.
 
-use slamdoom_core::DepthModel;
-use slamdoom_core::depth::WALL_SATURATION;
+use slamdoom_core::depth::{Surface, surfaces_by_runs};
 use slamdoom_detect::BBox;
 
 /// Label of wall pixels.
@@ -38,39 +38,25 @@ pub const OBJECT: u8 = 2;
 pub const NO_DEPTH: u8 = 255;
 
 /// World height a run of one depth byte must span to be a wall, units
-/// (a floor's never exceeds 4.5; see the module docs).
-pub const WALL_RUN_UNITS: f64 = 6.0;
+/// (`core::depth::WALL_RUN_UNITS`; see the module docs).
+pub use slamdoom_core::depth::WALL_RUN_UNITS;
 
 /// Writes the labels of a `width x height` frame into `out`: objects where
-/// `boxes` cover, else by surface from `depth` (module docs). `fy` is the
+/// `boxes` cover, else by surface from `depth`
+/// ([`slamdoom_core::depth::surfaces_by_runs`], module docs). `fy` is the
 /// camera's vertical focal length in pixels. Bytes above the wall
 /// saturation (127) can only be flats; a saturated byte stays a wall, as
 /// in the engine's buffer.
 pub fn labels_from_depth(depth: &[u8], width: usize, height: usize, fy: f64, boxes: &[BBox], out: &mut Vec<u8>) {
+    // (The horizon row only tells floors from ceilings, which share a label.)
+    let mut surfaces = Vec::new();
+    surfaces_by_runs(depth, width, height, fy, height as f64 / 2.0, &mut surfaces);
     out.clear();
-    out.resize(width * height, WALL);
-    let model = DepthModel;
-    for u in 0..width {
-        let mut v = 0;
-        while v < height {
-            let d = depth[v * width + u];
-            let mut end = v + 1;
-            while end < height && depth[end * width + u] == d {
-                end += 1;
-            }
-            let label = match d {
-                0 => NO_DEPTH,
-                WALL_SATURATION => WALL,
-                d if d > WALL_SATURATION => FLAT,
-                d if (end - v) as f64 * model.wall(d) / fy >= WALL_RUN_UNITS => WALL,
-                _ => FLAT,
-            };
-            for r in v..end {
-                out[r * width + u] = label;
-            }
-            v = end;
-        }
-    }
+    out.extend(surfaces.iter().map(|s| match s {
+        None => NO_DEPTH,
+        Some(Surface::Wall) => WALL,
+        Some(_) => FLAT,
+    }));
     for b in boxes {
         let (x0, x1) = (b.x0.max(0.0) as usize, (b.x1.max(0.0) as usize).min(width));
         let (y0, y1) = (b.y0.max(0.0) as usize, (b.y1.max(0.0) as usize).min(height));
@@ -150,7 +136,7 @@ mod tests {
             }
         }
         // A saturated wall is a wall, flats beyond saturation are flats.
-        let sat = vec![WALL_SATURATION, WALL_SATURATION, 200, 201];
+        let sat = vec![127, 127, 200, 201];
         labels_from_depth(&sat, 1, 4, 192.0, &[], &mut out);
         assert_eq!(out, vec![WALL, WALL, FLAT, FLAT]);
     }

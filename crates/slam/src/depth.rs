@@ -5,7 +5,9 @@
 //! walls z ≈ 7.14 d + 8.7 (saturating at d = 127; `core::depth`), floors and ceilings
 //! z ≈ 7.14 d + 14.8. The surface is told from the buffer
 //! itself: on a vertical wall every pixel of an image column has the same
-//! z-depth, on a floor or ceiling it changes from row to row. Pixels on
+//! z-depth, on a floor or ceiling it changes from row to row
+//! (`slamdoom_core::depth::classify`, the rule fusion uses too, here with
+//! the rows one above and below). Pixels on
 //! objects (labels buffer != 0: sprites, and the weapon, label 255 with
 //! depth 0), saturated walls and depth edges are rejected. A wall pixel
 //! can read a depth between the bytes from its neighbours along the row
@@ -14,16 +16,8 @@
 //! the p90 distance of back-projected wall pixels fell from 5.8-6.3 to
 //! 4.6-5.1 units on three seeds.
 
-/// Which surface a depth pixel lies on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Surface {
-    /// A vertical wall (constant depth along the column).
-    Wall,
-    /// A floor or ceiling (depth changes along the column).
-    Flat,
-}
-
-pub use slamdoom_core::depth::DepthModel;
+use slamdoom_core::depth::classify;
+pub use slamdoom_core::depth::{DepthModel, Surface};
 
 /// Depth byte at which walls saturate (~920 units at 240 rows).
 pub const SATURATED: u8 = slamdoom_core::depth::WALL_SATURATION;
@@ -66,15 +60,14 @@ impl KeypointDepth for DepthModel {
         if lo == 0 || hi - lo > 2 {
             return None;
         }
-        let surface = if depth[(v - 1) * w + u] == depth[(v + 1) * w + u] { Surface::Wall } else { Surface::Flat };
-        // Walls saturate at 127; floors and ceilings go on to 255.
+        // The one surface rule (`core::depth::classify`), rows v ± 1.
+        let surface = classify(depth, w, h, u, v, 1, (h as f64 - 1.0) / 2.0)?;
+        // Walls saturate at 127 (a neighbour's saturation too); floors and
+        // ceilings go on to 255.
         if surface == Surface::Wall && hi >= SATURATED {
             return None;
         }
-        let z = match surface {
-            Surface::Wall => self.wall(d),
-            Surface::Flat => self.flat(d),
-        };
+        let z = if surface.is_flat() { self.flat(d) } else { self.wall(d) };
         Some((z, surface))
     }
 }
@@ -116,12 +109,9 @@ pub fn wall_plane_depth(
     if u >= w {
         return None;
     }
+    let cy = (h as f64 - 1.0) / 2.0;
     let usable = |i: usize| {
-        let d = depth[v * w + i];
-        d != 0
-            && d < SATURATED
-            && depth[(v - 1) * w + i] == depth[(v + 1) * w + i]
-            && labels.is_none_or(|l| l[v * w + i] == 0)
+        classify(depth, w, h, i, v, 1, cy) == Some(Surface::Wall) && labels.is_none_or(|l| l[v * w + i] == 0)
     };
     if !usable(u) {
         return None;
@@ -357,7 +347,7 @@ mod tests {
         }
         let m = DepthModel::for_rows(240);
         assert_eq!(m.at(&depth, None, w, 1, 3), Some((m.wall(30), Surface::Wall)));
-        assert_eq!(m.at(&depth, None, w, 5, 3), Some((m.flat(43), Surface::Flat)));
+        assert_eq!(m.at(&depth, None, w, 5, 3), Some((m.flat(43), Surface::Ceiling)));
         // Depth edge between the two.
         assert_eq!(m.at(&depth, None, w, 4, 3), None);
         // Border.
@@ -371,7 +361,7 @@ mod tests {
         let sat = vec![SATURATED; w * h];
         assert_eq!(m.at(&sat, None, w, 3, 3), None);
         let far_floor: Vec<u8> = (0..w * h).map(|i| 180 + (i / w) as u8).collect();
-        assert_eq!(m.at(&far_floor, None, w, 3, 3), Some((m.flat(183), Surface::Flat)));
+        assert_eq!(m.at(&far_floor, None, w, 3, 3), Some((m.flat(183), Surface::Ceiling)));
         let zero = vec![0u8; w * h];
         assert_eq!(m.at(&zero, None, w, 3, 3), None);
     }
