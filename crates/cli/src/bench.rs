@@ -30,7 +30,7 @@ pub enum BenchCmd {
         /// Override the config's `learner.precision` (f32, bf16 or auto).
         #[arg(long)]
         precision: Option<String>,
-        /// Print JSON (the only format).
+        /// Print the report as JSON (otherwise `key: value` lines).
         #[arg(long)]
         json: bool,
     },
@@ -47,7 +47,7 @@ pub enum BenchCmd {
         /// Input planes (4 = FPV stack, as the reference measurement).
         #[arg(long, default_value_t = 4)]
         in_channels: usize,
-        /// Print JSON (the only format).
+        /// Print the report as JSON (otherwise `key: value` lines).
         #[arg(long)]
         json: bool,
     },
@@ -103,6 +103,9 @@ pub enum BenchCmd {
         /// (default: the flip test's two).
         #[arg(long)]
         no_flip_test: bool,
+        /// Print the report as JSON (otherwise `key: value` lines).
+        #[arg(long)]
+        json: bool,
     },
     /// The reconstructed map source (detector, tracker, fusion, incremental
     /// projection, rendering) for several games at once, each on its own
@@ -147,19 +150,21 @@ pub enum BenchCmd {
 }
 
 pub fn run(cmd: BenchCmd) -> Result<()> {
-    match cmd {
-        BenchCmd::Learner { iters, threads, in_channels, json: _ } => bench_learner(iters, threads, in_channels),
-        BenchCmd::Train { config, steps, warmup, rounds, precision, json: _ } => {
-            bench_train(&config, steps, warmup, rounds, precision.as_deref())
+    let (report, json) = match cmd {
+        BenchCmd::Learner { iters, threads, in_channels, json } => (bench_learner(iters, threads, in_channels)?, json),
+        BenchCmd::Train { config, steps, warmup, rounds, precision, json } => {
+            (bench_train(&config, steps, warmup, rounds, precision.as_deref())?, json)
         }
-        BenchCmd::Env { steps, workers, scenario, fpv_only, json: _ } => bench_env(steps, workers, &scenario, fpv_only),
-        BenchCmd::Orb { frames, seed, scenario, json: _ } => bench_orb(frames, seed, &scenario),
-        BenchCmd::Perception { steps, games, detector, scenario, json: _ } => {
-            crate::perception_cmd::bench(steps, games, &detector, &scenario)
+        BenchCmd::Env { steps, workers, scenario, fpv_only, json } => {
+            (bench_env(steps, workers, &scenario, fpv_only)?, json)
         }
-        BenchCmd::Detector { model, iters, threads, train_threads, rounds, precision, no_flip_test } => {
+        BenchCmd::Orb { frames, seed, scenario, json } => (bench_orb(frames, seed, &scenario)?, json),
+        BenchCmd::Perception { steps, games, detector, scenario, json } => {
+            (crate::perception_cmd::bench(steps, games, &detector, &scenario)?, json)
+        }
+        BenchCmd::Detector { model, iters, threads, train_threads, rounds, precision, no_flip_test, json } => {
             let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
-            crate::bench_detect::run(crate::bench_detect::DetectorBench {
+            let report = crate::bench_detect::run(crate::bench_detect::DetectorBench {
                 model,
                 iters: iters.max(1),
                 threads: threads.max(1),
@@ -167,12 +172,14 @@ pub fn run(cmd: BenchCmd) -> Result<()> {
                 rounds,
                 precision,
                 flip_test: !no_flip_test,
-            })
+            });
+            (report?, json)
         }
-    }
+    };
+    crate::report::print(&report, json)
 }
 
-fn bench_orb(n: usize, seed: u64, scenario: &str) -> Result<()> {
+fn bench_orb(n: usize, seed: u64, scenario: &str) -> Result<serde_json::Value> {
     use slamdoom_doom::policy::{ExplorePolicy, Policy};
     use slamdoom_slam::orb_bench;
     if n == 0 {
@@ -223,11 +230,10 @@ fn bench_orb(n: usize, seed: u64, scenario: &str) -> Result<()> {
     let mut j = orb_bench::report(&ours, theirs);
     j["scenario"] = scenario.into();
     j["seed"] = seed.into();
-    println!("{}", serde_json::to_string_pretty(&j)?);
-    Ok(())
+    Ok(j)
 }
 
-fn bench_env(steps: usize, workers: usize, scenario: &str, fpv_only: bool) -> Result<()> {
+fn bench_env(steps: usize, workers: usize, scenario: &str, fpv_only: bool) -> Result<serde_json::Value> {
     let py = PythonEnv::locate()?;
     let buffers = if fpv_only { Buffers::default() } else { Buffers::all() };
     let cfg = EnvConfig { scenario: scenario.into(), buffers, ..EnvConfig::default() };
@@ -266,8 +272,7 @@ fn bench_env(steps: usize, workers: usize, scenario: &str, fpv_only: bool) -> Re
         "ratio_rust_vs_python": round3(rust_sps / python_sps),
         "pool_speedup": round3(pool_sps / rust_sps),
     });
-    println!("{}", serde_json::to_string_pretty(&j)?);
-    Ok(())
+    Ok(j)
 }
 
 const ROUNDS: usize = 3;
@@ -338,7 +343,7 @@ pub(crate) fn round3(x: f64) -> f64 {
     (x * 1000.0).round() / 1000.0
 }
 
-fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
+fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<serde_json::Value> {
     use slamdoom_agent::learner::{Learner, LearnerConfig, Precision, cpu_has_native_bf16};
     use slamdoom_agent::replay::Batch;
     let cores = std::thread::available_parallelism().map(|n| n.get() as i32).unwrap_or(1);
@@ -442,8 +447,7 @@ fn bench_learner(iters: usize, threads: Option<i32>, c: usize) -> Result<()> {
         j["ratio_vs_pytorch"]["train_nature_bf16_vs_f32"] = round3(rs_bf16[0] / pt[0]).into();
         j["ratio_vs_pytorch"]["train_dueling_bf16_vs_f32"] = round3(rs_bf16[1] / pt[1]).into();
     }
-    println!("{}", serde_json::to_string_pretty(&j)?);
-    Ok(())
+    Ok(j)
 }
 
 /// The same update and inference in PyTorch (the venv's torch wheel, the
@@ -479,7 +483,7 @@ fn bench_train(
     warmup: u64,
     rounds: usize,
     precision: Option<&str>,
-) -> Result<()> {
+) -> Result<serde_json::Value> {
     let mut cfg = crate::config::Config::load(config)?;
     if let Some(p) = precision {
         cfg.learner.precision = serde_json::from_value(serde_json::Value::String(p.into()))
@@ -552,6 +556,5 @@ fn bench_train(
         "reference_envs": 1,
         "ratio_vs_cleanrl": round3(ours / reference),
     });
-    println!("{}", serde_json::to_string_pretty(&j)?);
-    Ok(())
+    Ok(j)
 }

@@ -80,7 +80,7 @@ fn num(v: &serde_json::Value, key: &str) -> Result<f64> {
 }
 
 /// Runs the benchmark and prints its JSON.
-pub fn run(b: DetectorBench) -> Result<()> {
+pub fn run(b: DetectorBench) -> Result<serde_json::Value> {
     let cfg = TrainConfig::default();
     let load = || -> Result<Detector> {
         let mut d = match &b.model {
@@ -194,6 +194,5 @@ pub fn run(b: DetectorBench) -> Result<()> {
         },
         "layers": layer_json,
     });
-    println!("{}", serde_json::to_string_pretty(&j)?);
-    Ok(())
+    Ok(j)
 }

@@ -49,7 +49,7 @@ pub enum FusionCmd {
         /// Voxel side, map units.
         #[arg(long, default_value_t = 4.0)]
         voxel: f64,
-        /// Print JSON (the only format; kept for symmetry with the other commands).
+        /// Print the report as JSON (otherwise `key: value` lines).
         #[arg(long)]
         json: bool,
         /// Write a PNG of reconstructed (red) vs oracle (grey) walls, both yellow.
@@ -60,7 +60,7 @@ pub enum FusionCmd {
 
 pub fn run(cmd: FusionCmd) -> Result<()> {
     match cmd {
-        FusionCmd::Eval { scenario, pose, mask, steps, seed, voxel, json: _, png } => {
+        FusionCmd::Eval { scenario, pose, mask, steps, seed, voxel, json, png } => {
             let mut cfg = EvalConfig {
                 scenario,
                 steps,
@@ -86,8 +86,7 @@ pub fn run(cmd: FusionCmd) -> Result<()> {
             if let Some(p) = &png {
                 eprintln!("wrote {}", p.display());
             }
-            println!("{}", serde_json::to_string_pretty(&report)?);
-            Ok(())
+            crate::report::print(&serde_json::to_value(&report)?, json)
         }
     }
 }

@@ -14,6 +14,7 @@ mod gif_out;
 mod perception_cmd;
 mod play;
 mod plot;
+mod report;
 mod slam_cmd;
 mod table;
 mod tboard;

@@ -355,7 +355,7 @@ fn with_seed(p: &Path, seed: u64) -> PathBuf {
 
 /// `slamdoom bench perception`: the whole source for `games` games at once,
 /// each on its own thread beside its engine (as training runs them).
-pub fn bench(steps: usize, games: usize, detector: &Path, scenario: &str) -> Result<()> {
+pub fn bench(steps: usize, games: usize, detector: &Path, scenario: &str) -> Result<serde_json::Value> {
     let cfg = PerceptionConfig { detector: detector.to_path_buf(), ..PerceptionConfig::default() };
     tch::set_num_threads(1);
     let t0 = Instant::now();
@@ -428,6 +428,5 @@ pub fn bench(steps: usize, games: usize, detector: &Path, scenario: &str) -> Res
         "project_ms": col(3),
         "render_ms": col(4),
     });
-    println!("{}", serde_json::to_string_pretty(&j)?);
-    Ok(())
+    Ok(j)
 }

@@ -50,7 +50,7 @@ fn play_records_a_gif_and_prints_stats() {
 
 #[test]
 fn bench_detector_counts_the_network_and_times_it_beside_pytorch() {
-    let args = ["bench", "detector", "--iters", "1", "--rounds", "1"];
+    let args = ["bench", "detector", "--iters", "1", "--rounds", "1", "--json"];
     let out = bin().args(args).output().expect("runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let j: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
