@@ -7,8 +7,8 @@
 //! prints JSON: median, p90 and mean distance (map units) for both.
 
 use slamdoom_core::Intrinsics;
-use slamdoom_doom::policy::{ExplorePolicy, Policy};
-use slamdoom_doom::{Buffers, Env, EnvConfig};
+use slamdoom_doom::Buffers;
+use slamdoom_eval::explore::ExploreRun;
 use slamdoom_semmap::{Segment, walls_from_sectors};
 use slamdoom_slam::depth::{DepthModel, KeypointDepth, Surface, wall_plane_depth};
 use slamdoom_slam::metrics::percentile;
@@ -24,29 +24,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let steps: usize = args.first().map(|s| s.parse()).transpose()?.unwrap_or(300);
     let seed: u64 = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(1);
-    let cfg = EnvConfig {
-        buffers: Buffers { depth: true, labels: true, objects: false, sectors: true },
-        god_mode: true,
-        ..EnvConfig::default()
-    };
-    let mut env = Env::new(cfg)?;
-    let set = env.action_set().clone();
-    let mut policy = ExplorePolicy::new(&set, seed).ok_or("no explore actions")?;
-    let mut obs = env.reset(seed)?;
-    let walls: Vec<Segment> = obs.sectors.as_deref().map(walls_from_sectors).unwrap_or_default();
-    let k = Intrinsics::vizdoom(obs.width, obs.height);
-    let model = DepthModel::for_rows(obs.height);
+    let mut run = ExploreRun::start(Buffers { depth: true, labels: true, objects: false, sectors: true }, seed)?;
+    let mut walls: Vec<Segment> = Vec::new();
     let (mut raw, mut plane, mut moved) = (Vec::new(), Vec::new(), Vec::new());
-    let nearest = |p: [f64; 3]| walls.iter().map(|s| s.distance_to([p[0], p[1]])).fold(f64::INFINITY, f64::min);
-    for step in 0..steps {
-        if step > 0 {
-            let a = policy.act(&obs);
-            let s = env.step(a)?;
-            if s.done {
-                break;
-            }
-            obs = s.obs;
+    for _ in 0..steps {
+        let Some(obs) = run.next_frame()? else { break };
+        if walls.is_empty() {
+            walls = obs.sectors.as_deref().map(walls_from_sectors).unwrap_or_default();
         }
+        let nearest = |p: [f64; 3]| walls.iter().map(|s| s.distance_to([p[0], p[1]])).fold(f64::INFINITY, f64::min);
+        let k = Intrinsics::vizdoom(obs.width, obs.height);
+        let model = DepthModel::for_rows(obs.height);
         let (w, h) = (obs.width, obs.height);
         let depth = obs.depth.as_deref().ok_or("no depth buffer")?;
         let labels = obs.labels_buffer.as_deref();
@@ -61,7 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
-    env.close();
+    run.close();
     let report = serde_json::json!({
         "steps": steps, "seed": seed,
         "raw_byte": stats(raw), "plane_fit": stats(plane), "depth_change": stats(moved),

@@ -1,18 +1,20 @@
-//! Study: the two per-pixel wall/flat rules against the labels buffer
-//! (vizdoom 1.3: 0 walls, 1 floors and ceilings). The tracker's rule
-//! (`slamdoom_slam::depth`): a pixel is a wall when the pixels one row
-//! above and below hold the same byte; the fusion's
-//! (`slamdoom_fusion::depth::classify`): when the pixel `gap` rows above
-//! or below holds its own byte. Drives the explore policy (god mode) and
+//! Study: two per-pixel wall/flat rules against the labels buffer
+//! (vizdoom 1.3: 0 walls, 1 floors and ceilings), the question that chose
+//! the one rule `slamdoom_core::depth::classify`. The tracker's rule (now
+//! `classify`): a pixel is a wall when the pixels `gap` rows above and
+//! below hold the same byte (`tracker_rule` at 1 row, `tracker_rule_gapG`
+//! at G); the fusion's before (`fusion_rule_gapG`, written out below):
+//! when the pixel `gap` rows above or below holds its own byte. Drives the
+//! explore policy (god mode) and
 //! counts every pixel with a usable byte (not 0, under the wall
 //! saturation) of every 2nd row and column.
 //! `cargo run --release -p slamdoom-eval --example surface_rules -- [STEPS] [SEED]`
 //! prints JSON: for each rule, the share of wall pixels called walls and
 //! of flat pixels called flats, near (byte under 16, ~120 units) and far.
 
-use slamdoom_core::depth::WALL_SATURATION;
-use slamdoom_doom::policy::{ExplorePolicy, Policy};
-use slamdoom_doom::{Buffers, Env, EnvConfig};
+use slamdoom_core::depth::{Surface, WALL_SATURATION, classify};
+use slamdoom_doom::Buffers;
+use slamdoom_eval::explore::ExploreRun;
 
 /// Counts of one rule: [near, far] x (walls, walls called walls, flats,
 /// flats called flats).
@@ -53,26 +55,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let steps: usize = args.first().map(|s| s.parse()).transpose()?.unwrap_or(200);
     let seed: u64 = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(1);
-    let cfg = EnvConfig {
-        buffers: Buffers { depth: true, labels: true, objects: false, sectors: false },
-        god_mode: true,
-        ..EnvConfig::default()
-    };
-    let mut env = Env::new(cfg)?;
-    let set = env.action_set().clone();
-    let mut policy = ExplorePolicy::new(&set, seed).ok_or("no explore actions")?;
-    let mut obs = env.reset(seed)?;
+    let mut run = ExploreRun::start(Buffers { depth: true, labels: true, objects: false, sectors: false }, seed)?;
     // The tracker's rule, the fusion's at gaps 1, 2 (its default) and 3,
     // then the tracker's at rows 2, 3 and 4 either side.
     let mut tallies = [Tally::default(); 7];
-    for step in 0..steps {
-        if step > 0 {
-            let s = env.step(policy.act(&obs))?;
-            if s.done {
-                break;
-            }
-            obs = s.obs;
-        }
+    for _ in 0..steps {
+        let Some(obs) = run.next_frame()? else { break };
         let (w, h) = (obs.width, obs.height);
         let depth = obs.depth.as_deref().ok_or("no depth buffer")?;
         let labels = obs.labels_buffer.as_deref().ok_or("no labels buffer")?;
@@ -85,19 +73,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     continue;
                 }
                 let near = d < 16;
-                tallies[0].add(near, labels[i], depth[i - w] == depth[i + w]);
+                let wall = |gap| classify(depth, w, h, u, v, gap, cy) == Some(Surface::Wall);
+                tallies[0].add(near, labels[i], wall(1));
                 for (t, g) in tallies[4..].iter_mut().zip([2usize, 3, 4]) {
-                    t.add(near, labels[i], depth[i - g * w] == depth[i + g * w]);
+                    t.add(near, labels[i], wall(g));
                 }
-                for (t, gap) in tallies[1..4].iter_mut().zip([1usize, 2, 3]) {
-                    let wall = slamdoom_fusion::depth::classify(depth, w, h, u, v, gap, cy)
-                        == Some(slamdoom_fusion::depth::Surface::Wall);
-                    t.add(near, labels[i], wall);
+                for (t, g) in tallies[1..4].iter_mut().zip([1usize, 2, 3]) {
+                    t.add(near, labels[i], depth[i - g * w] == d || depth[i + g * w] == d);
                 }
             }
         }
     }
-    env.close();
+    run.close();
     let report = serde_json::json!({
         "steps": steps, "seed": seed,
         "tracker_rule": tallies[0].json(),

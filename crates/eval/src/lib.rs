@@ -43,6 +43,7 @@
 
 pub mod detect_dataset;
 mod error;
+pub mod explore;
 pub mod fusion;
 pub mod slam;
 
