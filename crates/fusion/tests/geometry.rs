@@ -44,7 +44,10 @@ fn flat_wall_lands_on_its_plane_and_floor_and_ceiling_at_their_heights() {
     let depth = room(40, 128.0);
     let pts = project(&depth, pose, Mask::None);
     let walls: Vec<_> = pts.iter().filter(|p| p.surface == Surface::Wall).collect();
-    assert!(walls.len() > 80 * W, "{} wall points", walls.len());
+    // The wall fills about 83 rows; the surface rule compares rows 4 above
+    // and below (`classify_gap`), so the 4 at each end, whose neighbour
+    // lies on the floor or the ceiling, are not called walls.
+    assert!(walls.len() >= 74 * W, "{} wall points", walls.len());
     for p in &walls {
         let y = p.p[1] as f64;
         // Wall pixels near the floor and ceiling edges may be their plane's
@@ -103,7 +106,13 @@ fn masks_weapon_saturation_and_range() {
     let boxes = [[10u16, 100, 10, 10], [300, 230, 50, 50]];
     let boxed = project(&depth, pose, Mask::Boxes(&boxes));
     assert_eq!(boxed.iter().filter(in_box).count(), 0);
-    assert_eq!(all.len() - boxed.len(), 100 + 20 * 10);
+    // The second box, clipped to the frame, covers columns 300-319 of rows
+    // 230-239; the last 4 rows lie within the surface rule's gap of the
+    // border and give no points anyway.
+    let in_corner = |p: &&SurfacePoint| p.u >= 300 && p.v >= 230;
+    assert_eq!(all.iter().filter(in_corner).count(), 20 * 6);
+    assert_eq!(boxed.iter().filter(in_corner).count(), 0);
+    assert_eq!(all.len() - boxed.len(), 100 + 20 * 6);
     // A saturated wall (byte 127) gives no points at all.
     let far = room(127, 128.0);
     let pts = project(&far, pose, Mask::None);
