@@ -402,7 +402,7 @@ mod tests {
                 let wall: Vec<[f32; 3]> = (0..600)
                     .map(|_| [(cx + 40.0) as f32, (cy + rng.unit() * 80.0) as f32, (fz + rng.unit() * 128.0) as f32])
                     .collect();
-                for _ in 0..2 {
+                for _ in 0..3 {
                     map.insert_points(&floor, true);
                     map.insert_points(&wall, false);
                 }
@@ -440,7 +440,7 @@ mod tests {
                 (0..32).flat_map(|i| (0..32).map(move |j| [x0 + i as f32 * 2.0, j as f32 * 2.0, 1.0])).collect();
             let wall: Vec<[f32; 3]> =
                 (0..32).flat_map(|j| (0..40).map(move |z| [x0 + 40.0, j as f32 * 2.0, z as f32 * 2.0])).collect();
-            for _ in 0..2 {
+            for _ in 0..3 {
                 map.insert_points(&floor, true);
                 map.insert_points(&wall, false);
             }

@@ -41,8 +41,8 @@
 //! }
 //! let frame = DepthFrame { depth: &depth, width: w, height: h, pose: Pose::default() };
 //! let mut fusion = Fusion::new(FusionConfig::default())?;
-//! for _ in 0..2 {
-//!     // A voxel is occupied once two frames have hit it.
+//! for _ in 0..3 {
+//!     // A voxel is occupied once three frames have hit it.
 //!     let stats = fusion.integrate(&frame, Mask::None)?;
 //!     assert!(stats.pixels.walls > 0 && stats.pixels.floors > 0);
 //! }

@@ -334,10 +334,11 @@ mod tests {
     use super::*;
     use crate::voxel::VoxelConfig;
 
-    /// The same points in two frames (a voxel is occupied from its second hit).
-    fn insert2(map: &mut VoxelMap, pts: &[[f32; 3]], floor: bool) {
-        map.insert_points(pts, floor);
-        map.insert_points(pts, floor);
+    /// The same points in three frames (a voxel is occupied from its third hit).
+    fn insert3(map: &mut VoxelMap, pts: &[[f32; 3]], floor: bool) {
+        for _ in 0..3 {
+            map.insert_points(pts, floor);
+        }
     }
 
     #[test]
@@ -359,7 +360,7 @@ mod tests {
                 floor.push([x as f32 + 0.5, y as f32 + 0.5, 1.0]);
             }
         }
-        insert2(&mut map, &floor, true);
+        insert3(&mut map, &floor, true);
         // A wall on the plane x = 21 (voxel column 5, centred on x = 20),
         // y in [-38, 38) (voxels -9..=9), height 0..128.
         for y in -38..38 {
@@ -367,7 +368,7 @@ mod tests {
                 pts.push([21.0, y as f32 + 0.5, z as f32 + 0.5]);
             }
         }
-        insert2(&mut map, &pts, false);
+        insert3(&mut map, &pts, false);
         let g = project(&map, &ProjectConfig::default()).expect("valid");
         assert_eq!(g.cell, 4.0);
         let walls: Vec<(usize, usize)> =
@@ -387,7 +388,7 @@ mod tests {
         // A surface floating with no floor point near it (the sky's) is not a wall.
         let phantom: Vec<[f32; 3]> =
             (0..200).flat_map(|y| (100..180).map(move |z| [300.0, y as f32, z as f32])).collect();
-        insert2(&mut map, &phantom, false);
+        insert3(&mut map, &phantom, false);
         let g = project(&map, &ProjectConfig::default()).expect("valid");
         assert_eq!(g.wall_count(), 19);
         assert!(g.cell_of(300.0, 50.0).is_some_and(|(c, r)| g.observed[r * g.width + c]));
@@ -414,8 +415,8 @@ mod tests {
                 pts.push([0.5, 8.0, z as f32]);
             }
         }
-        insert2(&mut map, &floor, true);
-        insert2(&mut map, &pts, false);
+        insert3(&mut map, &floor, true);
+        insert3(&mut map, &pts, false);
         let g = project(&map, &ProjectConfig::default()).expect("valid");
         assert_eq!(g.wall_count(), 0);
     }

@@ -86,8 +86,17 @@ pub struct VoxelConfig {
     /// the clamp is set high enough not to flatten that ranking; lower it
     /// when carving should let the map forget).
     pub max_logodds: f32,
-    /// A voxel is occupied above this log-odds (default 1.0: hit in two
-    /// frames; one stray frame does not make a wall).
+    /// A voxel is occupied above this log-odds (default 2.0: hit in three
+    /// frames, so one or two stray frames do not make a wall). It was 1.0
+    /// (two frames) until measured at the tracked pose, where a frame
+    /// fused at a slightly wrong pose leaves thin ghost walls: with 2.0 the
+    /// reconstructed map's wall IoU on deathmatch seeds 4, 7 and 8 (the
+    /// tuning seeds) went 0.851 / 0.595 / 0.802 -> 0.864 / 0.601 / 0.835
+    /// (seed 4 at 1.7, which also asks for three hits), and 2.6 (four
+    /// frames) lost recall (0.840 on seed 4); then on the reported seeds
+    /// 1-3 0.791 -> 0.824, seeds 5-6 0.684 -> 0.685, and at the true pose
+    /// 0.944 / 0.967 / 0.959 -> 0.958 / 0.966 / 0.961 (`results/perception.md`,
+    /// `results/fusion.md`).
     pub occupied: f32,
     /// Free-space carving: each wall ray removes [`VoxelConfig::miss`] from
     /// the voxels it crosses in the last `carve_depth` map units before its
@@ -108,7 +117,7 @@ impl Default for VoxelConfig {
             miss: 0.4,
             min_logodds: -2.0,
             max_logodds: 20.0,
-            occupied: 1.0,
+            occupied: 2.0,
             carve_depth: 0.0,
         }
     }
@@ -458,7 +467,8 @@ mod tests {
         // Only the voxels hit changed.
         let nonzero: usize = m.blocks().map(|(_, b)| b.logodds.iter().filter(|&&l| l != 0.0).count()).sum();
         assert_eq!(nonzero, 5);
-        // Occupied from the second frame on; frames add up to the clamp.
+        // Occupied from the third frame on; frames add up to the clamp.
+        m.insert_points(&pts[..1], false);
         assert!(!m.occupied(v));
         m.insert_points(&pts[..1], false);
         assert!(m.occupied(v) && !m.occupied(m.voxel_of([29.0, 0.0, 0.0])));

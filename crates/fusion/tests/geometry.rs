@@ -129,7 +129,7 @@ fn fused_room_projects_the_wall_not_the_floor_or_ceiling() {
     let depth = room(40, 128.0);
     for k in 0..4 {
         let yaw = k as f64 * std::f64::consts::FRAC_PI_2;
-        for _ in 0..2 {
+        for _ in 0..3 {
             let frame = DepthFrame { depth: &depth, width: W, height: H, pose: Pose { x: 0.0, y: 0.0, z: 0.0, yaw } };
             let st = fusion.integrate(&frame, Mask::None).expect("valid");
             assert!(!st.skipped && st.pixels.walls > 0 && st.pixels.floors > 0);
