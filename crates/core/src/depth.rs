@@ -137,16 +137,26 @@ pub const WALL_RUN_UNITS: f64 = 6.0;
 /// one a floor (below the horizon row `cy`) or ceiling. Byte 0 (the
 /// weapon, or nothing) gives `None`; a saturated byte (127) stays a wall,
 /// as in the engine's labels buffer, and bytes past it are flats.
-/// Written into `out` (resized).
+/// Written into `out` (resized) as `label` of each pixel's surface, so a
+/// caller keeping its own codes (the perception's labels buffer) writes
+/// them in the one pass.
 ///
 /// Against the engine's labels buffer over 200 frames of deathmatch seed 1
 /// it called 99.2% of wall pixels walls and 99.5% of flat pixels flats
 /// (`results/perception.md`): a run sees how far the byte goes, where a
 /// test of two neighbours ([`classify`]) calls a near floor, whose byte
 /// stays the same over several rows, a wall.
-pub fn surfaces_by_runs(depth: &[u8], width: usize, height: usize, fy: f64, cy: f64, out: &mut Vec<Option<Surface>>) {
+pub fn surfaces_by_runs<T: Clone>(
+    depth: &[u8],
+    width: usize,
+    height: usize,
+    fy: f64,
+    cy: f64,
+    out: &mut Vec<T>,
+    label: impl Fn(Option<Surface>) -> T,
+) {
     out.clear();
-    out.resize(width * height, None);
+    out.resize(width * height, label(None));
     let model = DepthModel;
     for u in 0..width {
         let mut v = 0;
@@ -163,11 +173,11 @@ pub fn surfaces_by_runs(depth: &[u8], width: usize, height: usize, fy: f64, cy: 
                 d => Some((end - v) as f64 * model.wall(d) / fy >= WALL_RUN_UNITS),
             };
             for r in v..end {
-                out[r * width + u] = wall.map(|wall| match wall {
+                out[r * width + u] = label(wall.map(|wall| match wall {
                     true => Surface::Wall,
                     false if (r as f64) > cy => Surface::Floor,
                     false => Surface::Ceiling,
-                });
+                }));
             }
             v = end;
         }
@@ -210,7 +220,7 @@ mod tests {
         // the weapon.
         let d: Vec<u8> = [vec![30; 8], vec![10; 3], vec![0]].concat();
         let mut out = Vec::new();
-        surfaces_by_runs(&d, 1, 12, 192.0, 5.5, &mut out);
+        surfaces_by_runs(&d, 1, 12, 192.0, 5.5, &mut out, |s| s);
         assert!(out[..8].iter().all(|s| *s == Some(Surface::Wall)), "{out:?}");
         assert!(out[8..11].iter().all(|s| *s == Some(Surface::Floor)), "{out:?}");
         assert_eq!(out[11], None);
@@ -218,7 +228,7 @@ mod tests {
         // above the horizon; saturated bytes stay walls, bytes past them
         // are flats.
         let d: Vec<u8> = [vec![30; 5], vec![127; 2], vec![200, 201]].concat();
-        surfaces_by_runs(&d, 1, 9, 192.0, 4.0, &mut out);
+        surfaces_by_runs(&d, 1, 9, 192.0, 4.0, &mut out, |s| s);
         assert_eq!(&out[..5], &[Some(Surface::Ceiling); 5]);
         assert_eq!(&out[5..], &[Some(Surface::Wall), Some(Surface::Wall), Some(Surface::Floor), Some(Surface::Floor)]);
     }

@@ -49,14 +49,11 @@ pub use slamdoom_core::depth::WALL_RUN_UNITS;
 /// in the engine's buffer.
 pub fn labels_from_depth(depth: &[u8], width: usize, height: usize, fy: f64, boxes: &[BBox], out: &mut Vec<u8>) {
     // (The horizon row only tells floors from ceilings, which share a label.)
-    let mut surfaces = Vec::new();
-    surfaces_by_runs(depth, width, height, fy, height as f64 / 2.0, &mut surfaces);
-    out.clear();
-    out.extend(surfaces.iter().map(|s| match s {
+    surfaces_by_runs(depth, width, height, fy, height as f64 / 2.0, out, |s| match s {
         None => NO_DEPTH,
         Some(Surface::Wall) => WALL,
         Some(_) => FLAT,
-    }));
+    });
     for b in boxes {
         let (x0, x1) = (b.x0.max(0.0) as usize, (b.x1.max(0.0) as usize).min(width));
         let (y0, y1) = (b.y0.max(0.0) as usize, (b.y1.max(0.0) as usize).min(height));
